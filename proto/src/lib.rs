@@ -1,0 +1,1 @@
+//! The wire format. Only this crate knows it: services convert to and from domain types at the edge.

@@ -1,0 +1,21 @@
+//! Subcommand implementations, one module per area. Each is thin: parse, call a library, print.
+
+pub mod doctor;
+
+/// Logs go to stderr, filtered by `RUST_LOG` (default `info`), so that `--json` output on stdout
+/// stays machine-readable.
+pub fn init_tracing() {
+    use tracing_subscriber::EnvFilter;
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .init();
+}
+
+/// Prints `value` as one JSON object on stdout.
+pub fn print_json<T: serde::Serialize>(value: &T) -> anyhow::Result<()> {
+    println!("{}", serde_json::to_string(value)?);
+    Ok(())
+}

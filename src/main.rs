@@ -1,0 +1,46 @@
+//! `hwr`: the one command-line interface. A subcommand per role (replay-server, learner, actor, …)
+//! and per tool (workspaces, episodes, render, bench, …).
+//!
+//! Layout: `main.rs` parses and dispatches; each `cmd/<area>.rs` owns its subcommands' arguments
+//! and their thin run functions, which call into the library crates.
+
+mod cmd;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "hwr",
+    version,
+    about = "Hindsight workspace relabeling: train a neural motion planner with distributed DDPG",
+    long_about = "Hindsight workspace relabeling: train a neural motion planner with distributed DDPG.\n\n\
+                  A 2D point robot learns to reach goals in 32x32 workspaces with random obstacles. \
+                  Failed episodes are relabeled in hindsight: new goal and, for the paper's method, \
+                  a new workspace. Logs go to stderr (set RUST_LOG, e.g. RUST_LOG=debug); \
+                  --json output goes to stdout."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Show what this build links against: libtorch version, threads, CUDA.
+    Doctor(cmd::doctor::DoctorArgs),
+}
+
+fn main() -> std::process::ExitCode {
+    cmd::init_tracing();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Doctor(args) => cmd::doctor::run(args),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
