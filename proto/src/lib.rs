@@ -1,1 +1,10 @@
 //! The wire format. Only this crate knows it: services convert to and from domain types at the edge.
+//!
+//! Layout:
+//! - `proto/hwr/<service>/v1/*.proto`: the service definitions, compiled by `build.rs` (protox,
+//!   no system `protoc`).
+//! - [`replay`]: the replay service. `replay::v1` is the generated code (messages, tonic client
+//!   and server); [`replay::TransitionBatch`] is the columnar domain batch, with checked
+//!   conversions to and from the wire's little-endian `bytes` columns.
+
+pub mod replay;
