@@ -2,3 +2,38 @@
 //! workspace generators per level, and hindsight relabeling.
 //!
 //! Pure and deterministic given a seed: no tokio, no tonic, no I/O.
+//!
+//! # Layout
+//! - [`grid`]: [`Grid`] (32×32 bit rows, `grid[y][x]`, `Copy`/`Hash`; `to_bytes`/`to_f32` give it
+//!   row-major for the CAE encoder), [`Rect`], and the collision rule [`Grid::contact`] (closer
+//!   than 1.5 to a blocked cell centre; cells outside the grid are walls) and [`Grid::clearance`].
+//! - [`level`]: [`Level`] (`empty`, `train`, `medium`, `easy`, `hard`; `FromStr`/`Display`/serde),
+//!   [`Level::generate`]`(seed) -> `[`Workspace`] (grid, rectangles, the fixed start/goal of
+//!   `hard`), and [`WorkspaceBuffer`] (`generate`, `train_test` from distinct seeds, `sample`).
+//! - [`world`]: [`Env`] (`new`, `in_workspace`, `reset(buffer, rng)`, `step(a) ->
+//!   Result<`[`Step`]`, `[`EnvError`]`>`, `position`, `goal`, `obs_prefix() -> [f32; 4]`),
+//!   [`Outcome`] (`goal`, `collision`, `wall`, `timeout`), the reward and size constants.
+//! - [`episode`]: [`Episode`] (the public JSONL schema, `validate`, `transitions`), [`Recorder`]
+//!   (for callers that step the env themselves), [`run_episode`]`(env, policy)`, [`Policy`],
+//!   [`sl_feasible`]`(grid, start, goal)`.
+//! - [`relabel`]: [`Strategy`] (`none`, `ct`, `ct+zigzag-filter`, `rp`, `rp+zigzag-filter`, `sl`),
+//!   [`relabel()`]`(episode, strategy, rng) -> Result<Episode, `[`Skip`]`>`.
+//!
+//! Seeding: a workspace is a function of its `u64` seed ([`Level::generate`]); buffers derive
+//! their workspace seeds from one `u64`; episodes and relabeling take any `rand::Rng` (the
+//! commands use `rand_chacha::ChaCha8Rng`).
+
+pub mod episode;
+pub mod grid;
+pub mod level;
+pub mod relabel;
+pub mod world;
+
+pub use episode::{
+    Episode, EpisodeError, Policy, Recorder, Transition, random_action, run_episode, sl_feasible,
+    straight_action, straight_line_episode,
+};
+pub use grid::{Contact, Grid, GridError, Rect};
+pub use level::{Level, StartGoal, UnknownLevel, Workspace, WorkspaceBuffer};
+pub use relabel::{Method, Skip, Strategy, UnknownStrategy, relabel};
+pub use world::{Env, EnvError, Outcome, Step};

@@ -1,0 +1,461 @@
+//! Recorded episodes (the public JSONL schema, see `docs/episode-jsonl.md`), running a policy,
+//! and straight-line (SL) feasibility.
+
+use std::str::FromStr;
+
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::grid::Grid;
+use crate::level::Level;
+use crate::relabel::Strategy;
+use crate::world::{Env, EnvError, Outcome, Step, scale_position};
+
+/// One episode: where it ran, what the robot did, and how it ended. Serialises to one line of
+/// the episode JSONL schema.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Episode {
+    pub level: Level,
+    /// The workspace seed: `level.generate(seed)` gives the original grid. A relabeled episode
+    /// keeps its original's seed, though its grid may differ.
+    pub seed: u64,
+    pub grid: Grid,
+    pub start: [f64; 2],
+    pub goal: [f64; 2],
+    /// Start first, then one per step: `actions.len() + 1` entries.
+    pub positions: Vec<[f64; 2]>,
+    /// The unit steps taken.
+    pub actions: Vec<[f64; 2]>,
+    /// One per step.
+    pub rewards: Vec<f32>,
+    pub outcome: Outcome,
+    /// Set on relabeled episodes: the strategy that made it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub strategy: Option<Strategy>,
+    /// Set on relabeled episodes written to a file: the line index (0-based) of the original.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub relabeled_from: Option<u64>,
+}
+
+/// One transition, as a learner stores it: scaled position and goal before and after (the
+/// caller appends the workspace latent), the unit action, the reward and the episode-end flags.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Transition {
+    pub obs: [f32; 4],
+    pub action: [f32; 2],
+    pub reward: f32,
+    pub next_obs: [f32; 4],
+    /// Goal or collision. A time-out is truncated, not terminal: bootstrap through it.
+    pub terminal: bool,
+    pub truncated: bool,
+}
+
+/// Why an episode is not a valid episode of the world.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EpisodeError {
+    #[error("an episode needs at least one step")]
+    NoSteps,
+    #[error(
+        "{positions} positions, {actions} actions and {rewards} rewards do not fit (want n+1, n, n)"
+    )]
+    Lengths {
+        positions: usize,
+        actions: usize,
+        rewards: usize,
+    },
+    #[error("the first position {first:?} is not the start {start:?}")]
+    FirstNotStart { first: [f64; 2], start: [f64; 2] },
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    #[error("step {step}: replay gives position {replayed:?}, the episode says {recorded:?}")]
+    Position {
+        step: usize,
+        replayed: [f64; 2],
+        recorded: [f64; 2],
+    },
+    #[error("step {step}: replay gives reward {replayed}, the episode says {recorded}")]
+    Reward {
+        step: usize,
+        replayed: f32,
+        recorded: f32,
+    },
+    #[error("the episode ends ({outcome}) at step {step}, before its last step {last}")]
+    EndsEarly {
+        step: usize,
+        last: usize,
+        outcome: Outcome,
+    },
+    #[error("replay ends with {replayed:?}, the episode says {recorded}")]
+    Outcome {
+        replayed: Option<Outcome>,
+        recorded: Outcome,
+    },
+}
+
+impl Episode {
+    /// Number of steps.
+    pub fn len(&self) -> usize {
+        self.actions.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.actions.is_empty()
+    }
+
+    pub fn is_success(&self) -> bool {
+        self.outcome == Outcome::Goal
+    }
+
+    /// Replays the actions from the start, in the grid, towards the goal, and checks that they
+    /// give exactly the recorded positions, rewards and outcome, with nothing ending earlier.
+    pub fn validate(&self) -> Result<(), EpisodeError> {
+        let n = self.actions.len();
+        if n == 0 {
+            return Err(EpisodeError::NoSteps);
+        }
+        if self.positions.len() != n + 1 || self.rewards.len() != n {
+            return Err(EpisodeError::Lengths {
+                positions: self.positions.len(),
+                actions: n,
+                rewards: self.rewards.len(),
+            });
+        }
+        if self.positions[0] != self.start {
+            return Err(EpisodeError::FirstNotStart {
+                first: self.positions[0],
+                start: self.start,
+            });
+        }
+        let mut env = Env::new(self.grid, self.level, self.seed, self.start, self.goal)?;
+        for (i, a) in self.actions.iter().enumerate() {
+            let s = env.step(*a)?;
+            if s.position != self.positions[i + 1] {
+                return Err(EpisodeError::Position {
+                    step: i + 1,
+                    replayed: s.position,
+                    recorded: self.positions[i + 1],
+                });
+            }
+            if s.reward != self.rewards[i] {
+                return Err(EpisodeError::Reward {
+                    step: i + 1,
+                    replayed: s.reward,
+                    recorded: self.rewards[i],
+                });
+            }
+            match s.outcome {
+                Some(o) if i + 1 < n => {
+                    return Err(EpisodeError::EndsEarly {
+                        step: i + 1,
+                        last: n,
+                        outcome: o,
+                    });
+                }
+                o if i + 1 == n && o != Some(self.outcome) => {
+                    return Err(EpisodeError::Outcome {
+                        replayed: o,
+                        recorded: self.outcome,
+                    });
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+
+    /// The episode's transitions in order.
+    pub fn transitions(&self) -> impl Iterator<Item = Transition> + '_ {
+        let g = scale_position(self.goal);
+        let n = self.actions.len();
+        (0..n).map(move |i| {
+            let p = scale_position(self.positions[i]);
+            let q = scale_position(self.positions[i + 1]);
+            let last = i + 1 == n;
+            Transition {
+                obs: [p[0], p[1], g[0], g[1]],
+                action: [self.actions[i][0] as f32, self.actions[i][1] as f32],
+                reward: self.rewards[i],
+                next_obs: [q[0], q[1], g[0], g[1]],
+                terminal: last && self.outcome.is_terminal(),
+                truncated: last && self.outcome == Outcome::Timeout,
+            }
+        })
+    }
+}
+
+/// Builds an [`Episode`] step by step, for callers that step the [`Env`] themselves (batched
+/// inference).
+#[derive(Clone, Debug)]
+pub struct Recorder {
+    ep: Episode,
+    outcome: Option<Outcome>,
+}
+
+impl Recorder {
+    /// Starts recording at `env`'s current position, which should be its start.
+    pub fn new(env: &Env) -> Recorder {
+        Recorder {
+            ep: Episode {
+                level: env.level(),
+                seed: env.seed(),
+                grid: *env.grid(),
+                start: env.start(),
+                goal: env.goal(),
+                positions: vec![env.position()],
+                actions: Vec::new(),
+                rewards: Vec::new(),
+                outcome: Outcome::Timeout,
+                strategy: None,
+                relabeled_from: None,
+            },
+            outcome: None,
+        }
+    }
+
+    pub fn record(&mut self, step: &Step) {
+        self.ep.positions.push(step.position);
+        self.ep.actions.push(step.action);
+        self.ep.rewards.push(step.reward);
+        self.outcome = step.outcome;
+    }
+
+    /// The finished episode, or `None` when the last recorded step did not end it.
+    pub fn finish(self) -> Option<Episode> {
+        let outcome = self.outcome?;
+        Some(Episode { outcome, ..self.ep })
+    }
+}
+
+/// Runs `env` to its end with `policy` and records the episode. The policy sees the env and
+/// returns an action (any non-zero vector).
+pub fn run_episode<F: FnMut(&Env) -> [f64; 2]>(
+    env: &mut Env,
+    mut policy: F,
+) -> Result<Episode, EnvError> {
+    let mut rec = Recorder::new(env);
+    loop {
+        let s = env.step(policy(env))?;
+        rec.record(&s);
+        if s.outcome.is_some() {
+            // An ended episode always finishes.
+            return rec.finish().ok_or(EnvError::EpisodeOver);
+        }
+    }
+}
+
+/// The straight-line action: a = g − p.
+pub fn straight_action(env: &Env) -> [f64; 2] {
+    let (p, g) = (env.position(), env.goal());
+    [g[0] - p[0], g[1] - p[1]]
+}
+
+/// A uniformly random unit action.
+pub fn random_action<R: Rng + ?Sized>(rng: &mut R) -> [f64; 2] {
+    let (s, c) = rng.random_range(0.0..std::f64::consts::TAU).sin_cos();
+    [c, s]
+}
+
+/// The built-in policies of the commands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Policy {
+    /// a = g − p.
+    Straight,
+    /// A uniformly random direction every step.
+    Random,
+}
+
+impl Policy {
+    pub fn name(self) -> &'static str {
+        match self {
+            Policy::Straight => "straight",
+            Policy::Random => "random",
+        }
+    }
+
+    pub fn act<R: Rng + ?Sized>(self, env: &Env, rng: &mut R) -> [f64; 2] {
+        match self {
+            Policy::Straight => straight_action(env),
+            Policy::Random => random_action(rng),
+        }
+    }
+}
+
+impl std::fmt::Display for Policy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown policy {0:?}; valid policies: straight, random")]
+pub struct UnknownPolicy(pub String);
+
+impl FromStr for Policy {
+    type Err = UnknownPolicy;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "straight" => Ok(Policy::Straight),
+            "random" => Ok(Policy::Random),
+            _ => Err(UnknownPolicy(s.to_string())),
+        }
+    }
+}
+
+/// The straight-line episode from `start` to `goal` in `grid` (a = g − p every step).
+pub fn straight_line_episode(
+    grid: Grid,
+    level: Level,
+    seed: u64,
+    start: [f64; 2],
+    goal: [f64; 2],
+) -> Result<Episode, EnvError> {
+    let mut env = Env::new(grid, level, seed, start, goal)?;
+    run_episode(&mut env, straight_action)
+}
+
+/// SL feasibility: the straight policy a = g − p reaches the goal without collision within 50
+/// steps. `false` too when the start is in collision or the goal is already reached there.
+pub fn sl_feasible(grid: &Grid, start: [f64; 2], goal: [f64; 2]) -> bool {
+    let Ok(mut env) = Env::new(*grid, Level::Empty, 0, start, goal) else {
+        return false;
+    };
+    loop {
+        match env.step(straight_action(&env)) {
+            Ok(s) => match s.outcome {
+                None => {}
+                Some(o) => return o == Outcome::Goal,
+            },
+            Err(_) => return false,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grid::Rect;
+    use crate::level::WorkspaceBuffer;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn sl_feasibility_follows_the_straight_line() {
+        let g = Grid::empty();
+        assert!(sl_feasible(&g, [5.0, 5.0], [26.0, 26.0]));
+        let mut wall = Grid::empty();
+        wall.fill_rect(Rect {
+            x: 15,
+            y: 0,
+            w: 1,
+            h: 32,
+        });
+        assert!(!sl_feasible(&wall, [5.0, 5.0], [26.0, 26.0]));
+        // A gap the straight line passes through: cells 12..=18 free in column 15, line at y = 15.
+        let mut gap = wall;
+        gap.clear_rect(Rect {
+            x: 15,
+            y: 12,
+            w: 1,
+            h: 7,
+        });
+        assert!(sl_feasible(&gap, [5.0, 15.0], [26.0, 15.0]));
+        assert!(!sl_feasible(&gap, [5.0, 5.0], [26.0, 10.0]));
+        // Over 50 steps is a time-out: impossible in a 32×32 grid, longest diagonal ≈ 35.
+        assert!(sl_feasible(&g, [3.0, 3.0], [28.0, 28.0]));
+    }
+
+    #[test]
+    fn episodes_round_trip_through_json_and_validate() {
+        let buf = WorkspaceBuffer::generate(Level::Train, 20, 1);
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let mut outcomes = std::collections::HashSet::new();
+        for i in 0..2000 {
+            let mut env = Env::in_workspace(buf.sample(&mut rng).1, &mut rng).unwrap();
+            let policy = if i % 2 == 0 {
+                Policy::Random
+            } else {
+                Policy::Straight
+            };
+            let mut r2 = rng.clone();
+            let ep = run_episode(&mut env, |e| policy.act(e, &mut r2)).unwrap();
+            rng = r2;
+            ep.validate().unwrap();
+            outcomes.insert(ep.outcome);
+            assert_eq!(ep.positions.len(), ep.actions.len() + 1);
+            assert!(ep.len() <= 50);
+            let line = serde_json::to_string(&ep).unwrap();
+            let back: Episode = serde_json::from_str(&line).unwrap();
+            assert_eq!(back, ep);
+            back.validate().unwrap();
+            let tr: Vec<_> = ep.transitions().collect();
+            assert_eq!(tr.len(), ep.len());
+            assert!(
+                tr[..tr.len() - 1]
+                    .iter()
+                    .all(|t| !t.terminal && !t.truncated)
+            );
+            let last = tr.last().unwrap();
+            assert_eq!(last.terminal, ep.outcome != Outcome::Timeout);
+            assert_eq!(last.truncated, ep.outcome == Outcome::Timeout);
+        }
+        assert_eq!(outcomes.len(), 4, "all four outcomes occur: {outcomes:?}");
+    }
+
+    #[test]
+    fn validate_catches_tampering() {
+        let ws = Level::Easy.generate(3);
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut env = Env::in_workspace(&ws, &mut rng).unwrap();
+        let ep = run_episode(&mut env, |_| [1.0, 0.3]).unwrap();
+        ep.validate().unwrap();
+        let mut bad = ep.clone();
+        bad.positions[1][0] += 1e-9;
+        assert!(matches!(
+            bad.validate(),
+            Err(EpisodeError::Position { step: 1, .. })
+        ));
+        let mut bad = ep.clone();
+        bad.rewards[0] = 1.0;
+        assert!(bad.validate().is_err());
+        let mut bad = ep.clone();
+        bad.outcome = if ep.outcome == Outcome::Goal {
+            Outcome::Timeout
+        } else {
+            Outcome::Goal
+        };
+        assert!(bad.validate().is_err());
+        let mut bad = ep.clone();
+        bad.goal = bad.positions[1];
+        assert!(bad.validate().is_err());
+    }
+
+    #[test]
+    fn json_has_the_documented_field_names() {
+        let ws = Level::Medium.generate(8);
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let mut env = Env::in_workspace(&ws, &mut rng).unwrap();
+        let ep = run_episode(&mut env, straight_action).unwrap();
+        let v: serde_json::Value = serde_json::to_value(&ep).unwrap();
+        let obj = v.as_object().unwrap();
+        let mut keys: Vec<&str> = obj.keys().map(String::as_str).collect();
+        keys.sort();
+        assert_eq!(
+            keys,
+            [
+                "actions",
+                "goal",
+                "grid",
+                "level",
+                "outcome",
+                "positions",
+                "rewards",
+                "seed",
+                "start"
+            ]
+        );
+        assert_eq!(obj["level"], "medium");
+        assert_eq!(obj["grid"].as_array().unwrap().len(), 32);
+        assert_eq!(obj["grid"][0].as_str().unwrap().len(), 32);
+    }
+}
