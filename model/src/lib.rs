@@ -1,2 +1,27 @@
 //! Networks on tch (libtorch): the convolutional autoencoder (CAE) that summarises a workspace in
 //! 16 numbers, and the DDPG actor-critic learner core. Nothing here touches the network.
+//!
+//! Layout:
+//! - [`ddpg`]: [`DdpgConfig`], [`Batch`], [`Ddpg`], [`UpdateMetrics`].
+//! - [`policy`]: [`Policy`], the actor alone for batched inference in actors.
+//! - `mlp`: the MLPs and the fused CPU optimiser step.
+//! - `st`: safetensors bytes, used for weight broadcasts and files alike.
+//! - [`device`]: `cpu` / `cuda` selection with a clear error when CUDA is absent.
+//! - [`error`]: [`ModelError`].
+
+pub mod ddpg;
+pub mod device;
+pub mod error;
+mod mlp;
+pub mod policy;
+mod st;
+
+pub use ddpg::{Batch, Columns, CriticLoss, Ddpg, DdpgConfig, UpdateMetrics, WeightDecayMode};
+pub use device::{device_name, parse_device};
+pub use error::{ModelError, Result};
+pub use mlp::Precision;
+pub use policy::Policy;
+pub use tch::Device;
+
+#[cfg(test)]
+mod ddpg_tests;

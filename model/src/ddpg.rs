@@ -1,0 +1,782 @@
+//! The DDPG learner core: actor, critic, their targets, Adam, and one update from a batch.
+//!
+//! Layout:
+//! - [`DdpgConfig`]: every value, serde, `Default` = the report's values minus the authors'
+//!   defects (NOTES.md): each action row is normalised on its own; gradient clipping, weight
+//!   decay and time-out bootstrapping really act.
+//! - [`Batch`]: validated tensors, built from the plain f32 columns the replay server sends.
+//! - [`Ddpg`]: `update`, `act`, actor weight bytes, `save` / `load` of the whole state.
+//! - [`Policy`]: the actor alone, loaded from those bytes, for batched inference in actors.
+//!
+//! One update (`Ddpg::update`):
+//! 1. `y = r + γ·(1 − terminal)·Q'(s', μ'(s'))` without autograd. `terminal` is set for goal and
+//!    collision only; a time-out is not terminal, so it bootstraps.
+//! 2. Critic: Huber (or MSE) between `Q(s, a)` and `y`; gradients for the critic's parameters only.
+//! 3. Actor: `−mean Q(s, μ(s))` through the updated critic; gradients for the actor's parameters
+//!    only (`torch.autograd.grad` with the actor's inputs, so no critic parameter gradient is
+//!    computed).
+//! 4. Per network: weight decay, clipping by global norm, Adam, soft target update
+//!    `θ' ← θ' + τ(θ − θ')` (see `mlp::optimizer_step`).
+//!
+//! **Weight decay** is, by default, the L2 penalty the authors meant to add (Keras `l2(λ)` on the
+//! kernels): `λ·Σ‖W‖²` in each network's loss, i.e. `2λW` in the gradient, before clipping, biases
+//! excluded. `weight_decay_mode = "decoupled"` gives AdamW's `W ← W·(1 − lr·λ)` instead.
+
+use crate::error::{ModelError, Result, check_column};
+use crate::mlp::{Mlp, Precision, StepParams, optimizer_step};
+use crate::st;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+use tch::{Device, Kind, Reduction, Tensor};
+
+/// Critic loss.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CriticLoss {
+    Huber,
+    Mse,
+}
+
+/// How weight decay acts (see the module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum WeightDecayMode {
+    /// `λ·Σ‖W‖²` added to the loss (gradient `2λW`), weights only.
+    L2,
+    /// AdamW: `W ← W·(1 − lr·λ)` each step, weights only.
+    Decoupled,
+}
+
+/// Every DDPG value. `Default` is the report (NOTES.md), minus the authors' defects.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DdpgConfig {
+    /// Observation size: position 2 + goal 2 + CAE latent 16.
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    /// Hidden layer sizes, shared by actor and critic.
+    pub hidden: Vec<usize>,
+    pub actor_lr: f64,
+    pub critic_lr: f64,
+    pub gamma: f64,
+    pub tau: f64,
+    pub critic_loss: CriticLoss,
+    /// δ of the Huber loss.
+    pub huber_delta: f64,
+    /// λ; 0 turns weight decay off.
+    pub weight_decay: f64,
+    pub weight_decay_mode: WeightDecayMode,
+    /// Clip each network's gradient to this global L2 norm; `None` turns clipping off. The
+    /// report's search range was 0.1–1 and the chosen value is not stated, so the default is 1.
+    pub max_grad_norm: Option<f64>,
+    pub adam_beta1: f64,
+    pub adam_beta2: f64,
+    pub adam_eps: f64,
+    /// Guard in `a / max(‖a‖, ε)`, the per-row unit-length normalisation of the actor's output.
+    pub action_eps: f64,
+    /// Bound of the uniform initialisation of both output layers.
+    pub out_init: f64,
+    /// Seed of the weight initialisation.
+    pub seed: u64,
+    pub precision: Precision,
+}
+
+impl Default for DdpgConfig {
+    fn default() -> Self {
+        DdpgConfig {
+            obs_dim: 20,
+            act_dim: 2,
+            hidden: vec![400, 300],
+            actor_lr: 3e-5,
+            critic_lr: 1e-5,
+            gamma: 0.99,
+            tau: 0.004,
+            critic_loss: CriticLoss::Huber,
+            huber_delta: 1.0,
+            weight_decay: 0.001,
+            weight_decay_mode: WeightDecayMode::L2,
+            max_grad_norm: Some(1.0),
+            adam_beta1: 0.9,
+            adam_beta2: 0.999,
+            adam_eps: 1e-8,
+            action_eps: 1e-6,
+            out_init: 3e-3,
+            seed: 0,
+            precision: Precision::F32,
+        }
+    }
+}
+
+impl DdpgConfig {
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(ModelError::Config(m));
+        if self.obs_dim == 0 || self.act_dim == 0 {
+            return bad("obs_dim and act_dim must be positive".into());
+        }
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return bad(format!(
+                "hidden must be non-empty positive sizes, got {:?}",
+                self.hidden
+            ));
+        }
+        for (name, v) in [
+            ("actor_lr", self.actor_lr),
+            ("critic_lr", self.critic_lr),
+            ("huber_delta", self.huber_delta),
+            ("adam_eps", self.adam_eps),
+            ("action_eps", self.action_eps),
+            ("out_init", self.out_init),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(format!("{name} must be positive, got {v}"));
+            }
+        }
+        if !(0.0..=1.0).contains(&self.gamma) {
+            return bad(format!("gamma must be in [0, 1], got {}", self.gamma));
+        }
+        if !(self.tau > 0.0 && self.tau <= 1.0) {
+            return bad(format!("tau must be in (0, 1], got {}", self.tau));
+        }
+        if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
+            return bad(format!(
+                "weight_decay must be >= 0, got {}",
+                self.weight_decay
+            ));
+        }
+        if let Some(m) = self.max_grad_norm {
+            if !(m.is_finite() && m > 0.0) {
+                return bad(format!("max_grad_norm must be positive, got {m}"));
+            }
+        }
+        for (name, b) in [
+            ("adam_beta1", self.adam_beta1),
+            ("adam_beta2", self.adam_beta2),
+        ] {
+            if !(0.0..1.0).contains(&b) {
+                return bad(format!("{name} must be in [0, 1), got {b}"));
+            }
+        }
+        Ok(())
+    }
+
+    fn actor_sizes(&self) -> Vec<usize> {
+        [vec![self.obs_dim], self.hidden.clone(), vec![self.act_dim]].concat()
+    }
+
+    fn critic_sizes(&self) -> Vec<usize> {
+        [
+            vec![self.obs_dim + self.act_dim],
+            self.hidden.clone(),
+            vec![1],
+        ]
+        .concat()
+    }
+}
+
+/// The plain f32 columns of a batch of `n` transitions, row-major.
+#[derive(Clone, Copy, Debug)]
+pub struct Columns<'a> {
+    /// `n × obs_dim`.
+    pub obs: &'a [f32],
+    /// `n × act_dim`.
+    pub action: &'a [f32],
+    /// `n`.
+    pub reward: &'a [f32],
+    /// `n × obs_dim`.
+    pub next_obs: &'a [f32],
+    /// `n`, 1.0 for goal or collision, 0.0 otherwise (time-outs included).
+    pub terminal: &'a [f32],
+}
+
+/// A validated batch on a device.
+pub struct Batch {
+    obs: Tensor,
+    action: Tensor,
+    /// `[n, 1]`.
+    reward: Tensor,
+    next_obs: Tensor,
+    /// `[n, 1]`: 1 − terminal.
+    not_done: Tensor,
+    len: usize,
+    obs_dim: usize,
+    act_dim: usize,
+}
+
+impl Batch {
+    /// Checks lengths (`n` is taken from `reward`), finiteness and that `terminal` holds only 0
+    /// and 1, then copies the columns to `device`.
+    pub fn from_columns(
+        cols: Columns<'_>,
+        obs_dim: usize,
+        act_dim: usize,
+        device: Device,
+    ) -> Result<Batch> {
+        let n = cols.reward.len();
+        if n == 0 {
+            return Err(ModelError::EmptyBatch);
+        }
+        check_column("obs", cols.obs, n * obs_dim)?;
+        check_column("action", cols.action, n * act_dim)?;
+        check_column("reward", cols.reward, n)?;
+        check_column("next_obs", cols.next_obs, n * obs_dim)?;
+        check_column("terminal", cols.terminal, n)?;
+        if let Some((index, &value)) = cols
+            .terminal
+            .iter()
+            .enumerate()
+            .find(|(_, t)| **t != 0.0 && **t != 1.0)
+        {
+            return Err(ModelError::BadTerminal { index, value });
+        }
+        let (ni, od, ad) = (n as i64, obs_dim as i64, act_dim as i64);
+        let t = |v: &[f32], cols: i64| -> Result<Tensor> {
+            Ok(Tensor::f_from_slice(v)?
+                .f_reshape([ni, cols])?
+                .f_to_device(device)?)
+        };
+        let not_done: Vec<f32> = cols.terminal.iter().map(|t| 1.0 - t).collect();
+        Ok(Batch {
+            obs: t(cols.obs, od)?,
+            action: t(cols.action, ad)?,
+            reward: t(cols.reward, 1)?,
+            next_obs: t(cols.next_obs, od)?,
+            not_done: t(&not_done, 1)?,
+            len: n,
+            obs_dim,
+            act_dim,
+        })
+    }
+
+    /// A batch of `n` random transitions (uniform observations in [−1, 1], unit actions, rewards
+    /// from the world's set, 10% terminal), for benchmarks and tests.
+    pub fn synthetic(
+        n: usize,
+        obs_dim: usize,
+        act_dim: usize,
+        seed: u64,
+        device: Device,
+    ) -> Result<Batch> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut u =
+            |k: usize| -> Vec<f32> { (0..k).map(|_| rng.random_range(-1.0f32..1.0)).collect() };
+        let obs = u(n * obs_dim);
+        let next_obs = u(n * obs_dim);
+        let mut action = u(n * act_dim);
+        for row in action.chunks_mut(act_dim) {
+            let norm = row.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-6);
+            row.iter_mut().for_each(|x| *x /= norm);
+        }
+        let coin = u(n);
+        let reward: Vec<f32> = coin
+            .iter()
+            .map(|&c| {
+                if c > 0.9 {
+                    8.0
+                } else if c < -0.9 {
+                    -7.0
+                } else {
+                    -0.06
+                }
+            })
+            .collect();
+        let terminal: Vec<f32> = coin
+            .iter()
+            .map(|&c| if c.abs() > 0.9 { 1.0 } else { 0.0 })
+            .collect();
+        Batch::from_columns(
+            Columns {
+                obs: &obs,
+                action: &action,
+                reward: &reward,
+                next_obs: &next_obs,
+                terminal: &terminal,
+            },
+            obs_dim,
+            act_dim,
+            device,
+        )
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+}
+
+/// What one update did.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct UpdateMetrics {
+    /// The update's number, starting at 1.
+    pub step: u64,
+    pub critic_loss: f64,
+    /// `−mean Q(s, μ(s))`.
+    pub actor_loss: f64,
+    /// Mean `Q(s, a)` over the batch, before the update.
+    pub mean_q: f64,
+    /// Global gradient norms before clipping (L2 term included).
+    pub critic_grad_norm: f64,
+    pub actor_grad_norm: f64,
+}
+
+/// `tanh`, then each row divided by `max(‖row‖, eps)`.
+pub(crate) fn unit_actions(z: &Tensor, eps: f64) -> Tensor {
+    let a = z.tanh();
+    let norm = a
+        .square()
+        .sum_dim_intlist(&[1i64][..], true, Kind::Float)
+        .sqrt()
+        .clamp_min(eps);
+    a / norm
+}
+
+struct Net {
+    online: Mlp,
+    target: Mlp,
+    adam_m: Vec<Tensor>,
+    adam_v: Vec<Tensor>,
+}
+
+impl Net {
+    fn new(sizes: &[usize], out_init: f64, seed: u64, device: Device) -> Net {
+        let online = Mlp::new(sizes, out_init, seed, device);
+        let target = online.deep_copy(false);
+        let zeros = || {
+            online
+                .params()
+                .iter()
+                .map(|p| p.zeros_like().detach())
+                .collect::<Vec<_>>()
+        };
+        Net {
+            adam_m: zeros(),
+            adam_v: zeros(),
+            target,
+            online,
+        }
+    }
+
+    fn named<'a>(&'a self, prefix: &str) -> Vec<(String, &'a Tensor)> {
+        let mut out = self.online.named(prefix);
+        out.extend(self.target.named(&format!("{prefix}_target")));
+        let names: Vec<String> = self
+            .online
+            .named(prefix)
+            .into_iter()
+            .map(|(n, _)| n)
+            .collect();
+        for (n, (m, v)) in names.iter().zip(self.adam_m.iter().zip(&self.adam_v)) {
+            out.push((format!("adam_m.{n}"), m));
+            out.push((format!("adam_v.{n}"), v));
+        }
+        out
+    }
+}
+
+/// The DDPG learner state. Not `Sync`: one thread updates it.
+pub struct Ddpg {
+    cfg: DdpgConfig,
+    device: Device,
+    actor: Net,
+    critic: Net,
+    step: u64,
+    /// The fused CPU optimiser (on by default; off only in the test that compares both paths).
+    fused: bool,
+}
+
+const STATE_FORMAT: &str = "hwr-ddpg-state-v1";
+pub(crate) const ACTOR_FORMAT: &str = "hwr-actor-v1";
+
+impl Ddpg {
+    pub fn new(cfg: DdpgConfig, device: Device) -> Result<Ddpg> {
+        cfg.validate()?;
+        let actor = Net::new(&cfg.actor_sizes(), cfg.out_init, cfg.seed, device);
+        let critic = Net::new(
+            &cfg.critic_sizes(),
+            cfg.out_init,
+            cfg.seed.wrapping_add(0x9e37_79b9_7f4a_7c15),
+            device,
+        );
+        Ok(Ddpg {
+            cfg,
+            device,
+            actor,
+            critic,
+            step: 0,
+            fused: true,
+        })
+    }
+
+    pub fn config(&self) -> &DdpgConfig {
+        &self.cfg
+    }
+
+    pub fn device(&self) -> Device {
+        self.device
+    }
+
+    /// Number of updates done so far.
+    pub fn step(&self) -> u64 {
+        self.step
+    }
+
+    #[cfg(test)]
+    pub(crate) fn set_fused(&mut self, fused: bool) {
+        self.fused = fused;
+    }
+
+    fn check_batch(&self, b: &Batch) -> Result<()> {
+        if b.obs_dim != self.cfg.obs_dim {
+            return Err(ModelError::Dimension {
+                what: "batch obs_dim",
+                expected: self.cfg.obs_dim,
+                got: b.obs_dim,
+            });
+        }
+        if b.act_dim != self.cfg.act_dim {
+            return Err(ModelError::Dimension {
+                what: "batch act_dim",
+                expected: self.cfg.act_dim,
+                got: b.act_dim,
+            });
+        }
+        Ok(())
+    }
+
+    fn batch_to_device(&self, b: &Batch) -> Result<Batch> {
+        let d = self.device;
+        Ok(Batch {
+            obs: b.obs.f_to_device(d)?,
+            action: b.action.f_to_device(d)?,
+            reward: b.reward.f_to_device(d)?,
+            next_obs: b.next_obs.f_to_device(d)?,
+            not_done: b.not_done.f_to_device(d)?,
+            len: b.len,
+            obs_dim: b.obs_dim,
+            act_dim: b.act_dim,
+        })
+    }
+
+    fn actor_forward(&self, net: &Mlp, obs: &Tensor) -> Tensor {
+        unit_actions(&net.forward(obs, self.cfg.precision), self.cfg.action_eps)
+    }
+
+    fn critic_forward(&self, net: &Mlp, obs: &Tensor, action: &Tensor) -> Tensor {
+        net.forward(&Tensor::cat(&[obs, action], 1), self.cfg.precision)
+    }
+
+    fn step_params(&self, lr: f64) -> StepParams {
+        let (l2, decoupled) = match self.cfg.weight_decay_mode {
+            WeightDecayMode::L2 => (self.cfg.weight_decay, 0.0),
+            WeightDecayMode::Decoupled => (0.0, self.cfg.weight_decay),
+        };
+        StepParams {
+            lr,
+            beta1: self.cfg.adam_beta1,
+            beta2: self.cfg.adam_beta2,
+            eps: self.cfg.adam_eps,
+            l2,
+            decoupled,
+            max_grad_norm: self.cfg.max_grad_norm,
+            tau: self.cfg.tau,
+            t: self.step + 1,
+        }
+    }
+
+    /// One DDPG update (critic, then actor, then both targets). Errors leave the state unchanged
+    /// when they come from the batch.
+    pub fn update(&mut self, batch: &Batch) -> Result<UpdateMetrics> {
+        self.check_batch(batch)?;
+        let moved;
+        let b = if batch.obs.device() == self.device {
+            batch
+        } else {
+            moved = self.batch_to_device(batch)?;
+            &moved
+        };
+        // 1. Targets.
+        let y = tch::no_grad(|| {
+            let a2 = self.actor_forward(&self.actor.target, &b.next_obs);
+            let q2 = self.critic_forward(&self.critic.target, &b.next_obs, &a2);
+            &b.reward + (&b.not_done * q2) * self.cfg.gamma
+        });
+        // 2. Critic.
+        let q = self.critic_forward(&self.critic.online, &b.obs, &b.action);
+        let critic_loss = match self.cfg.critic_loss {
+            CriticLoss::Huber => q.f_huber_loss(&y, Reduction::Mean, self.cfg.huber_delta)?,
+            CriticLoss::Mse => q.f_mse_loss(&y, Reduction::Mean)?,
+        };
+        let grads =
+            Tensor::f_run_backward(&[&critic_loss], &self.critic.online.params(), false, false)?;
+        let hp = self.step_params(self.cfg.critic_lr);
+        let critic_grad_norm = optimizer_step(
+            &self.critic.online,
+            &self.critic.target,
+            &self.critic.adam_m,
+            &self.critic.adam_v,
+            &grads,
+            hp,
+            self.fused,
+        )?;
+        drop(grads);
+        // 3. Actor, through the updated critic.
+        let a = self.actor_forward(&self.actor.online, &b.obs);
+        let actor_loss = -self
+            .critic_forward(&self.critic.online, &b.obs, &a)
+            .mean(Kind::Float);
+        let grads =
+            Tensor::f_run_backward(&[&actor_loss], &self.actor.online.params(), false, false)?;
+        let hp = self.step_params(self.cfg.actor_lr);
+        let actor_grad_norm = optimizer_step(
+            &self.actor.online,
+            &self.actor.target,
+            &self.actor.adam_m,
+            &self.actor.adam_v,
+            &grads,
+            hp,
+            self.fused,
+        )?;
+        self.step += 1;
+        let scalars = Tensor::stack(
+            &[
+                critic_loss.detach(),
+                actor_loss.detach(),
+                q.detach().mean(Kind::Float),
+            ],
+            0,
+        )
+        .to_device(Device::Cpu);
+        let mut s = [0f32; 3];
+        scalars.f_copy_data(&mut s, 3)?;
+        Ok(UpdateMetrics {
+            step: self.step,
+            critic_loss: s[0] as f64,
+            actor_loss: s[1] as f64,
+            mean_q: s[2] as f64,
+            critic_grad_norm,
+            actor_grad_norm,
+        })
+    }
+
+    /// Deterministic unit actions for `obs` (`[n, obs_dim]`), without autograd.
+    pub fn act(&self, obs: &Tensor) -> Result<Tensor> {
+        let obs = check_obs_tensor(obs, self.cfg.obs_dim)?.f_to_device(self.device)?;
+        Ok(tch::no_grad(|| {
+            self.actor_forward(&self.actor.online, &obs)
+        }))
+    }
+
+    /// `Q(s, a)` from the online critic, `[n, 1]`, without autograd.
+    pub fn q_value(&self, obs: &Tensor, action: &Tensor) -> Result<Tensor> {
+        let obs = check_obs_tensor(obs, self.cfg.obs_dim)?.f_to_device(self.device)?;
+        let action = action.f_to_kind(Kind::Float)?.f_to_device(self.device)?;
+        if action.dim() != 2
+            || action.size()[1] != self.cfg.act_dim as i64
+            || action.size()[0] != obs.size()[0]
+        {
+            return Err(ModelError::Dimension {
+                what: "action columns",
+                expected: self.cfg.act_dim,
+                got: *action.size().last().unwrap_or(&0) as usize,
+            });
+        }
+        Ok(tch::no_grad(|| {
+            self.critic_forward(&self.critic.online, &obs, &action)
+        }))
+    }
+
+    /// The online actor's weights as self-describing safetensors bytes, for broadcasting.
+    pub fn actor_bytes(&self) -> Result<Vec<u8>> {
+        let meta = BTreeMap::from([
+            ("format".to_string(), ACTOR_FORMAT.to_string()),
+            ("obs_dim".to_string(), self.cfg.obs_dim.to_string()),
+            ("act_dim".to_string(), self.cfg.act_dim.to_string()),
+            (
+                "hidden".to_string(),
+                serde_json::to_string(&self.cfg.hidden).expect("Vec<usize>"),
+            ),
+            ("action_eps".to_string(), self.cfg.action_eps.to_string()),
+            ("step".to_string(), self.step.to_string()),
+        ]);
+        st::encode(&self.actor.online.named("actor"), &meta)
+    }
+
+    /// Replaces the online actor's weights with `bytes` from [`Ddpg::actor_bytes`] of a model of
+    /// the same shape. On error nothing changes.
+    pub fn set_actor_bytes(&mut self, bytes: &[u8]) -> Result<()> {
+        let policy = crate::Policy::from_bytes(bytes, self.device)?;
+        if policy.obs_dim() != self.cfg.obs_dim
+            || policy.act_dim() != self.cfg.act_dim
+            || policy.hidden() != self.cfg.hidden
+        {
+            return Err(ModelError::Weights(
+                "actor bytes are for a different network shape".into(),
+            ));
+        }
+        let values: Vec<Tensor> = policy
+            .mlp()
+            .params()
+            .into_iter()
+            .map(|t| t.shallow_clone())
+            .collect();
+        self.actor.online.copy_from(&values)
+    }
+
+    /// A [`crate::Policy`] holding a copy of the current online actor, on `device`.
+    pub fn policy(&self, device: Device) -> Result<crate::Policy> {
+        crate::Policy::from_bytes(&self.actor_bytes()?, device)
+    }
+
+    /// Writes the whole state (config, step, nets, targets, Adam moments) to `path` as one
+    /// safetensors file, atomically (temporary file, then rename).
+    pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
+        let path = path.as_ref();
+        let meta = BTreeMap::from([
+            ("format".to_string(), STATE_FORMAT.to_string()),
+            ("step".to_string(), self.step.to_string()),
+            (
+                "config".to_string(),
+                serde_json::to_string(&self.cfg).map_err(|e| ModelError::Config(e.to_string()))?,
+            ),
+        ]);
+        let mut named = self.actor.named("actor");
+        named.extend(self.critic.named("critic"));
+        let bytes = st::encode(&named, &meta)?;
+        let io = |source| ModelError::Io {
+            path: path.display().to_string(),
+            source,
+        };
+        let tmp = path.with_extension("tmp-save");
+        std::fs::write(&tmp, &bytes).map_err(io)?;
+        std::fs::rename(&tmp, path).map_err(io)
+    }
+
+    /// Reads a state written by [`Ddpg::save`] onto `device`.
+    pub fn load(path: impl AsRef<Path>, device: Device) -> Result<Ddpg> {
+        let path = path.as_ref();
+        let bytes = std::fs::read(path).map_err(|source| ModelError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let mut d = st::decode(&bytes, device)?;
+        if d.meta("format")? != STATE_FORMAT {
+            return Err(ModelError::Weights(format!(
+                "{}: not a {STATE_FORMAT} file",
+                path.display()
+            )));
+        }
+        let cfg: DdpgConfig = serde_json::from_str(d.meta("config")?)
+            .map_err(|e| ModelError::Weights(format!("config: {e}")))?;
+        let step: u64 = d
+            .meta("step")?
+            .parse()
+            .map_err(|e| ModelError::Weights(format!("step: {e}")))?;
+        let mut ddpg = Ddpg::new(cfg, device)?;
+        ddpg.step = step;
+        for (prefix, sizes) in [
+            ("actor", ddpg.cfg.actor_sizes()),
+            ("critic", ddpg.cfg.critic_sizes()),
+        ] {
+            let shapes = Mlp::shapes(&sizes);
+            let net = if prefix == "actor" {
+                &mut ddpg.actor
+            } else {
+                &mut ddpg.critic
+            };
+            let names: Vec<String> = net
+                .online
+                .named(prefix)
+                .into_iter()
+                .map(|(n, _)| n)
+                .collect();
+            let tnames: Vec<String> = net
+                .target
+                .named(&format!("{prefix}_target"))
+                .into_iter()
+                .map(|(n, _)| n)
+                .collect();
+            let take = |d: &mut st::Decoded, names: &[String]| -> Result<Vec<Tensor>> {
+                names
+                    .iter()
+                    .zip(&shapes)
+                    .map(|(n, s)| d.take(n, s))
+                    .collect()
+            };
+            net.online.copy_from(&take(&mut d, &names)?)?;
+            net.target.copy_from(&take(&mut d, &tnames)?)?;
+            let mnames: Vec<String> = names.iter().map(|n| format!("adam_m.{n}")).collect();
+            let vnames: Vec<String> = names.iter().map(|n| format!("adam_v.{n}")).collect();
+            for (dst, src) in net.adam_m.iter_mut().zip(take(&mut d, &mnames)?) {
+                dst.f_copy_(&src)?;
+            }
+            for (dst, src) in net.adam_v.iter_mut().zip(take(&mut d, &vnames)?) {
+                dst.f_copy_(&src)?;
+            }
+        }
+        if let Some(extra) = d.tensors.keys().next() {
+            return Err(ModelError::Weights(format!(
+                "{}: unexpected tensor {extra:?}",
+                path.display()
+            )));
+        }
+        Ok(ddpg)
+    }
+
+    #[cfg(test)]
+    pub(crate) fn actor_m(&self) -> Vec<Tensor> {
+        self.actor
+            .adam_m
+            .iter()
+            .map(|t| t.shallow_clone())
+            .collect()
+    }
+
+    #[cfg(test)]
+    pub(crate) fn critic_m(&self) -> Vec<Tensor> {
+        self.critic
+            .adam_m
+            .iter()
+            .map(|t| t.shallow_clone())
+            .collect()
+    }
+
+    #[cfg(test)]
+    pub(crate) fn nets(&self) -> [(&Mlp, &Mlp); 2] {
+        [
+            (&self.actor.online, &self.actor.target),
+            (&self.critic.online, &self.critic.target),
+        ]
+    }
+}
+
+pub(crate) fn check_obs_tensor(obs: &Tensor, obs_dim: usize) -> Result<Tensor> {
+    let size = obs.size();
+    if size.len() != 2 || size[1] != obs_dim as i64 {
+        return Err(ModelError::Dimension {
+            what: "observation columns",
+            expected: obs_dim,
+            got: size.last().copied().unwrap_or(0) as usize,
+        });
+    }
+    let obs = obs.f_to_kind(Kind::Float)?;
+    if !bool::try_from(obs.isfinite().all())? {
+        let flat = obs.reshape([-1]);
+        let index = i64::try_from(
+            flat.isfinite()
+                .logical_not()
+                .to_kind(Kind::Int)
+                .argmax(0, false),
+        )?;
+        let value = flat.double_value(&[index]) as f32;
+        return Err(ModelError::NonFinite {
+            what: "observation",
+            index: index as usize,
+            value,
+        });
+    }
+    Ok(obs)
+}

@@ -1,0 +1,655 @@
+//! DDPG tests. Each can fail: they check values, not that code runs.
+
+use crate::ddpg::{Batch, Columns, Ddpg, DdpgConfig, WeightDecayMode};
+use crate::{ModelError, Policy};
+use tch::{Device, Kind, Tensor};
+
+fn small(cfg: DdpgConfig) -> DdpgConfig {
+    DdpgConfig {
+        obs_dim: 2,
+        act_dim: 2,
+        hidden: vec![32, 32],
+        ..cfg
+    }
+}
+
+fn batch(
+    obs: &[f32],
+    action: &[f32],
+    reward: &[f32],
+    next_obs: &[f32],
+    terminal: &[f32],
+    od: usize,
+) -> Batch {
+    Batch::from_columns(
+        Columns {
+            obs,
+            action,
+            reward,
+            next_obs,
+            terminal,
+        },
+        od,
+        2,
+        Device::Cpu,
+    )
+    .unwrap()
+}
+
+fn to_vec(t: &Tensor) -> Vec<f32> {
+    let t = t.detach().to_kind(Kind::Float).contiguous().view([-1]);
+    Vec::<f32>::try_from(&t).unwrap()
+}
+
+fn snapshot(ddpg: &Ddpg) -> Vec<Vec<Vec<f32>>> {
+    ddpg.nets()
+        .iter()
+        .flat_map(|(o, t)| {
+            [
+                o.params().iter().map(|p| to_vec(p)).collect(),
+                t.params().iter().map(|p| to_vec(p)).collect(),
+            ]
+        })
+        .collect()
+}
+
+fn max_abs_diff(a: &[Vec<Vec<f32>>], b: &[Vec<Vec<f32>>]) -> f32 {
+    a.iter()
+        .flatten()
+        .flatten()
+        .zip(b.iter().flatten().flatten())
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}
+
+/// Unit action `i` of 8 directions.
+fn dir(i: usize) -> [f32; 2] {
+    let th = i as f32 * std::f32::consts::TAU / 8.0;
+    [th.cos(), th.sin()]
+}
+
+/// Chain: state A → B with reward 0 (not terminal: must bootstrap), B → end with reward 1
+/// (terminal), and C → end with reward 0 but terminal (must not bootstrap even though its
+/// next state is B). With γ = 0.9: Q(A) = 0.9, Q(B) = 1, Q(C) = 0, whatever the action.
+#[test]
+fn critic_converges_to_the_known_q_of_a_two_step_chain() {
+    let cfg = small(DdpgConfig {
+        critic_lr: 1e-3,
+        actor_lr: 1e-4,
+        gamma: 0.9,
+        tau: 0.05,
+        weight_decay: 0.0,
+        max_grad_norm: None,
+        critic_loss: crate::CriticLoss::Mse,
+        ..Default::default()
+    });
+    let mut ddpg = Ddpg::new(cfg, Device::Cpu).unwrap();
+    let (a, b, c) = ([0.5f32, -0.5], [-0.5f32, 0.5], [0.5f32, 0.5]);
+    let (mut obs, mut act, mut rew, mut next, mut term) = (vec![], vec![], vec![], vec![], vec![]);
+    for i in 0..24 {
+        let (s, r, t) = match i % 3 {
+            0 => (a, 0.0, 0.0),
+            1 => (b, 1.0, 1.0),
+            _ => (c, 0.0, 1.0),
+        };
+        obs.extend(s);
+        act.extend(dir(i % 8));
+        rew.push(r);
+        next.extend(b);
+        term.push(t);
+    }
+    let batch = batch(&obs, &act, &rew, &next, &term, 2);
+    for _ in 0..2500 {
+        ddpg.update(&batch).unwrap();
+    }
+    let q = ddpg
+        .q_value(
+            &Tensor::from_slice(&obs).view([-1, 2]),
+            &Tensor::from_slice(&act).view([-1, 2]),
+        )
+        .unwrap();
+    let q = to_vec(&q);
+    for (i, qi) in q.iter().enumerate() {
+        let want = [0.9, 1.0, 0.0][i % 3];
+        assert!(
+            (qi - want).abs() < 0.05,
+            "Q[{i}] = {qi}, want {want} (all: {q:?})"
+        );
+    }
+}
+
+/// One-step bandit: reward = a·d for a fixed direction d, terminal. The actor must turn to d.
+#[test]
+fn actor_moves_toward_the_better_action() {
+    let cfg = small(DdpgConfig {
+        critic_lr: 1e-3,
+        actor_lr: 1e-3,
+        tau: 0.05,
+        weight_decay: 0.0,
+        max_grad_norm: None,
+        ..Default::default()
+    });
+    let mut ddpg = Ddpg::new(cfg, Device::Cpu).unwrap();
+    let d = [0.6f32, -0.8];
+    let s = Tensor::from_slice(&[0.1f32, 0.2, -0.3, 0.4, 0.0, -0.7]).view([3, 2]);
+    let cos = |ddpg: &Ddpg| -> Vec<f32> {
+        to_vec(&ddpg.act(&s).unwrap())
+            .chunks(2)
+            .map(|a| a[0] * d[0] + a[1] * d[1])
+            .collect()
+    };
+    let before = cos(&ddpg);
+    let (mut obs, mut act, mut rew) = (vec![], vec![], vec![]);
+    for i in 0..64 {
+        obs.extend([(i as f32 / 32.0) - 1.0, ((i * 7 % 64) as f32 / 32.0) - 1.0]);
+        let a = dir(i % 8);
+        act.extend(a);
+        rew.push(a[0] * d[0] + a[1] * d[1]);
+    }
+    let batch = batch(&obs, &act, &rew, &obs, &[1.0; 64], 2);
+    for _ in 0..1500 {
+        ddpg.update(&batch).unwrap();
+    }
+    let after = cos(&ddpg);
+    for (b, a) in before.iter().zip(&after) {
+        assert!(
+            *a > 0.95,
+            "cos(action, best) = {a} after training (before {b}); all {after:?}"
+        );
+    }
+    assert!(
+        before.iter().any(|b| *b < 0.9),
+        "the start must not already be optimal: {before:?}"
+    );
+}
+
+#[test]
+fn targets_move_by_exactly_tau_and_fused_matches_tensor_ops() {
+    let tau = 0.004;
+    let cfg = DdpgConfig {
+        tau,
+        actor_lr: 1e-2,
+        critic_lr: 1e-2,
+        ..Default::default()
+    };
+    let mut fused = Ddpg::new(cfg.clone(), Device::Cpu).unwrap();
+    let mut plain = Ddpg::new(cfg, Device::Cpu).unwrap();
+    plain.set_fused(false);
+    let batch = Batch::synthetic(64, 20, 2, 1, Device::Cpu).unwrap();
+    for step in 0..4 {
+        let before = snapshot(&fused);
+        let m1 = fused.update(&batch).unwrap();
+        let m2 = plain.update(&batch).unwrap();
+        let after = snapshot(&fused);
+        // before/after = [actor, actor_target, critic, critic_target].
+        for net in [0, 2] {
+            for (p, (t0, t1)) in after[net]
+                .iter()
+                .zip(before[net + 1].iter().zip(&after[net + 1]))
+            {
+                for k in 0..p.len() {
+                    let want = t0[k] + tau as f32 * (p[k] - t0[k]);
+                    assert!(
+                        (t1[k] - want).abs() <= 1e-6 * (1.0 + want.abs()),
+                        "net {net} step {step}: target {} want {want}",
+                        t1[k]
+                    );
+                }
+            }
+            let moved = after[net]
+                .iter()
+                .flatten()
+                .zip(before[net].iter().flatten())
+                .any(|(a, b)| a != b);
+            assert!(moved, "online net {net} did not change");
+        }
+        if step == 0 {
+            // The critic step sees identical inputs in both; the actor step then sees critics that
+            // differ by rounding, which its near-zero gradient elements amplify in Adam's
+            // eps regime, so later steps are compared by `mlp::tests` on identical inputs.
+            let other = snapshot(&plain);
+            for net in [2, 3] {
+                let d = max_abs_diff(&after[net..net + 1], &other[net..net + 1]);
+                assert!(d < 1e-6, "fused and tensor-op critic steps differ by {d}");
+            }
+        }
+        assert!(
+            (m1.critic_grad_norm - m2.critic_grad_norm).abs() < 1e-4 * m1.critic_grad_norm.max(1.0)
+        );
+        assert!(
+            (m1.actor_grad_norm - m2.actor_grad_norm).abs() < 1e-3 * m1.actor_grad_norm.max(1e-3)
+        );
+    }
+}
+
+/// After Adam's first step m = (1 − β1)·g, so ‖m‖ / (1 − β1) is the norm of the gradient that was
+/// really applied.
+fn applied_norm(ddpg: &Ddpg, net: usize) -> f64 {
+    let m = if net == 0 {
+        &ddpg.actor_m()
+    } else {
+        &ddpg.critic_m()
+    };
+    let sumsq: f64 = m
+        .iter()
+        .map(|t| t.square().sum(Kind::Double).double_value(&[]))
+        .sum();
+    sumsq.sqrt() / (1.0 - ddpg.config().adam_beta1)
+}
+
+#[test]
+fn clipping_caps_the_global_norm() {
+    let batch = Batch::synthetic(64, 20, 2, 2, Device::Cpu).unwrap();
+    for fused in [true, false] {
+        let mut free = Ddpg::new(
+            DdpgConfig {
+                max_grad_norm: None,
+                weight_decay: 0.0,
+                ..Default::default()
+            },
+            Device::Cpu,
+        )
+        .unwrap();
+        free.set_fused(fused);
+        let m = free.update(&batch).unwrap();
+        let applied = applied_norm(&free, 1);
+        assert!(
+            (applied - m.critic_grad_norm).abs() < 1e-3 * m.critic_grad_norm,
+            "unclipped: applied {applied} vs {}",
+            m.critic_grad_norm
+        );
+        let cap = m.critic_grad_norm / 10.0;
+        let mut clipped = Ddpg::new(
+            DdpgConfig {
+                max_grad_norm: Some(cap),
+                weight_decay: 0.0,
+                ..Default::default()
+            },
+            Device::Cpu,
+        )
+        .unwrap();
+        clipped.set_fused(fused);
+        let mc = clipped.update(&batch).unwrap();
+        assert!(
+            (mc.critic_grad_norm - m.critic_grad_norm).abs() < 1e-3 * m.critic_grad_norm,
+            "reported norm is before clipping"
+        );
+        let applied = applied_norm(&clipped, 1);
+        assert!(
+            (applied - cap).abs() < 1e-3 * cap,
+            "clipped: applied {applied}, cap {cap}"
+        );
+    }
+}
+
+#[test]
+fn weight_decay_really_acts_in_both_modes() {
+    let batch = Batch::synthetic(64, 20, 2, 3, Device::Cpu).unwrap();
+    let lam = 0.5;
+    let base = DdpgConfig {
+        max_grad_norm: None,
+        critic_lr: 1e-2,
+        ..Default::default()
+    };
+    let mut none = Ddpg::new(
+        DdpgConfig {
+            weight_decay: 0.0,
+            ..base.clone()
+        },
+        Device::Cpu,
+    )
+    .unwrap();
+    let mut l2 = Ddpg::new(
+        DdpgConfig {
+            weight_decay: lam,
+            weight_decay_mode: WeightDecayMode::L2,
+            ..base.clone()
+        },
+        Device::Cpu,
+    )
+    .unwrap();
+    let mut dec = Ddpg::new(
+        DdpgConfig {
+            weight_decay: lam,
+            weight_decay_mode: WeightDecayMode::Decoupled,
+            ..base.clone()
+        },
+        Device::Cpu,
+    )
+    .unwrap();
+    let w0: Vec<Vec<f32>> = none.nets()[1]
+        .0
+        .params()
+        .iter()
+        .map(|p| to_vec(p))
+        .collect();
+    none.update(&batch).unwrap();
+    l2.update(&batch).unwrap();
+    dec.update(&batch).unwrap();
+    let (m0, m2) = (none.critic_m(), l2.critic_m());
+    for (i, w) in w0.iter().enumerate() {
+        let (a, b) = (to_vec(&m0[i]), to_vec(&m2[i]));
+        for k in 0..w.len() {
+            // L2: the gradient gains 2λW on weights (even indices), nothing on biases.
+            let want = if i % 2 == 0 {
+                (1.0 - 0.9) * 2.0 * lam as f32 * w[k]
+            } else {
+                0.0
+            };
+            assert!(
+                (b[k] - a[k] - want).abs() < 1e-6,
+                "param {i}[{k}]: m diff {} want {want}",
+                b[k] - a[k]
+            );
+        }
+    }
+    // Decoupled: same Adam moments as no decay, and weights shrunk by (1 − lr·λ) first.
+    let (p0, pd) = (
+        none.nets()[1]
+            .0
+            .params()
+            .iter()
+            .map(|p| to_vec(p))
+            .collect::<Vec<_>>(),
+        dec.nets()[1]
+            .0
+            .params()
+            .iter()
+            .map(|p| to_vec(p))
+            .collect::<Vec<_>>(),
+    );
+    let shrink = (base.critic_lr * lam) as f32;
+    for i in (0..w0.len()).step_by(2) {
+        for k in 0..w0[i].len() {
+            let want = p0[i][k] - shrink * w0[i][k];
+            assert!((pd[i][k] - want).abs() < 1e-6, "decoupled param {i}[{k}]");
+        }
+    }
+}
+
+#[test]
+fn save_then_load_gives_identical_outputs_and_identical_next_updates() {
+    let mut a = Ddpg::new(
+        DdpgConfig {
+            seed: 7,
+            ..Default::default()
+        },
+        Device::Cpu,
+    )
+    .unwrap();
+    let b1 = Batch::synthetic(32, 20, 2, 4, Device::Cpu).unwrap();
+    let b2 = Batch::synthetic(32, 20, 2, 5, Device::Cpu).unwrap();
+    for _ in 0..3 {
+        a.update(&b1).unwrap();
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("state.safetensors");
+    a.save(&path).unwrap();
+    let mut b = Ddpg::load(&path, Device::Cpu).unwrap();
+    assert_eq!(b.step(), 3);
+    assert_eq!(b.config(), a.config());
+    let obs = Tensor::from_slice(
+        &(0..200)
+            .map(|i| (i as f32 / 100.0) - 1.0)
+            .collect::<Vec<_>>(),
+    )
+    .view([10, 20]);
+    assert!(a.act(&obs).unwrap().equal(&b.act(&obs).unwrap()));
+    assert_eq!(max_abs_diff(&snapshot(&a), &snapshot(&b)), 0.0);
+    for _ in 0..2 {
+        let (ma, mb) = (a.update(&b2).unwrap(), b.update(&b2).unwrap());
+        assert_eq!(ma, mb, "next updates differ");
+    }
+    assert_eq!(max_abs_diff(&snapshot(&a), &snapshot(&b)), 0.0);
+    // A fresh model with another seed differs, so the comparison above can fail.
+    let c = Ddpg::new(
+        DdpgConfig {
+            seed: 8,
+            ..Default::default()
+        },
+        Device::Cpu,
+    )
+    .unwrap();
+    assert!(!a.act(&obs).unwrap().equal(&c.act(&obs).unwrap()));
+    // A garbage file is a typed error.
+    std::fs::write(&path, b"not safetensors").unwrap();
+    assert!(matches!(
+        Ddpg::load(&path, Device::Cpu),
+        Err(ModelError::Weights(_))
+    ));
+    assert!(matches!(
+        Ddpg::load(dir.path().join("missing"), Device::Cpu),
+        Err(ModelError::Io { .. })
+    ));
+}
+
+#[test]
+fn actor_bytes_round_trip_exactly() {
+    let mut ddpg = Ddpg::new(DdpgConfig::default(), Device::Cpu).unwrap();
+    ddpg.update(&Batch::synthetic(16, 20, 2, 6, Device::Cpu).unwrap())
+        .unwrap();
+    let bytes = ddpg.actor_bytes().unwrap();
+    let policy = Policy::from_bytes(&bytes, Device::Cpu).unwrap();
+    assert_eq!(policy.to_bytes().unwrap(), bytes);
+    assert_eq!(policy.step(), 1);
+    let obs: Vec<f32> = (0..20 * 5)
+        .map(|i| ((i * 37 % 100) as f32 / 50.0) - 1.0)
+        .collect();
+    let want = to_vec(&ddpg.act(&Tensor::from_slice(&obs).view([5, 20])).unwrap());
+    assert_eq!(policy.act(&obs).unwrap(), want);
+    // Into another learner: its actor then acts identically.
+    let mut other = Ddpg::new(
+        DdpgConfig {
+            seed: 99,
+            ..Default::default()
+        },
+        Device::Cpu,
+    )
+    .unwrap();
+    assert_ne!(
+        to_vec(&other.act(&Tensor::from_slice(&obs).view([5, 20])).unwrap()),
+        want
+    );
+    other.set_actor_bytes(&bytes).unwrap();
+    assert_eq!(
+        to_vec(&other.act(&Tensor::from_slice(&obs).view([5, 20])).unwrap()),
+        want
+    );
+    // Corruption and shape mismatches are typed errors.
+    assert!(matches!(
+        Policy::from_bytes(&bytes[..bytes.len() - 4], Device::Cpu),
+        Err(ModelError::Weights(_))
+    ));
+    let mut small = Ddpg::new(
+        DdpgConfig {
+            hidden: vec![8],
+            ..Default::default()
+        },
+        Device::Cpu,
+    )
+    .unwrap();
+    assert!(matches!(
+        small.set_actor_bytes(&bytes),
+        Err(ModelError::Weights(_))
+    ));
+}
+
+#[test]
+fn each_action_is_normalised_on_its_own() {
+    let ddpg = Ddpg::new(DdpgConfig::default(), Device::Cpu).unwrap();
+    let policy = ddpg.policy(Device::Cpu).unwrap();
+    let obs: Vec<f32> = (0..20 * 9)
+        .map(|i| ((i * 53 % 97) as f32 / 48.0) - 1.0)
+        .collect();
+    let all = policy.act(&obs).unwrap();
+    for (r, row) in all.chunks(2).enumerate() {
+        let norm = (row[0] * row[0] + row[1] * row[1]).sqrt();
+        assert!((norm - 1.0).abs() < 1e-5, "row {r} has norm {norm}");
+        // The same row alone gives the same action: no coupling across the batch.
+        let alone = policy.act(&obs[r * 20..(r + 1) * 20]).unwrap();
+        assert!((alone[0] - row[0]).abs() < 1e-6 && (alone[1] - row[1]).abs() < 1e-6);
+    }
+}
+
+#[test]
+fn bad_input_is_a_typed_error_and_changes_nothing() {
+    let n = 4;
+    let obs = vec![0.1f32; n * 20];
+    let act = vec![0.6f32; n * 2];
+    let rew = vec![-0.06f32; n];
+    let term = vec![0f32; n];
+    let cols = Columns {
+        obs: &obs,
+        action: &act,
+        reward: &rew,
+        next_obs: &obs,
+        terminal: &term,
+    };
+    let e = Batch::from_columns(
+        Columns {
+            obs: &obs[1..],
+            ..cols
+        },
+        20,
+        2,
+        Device::Cpu,
+    )
+    .err()
+    .unwrap();
+    assert!(
+        matches!(
+            e,
+            ModelError::Dimension {
+                what: "obs",
+                expected: 80,
+                got: 79
+            }
+        ),
+        "{e}"
+    );
+    let mut nan = act.clone();
+    nan[3] = f32::NAN;
+    let e = Batch::from_columns(
+        Columns {
+            action: &nan,
+            ..cols
+        },
+        20,
+        2,
+        Device::Cpu,
+    )
+    .err()
+    .unwrap();
+    assert!(
+        matches!(
+            e,
+            ModelError::NonFinite {
+                what: "action",
+                index: 3,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    let mut inf = rew.clone();
+    inf[0] = f32::INFINITY;
+    assert!(matches!(
+        Batch::from_columns(
+            Columns {
+                reward: &inf,
+                ..cols
+            },
+            20,
+            2,
+            Device::Cpu
+        ),
+        Err(ModelError::NonFinite { what: "reward", .. })
+    ));
+    let bad_term = [0.0f32, 0.5, 0.0, 0.0];
+    assert!(matches!(
+        Batch::from_columns(
+            Columns {
+                terminal: &bad_term,
+                ..cols
+            },
+            20,
+            2,
+            Device::Cpu
+        ),
+        Err(ModelError::BadTerminal { index: 1, .. })
+    ));
+    let empty = Columns {
+        obs: &[],
+        action: &[],
+        reward: &[],
+        next_obs: &[],
+        terminal: &[],
+    };
+    assert!(matches!(
+        Batch::from_columns(empty, 20, 2, Device::Cpu),
+        Err(ModelError::EmptyBatch)
+    ));
+    // A valid batch of the wrong width is refused by the learner, and nothing changes.
+    let mut ddpg = Ddpg::new(DdpgConfig::default(), Device::Cpu).unwrap();
+    let before = snapshot(&ddpg);
+    let wide = Batch::synthetic(8, 21, 2, 0, Device::Cpu).unwrap();
+    assert!(matches!(
+        ddpg.update(&wide),
+        Err(ModelError::Dimension {
+            what: "batch obs_dim",
+            ..
+        })
+    ));
+    assert_eq!(ddpg.step(), 0);
+    assert_eq!(max_abs_diff(&before, &snapshot(&ddpg)), 0.0);
+    // Observations for acting are checked too.
+    let policy = ddpg.policy(Device::Cpu).unwrap();
+    assert!(matches!(
+        policy.act(&[0.0; 19]),
+        Err(ModelError::Dimension { .. })
+    ));
+    let mut o = vec![0f32; 20];
+    o[5] = f32::NAN;
+    assert!(matches!(
+        policy.act(&o),
+        Err(ModelError::NonFinite { index: 5, .. })
+    ));
+    assert!(matches!(
+        ddpg.act(&Tensor::from_slice(&o).view([1, 20])),
+        Err(ModelError::NonFinite { .. })
+    ));
+    // Bad configs are refused.
+    assert!(matches!(
+        Ddpg::new(
+            DdpgConfig {
+                tau: 0.0,
+                ..Default::default()
+            },
+            Device::Cpu
+        ),
+        Err(ModelError::Config(_))
+    ));
+    assert!(matches!(
+        Ddpg::new(
+            DdpgConfig {
+                max_grad_norm: Some(-1.0),
+                ..Default::default()
+            },
+            Device::Cpu
+        ),
+        Err(ModelError::Config(_))
+    ));
+}
+
+#[test]
+fn config_round_trips_through_toml_style_serde_and_rejects_unknown_keys() {
+    let cfg = DdpgConfig::default();
+    let json = serde_json::to_string(&cfg).unwrap();
+    assert_eq!(serde_json::from_str::<DdpgConfig>(&json).unwrap(), cfg);
+    let partial: DdpgConfig =
+        serde_json::from_str(r#"{"tau": 0.01, "weight_decay_mode": "decoupled"}"#).unwrap();
+    assert_eq!(partial.tau, 0.01);
+    assert_eq!(partial.weight_decay_mode, WeightDecayMode::Decoupled);
+    assert_eq!(partial.actor_lr, 3e-5);
+    assert!(serde_json::from_str::<DdpgConfig>(r#"{"tua": 0.01}"#).is_err());
+}
