@@ -1,0 +1,242 @@
+//! What to run: one [`RoleSpec`] per OS process, how it is supervised ([`RoleKind`],
+//! [`CleanExit`], [`Backoff`]) and how it reports that it is ready ([`HealthCheck`]).
+
+use std::io;
+use std::net::{Ipv4Addr, SocketAddr, TcpListener};
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// One role of the cluster: a program the supervisor runs as a separate OS process.
+///
+/// The process's stdout and stderr are appended to `<log_dir>/<name>.log`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RoleSpec {
+    /// Unique within a run, e.g. `replay-server` or `actor-0`. Also the log file's stem, so it
+    /// may hold only ASCII letters, digits, `-`, `_` and `.` (and may not start with `.`).
+    pub name: String,
+    /// The executable. A bare name is looked up on `PATH`.
+    pub program: PathBuf,
+    /// Arguments, without the program itself.
+    pub args: Vec<String>,
+    /// Extra environment variables; the supervisor's own environment is inherited.
+    pub env: Vec<(String, String)>,
+    /// What happens when the process crashes.
+    pub kind: RoleKind,
+    /// What a clean exit (status 0) means.
+    pub on_clean_exit: CleanExit,
+    /// How the supervisor learns that the role is ready. `None`: ready as soon as it is spawned.
+    pub health: Option<HealthCheck>,
+}
+
+/// What a crash (non-zero exit status, or death by a signal) of a role means.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RoleKind {
+    /// The run cannot go on without it (replay-server, learner): a crash stops the run.
+    Critical,
+    /// Restarted after a crash (actors), after `backoff.delay(restarts_so_far)`. The crash after
+    /// `max_restarts` restarts stops the run: a role that keeps crashing is a bug, not bad luck.
+    Restartable {
+        /// Delay before each restart.
+        backoff: Backoff,
+        /// How many restarts a role gets over the whole run.
+        max_restarts: u32,
+    },
+}
+
+/// What a clean exit (status 0) of a role means. Which role's clean exit ends the run is the
+/// caller's choice: the learner finishing its steps, or the evaluator finishing the final
+/// evaluation (with the learner then marked [`CleanExit::Finished`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CleanExit {
+    /// The run is complete: every other role is stopped and the run succeeds.
+    EndsRun,
+    /// The role is done; the run goes on without it and it is not restarted.
+    Finished,
+    /// The role should never exit on its own: treated like a crash (a [`RoleKind::Critical`] role
+    /// stops the run, a [`RoleKind::Restartable`] one is restarted).
+    Unexpected,
+}
+
+/// Capped exponential backoff: restart `n` (0-based) waits `min(initial * 2^n, max)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Backoff {
+    /// Delay before the first restart.
+    pub initial: Duration,
+    /// Upper bound on any delay.
+    pub max: Duration,
+}
+
+impl Backoff {
+    /// A backoff starting at `initial` and doubling up to `max`.
+    pub fn new(initial: Duration, max: Duration) -> Self {
+        Self { initial, max }
+    }
+
+    /// The delay before restart number `restarts_so_far` (0 for the first restart).
+    pub fn delay(&self, restarts_so_far: u32) -> Duration {
+        let factor = 2u32.saturating_pow(restarts_so_far);
+        self.initial.saturating_mul(factor).min(self.max)
+    }
+}
+
+impl Default for Backoff {
+    /// 500 ms, doubling up to 30 s.
+    fn default() -> Self {
+        Self::new(Duration::from_millis(500), Duration::from_secs(30))
+    }
+}
+
+/// How a role reports that it is ready.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum HealthCheck {
+    /// The standard gRPC health protocol (`grpc.health.v1.Health/Check`): ready once `service`
+    /// reports `SERVING` on `addr` (plaintext HTTP/2). `service = ""` is the whole server.
+    Grpc {
+        /// Where the role serves gRPC.
+        addr: SocketAddr,
+        /// The service name to check; `""` for the server as a whole.
+        service: String,
+    },
+}
+
+impl RoleSpec {
+    /// A [`RoleKind::Critical`] role whose clean exit is [`CleanExit::Unexpected`].
+    pub fn critical(name: impl Into<String>, program: impl Into<PathBuf>) -> Self {
+        Self {
+            name: name.into(),
+            program: program.into(),
+            args: Vec::new(),
+            env: Vec::new(),
+            kind: RoleKind::Critical,
+            on_clean_exit: CleanExit::Unexpected,
+            health: None,
+        }
+    }
+
+    /// A [`RoleKind::Restartable`] role whose clean exit is [`CleanExit::Finished`].
+    pub fn restartable(
+        name: impl Into<String>,
+        program: impl Into<PathBuf>,
+        backoff: Backoff,
+        max_restarts: u32,
+    ) -> Self {
+        Self {
+            kind: RoleKind::Restartable {
+                backoff,
+                max_restarts,
+            },
+            on_clean_exit: CleanExit::Finished,
+            ..Self::critical(name, program)
+        }
+    }
+
+    /// Appends arguments.
+    pub fn args<I, S>(mut self, args: I) -> Self
+    where
+        I: IntoIterator<Item = S>,
+        S: Into<String>,
+    {
+        self.args.extend(args.into_iter().map(Into::into));
+        self
+    }
+
+    /// Adds one environment variable.
+    pub fn env(mut self, key: impl Into<String>, value: impl Into<String>) -> Self {
+        self.env.push((key.into(), value.into()));
+        self
+    }
+
+    /// Sets what a clean exit means.
+    pub fn on_clean_exit(mut self, on_clean_exit: CleanExit) -> Self {
+        self.on_clean_exit = on_clean_exit;
+        self
+    }
+
+    /// Shorthand for `on_clean_exit(CleanExit::EndsRun)`.
+    pub fn completes_run(self) -> Self {
+        self.on_clean_exit(CleanExit::EndsRun)
+    }
+
+    /// Waits for `service` to be `SERVING` on `addr` before the role counts as started.
+    pub fn health_grpc(mut self, addr: SocketAddr, service: impl Into<String>) -> Self {
+        self.health = Some(HealthCheck::Grpc {
+            addr,
+            service: service.into(),
+        });
+        self
+    }
+
+    /// Whether `name` is usable as a role name (see [`RoleSpec::name`]).
+    pub fn valid_name(name: &str) -> bool {
+        !name.is_empty()
+            && !name.starts_with('.')
+            && name
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'-' | b'_' | b'.'))
+    }
+}
+
+/// A TCP port on 127.0.0.1 that was free a moment ago.
+///
+/// It binds `127.0.0.1:0`, reads the port the kernel picked and closes the socket. There is a
+/// small race: another process may take the port before the role binds it. Linux hands out
+/// ephemeral ports in a spread-out order, so this is rare on one machine; a role that loses the
+/// race fails to bind and shows up as a start failure naming it and its log.
+pub fn free_loopback_port() -> io::Result<u16> {
+    Ok(free_loopback_addr()?.port())
+}
+
+/// [`free_loopback_port`] as a full `127.0.0.1:<port>` address. Same race.
+pub fn free_loopback_addr() -> io::Result<SocketAddr> {
+    let listener = TcpListener::bind((Ipv4Addr::LOCALHOST, 0))?;
+    listener.local_addr()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn backoff_doubles_and_caps() {
+        let b = Backoff::new(Duration::from_millis(100), Duration::from_millis(1000));
+        let delays: Vec<u128> = (0..6).map(|n| b.delay(n).as_millis()).collect();
+        assert_eq!(delays, vec![100, 200, 400, 800, 1000, 1000]);
+        // No overflow for absurd restart counts.
+        assert_eq!(b.delay(u32::MAX), Duration::from_millis(1000));
+    }
+
+    #[test]
+    fn role_names_are_file_safe() {
+        assert!(RoleSpec::valid_name("actor-0"));
+        assert!(RoleSpec::valid_name("replay_server.v2"));
+        for bad in ["", ".", "..", ".hidden", "a/b", "a b", "ä"] {
+            assert!(!RoleSpec::valid_name(bad), "{bad:?} accepted");
+        }
+    }
+
+    #[test]
+    fn builders_set_supervision_defaults() {
+        let c = RoleSpec::critical("learner", "hwr").args(["learner", "--steps", "5"]);
+        assert_eq!(c.kind, RoleKind::Critical);
+        assert_eq!(c.on_clean_exit, CleanExit::Unexpected);
+        assert_eq!(c.args, vec!["learner", "--steps", "5"]);
+        let r = RoleSpec::restartable("actor-0", "hwr", Backoff::default(), 3).completes_run();
+        assert!(matches!(
+            r.kind,
+            RoleKind::Restartable {
+                max_restarts: 3,
+                ..
+            }
+        ));
+        assert_eq!(r.on_clean_exit, CleanExit::EndsRun);
+    }
+
+    #[test]
+    fn free_port_is_bindable() -> io::Result<()> {
+        let addr = free_loopback_addr()?;
+        assert!(addr.ip().is_loopback());
+        assert_ne!(addr.port(), 0);
+        let _again = TcpListener::bind(addr)?;
+        Ok(())
+    }
+}

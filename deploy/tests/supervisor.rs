@@ -1,0 +1,791 @@
+//! The supervisor against real child processes (`hwr-test-child`) and, for the tests that signal
+//! or SIGKILL the supervisor itself, a supervisor in its own process (`hwr-test-supervisor`).
+//! Every test ends by checking that every pid it saw is gone.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use deploy::{
+    Backoff, CleanExit, Ending, FailureReason, ParentDeathSignal, RoleSpec, RoleState, StopKind,
+    Supervisor, SupervisorConfig, SupervisorError, free_loopback_addr,
+};
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+
+const CHILD: &str = env!("CARGO_BIN_EXE_hwr-test-child");
+const SUPERVISOR: &str = env!("CARGO_BIN_EXE_hwr-test-supervisor");
+
+type TestResult = Result<(), Box<dyn std::error::Error>>;
+
+fn config(dir: &Path) -> SupervisorConfig {
+    SupervisorConfig {
+        log_dir: dir.join("logs"),
+        health_timeout: Duration::from_secs(5),
+        health_poll: Duration::from_millis(25),
+        grace: Duration::from_secs(2),
+        poll_interval: Duration::from_millis(10),
+        parent_death_signal: ParentDeathSignal::Kill,
+    }
+}
+
+fn child(name: &str, pid_file: &Path) -> RoleSpec {
+    RoleSpec::critical(name, CHILD).args(["--pid-file".to_string(), path_arg(pid_file)])
+}
+
+fn path_arg(path: &Path) -> String {
+    path.to_string_lossy().into_owned()
+}
+
+/// Alive means: /proc has it and it is not a zombie (an orphaned zombie waits for init only).
+fn is_alive(pid: u32) -> bool {
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return false;
+    };
+    let state = stat
+        .rsplit_once(')')
+        .and_then(|(_, rest)| rest.trim_start().chars().next());
+    !matches!(state, Some('Z' | 'X') | None)
+}
+
+fn pids_in(file: &Path) -> Vec<u32> {
+    std::fs::read_to_string(file)
+        .unwrap_or_default()
+        .split_whitespace()
+        .filter_map(|w| w.parse().ok())
+        .collect()
+}
+
+/// Waits until `n` pids are recorded in `file` (a child writes its pid once it runs, which can be
+/// after the supervisor counts a role without health check as started).
+fn wait_pids(file: &Path, n: usize) -> Vec<u32> {
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        let pids = pids_in(file);
+        if pids.len() >= n || Instant::now() > deadline {
+            assert_eq!(pids.len(), n, "children did not record their pids");
+            return pids;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// Every pid is gone right now (the in-process supervisor reaps before it returns).
+fn assert_all_dead(pids: &[u32]) {
+    assert!(
+        !pids.is_empty(),
+        "no pids recorded; the test checks nothing"
+    );
+    let alive: Vec<u32> = pids.iter().copied().filter(|&p| is_alive(p)).collect();
+    assert!(alive.is_empty(), "orphans left running: {alive:?}");
+}
+
+/// Every pid is gone within `within` (for children whose parent died).
+fn wait_all_dead(pids: &[u32], within: Duration) {
+    let deadline = Instant::now() + within;
+    while pids.iter().any(|&p| is_alive(p)) && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert_all_dead(pids);
+}
+
+/// The last pid of every role, as the supervisor reports it.
+fn outcome_pids(outcome: &deploy::RunOutcome) -> Vec<u32> {
+    outcome.roles.iter().filter_map(|r| r.last_pid).collect()
+}
+
+fn log_text(dir: &Path, role: &str) -> String {
+    std::fs::read_to_string(dir.join("logs").join(format!("{role}.log"))).unwrap_or_default()
+}
+
+#[tokio::test]
+async fn health_wait_succeeds_and_output_goes_to_the_role_log() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let pids = dir.path().join("pids");
+    let addr = free_loopback_addr()?;
+    let mut sup = Supervisor::new(config(dir.path()))?;
+    let started = Instant::now();
+    sup.start_role(
+        child("replay-server", &pids)
+            .args(["--health", &addr.to_string(), "--service", "hwr.Replay"])
+            .args(["--serving-after-ms", "300"])
+            .health_grpc(addr, "hwr.Replay"),
+    )
+    .await?;
+    assert!(
+        started.elapsed() >= Duration::from_millis(300),
+        "returned before the role was SERVING: {:?}",
+        started.elapsed()
+    );
+    let snapshot = sup.snapshot();
+    let role = snapshot.role("replay-server").ok_or("role missing")?;
+    assert_eq!(role.state, RoleState::Running);
+    assert_eq!(role.pid, pids_in(&pids).first().copied());
+
+    let outcome = sup.shutdown().await;
+    assert!(matches!(outcome.ending, Ending::ShutdownRequested));
+    assert_eq!(outcome.exit_code(), 130);
+    let report = outcome.role("replay-server").ok_or("report missing")?;
+    assert_eq!(report.stop, StopKind::Terminated);
+    assert_eq!(report.exit.and_then(|s| s.code()), Some(0));
+    assert_eq!(report.log, dir.path().join("logs/replay-server.log"));
+
+    let log = log_text(dir.path(), "replay-server");
+    for expected in [
+        "hwr supervisor: starting replay-server",
+        "starting",     // child's stdout
+        "stderr works", // child's stderr
+        "SERVING",      // printed after the health status flipped
+        "got SIGTERM",  // the shutdown asked first
+        "hwr supervisor: stopped: status 0",
+    ] {
+        assert!(log.contains(expected), "log lacks {expected:?}:\n{log}");
+    }
+    assert_all_dead(&[pids_in(&pids), outcome_pids(&outcome)].concat());
+    Ok(())
+}
+
+#[tokio::test]
+async fn never_healthy_role_times_out_naming_the_role_and_its_log() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let pids = dir.path().join("pids");
+    let addr = free_loopback_addr()?;
+    let mut sup = Supervisor::new(config(dir.path()).health_timeout(Duration::from_millis(1500)))?;
+    let started = Instant::now();
+    let err = sup
+        .start_role(
+            child("learner", &pids)
+                .args(["--health", &addr.to_string(), "--never-serving"])
+                .health_grpc(addr, ""),
+        )
+        .await
+        .err()
+        .ok_or("a never-serving role counted as healthy")?;
+    let waited = started.elapsed();
+    assert!(
+        waited >= Duration::from_millis(1500) && waited < Duration::from_secs(4),
+        "{waited:?}"
+    );
+    assert!(
+        matches!(err, SupervisorError::NeverHealthy { .. }),
+        "{err:?}"
+    );
+    let message = err.to_string();
+    let log = dir.path().join("logs/learner.log");
+    assert!(
+        message.starts_with("learner did not report SERVING"),
+        "{message}"
+    );
+    assert!(message.contains("NOT_SERVING"), "{message}");
+    assert!(message.contains(&log.display().to_string()), "{message}");
+    let outcome = sup.shutdown().await;
+    assert_all_dead(&[pids_in(&pids), outcome_pids(&outcome)].concat());
+    Ok(())
+}
+
+#[tokio::test]
+async fn unreachable_health_port_reports_what_the_probe_saw() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let pids = dir.path().join("pids");
+    let addr = free_loopback_addr()?; // nobody listens here
+    let mut sup = Supervisor::new(config(dir.path()).health_timeout(Duration::from_millis(400)))?;
+    let err = sup
+        .start_role(child("replay-server", &pids).health_grpc(addr, ""))
+        .await
+        .err()
+        .ok_or("health passed with nothing listening")?;
+    let message = err.to_string().to_lowercase();
+    assert!(message.contains("refused"), "{message}");
+    let outcome = sup.shutdown().await;
+    assert_all_dead(&[pids_in(&pids), outcome_pids(&outcome)].concat());
+    Ok(())
+}
+
+#[tokio::test]
+async fn role_exiting_during_startup_is_reported_with_its_status() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let pids = dir.path().join("pids");
+    let addr = free_loopback_addr()?;
+    let mut sup = Supervisor::new(config(dir.path()))?;
+    let started = Instant::now();
+    let err = sup
+        .start_role(
+            child("learner", &pids)
+                .args(["--health", &addr.to_string(), "--never-serving"])
+                .args(["--exit-after-ms", "200", "--exit-code", "3"])
+                .health_grpc(addr, ""),
+        )
+        .await
+        .err()
+        .ok_or("start succeeded")?;
+    assert!(
+        started.elapsed() < Duration::from_secs(2),
+        "waited for the timeout instead"
+    );
+    let log = dir.path().join("logs/learner.log");
+    assert_eq!(
+        err.to_string(),
+        format!(
+            "learner exited with status 3 before it became healthy; see {}",
+            log.display()
+        )
+    );
+    let outcome = sup.run(std::future::pending::<()>()).await;
+    assert_eq!(outcome.failed_role(), Some("learner"));
+    assert_all_dead(&[pids_in(&pids), outcome_pids(&outcome)].concat());
+    Ok(())
+}
+
+#[tokio::test]
+async fn crashed_restartable_role_is_restarted_with_capped_backoff() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let pids = dir.path().join("pids");
+    let starts = dir.path().join("starts");
+    let mut sup = Supervisor::new(config(dir.path()))?;
+    let mut progress = sup.subscribe();
+    sup.start_role(child("replay-server", &pids)).await?;
+    sup.start_role(
+        RoleSpec::restartable(
+            "actor-0",
+            CHILD,
+            Backoff::new(Duration::from_millis(100), Duration::from_millis(120)),
+            10,
+        )
+        .args([
+            "--pid-file",
+            &path_arg(&pids),
+            "--count-file",
+            &path_arg(&starts),
+        ])
+        .args([
+            "--fail-first",
+            "4",
+            "--exit-after-ms",
+            "50",
+            "--exit-code",
+            "1",
+        ]),
+    )
+    .await?;
+
+    // Supervise in the background, as a caller drawing a progress bar would.
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let run = tokio::spawn(sup.run(stopped));
+
+    // Watch the published states until the fourth restart is running.
+    let mut saw_backoff = false;
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        let done = {
+            let snapshot = progress.borrow_and_update();
+            let actor = snapshot.role("actor-0").ok_or("actor missing")?;
+            saw_backoff |= matches!(actor.state, RoleState::BackingOff { .. });
+            assert_eq!(
+                snapshot.role("replay-server").map(|r| r.restarts),
+                Some(0),
+                "the crash of one role touched another"
+            );
+            actor.restarts == 4 && actor.state == RoleState::Running
+        };
+        if done {
+            break;
+        }
+        assert!(Instant::now() < deadline, "actor was not restarted 4 times");
+        tokio::time::timeout(Duration::from_secs(5), progress.changed()).await??;
+    }
+    assert!(saw_backoff, "never published a BackingOff state");
+
+    // Give a wrongly scheduled fifth restart the chance to show up before counting.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    stop.send(()).map_err(|()| "run ended early")?;
+    let outcome = tokio::time::timeout(Duration::from_secs(5), run).await??;
+    assert!(
+        matches!(outcome.ending, Ending::ShutdownRequested),
+        "{outcome}"
+    );
+    let actor = outcome.role("actor-0").ok_or("report missing")?;
+    assert_eq!(actor.restarts, 4);
+    assert_eq!(actor.stop, StopKind::Terminated);
+
+    let times: Vec<u64> = std::fs::read_to_string(&starts)?
+        .lines()
+        .map(str::parse)
+        .collect::<Result<_, _>>()?;
+    assert_eq!(times.len(), 5, "one start plus four restarts");
+    let gaps: Vec<u64> = times.windows(2).map(|w| w[1] - w[0]).collect();
+    // Each gap is 50 ms of running plus the backoff: 100 ms, then capped at 120 ms.
+    assert!(gaps[0] >= 150, "first restart too early: {gaps:?}");
+    for gap in &gaps[1..] {
+        assert!(*gap >= 170, "restart before its backoff: {gaps:?}");
+    }
+    // Uncapped doubling would wait 400 ms before the fourth restart (450 ms gap).
+    assert!(gaps[3] < 400, "backoff not capped: {gaps:?}");
+    let log = log_text(dir.path(), "actor-0");
+    assert!(log.contains("restarting (restart 4) actor-0"), "{log}");
+    assert!(log.contains("exited with status 1"), "{log}");
+    let all = pids_in(&pids);
+    assert_eq!(all.len(), 6, "replay-server + five actor processes");
+    assert_all_dead(&all);
+    Ok(())
+}
+
+#[tokio::test]
+async fn restartable_role_out_of_restarts_fails_the_run() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let pids = dir.path().join("pids");
+    let backoff = Backoff::new(Duration::from_millis(20), Duration::from_millis(40));
+    let mut sup = Supervisor::new(config(dir.path()))?;
+    sup.start_stage(vec![
+        RoleSpec::restartable("actor-0", CHILD, backoff, 2)
+            .args(["--pid-file", &path_arg(&pids)])
+            .args(["--exit-after-ms", "30", "--exit-code", "2"]),
+        RoleSpec::restartable("actor-1", CHILD, backoff, 2).args(["--pid-file", &path_arg(&pids)]),
+    ])
+    .await?;
+    let outcome = tokio::time::timeout(
+        Duration::from_secs(5),
+        sup.run(std::future::pending::<()>()),
+    )
+    .await?;
+    let Ending::Failed(failure) = &outcome.ending else {
+        return Err(format!("expected a failure, got {}", outcome.ending).into());
+    };
+    assert!(matches!(
+        failure.reason,
+        FailureReason::GaveUp { restarts: 2, .. }
+    ));
+    assert_eq!(
+        failure.to_string(),
+        format!(
+            "actor-0 exited with status 2 after 2 restarts, the most allowed; see {}",
+            dir.path().join("logs/actor-0.log").display()
+        )
+    );
+    assert_eq!(outcome.exit_code(), 1);
+    assert_eq!(outcome.role("actor-0").map(|r| r.restarts), Some(2));
+    assert_eq!(
+        outcome.role("actor-1").map(|r| r.stop),
+        Some(StopKind::Terminated)
+    );
+    let all = pids_in(&pids);
+    assert_eq!(all.len(), 4, "three actor-0 processes and one actor-1");
+    assert_all_dead(&all);
+    Ok(())
+}
+
+#[tokio::test]
+async fn crashed_critical_role_stops_the_run_and_every_child() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let pids = dir.path().join("pids");
+    let addr = free_loopback_addr()?;
+    let mut sup = Supervisor::new(config(dir.path()).grace(Duration::from_millis(300)))?;
+    sup.start_role(
+        child("replay-server", &pids)
+            .args(["--health", &addr.to_string()])
+            .args(["--exit-after-ms", "700", "--exit-code", "1"])
+            .health_grpc(addr, ""),
+    )
+    .await?;
+    sup.start_role(child("learner", &pids)).await?;
+    let actor = |i: usize| {
+        RoleSpec::restartable(format!("actor-{i}"), CHILD, Backoff::default(), 5)
+            .args(["--pid-file", &path_arg(&pids)])
+    };
+    sup.start_stage(vec![actor(0), actor(1).args(["--ignore-sigterm"])])
+        .await?;
+    wait_pids(&pids, 4);
+
+    let outcome = tokio::time::timeout(
+        Duration::from_secs(5),
+        sup.run(std::future::pending::<()>()),
+    )
+    .await?;
+    let Ending::Failed(failure) = &outcome.ending else {
+        return Err(format!("expected a failure, got {}", outcome.ending).into());
+    };
+    assert_eq!(
+        failure.to_string(),
+        format!(
+            "replay-server exited with status 1; see {}",
+            dir.path().join("logs/replay-server.log").display()
+        )
+    );
+    assert_eq!(outcome.failed_role(), Some("replay-server"));
+    assert_eq!(outcome.exit_code(), 1);
+    let stop = |name: &str| outcome.role(name).map(|r| r.stop);
+    assert_eq!(stop("replay-server"), Some(StopKind::ExitedOnItsOwn));
+    assert_eq!(stop("learner"), Some(StopKind::Terminated));
+    assert_eq!(stop("actor-0"), Some(StopKind::Terminated));
+    assert_eq!(stop("actor-1"), Some(StopKind::Killed));
+    assert!(
+        outcome
+            .to_string()
+            .contains("replay-server exited with status 1")
+    );
+    assert_all_dead(&[pids_in(&pids), outcome_pids(&outcome)].concat());
+    Ok(())
+}
+
+#[tokio::test]
+async fn unexpected_clean_exit_of_a_critical_role_fails_the_run() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let pids = dir.path().join("pids");
+    let mut sup = Supervisor::new(config(dir.path()))?;
+    sup.start_role(child("replay-server", &pids).args(["--exit-after-ms", "100"]))
+        .await?;
+    let outcome = tokio::time::timeout(
+        Duration::from_secs(5),
+        sup.run(std::future::pending::<()>()),
+    )
+    .await?;
+    assert!(!outcome.success());
+    assert_eq!(outcome.failed_role(), Some("replay-server"));
+    let Ending::Failed(failure) = &outcome.ending else {
+        return Err("expected a failure".into());
+    };
+    assert!(
+        failure
+            .to_string()
+            .starts_with("replay-server exited unexpectedly with status 0; see "),
+        "{failure}"
+    );
+    assert_all_dead(&[pids_in(&pids), outcome_pids(&outcome)].concat());
+    Ok(())
+}
+
+#[tokio::test]
+async fn sigterm_ignoring_child_is_killed_after_the_grace_period() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let pids = dir.path().join("pids");
+    let grace = Duration::from_millis(400);
+    let mut sup = Supervisor::new(config(dir.path()).grace(grace))?;
+    sup.start_stage(vec![
+        child("stubborn", &pids).args(["--ignore-sigterm"]),
+        child("polite", &pids).args(["--term-delay-ms", "100"]),
+    ])
+    .await?;
+    // Let the children install their signal handlers before they are signalled.
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let started = Instant::now();
+    let outcome = sup.shutdown().await;
+    let took = started.elapsed();
+    assert!(
+        took >= grace,
+        "SIGKILL before the grace period ended: {took:?}"
+    );
+    assert!(took < Duration::from_secs(2), "shutdown too slow: {took:?}");
+
+    let stubborn = outcome.role("stubborn").ok_or("report missing")?;
+    assert_eq!(stubborn.stop, StopKind::Killed);
+    assert_eq!(stubborn.exit.and_then(|s| s.signal()), Some(libc::SIGKILL));
+    let polite = outcome.role("polite").ok_or("report missing")?;
+    assert_eq!(polite.stop, StopKind::Terminated);
+    assert_eq!(polite.exit.and_then(|s| s.code()), Some(0));
+    let log = log_text(dir.path(), "stubborn");
+    assert!(
+        log.contains("ignoring SIGTERM"),
+        "SIGTERM was not sent first:\n{log}"
+    );
+    assert!(
+        log.contains("killed with SIGKILL after the grace period"),
+        "{log}"
+    );
+    assert_all_dead(&[pids_in(&pids), outcome_pids(&outcome)].concat());
+    Ok(())
+}
+
+#[tokio::test]
+async fn clean_exit_of_the_completing_role_ends_the_run() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let pids = dir.path().join("pids");
+    let mut sup = Supervisor::new(config(dir.path()))?;
+    let started = Instant::now();
+    sup.start_stage(vec![
+        // The learner finishing its steps is not the end: the evaluator's final pass is.
+        child("learner", &pids)
+            .args(["--exit-after-ms", "100"])
+            .on_clean_exit(CleanExit::Finished),
+        child("evaluator", &pids)
+            .args(["--exit-after-ms", "500"])
+            .completes_run(),
+        RoleSpec::restartable("actor-0", CHILD, Backoff::default(), 3)
+            .args(["--pid-file", &path_arg(&pids)]),
+    ])
+    .await?;
+    let outcome = tokio::time::timeout(
+        Duration::from_secs(5),
+        sup.run(std::future::pending::<()>()),
+    )
+    .await?;
+    assert!(
+        matches!(&outcome.ending, Ending::Completed { role } if role == "evaluator"),
+        "{}",
+        outcome.ending
+    );
+    assert!(
+        started.elapsed() >= Duration::from_millis(500),
+        "ended at the learner's exit"
+    );
+    assert!(outcome.success());
+    assert_eq!(outcome.exit_code(), 0);
+    assert_eq!(outcome.failed_role(), None);
+    let learner = outcome.role("learner").ok_or("report missing")?;
+    assert_eq!(learner.exit.and_then(|s| s.code()), Some(0));
+    assert_eq!(learner.stop, StopKind::ExitedOnItsOwn);
+    assert_eq!(
+        outcome.role("actor-0").map(|r| r.stop),
+        Some(StopKind::Terminated)
+    );
+    assert_all_dead(&[pids_in(&pids), outcome_pids(&outcome)].concat());
+    Ok(())
+}
+
+#[tokio::test]
+async fn launch_starts_stages_in_order() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let pids = dir.path().join("pids");
+    let (replay_starts, learner_starts) = (dir.path().join("r"), dir.path().join("l"));
+    let (replay, learner) = (free_loopback_addr()?, free_loopback_addr()?);
+    let stages = vec![
+        vec![
+            child("replay-server", &pids)
+                .args(["--count-file", &path_arg(&replay_starts)])
+                .args(["--health", &replay.to_string(), "--serving-after-ms", "300"])
+                .health_grpc(replay, ""),
+        ],
+        vec![
+            child("learner", &pids)
+                .args(["--count-file", &path_arg(&learner_starts)])
+                .args(["--health", &learner.to_string(), "--exit-after-ms", "300"])
+                .health_grpc(learner, "")
+                .completes_run(),
+        ],
+        vec![
+            RoleSpec::restartable("actor-0", CHILD, Backoff::default(), 3)
+                .args(["--pid-file", &path_arg(&pids)]),
+        ],
+    ];
+    let sup = Supervisor::new(config(dir.path()))?;
+    let outcome = tokio::time::timeout(
+        Duration::from_secs(10),
+        sup.launch(stages, std::future::pending::<()>()),
+    )
+    .await?;
+    assert!(outcome.success(), "{outcome}");
+    let first = |p: &Path| -> Result<u64, Box<dyn std::error::Error>> {
+        Ok(std::fs::read_to_string(p)?
+            .lines()
+            .next()
+            .ok_or("no start recorded")?
+            .parse()?)
+    };
+    let waited = first(&learner_starts)? - first(&replay_starts)?;
+    assert!(
+        waited >= 300,
+        "learner started {waited} ms after replay-server, before it was healthy"
+    );
+    assert_eq!(
+        outcome
+            .roles
+            .iter()
+            .map(|r| r.name.as_str())
+            .collect::<Vec<_>>(),
+        ["replay-server", "learner", "actor-0"]
+    );
+    assert_eq!(outcome_pids(&outcome).len(), 3);
+    assert_all_dead(&[pids_in(&pids), outcome_pids(&outcome)].concat());
+    Ok(())
+}
+
+#[tokio::test]
+async fn launch_reports_a_start_failure_and_stops_what_started() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let pids = dir.path().join("pids");
+    let missing = dir.path().join("no-such-program");
+    let stages = vec![
+        vec![child("replay-server", &pids)],
+        vec![RoleSpec::critical("learner", &missing)],
+    ];
+    let sup = Supervisor::new(config(dir.path()))?;
+    let outcome = sup.launch(stages, std::future::pending::<()>()).await;
+    wait_pids(&pids, 1);
+    let Ending::StartupFailed(err) = &outcome.ending else {
+        return Err(format!("expected a start failure, got {}", outcome.ending).into());
+    };
+    assert!(matches!(err, SupervisorError::Spawn { .. }), "{err:?}");
+    let message = err.to_string();
+    assert!(message.starts_with("cannot start learner ("), "{message}");
+    assert!(message.contains("no-such-program"), "{message}");
+    assert_eq!(outcome.failed_role(), Some("learner"));
+    assert_eq!(outcome.exit_code(), 1);
+    assert_eq!(
+        outcome.role("replay-server").map(|r| r.stop),
+        Some(StopKind::Terminated)
+    );
+    assert_all_dead(&[pids_in(&pids), outcome_pids(&outcome)].concat());
+    Ok(())
+}
+
+#[tokio::test]
+async fn bad_role_names_are_rejected_before_anything_starts() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let pids = dir.path().join("pids");
+    let mut sup = Supervisor::new(config(dir.path()))?;
+    for bad in ["../escape", "", "a b"] {
+        let err = sup.start_role(child(bad, &pids)).await.err();
+        assert!(
+            matches!(err, Some(SupervisorError::InvalidRoleName { .. })),
+            "{bad:?}: {err:?}"
+        );
+    }
+    let err = sup
+        .start_stage(vec![child("actor-0", &pids), child("actor-0", &pids)])
+        .await
+        .err();
+    assert!(
+        matches!(err, Some(SupervisorError::InvalidRoleName { .. })),
+        "{err:?}"
+    );
+    assert!(sup.snapshot().roles.is_empty());
+    assert!(pids_in(&pids).is_empty(), "something was spawned");
+    Ok(())
+}
+
+#[tokio::test]
+async fn dropping_the_supervisor_kills_and_reaps_its_children() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let pids = dir.path().join("pids");
+    let mut sup = Supervisor::new(config(dir.path()))?;
+    sup.start_stage(vec![
+        child("a", &pids),
+        child("b", &pids).args(["--ignore-sigterm"]),
+    ])
+    .await?;
+    let all = wait_pids(&pids, 2);
+    assert!(all.iter().all(|&p| is_alive(p)));
+    drop(sup);
+    assert_all_dead(&all);
+    Ok(())
+}
+
+/// Starts `hwr-test-supervisor` (replay-server + 2 actors) and waits until its roles are up.
+fn start_supervisor_process(
+    dir: &Path,
+    own_group: bool,
+) -> Result<(std::process::Child, Vec<u32>), Box<dyn std::error::Error>> {
+    let ready = dir.join("ready");
+    let mut command = Command::new(SUPERVISOR);
+    command
+        .args(["--child", CHILD, "--grace-ms", "1000", "--actors", "2"])
+        .arg("--log-dir")
+        .arg(dir.join("logs"))
+        .arg("--ready-file")
+        .arg(&ready)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null());
+    if own_group {
+        command.process_group(0);
+    }
+    let mut supervisor = command.spawn()?;
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !ready.exists() {
+        if let Some(status) = supervisor.try_wait()? {
+            return Err(format!("test supervisor exited early: {status}").into());
+        }
+        if Instant::now() > deadline {
+            let _ = supervisor.kill();
+            return Err("test supervisor never got ready".into());
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let pids = pids_in_ready(&ready)?;
+    assert_eq!(pids.len(), 3, "replay-server and two actors");
+    assert!(pids.iter().all(|&p| is_alive(p)));
+    // Let the children install their signal handlers.
+    std::thread::sleep(Duration::from_millis(200));
+    Ok((supervisor, pids))
+}
+
+fn pids_in_ready(ready: &Path) -> Result<Vec<u32>, Box<dyn std::error::Error>> {
+    let mut pids = Vec::new();
+    for line in std::fs::read_to_string(ready)?.lines() {
+        let (_, pid) = line.split_once(' ').ok_or("bad ready line")?;
+        pids.push(pid.parse()?);
+    }
+    Ok(pids)
+}
+
+fn wait_exit(
+    child: &mut std::process::Child,
+    within: Duration,
+) -> Result<std::process::ExitStatus, Box<dyn std::error::Error>> {
+    let deadline = Instant::now() + within;
+    loop {
+        if let Some(status) = child.try_wait()? {
+            return Ok(status);
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            return Err("process did not exit in time".into());
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+fn signal(pid: i32, signal: libc::c_int) -> std::io::Result<()> {
+    // SAFETY: kill(2) has no memory-safety preconditions.
+    if unsafe { libc::kill(pid, signal) } == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+#[test]
+fn sigkilled_supervisor_takes_its_children_along() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let (mut supervisor, pids) = start_supervisor_process(dir.path(), false)?;
+    supervisor.kill()?; // SIGKILL: no chance to clean up
+    let status = supervisor.wait()?;
+    assert_eq!(status.signal(), Some(libc::SIGKILL));
+    wait_all_dead(&pids, Duration::from_secs(3));
+    Ok(())
+}
+
+#[test]
+fn sigterm_to_the_supervisor_stops_children_gracefully() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let (mut supervisor, pids) = start_supervisor_process(dir.path(), false)?;
+    signal(i32::try_from(supervisor.id())?, libc::SIGTERM)?;
+    let status = wait_exit(&mut supervisor, Duration::from_secs(5))?;
+    assert_eq!(status.code(), Some(130), "{status}");
+    // Reaped by the supervisor before it exited: dead at once, no waiting.
+    assert_all_dead(&pids);
+    for role in ["replay-server", "actor-0", "actor-1"] {
+        let log = log_text(dir.path(), role);
+        assert!(log.contains("got SIGTERM"), "{role}:\n{log}");
+    }
+    Ok(())
+}
+
+#[test]
+fn terminal_ctrl_c_reaches_only_the_supervisor() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    // Like a shell job: the supervisor leads a process group, and Ctrl-C signals that group.
+    let (mut supervisor, pids) = start_supervisor_process(dir.path(), true)?;
+    signal(-i32::try_from(supervisor.id())?, libc::SIGINT)?;
+    let status = wait_exit(&mut supervisor, Duration::from_secs(5))?;
+    assert_eq!(status.code(), Some(130), "{status}");
+    assert_all_dead(&pids);
+    for role in ["replay-server", "actor-0", "actor-1"] {
+        let log = log_text(dir.path(), role);
+        assert!(
+            log.contains("got SIGTERM"),
+            "{role} was not stopped in order:\n{log}"
+        );
+        assert!(
+            !log.contains("got SIGINT"),
+            "{role} got the terminal's SIGINT:\n{log}"
+        );
+    }
+    Ok(())
+}
