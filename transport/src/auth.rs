@@ -168,10 +168,10 @@ impl Interceptor for CallDefaults {
         if let Some(v) = &self.authorization {
             req.metadata_mut().insert(AUTHORIZATION, v.clone());
         }
-        if let Some(t) = self.timeout {
-            if !req.metadata().contains_key("grpc-timeout") {
-                req.set_timeout(t);
-            }
+        if let Some(t) = self.timeout
+            && !req.metadata().contains_key("grpc-timeout")
+        {
+            req.set_timeout(t);
         }
         Ok(req)
     }

@@ -264,10 +264,10 @@ fn classify(err: &(dyn std::error::Error + 'static)) -> Failure {
         if e.downcast_ref::<InMemoryClosed>().is_some() {
             return Failure::InMemoryClosed;
         }
-        if let Some(io) = e.downcast_ref::<std::io::Error>() {
-            if io.kind() == std::io::ErrorKind::InvalidData {
-                return Failure::Tls;
-            }
+        if let Some(io) = e.downcast_ref::<std::io::Error>()
+            && io.kind() == std::io::ErrorKind::InvalidData
+        {
+            return Failure::Tls;
         }
         cur = e.source();
     }

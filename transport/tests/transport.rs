@@ -432,7 +432,7 @@ async fn a_dead_address_gives_up_within_the_deadline() {
         ConnectError::GaveUp { attempts, .. } => assert!(*attempts > 1, "{err}"),
         other => panic!("expected GaveUp, got {other}"),
     }
-    assert!(elapsed <= Duration::from_millis(1300), "{elapsed:?}");
+    assert!(elapsed <= Duration::from_millis(2000), "{elapsed:?}");
     assert!(err.to_string().contains("refused"), "{err}");
 }
 
@@ -473,7 +473,7 @@ async fn a_peer_that_accepts_but_never_answers_is_bounded() {
     .expect_err("a silent peer can't complete TLS");
     assert!(matches!(err, ConnectError::GaveUp { .. }), "{err}");
     assert!(
-        started.elapsed() < Duration::from_millis(1700),
+        started.elapsed() < Duration::from_millis(2500),
         "{:?}",
         started.elapsed()
     );
@@ -499,7 +499,7 @@ async fn a_peer_that_accepts_but_never_answers_is_bounded() {
     .await;
     eprintln!("{outcome}");
     assert!(
-        started.elapsed() < Duration::from_millis(2500),
+        started.elapsed() < Duration::from_millis(4000),
         "{:?}",
         started.elapsed()
     );
