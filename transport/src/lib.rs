@@ -6,7 +6,8 @@
 //!   `$HWR_TOKEN`.
 //! - [`server`]: [`serve`] — any tonic `Routes` on a [`Listen`] (TCP or in memory), with TLS /
 //!   mTLS, the token check on every call, keepalive, graceful shutdown with a grace period, and a
-//!   loud warning when a non-loopback address has no token.
+//!   loud warning when a non-loopback address has no token; [`serve_health`] — a plaintext,
+//!   health-only port for Kubernetes' `grpc:` probes, which can send neither TLS nor a token.
 //! - [`client`]: [`connect`] — a [`Target`] (URL or in memory) to an [`AuthChannel`], with
 //!   connect timeout, default per-call deadline, keepalive, and the first connection retried with
 //!   capped exponential backoff.
@@ -59,5 +60,5 @@ pub use security::{
     ClientSecurity, ClientSecurityPaths, ClientTls, Pem, Secret, ServerSecurity,
     ServerSecurityPaths, ServerTls, TOKEN_ENV,
 };
-pub use server::{Listen, ServeOptions, exposure_warnings, serve, serve_with};
+pub use server::{Listen, ServeOptions, exposure_warnings, serve, serve_health, serve_with};
 pub use tonic::transport::Channel;

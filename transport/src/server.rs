@@ -15,6 +15,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::service::Routes;
 use tonic::transport::server::TcpIncoming;
 use tonic::transport::{Certificate, Identity, Server, ServerTlsConfig};
+use tonic_health::pb::health_server::{Health, HealthServer};
 
 use crate::auth::AuthLayer;
 use crate::error::{ServeError, error_chain};
@@ -99,6 +100,45 @@ pub async fn serve_with(
     shutdown: impl Future<Output = ()>,
     options: &ServeOptions,
 ) -> Result<(), ServeError> {
+    serve_inner(routes, on, security, shutdown, options, Kind::Full).await
+}
+
+/// Serves only the gRPC health service, in plaintext and without a token, for probes that can
+/// do neither: Kubernetes' native `grpc:` probes speak neither TLS nor headers. Give it a clone
+/// of the `HealthServer` the main port serves, so both report the same statuses.
+///
+/// The type admits nothing but `grpc.health.v1.Health`, and that says only whether services are
+/// serving, so the non-loopback warning does not apply.
+pub async fn serve_health<T: Health>(
+    health: HealthServer<T>,
+    on: Listen,
+    shutdown: impl Future<Output = ()>,
+) -> Result<(), ServeError> {
+    serve_inner(
+        Routes::new(health),
+        on,
+        &ServerSecurity::insecure(),
+        shutdown,
+        &ServeOptions::default(),
+        Kind::HealthOnly,
+    )
+    .await
+}
+
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Full,
+    HealthOnly,
+}
+
+async fn serve_inner(
+    routes: Routes,
+    on: Listen,
+    security: &ServerSecurity,
+    shutdown: impl Future<Output = ()>,
+    options: &ServeOptions,
+    kind: Kind,
+) -> Result<(), ServeError> {
     let mut builder = Server::builder()
         .http2_keepalive_interval(Some(options.keepalive_interval))
         .http2_keepalive_timeout(Some(options.keepalive_timeout));
@@ -130,7 +170,9 @@ pub async fn serve_with(
         }
     };
 
-    let tls = if security.tls.is_some() {
+    let tls = if kind == Kind::HealthOnly {
+        "plaintext, health only"
+    } else if security.tls.is_some() {
         if security
             .tls
             .as_ref()
@@ -147,7 +189,11 @@ pub async fn serve_with(
     let result = match on {
         Listen::Tcp(listener) => {
             let addr = listener.local_addr().map_err(ServeError::Listener)?;
-            for line in exposure_warnings(addr, security) {
+            let warnings = match kind {
+                Kind::Full => exposure_warnings(addr, security),
+                Kind::HealthOnly => Vec::new(),
+            };
+            for line in warnings {
                 tracing::warn!(%addr, "{line}");
                 eprintln!("WARNING: {line}");
             }

@@ -684,3 +684,59 @@ async fn mismatched_scheme_and_tls_settings_are_config_errors() {
     .expect_err("in-memory TLS needs a domain");
     assert!(matches!(err, ConnectError::Config { .. }), "{err}");
 }
+
+#[tokio::test]
+async fn the_health_only_port_answers_probes_in_plaintext_and_serves_nothing_else() {
+    let p = pki();
+    // The main port: mTLS and a token, health not exempt.
+    let mut strict = server_sec(Some(server_tls(true)), Some("tok"));
+    strict.exempt_health = false;
+    let main = start_tcp(strict).await;
+
+    // The probe port shares the main port's health statuses.
+    let (reporter, health) = tonic_health::server::health_reporter();
+    let probe_listener = Listen::bind("127.0.0.1:0".parse().expect("addr"))
+        .await
+        .expect("bind");
+    let probe_addr = probe_listener.local_addr().expect("tcp");
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let probe = tokio::spawn(transport::serve_health(health, probe_listener, async {
+        let _ = stop_rx.await;
+    }));
+
+    let plain = connect(
+        Target::url(format!("http://{probe_addr}")),
+        &client_sec(None, None),
+        fast_opts(),
+    )
+    .await
+    .expect("probe port connects in plaintext");
+    assert_eq!(check(plain.clone()).await.expect("probe check"), SERVING);
+    reporter
+        .set_service_status("", ServingStatus::NotServing)
+        .await;
+    assert_ne!(check(plain.clone()).await.expect("probe check"), SERVING);
+    let other = put(plain).await.expect_err("only health on the probe port");
+    assert_eq!(other.code(), Code::Unimplemented, "{other}");
+
+    // The main port still wants its certificate and token for health too.
+    let tls = client_tls(&p.ca, Some((&p.client_cert, &p.client_key)));
+    let ch = connect(
+        Target::url(main.url("https")),
+        &client_sec(Some(tls), None),
+        fast_opts(),
+    )
+    .await
+    .expect("connects");
+    assert_eq!(
+        check(ch).await.expect_err("no token").code(),
+        Code::Unauthenticated
+    );
+    assert_eq!(main.stored(), 0);
+
+    let _ = stop_tx.send(());
+    within(Duration::from_secs(7), "probe port stop", probe)
+        .await
+        .expect("task")
+        .expect("clean stop");
+}
