@@ -1,0 +1,593 @@
+//! Checkpoints: a consistent snapshot of every table, written so that a crash at any point leaves
+//! the previous complete checkpoint intact.
+//!
+//! On disk, under the checkpoint dir:
+//! ```text
+//! ckpt-<id>/            id: milliseconds since the epoch, zero-padded, strictly increasing
+//!   meta.json           format version, counters and shapes of every table
+//!   <table>/obs.f32le next_obs.f32le action.f32le reward.f32le terminal.f32le hindsight.u8
+//!   DONE                written last; a folder without it is incomplete and never restored
+//! .tmp-ckpt-<id>/       a checkpoint being written; renamed to ckpt-<id> once fsynced
+//! ```
+//! Rows are stored oldest first, little-endian.
+//!
+//! Steps: snapshot each table's row range and counters under its lock; copy rows out in chunks of
+//! `chunk_rows`, taking the lock once per chunk; write and fsync every file and the folder; rename
+//! the folder into place and fsync its parent; write `DONE` and fsync it. Then prune.
+//!
+//! **Consistency without a copy.** Samples never change rows, and FIFO eviction overwrites the
+//! oldest rows first, which are also the ones copied first. So while a table is being copied,
+//! inserts proceed as long as they would only evict rows the copy has already passed (the
+//! *cursor*); an insert that would overwrite an uncopied row waits for the next chunk. The
+//! snapshot is exactly the table as of the moment it was taken.
+//!
+//! **Memory bound.** One chunk at a time for the whole checkpoint: `chunk_rows * (row_bytes +
+//! 4 * obs_dim)` bytes (the chunk, and its widest column encoded) plus six 64 KiB write buffers.
+//! With the defaults (16 384 rows, obs_dim 20, act_dim 2: 177 + 80 bytes a row) that is 4.2 MB
+//! + 0.4 MB, whatever the table size.
+
+use std::fs::{self, File};
+use std::io::{BufWriter, Read, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use proto::replay::TransitionBatch;
+use serde::{Deserialize, Serialize};
+
+use crate::config::TableConfig;
+use crate::limiter::RateLimiter;
+use crate::table::{Store, Table};
+
+pub const FORMAT_VERSION: u32 = 1;
+const DONE: &str = "DONE";
+const META: &str = "meta.json";
+const PREFIX: &str = "ckpt-";
+const TMP_PREFIX: &str = ".tmp-ckpt-";
+
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("{action} {path}: {source}")]
+    Io {
+        action: &'static str,
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("checkpoint {path} is unreadable: {reason}")]
+    Corrupt { path: PathBuf, reason: String },
+    #[error(
+        "checkpoint {path} holds table `{table}` with {field} {found}, but the configuration says \
+         {configured}; point --checkpoint-dir elsewhere or fix the configuration"
+    )]
+    Mismatch {
+        path: PathBuf,
+        table: String,
+        field: &'static str,
+        found: usize,
+        configured: usize,
+    },
+    #[error("injected failure at {0:?}")]
+    Injected(FailPoint),
+}
+
+fn io<'a>(
+    action: &'static str,
+    path: &'a Path,
+) -> impl FnOnce(std::io::Error) -> CheckpointError + 'a {
+    move |source| CheckpointError::Io {
+        action,
+        path: path.to_owned(),
+        source,
+    }
+}
+
+/// Where a test can make a checkpoint stop, as a crash would.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FailPoint {
+    /// Half-way through a table's data files.
+    MidData,
+    /// After every file is fsynced, before the rename.
+    BeforeRename,
+    /// After the rename, before `DONE`.
+    BeforeDone,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct TableMeta {
+    pub name: String,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub capacity: usize,
+    /// Rows in the files.
+    pub rows: u64,
+    /// Rows ever inserted (real + hindsight) as of the snapshot.
+    pub total: u64,
+    pub inserted_real: u64,
+    pub inserted_hindsight: u64,
+    pub sampled: u64,
+    pub evicted: u64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Meta {
+    pub format: u32,
+    pub id: u64,
+    pub created_unix_ms: u64,
+    pub tables: Vec<TableMeta>,
+}
+
+/// A written checkpoint.
+#[derive(Debug, Clone)]
+pub struct Written {
+    pub path: PathBuf,
+    pub id: u64,
+    pub transitions: u64,
+    pub elapsed: Duration,
+}
+
+const COLUMNS: [&str; 6] = [
+    "obs.f32le",
+    "next_obs.f32le",
+    "action.f32le",
+    "reward.f32le",
+    "terminal.f32le",
+    "hindsight.u8",
+];
+
+fn column_widths(obs_dim: usize, act_dim: usize) -> [(usize, usize); 6] {
+    // (values per row, bytes per value)
+    [
+        (obs_dim, 4),
+        (obs_dim, 4),
+        (act_dim, 4),
+        (1, 4),
+        (1, 4),
+        (1, 1),
+    ]
+}
+
+fn fsync_dir(path: &Path) -> Result<(), CheckpointError> {
+    File::open(path)
+        .and_then(|f| f.sync_all())
+        .map_err(io("fsyncing folder", path))
+}
+
+fn now_ms() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_millis() as u64)
+        .unwrap_or(0)
+}
+
+/// Clears the table's checkpoint cursor however the copy ends, and wakes inserts waiting on it.
+struct CursorGuard<'a>(&'a Table);
+impl Drop for CursorGuard<'_> {
+    fn drop(&mut self) {
+        self.0.lock().checkpoint_cursor = None;
+        self.0.insert_ready.notify_waiters();
+    }
+}
+
+/// Copies one table into `dir`, returning its meta. Blocking I/O: run on a blocking thread.
+fn write_table(
+    table: &Table,
+    dir: &Path,
+    chunk_rows: usize,
+    fail: Option<FailPoint>,
+) -> Result<TableMeta, CheckpointError> {
+    let cfg = table.config();
+    fs::create_dir_all(dir).map_err(io("creating", dir))?;
+    let (start, end, meta) = {
+        let mut st = table.lock();
+        st.checkpoint_cursor = Some(st.store.oldest());
+        let meta = TableMeta {
+            name: cfg.name.clone(),
+            obs_dim: cfg.obs_dim,
+            act_dim: cfg.act_dim,
+            capacity: cfg.capacity,
+            rows: st.store.size as u64,
+            total: st.store.total,
+            inserted_real: st.limiter.real_inserts(),
+            inserted_hindsight: st.inserted_hindsight,
+            sampled: st.limiter.samples(),
+            evicted: st.evicted,
+        };
+        (st.store.oldest(), st.store.total, meta)
+    };
+    let _cursor = CursorGuard(table);
+    let mut files = Vec::with_capacity(COLUMNS.len());
+    for name in COLUMNS {
+        let p = dir.join(name);
+        let f = File::create(&p).map_err(io("creating", &p))?;
+        files.push((p, BufWriter::with_capacity(64 * 1024, f)));
+    }
+    let mut chunk = TransitionBatch::with_capacity(cfg.obs_dim, cfg.act_dim, chunk_rows);
+    let mut bytes: Vec<u8> = Vec::with_capacity(chunk_rows * cfg.obs_dim.max(cfg.act_dim) * 4);
+    let mut c = start;
+    while c < end {
+        let k = (end - c).min(chunk_rows as u64);
+        chunk.obs.clear();
+        chunk.next_obs.clear();
+        chunk.action.clear();
+        chunk.reward.clear();
+        chunk.terminal.clear();
+        chunk.hindsight.clear();
+        {
+            let mut st = table.lock();
+            for g in c..c + k {
+                let slot = (g % st.store.capacity as u64) as usize;
+                st.store.push_row(slot, &mut chunk);
+            }
+            st.checkpoint_cursor = Some(c + k);
+        }
+        table.insert_ready.notify_waiters();
+        let cols: [&[f32]; 5] = [
+            &chunk.obs,
+            &chunk.next_obs,
+            &chunk.action,
+            &chunk.reward,
+            &chunk.terminal,
+        ];
+        for (i, col) in cols.iter().enumerate() {
+            bytes.clear();
+            for v in col.iter() {
+                bytes.extend_from_slice(&v.to_le_bytes());
+            }
+            let (p, w) = &mut files[i];
+            w.write_all(&bytes).map_err(io("writing", p))?;
+        }
+        bytes.clear();
+        bytes.extend(chunk.hindsight.iter().map(|&h| h as u8));
+        let (p, w) = &mut files[5];
+        w.write_all(&bytes).map_err(io("writing", p))?;
+        c += k;
+        if fail == Some(FailPoint::MidData) && c - start >= (end - start) / 2 {
+            for (_, w) in &mut files {
+                let _ = w.flush();
+            }
+            return Err(CheckpointError::Injected(FailPoint::MidData));
+        }
+    }
+    for (p, w) in files {
+        let f = w.into_inner().map_err(|e| CheckpointError::Io {
+            action: "flushing",
+            path: p.clone(),
+            source: e.into_error(),
+        })?;
+        f.sync_all().map_err(io("fsyncing", &p))?;
+    }
+    fsync_dir(dir)?;
+    Ok(meta)
+}
+
+/// Lists `ckpt-<id>` folders, newest first.
+fn list(dir: &Path) -> Result<Vec<(u64, PathBuf)>, CheckpointError> {
+    let mut out = Vec::new();
+    let entries = match fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(out),
+        Err(e) => return Err(io("listing", dir)(e)),
+    };
+    for entry in entries {
+        let entry = entry.map_err(io("listing", dir))?;
+        let name = entry.file_name();
+        let Some(name) = name.to_str() else { continue };
+        if let Some(id) = name
+            .strip_prefix(PREFIX)
+            .and_then(|s| s.parse::<u64>().ok())
+        {
+            out.push((id, entry.path()));
+        }
+    }
+    out.sort_by(|a, b| b.0.cmp(&a.0));
+    Ok(out)
+}
+
+/// Writes checkpoints into one folder. Callers serialise calls (the server holds it in a mutex).
+#[derive(Debug)]
+pub struct Checkpointer {
+    dir: PathBuf,
+    keep: usize,
+    chunk_rows: usize,
+    last_id: u64,
+}
+
+impl Checkpointer {
+    pub fn new(dir: PathBuf, keep: usize, chunk_rows: usize) -> Result<Self, CheckpointError> {
+        fs::create_dir_all(&dir).map_err(io("creating", &dir))?;
+        let last_id = list(&dir)?.first().map(|(id, _)| *id).unwrap_or(0);
+        Ok(Self {
+            dir,
+            keep: keep.max(1),
+            chunk_rows: chunk_rows.max(1),
+            last_id,
+        })
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Writes a checkpoint of `tables`. Blocking I/O: run on a blocking thread.
+    pub fn write(&mut self, tables: &[Arc<Table>]) -> Result<Written, CheckpointError> {
+        self.write_with(tables, None)
+    }
+
+    pub fn write_with(
+        &mut self,
+        tables: &[Arc<Table>],
+        fail: Option<FailPoint>,
+    ) -> Result<Written, CheckpointError> {
+        let started = Instant::now();
+        let id = now_ms().max(self.last_id + 1);
+        self.last_id = id;
+        let tmp = self.dir.join(format!("{TMP_PREFIX}{id:020}"));
+        let fin = self.dir.join(format!("{PREFIX}{id:020}"));
+        fs::create_dir_all(&tmp).map_err(io("creating", &tmp))?;
+        let mut metas = Vec::with_capacity(tables.len());
+        for t in tables {
+            metas.push(write_table(t, &tmp.join(t.name()), self.chunk_rows, fail)?);
+        }
+        let meta = Meta {
+            format: FORMAT_VERSION,
+            id,
+            created_unix_ms: now_ms(),
+            tables: metas,
+        };
+        let meta_path = tmp.join(META);
+        let text = serde_json::to_vec_pretty(&meta).map_err(|e| CheckpointError::Corrupt {
+            path: meta_path.clone(),
+            reason: e.to_string(),
+        })?;
+        write_synced(&meta_path, &text)?;
+        fsync_dir(&tmp)?;
+        if fail == Some(FailPoint::BeforeRename) {
+            return Err(CheckpointError::Injected(FailPoint::BeforeRename));
+        }
+        fs::rename(&tmp, &fin).map_err(io("renaming", &tmp))?;
+        fsync_dir(&self.dir)?;
+        if fail == Some(FailPoint::BeforeDone) {
+            return Err(CheckpointError::Injected(FailPoint::BeforeDone));
+        }
+        write_synced(&fin.join(DONE), format!("{id}\n").as_bytes())?;
+        fsync_dir(&fin)?;
+        let transitions = meta.tables.iter().map(|t| t.rows).sum();
+        for (t, m) in tables.iter().zip(&meta.tables) {
+            t.checkpointed_inserts
+                .store(m.total, std::sync::atomic::Ordering::Relaxed);
+        }
+        self.prune();
+        Ok(Written {
+            path: fin,
+            id,
+            transitions,
+            elapsed: started.elapsed(),
+        })
+    }
+
+    /// Keeps the newest `keep` complete checkpoints; removes older ones, incomplete ones and
+    /// leftover temporary folders. Failures are logged, not returned: the new checkpoint is done.
+    fn prune(&self) {
+        let Ok(all) = list(&self.dir) else { return };
+        let mut complete = 0;
+        for (_, path) in all {
+            let done = path.join(DONE).exists();
+            if done && complete < self.keep {
+                complete += 1;
+                continue;
+            }
+            if let Err(e) = fs::remove_dir_all(&path) {
+                tracing::warn!(path = %path.display(), error = %e, "could not prune checkpoint");
+            }
+        }
+        if let Ok(entries) = fs::read_dir(&self.dir) {
+            for e in entries.flatten() {
+                if e.file_name().to_string_lossy().starts_with(TMP_PREFIX) {
+                    let _ = fs::remove_dir_all(e.path());
+                }
+            }
+        }
+    }
+}
+
+fn write_synced(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
+    let mut f = File::create(path).map_err(io("creating", path))?;
+    f.write_all(bytes).map_err(io("writing", path))?;
+    f.sync_all().map_err(io("fsyncing", path))
+}
+
+/// A table as read back from a checkpoint.
+pub struct RestoredTable {
+    pub table: Table,
+    pub meta: TableMeta,
+}
+
+/// What [`restore_latest`] found.
+pub struct Restored {
+    pub path: PathBuf,
+    pub id: u64,
+    pub tables: Vec<RestoredTable>,
+    /// Configured tables the checkpoint did not have (they start empty).
+    pub missing: Vec<String>,
+}
+
+/// Restores the newest complete checkpoint in `dir` into tables shaped by `configs`. Incomplete
+/// or unreadable checkpoints are skipped with a warning; a checkpoint whose table shapes disagree
+/// with the configuration is an error (restoring it would be wrong, skipping it would lose data).
+pub fn restore_latest(
+    dir: &Path,
+    configs: &[TableConfig],
+    chunk_rows: usize,
+) -> Result<Option<Restored>, CheckpointError> {
+    if let Ok(entries) = fs::read_dir(dir) {
+        for e in entries.flatten() {
+            if e.file_name().to_string_lossy().starts_with(TMP_PREFIX) {
+                tracing::warn!(path = %e.path().display(),
+                    "skipping incomplete checkpoint (never renamed into place); it will be removed after the next checkpoint");
+            }
+        }
+    }
+    for (id, path) in list(dir)? {
+        if !path.join(DONE).exists() {
+            tracing::warn!(path = %path.display(), "skipping incomplete checkpoint: no DONE marker");
+            continue;
+        }
+        match load(&path, configs, chunk_rows.max(1)) {
+            Ok((tables, missing)) => {
+                return Ok(Some(Restored {
+                    path,
+                    id,
+                    tables,
+                    missing,
+                }));
+            }
+            Err(e @ CheckpointError::Mismatch { .. }) => return Err(e),
+            Err(e) => {
+                tracing::warn!(path = %path.display(), error = %e, "skipping unreadable checkpoint");
+            }
+        }
+    }
+    Ok(None)
+}
+
+fn corrupt(path: &Path, reason: impl Into<String>) -> CheckpointError {
+    CheckpointError::Corrupt {
+        path: path.to_owned(),
+        reason: reason.into(),
+    }
+}
+
+fn load(
+    path: &Path,
+    configs: &[TableConfig],
+    chunk_rows: usize,
+) -> Result<(Vec<RestoredTable>, Vec<String>), CheckpointError> {
+    let meta_path = path.join(META);
+    let text = fs::read(&meta_path).map_err(io("reading", &meta_path))?;
+    let meta: Meta =
+        serde_json::from_slice(&text).map_err(|e| corrupt(&meta_path, e.to_string()))?;
+    if meta.format != FORMAT_VERSION {
+        return Err(corrupt(
+            path,
+            format!("format {} (this build reads {FORMAT_VERSION})", meta.format),
+        ));
+    }
+    // Check every shape and file length before reading any data.
+    for tm in &meta.tables {
+        let Some(cfg) = configs.iter().find(|c| c.name == tm.name) else {
+            continue;
+        };
+        for (field, found, configured) in [
+            ("obs_dim", tm.obs_dim, cfg.obs_dim),
+            ("act_dim", tm.act_dim, cfg.act_dim),
+        ] {
+            if found != configured {
+                return Err(CheckpointError::Mismatch {
+                    path: path.to_owned(),
+                    table: tm.name.clone(),
+                    field,
+                    found,
+                    configured,
+                });
+            }
+        }
+        if tm.rows > tm.total || tm.rows > tm.capacity as u64 {
+            return Err(corrupt(
+                path,
+                format!("table `{}`: rows {} out of range", tm.name, tm.rows),
+            ));
+        }
+        let tdir = path.join(&tm.name);
+        for (name, (width, elem)) in COLUMNS.iter().zip(column_widths(tm.obs_dim, tm.act_dim)) {
+            let p = tdir.join(name);
+            let len = fs::metadata(&p).map_err(io("reading", &p))?.len();
+            let want = tm.rows * (width * elem) as u64;
+            if len != want {
+                return Err(corrupt(&p, format!("{len} bytes, expected {want}")));
+            }
+        }
+    }
+    let mut tables = Vec::new();
+    for tm in &meta.tables {
+        let Some(cfg) = configs.iter().find(|c| c.name == tm.name) else {
+            tracing::warn!(table = %tm.name, "checkpoint table is not configured; dropping it");
+            continue;
+        };
+        tables.push(RestoredTable {
+            table: load_table(&path.join(&tm.name), tm, cfg, chunk_rows)?,
+            meta: tm.clone(),
+        });
+    }
+    let missing = configs
+        .iter()
+        .filter(|c| !meta.tables.iter().any(|t| t.name == c.name))
+        .map(|c| c.name.clone())
+        .collect();
+    Ok((tables, missing))
+}
+
+fn load_table(
+    dir: &Path,
+    tm: &TableMeta,
+    cfg: &TableConfig,
+    chunk_rows: usize,
+) -> Result<Table, CheckpointError> {
+    let mut store: Store = Table::empty_store(cfg);
+    // If the configured capacity shrank, keep the newest rows.
+    let keep = tm.rows.min(cfg.capacity as u64);
+    let skip = tm.rows - keep;
+    store.total = tm.total - keep;
+    let mut readers = Vec::new();
+    for (name, (width, elem)) in COLUMNS.iter().zip(column_widths(tm.obs_dim, tm.act_dim)) {
+        let p = dir.join(name);
+        let mut f = std::io::BufReader::with_capacity(
+            64 * 1024,
+            File::open(&p).map_err(io("opening", &p))?,
+        );
+        std::io::copy(
+            &mut (&mut f).take(skip * (width * elem) as u64),
+            &mut std::io::sink(),
+        )
+        .map_err(io("reading", &p))?;
+        readers.push((p, f, width * elem));
+    }
+    let mut chunk = TransitionBatch::with_capacity(cfg.obs_dim, cfg.act_dim, chunk_rows);
+    let mut bytes = Vec::new();
+    let mut left = keep;
+    while left > 0 {
+        let k = left.min(chunk_rows as u64) as usize;
+        let mut cols: [Vec<f32>; 5] = Default::default();
+        for (i, col) in cols.iter_mut().enumerate() {
+            let (p, r, row_bytes) = &mut readers[i];
+            bytes.resize(k * *row_bytes, 0);
+            r.read_exact(&mut bytes).map_err(io("reading", p))?;
+            *col = bytes
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
+        }
+        let (p, r, _) = &mut readers[5];
+        bytes.resize(k, 0);
+        r.read_exact(&mut bytes).map_err(io("reading", p))?;
+        let [obs, next_obs, action, reward, terminal] = cols;
+        chunk.obs = obs;
+        chunk.next_obs = next_obs;
+        chunk.action = action;
+        chunk.reward = reward;
+        chunk.terminal = terminal;
+        chunk.hindsight = bytes.iter().map(|&b| b != 0).collect();
+        chunk
+            .validate()
+            .map_err(|e| corrupt(dir, format!("rows fail validation: {e}")))?;
+        store.append(&chunk);
+        left -= k as u64;
+    }
+    let limiter = RateLimiter::with_counts(cfg.rate_limiter, tm.inserted_real, tm.sampled);
+    Ok(Table::from_parts(
+        cfg.clone(),
+        store,
+        limiter,
+        tm.inserted_hindsight,
+        tm.evicted + skip,
+    ))
+}

@@ -1,0 +1,300 @@
+//! The server: tables restored from the newest checkpoint, the gRPC routes (replay + health), the
+//! periodic checkpoint task, and graceful shutdown.
+//!
+//! Shutdown, in order: refuse new calls and mark health NOT_SERVING; end insert streams after the
+//! batch they are storing (a batch still waiting on the rate limiter is refused, unacknowledged);
+//! wait for in-flight calls (up to `shutdown_grace`); write a final checkpoint.
+
+use std::future::Future;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+use proto::replay::v1::replay_service_server::ReplayServiceServer;
+use tokio::net::TcpListener;
+use tokio::sync::{Mutex as AsyncMutex, Notify, watch};
+use tonic::Status;
+use tonic::service::Routes;
+use tonic_health::server::HealthReporter;
+
+use crate::ServerError;
+use crate::checkpoint::{self, Checkpointer, Written};
+use crate::config::ReplayConfig;
+use crate::service::ReplayServiceImpl;
+use crate::table::Table;
+
+pub(crate) struct Core {
+    pub cfg: ReplayConfig,
+    pub tables: Vec<Arc<Table>>,
+    closing: watch::Sender<bool>,
+    inflight: AtomicUsize,
+    drained: Notify,
+    checkpointer: Option<Arc<std::sync::Mutex<Checkpointer>>>,
+    finished: AsyncMutex<bool>,
+    pub started: Instant,
+}
+
+/// Resolves once shutdown has begun (or the server is gone).
+pub(crate) async fn closed(rx: &mut watch::Receiver<bool>) {
+    let _ = rx.wait_for(|c| *c).await;
+}
+
+/// Counts a call in flight until dropped.
+pub(crate) struct InflightGuard(Arc<Core>);
+impl Drop for InflightGuard {
+    fn drop(&mut self) {
+        if self.0.inflight.fetch_sub(1, Ordering::AcqRel) == 1 {
+            self.0.drained.notify_waiters();
+        }
+    }
+}
+
+impl Core {
+    pub fn table(&self, name: &str) -> Result<&Arc<Table>, Status> {
+        self.tables
+            .iter()
+            .find(|t| t.name() == name)
+            .ok_or_else(|| {
+                let names: Vec<&str> = self.tables.iter().map(|t| t.name()).collect();
+                Status::not_found(format!(
+                    "unknown table `{name}`; this server has: {}",
+                    names.join(", ")
+                ))
+            })
+    }
+
+    pub fn closing(&self) -> watch::Receiver<bool> {
+        self.closing.subscribe()
+    }
+
+    pub fn enter(self: &Arc<Self>) -> Result<InflightGuard, Status> {
+        self.inflight.fetch_add(1, Ordering::AcqRel);
+        let guard = InflightGuard(self.clone());
+        if *self.closing.borrow() {
+            return Err(Status::unavailable("replay server is shutting down"));
+        }
+        Ok(guard)
+    }
+
+    pub async fn checkpoint(&self) -> Result<Written, ServerError> {
+        let ck = self
+            .checkpointer
+            .clone()
+            .ok_or(ServerError::NoCheckpointDir)?;
+        let tables = self.tables.clone();
+        // Blocking I/O on a blocking thread; the std mutex keeps checkpoints serial.
+        let w = tokio::task::spawn_blocking(move || {
+            let mut ck = ck.lock().unwrap_or_else(|p| p.into_inner());
+            ck.write(&tables)
+        })
+        .await
+        .map_err(|e| ServerError::Join(e.to_string()))??;
+        tracing::info!(path = %w.path.display(), transitions = w.transitions,
+            seconds = w.elapsed.as_secs_f64(), "checkpoint written");
+        Ok(w)
+    }
+
+    fn begin_shutdown(&self) {
+        if self.closing.send_replace(true) {
+            return;
+        }
+        tracing::info!("replay server shutting down: refusing new calls, draining");
+        for t in &self.tables {
+            t.close();
+        }
+    }
+
+    async fn drain(&self, grace: Duration) {
+        let deadline = tokio::time::Instant::now() + grace;
+        loop {
+            let notified = self.drained.notified();
+            tokio::pin!(notified);
+            notified.as_mut().enable();
+            let n = self.inflight.load(Ordering::Acquire);
+            if n == 0 {
+                return;
+            }
+            if tokio::time::timeout_at(deadline, notified).await.is_err() {
+                tracing::warn!(
+                    inflight = n,
+                    "shutdown grace expired with calls still in flight"
+                );
+                return;
+            }
+        }
+    }
+}
+
+/// The replay service, ready to mount. Must be created inside a Tokio runtime.
+pub struct ReplayServer {
+    core: Arc<Core>,
+    routes: Routes,
+    health: HealthReporter,
+}
+
+impl ReplayServer {
+    /// Validates `cfg`, restores the newest complete checkpoint from `cfg.checkpoint_dir` (skipping
+    /// incomplete ones with a warning), and starts the periodic checkpoint task.
+    pub async fn new(cfg: ReplayConfig) -> Result<Self, ServerError> {
+        cfg.validate()?;
+        let mut tables: Vec<Arc<Table>> = Vec::with_capacity(cfg.tables.len());
+        let mut checkpointer = None;
+        if let Some(dir) = cfg.checkpoint_dir.clone() {
+            let configs = cfg.tables.clone();
+            let chunk = cfg.checkpoint_chunk_rows;
+            let dir2 = dir.clone();
+            let restored = tokio::task::spawn_blocking(move || {
+                checkpoint::restore_latest(&dir2, &configs, chunk)
+            })
+            .await
+            .map_err(|e| ServerError::Join(e.to_string()))??;
+            let mut by_name = std::collections::HashMap::new();
+            if let Some(r) = restored {
+                for rt in r.tables {
+                    tracing::info!(checkpoint = %r.path.display(), table = %rt.meta.name,
+                        rows = rt.meta.rows, inserted_real = rt.meta.inserted_real,
+                        sampled = rt.meta.sampled, "restored table");
+                    by_name.insert(rt.meta.name.clone(), rt.table);
+                }
+                for m in r.missing {
+                    tracing::info!(checkpoint = %r.path.display(), table = %m,
+                        "table not in checkpoint; starting empty");
+                }
+            }
+            for tc in &cfg.tables {
+                let t = by_name
+                    .remove(&tc.name)
+                    .unwrap_or_else(|| Table::new(tc.clone()));
+                tables.push(Arc::new(t));
+            }
+            checkpointer = Some(Arc::new(std::sync::Mutex::new(Checkpointer::new(
+                dir,
+                cfg.checkpoint_keep,
+                cfg.checkpoint_chunk_rows,
+            )?)));
+        } else {
+            tables.extend(cfg.tables.iter().map(|tc| Arc::new(Table::new(tc.clone()))));
+        }
+        let (closing, _) = watch::channel(false);
+        let core = Arc::new(Core {
+            cfg,
+            tables,
+            closing,
+            inflight: AtomicUsize::new(0),
+            drained: Notify::new(),
+            checkpointer,
+            finished: AsyncMutex::new(false),
+            started: Instant::now(),
+        });
+        let limit = core.cfg.max_message_bytes;
+        let svc = ReplayServiceServer::new(ReplayServiceImpl { core: core.clone() })
+            .max_decoding_message_size(limit)
+            .max_encoding_message_size(limit);
+        let (health, health_svc) = tonic_health::server::health_reporter();
+        health
+            .set_serving::<ReplayServiceServer<ReplayServiceImpl>>()
+            .await;
+        let routes = Routes::new(health_svc).add_service(svc);
+        if let Some(every) = core.cfg.checkpoint_every {
+            let core2 = core.clone();
+            tokio::spawn(async move {
+                let mut closing = core2.closing();
+                let mut tick = tokio::time::interval_at(tokio::time::Instant::now() + every, every);
+                tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+                loop {
+                    tokio::select! {
+                        _ = crate::server::closed(&mut closing) => break,
+                        _ = tick.tick() => {
+                            if let Err(e) = core2.checkpoint().await {
+                                tracing::error!(error = %e, "periodic checkpoint failed");
+                            }
+                        }
+                    }
+                }
+            });
+        }
+        Ok(Self {
+            core,
+            routes,
+            health,
+        })
+    }
+
+    /// The replay service and the gRPC health service, to mount on any tonic server (TCP, TLS,
+    /// in-memory duplex).
+    pub fn routes(&self) -> Routes {
+        self.routes.clone()
+    }
+
+    pub fn config(&self) -> &ReplayConfig {
+        &self.core.cfg
+    }
+
+    /// Writes a checkpoint now.
+    pub async fn checkpoint(&self) -> Result<Written, ServerError> {
+        self.core.checkpoint().await
+    }
+
+    /// Table counters, for metrics and tests.
+    pub fn info(&self) -> Vec<proto::replay::v1::TableInfo> {
+        self.core
+            .tables
+            .iter()
+            .map(|t| crate::service::table_info(t))
+            .collect()
+    }
+
+    /// Prometheus text exposition of every table's counters.
+    pub fn metrics_text(&self) -> String {
+        crate::metrics::render(&self.info(), self.core.started.elapsed())
+    }
+
+    /// Stops accepting calls, ends streams, waits for in-flight calls (up to `shutdown_grace`),
+    /// and writes a final checkpoint if a checkpoint dir is configured. Idempotent.
+    pub async fn shutdown(&self) -> Result<Option<Written>, ServerError> {
+        self.health
+            .set_not_serving::<ReplayServiceServer<ReplayServiceImpl>>()
+            .await;
+        self.core.begin_shutdown();
+        let mut finished = self.core.finished.lock().await;
+        if *finished {
+            return Ok(None);
+        }
+        self.core.drain(self.core.cfg.shutdown_grace).await;
+        let w = if self.core.checkpointer.is_some() {
+            Some(self.core.checkpoint().await?)
+        } else {
+            None
+        };
+        *finished = true;
+        Ok(w)
+    }
+
+    /// Serves over plain TCP until `signal` resolves, then shuts down as [`shutdown`](Self::shutdown).
+    pub async fn serve(
+        &self,
+        listener: TcpListener,
+        signal: impl Future<Output = ()> + Send,
+    ) -> Result<Option<Written>, ServerError> {
+        let core = self.core.clone();
+        let health = self.health.clone();
+        let signal = async move {
+            signal.await;
+            health
+                .set_not_serving::<ReplayServiceServer<ReplayServiceImpl>>()
+                .await;
+            core.begin_shutdown();
+        };
+        let incoming =
+            tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true));
+        tonic::transport::Server::builder()
+            .http2_keepalive_interval(Some(Duration::from_secs(10)))
+            .http2_keepalive_timeout(Some(Duration::from_secs(20)))
+            .initial_stream_window_size(Some(4 << 20))
+            .initial_connection_window_size(Some(16 << 20))
+            .add_routes(self.routes())
+            .serve_with_incoming_shutdown(incoming, signal)
+            .await?;
+        self.shutdown().await
+    }
+}

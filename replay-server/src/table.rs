@@ -1,0 +1,719 @@
+//! A table: a preallocated columnar ring of transitions (FIFO eviction), a uniform selector and a
+//! rate limiter, behind one mutex. Blocking calls wait on a [`Notify`] with a deadline; they never
+//! sleep-poll.
+//!
+//! Memory: `capacity * row_bytes` allocated up front with zeroed pages, so the resident size grows
+//! as the ring fills: for obs_dim 20, act_dim 2 that is 177 bytes a transition, 177 MB at 1M.
+//!
+//! **Architecture Invariant:** a batch is stored whole or not at all. Every check that can fail
+//! runs before the first byte is copied, and the copy happens under the lock.
+
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use proto::replay::TransitionBatch;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tokio::sync::Notify;
+
+use crate::config::TableConfig;
+use crate::limiter::RateLimiter;
+
+/// Why a table refused a call.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TableError {
+    #[error("table `{table}` has {field} {expected}, the batch has {got}")]
+    Dims {
+        table: String,
+        field: &'static str,
+        expected: usize,
+        got: usize,
+    },
+    #[error("batch of {rows} transitions exceeds table `{table}`'s capacity of {capacity}")]
+    InsertTooLarge {
+        table: String,
+        rows: usize,
+        capacity: usize,
+    },
+    #[error("batch_size must be at least 1")]
+    ZeroBatch,
+    #[error("batch_size {batch_size} exceeds table `{table}`'s capacity of {capacity}")]
+    SampleTooLarge {
+        table: String,
+        batch_size: usize,
+        capacity: usize,
+    },
+    #[error("{op} on table `{table}` waited {waited:?} without being admitted: {reason}")]
+    DeadlineExceeded {
+        table: String,
+        op: &'static str,
+        waited: Duration,
+        reason: String,
+    },
+    #[error("table `{table}` is shutting down")]
+    Closed { table: String },
+}
+
+/// The columnar ring. Global insert index `g` lives in slot `g % capacity`.
+#[derive(Debug)]
+pub(crate) struct Store {
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub capacity: usize,
+    pub obs: Vec<f32>,
+    pub action: Vec<f32>,
+    pub reward: Vec<f32>,
+    pub next_obs: Vec<f32>,
+    pub terminal: Vec<f32>,
+    pub hindsight: Vec<u8>,
+    /// Rows stored now (≤ capacity).
+    pub size: usize,
+    /// Rows ever stored (real + hindsight); the next row gets this global index.
+    pub total: u64,
+}
+
+impl Store {
+    fn new(obs_dim: usize, act_dim: usize, capacity: usize) -> Self {
+        // `vec![0.0; n]` asks the allocator for zeroed memory, which the OS maps lazily: pages
+        // become resident only when written.
+        Self {
+            obs_dim,
+            act_dim,
+            capacity,
+            obs: vec![0.0; capacity * obs_dim],
+            action: vec![0.0; capacity * act_dim],
+            reward: vec![0.0; capacity],
+            next_obs: vec![0.0; capacity * obs_dim],
+            terminal: vec![0.0; capacity],
+            hindsight: vec![0; capacity],
+            size: 0,
+            total: 0,
+        }
+    }
+
+    /// Global index of the oldest stored row.
+    pub fn oldest(&self) -> u64 {
+        self.total - self.size as u64
+    }
+
+    fn slot(&self, global: u64) -> usize {
+        (global % self.capacity as u64) as usize
+    }
+
+    /// Appends `b` (already validated against the dimensions and capacity), evicting the oldest.
+    pub(crate) fn append(&mut self, b: &TransitionBatch) -> usize {
+        let n = b.len();
+        let (od, ad) = (self.obs_dim, self.act_dim);
+        let mut done = 0;
+        while done < n {
+            let slot = self.slot(self.total + done as u64);
+            let run = (n - done).min(self.capacity - slot);
+            let (s, e) = (slot, slot + run);
+            let (bs, be) = (done, done + run);
+            self.obs[s * od..e * od].copy_from_slice(&b.obs[bs * od..be * od]);
+            self.next_obs[s * od..e * od].copy_from_slice(&b.next_obs[bs * od..be * od]);
+            self.action[s * ad..e * ad].copy_from_slice(&b.action[bs * ad..be * ad]);
+            self.reward[s..e].copy_from_slice(&b.reward[bs..be]);
+            self.terminal[s..e].copy_from_slice(&b.terminal[bs..be]);
+            for (dst, &h) in self.hindsight[s..e].iter_mut().zip(&b.hindsight[bs..be]) {
+                *dst = h as u8;
+            }
+            done += run;
+        }
+        let evicted = (self.size + n).saturating_sub(self.capacity);
+        self.size = (self.size + n).min(self.capacity);
+        self.total += n as u64;
+        evicted
+    }
+
+    /// Copies the row at `slot` onto the end of `out`.
+    pub(crate) fn push_row(&self, slot: usize, out: &mut TransitionBatch) {
+        let (od, ad) = (self.obs_dim, self.act_dim);
+        out.obs
+            .extend_from_slice(&self.obs[slot * od..(slot + 1) * od]);
+        out.action
+            .extend_from_slice(&self.action[slot * ad..(slot + 1) * ad]);
+        out.reward.push(self.reward[slot]);
+        out.next_obs
+            .extend_from_slice(&self.next_obs[slot * od..(slot + 1) * od]);
+        out.terminal.push(self.terminal[slot]);
+        out.hindsight.push(self.hindsight[slot] != 0);
+    }
+}
+
+pub(crate) struct State {
+    pub store: Store,
+    pub limiter: RateLimiter,
+    pub rng: ChaCha8Rng,
+    pub inserted_hindsight: u64,
+    pub evicted: u64,
+    /// While a checkpoint copies rows out, the global index of the next row it will copy; inserts
+    /// that would evict a row at or past it wait.
+    pub checkpoint_cursor: Option<u64>,
+    pub closed: bool,
+}
+
+/// Counters and state of a table at one instant.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TableStats {
+    pub size: usize,
+    pub capacity: usize,
+    pub inserted_real: u64,
+    pub inserted_hindsight: u64,
+    pub sampled: u64,
+    pub evicted: u64,
+    pub limiter: RateLimiter,
+    pub can_insert: bool,
+    pub can_sample: bool,
+    pub inserts_waiting: u32,
+    pub samples_waiting: u32,
+    pub insert_blocked: Duration,
+    pub sample_blocked: Duration,
+    pub checkpointed_inserts: u64,
+}
+
+/// What an admitted insert did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Inserted {
+    pub rows: usize,
+    pub evicted: usize,
+    pub size: usize,
+}
+
+pub struct Table {
+    cfg: TableConfig,
+    pub(crate) state: Mutex<State>,
+    /// Woken when an insert may have become possible (after a sample, a checkpoint step, close).
+    pub(crate) insert_ready: Notify,
+    /// Woken when a sample may have become possible (after an insert, close).
+    sample_ready: Notify,
+    inserts_waiting: AtomicU32,
+    samples_waiting: AtomicU32,
+    insert_blocked_ns: AtomicU64,
+    sample_blocked_ns: AtomicU64,
+    pub(crate) checkpointed_inserts: AtomicU64,
+}
+
+/// Decrements a waiting counter and adds the time waited, however the wait ends.
+struct WaitGuard<'a> {
+    started: Option<Instant>,
+    waiting: &'a AtomicU32,
+    blocked_ns: &'a AtomicU64,
+}
+
+impl WaitGuard<'_> {
+    fn start(&mut self) {
+        if self.started.is_none() {
+            self.started = Some(Instant::now());
+            self.waiting.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+    fn waited(&self) -> Duration {
+        self.started.map(|s| s.elapsed()).unwrap_or_default()
+    }
+}
+
+impl Drop for WaitGuard<'_> {
+    fn drop(&mut self) {
+        if let Some(s) = self.started {
+            self.waiting.fetch_sub(1, Ordering::Relaxed);
+            let ns = u64::try_from(s.elapsed().as_nanos()).unwrap_or(u64::MAX);
+            self.blocked_ns.fetch_add(ns, Ordering::Relaxed);
+        }
+    }
+}
+
+impl Table {
+    /// An empty table. `cfg` must have passed [`TableConfig::validate`].
+    pub fn new(cfg: TableConfig) -> Self {
+        let store = Store::new(cfg.obs_dim, cfg.act_dim, cfg.capacity);
+        let limiter = RateLimiter::new(cfg.rate_limiter);
+        Self::from_parts(cfg, store, limiter, 0, 0)
+    }
+
+    pub(crate) fn from_parts(
+        cfg: TableConfig,
+        store: Store,
+        limiter: RateLimiter,
+        inserted_hindsight: u64,
+        evicted: u64,
+    ) -> Self {
+        let rng = match cfg.seed {
+            Some(s) => ChaCha8Rng::seed_from_u64(s),
+            None => ChaCha8Rng::from_os_rng(),
+        };
+        let checkpointed = store.total;
+        Self {
+            state: Mutex::new(State {
+                store,
+                limiter,
+                rng,
+                inserted_hindsight,
+                evicted,
+                checkpoint_cursor: None,
+                closed: false,
+            }),
+            cfg,
+            insert_ready: Notify::new(),
+            sample_ready: Notify::new(),
+            inserts_waiting: AtomicU32::new(0),
+            samples_waiting: AtomicU32::new(0),
+            insert_blocked_ns: AtomicU64::new(0),
+            sample_blocked_ns: AtomicU64::new(0),
+            checkpointed_inserts: AtomicU64::new(checkpointed),
+        }
+    }
+
+    pub(crate) fn empty_store(cfg: &TableConfig) -> Store {
+        Store::new(cfg.obs_dim, cfg.act_dim, cfg.capacity)
+    }
+
+    pub fn config(&self) -> &TableConfig {
+        &self.cfg
+    }
+
+    pub fn name(&self) -> &str {
+        &self.cfg.name
+    }
+
+    pub(crate) fn lock(&self) -> std::sync::MutexGuard<'_, State> {
+        // A panic while holding the lock cannot leave a half-written batch visible (sizes are
+        // updated after the copy), so a poisoned lock is still consistent.
+        self.state.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Checks a batch against the table without touching it.
+    pub fn check_insert(&self, b: &TransitionBatch) -> Result<(), TableError> {
+        let t = || self.cfg.name.clone();
+        if b.obs_dim != self.cfg.obs_dim {
+            return Err(TableError::Dims {
+                table: t(),
+                field: "obs_dim",
+                expected: self.cfg.obs_dim,
+                got: b.obs_dim,
+            });
+        }
+        if b.act_dim != self.cfg.act_dim {
+            return Err(TableError::Dims {
+                table: t(),
+                field: "act_dim",
+                expected: self.cfg.act_dim,
+                got: b.act_dim,
+            });
+        }
+        if b.len() > self.cfg.capacity {
+            return Err(TableError::InsertTooLarge {
+                table: t(),
+                rows: b.len(),
+                capacity: self.cfg.capacity,
+            });
+        }
+        Ok(())
+    }
+
+    /// Stores `b` whole, waiting until the rate limiter admits it or `deadline` passes.
+    /// `b` must be valid ([`TransitionBatch::validate`]); its dimensions are checked here.
+    pub async fn insert(
+        &self,
+        b: &TransitionBatch,
+        deadline: Instant,
+    ) -> Result<Inserted, TableError> {
+        self.check_insert(b)?;
+        let real = b.real_count() as u64;
+        let hindsight = b.len() as u64 - real;
+        let mut guard = WaitGuard {
+            started: None,
+            waiting: &self.inserts_waiting,
+            blocked_ns: &self.insert_blocked_ns,
+        };
+        loop {
+            let notified = self.insert_ready.notified();
+            tokio::pin!(notified);
+            notified.as_mut().enable();
+            let reason = {
+                let mut st = self.lock();
+                if st.closed {
+                    return Err(TableError::Closed {
+                        table: self.cfg.name.clone(),
+                    });
+                }
+                let evicts = (st.store.size + b.len()).saturating_sub(st.store.capacity) as u64;
+                let ckpt_ok = match st.checkpoint_cursor {
+                    Some(c) => st.store.oldest() + evicts <= c,
+                    None => true,
+                };
+                if ckpt_ok && st.limiter.can_insert(real) {
+                    let evicted = st.store.append(b);
+                    st.limiter.inserted(real);
+                    st.inserted_hindsight += hindsight;
+                    st.evicted += evicted as u64;
+                    let size = st.store.size;
+                    drop(st);
+                    self.sample_ready.notify_waiters();
+                    return Ok(Inserted {
+                        rows: b.len(),
+                        evicted,
+                        size,
+                    });
+                }
+                if ckpt_ok {
+                    st.limiter.insert_wait_reason()
+                } else {
+                    "a checkpoint is still copying the rows this insert would evict".to_string()
+                }
+            };
+            guard.start();
+            if tokio::time::timeout_at(deadline.into(), notified)
+                .await
+                .is_err()
+            {
+                return Err(TableError::DeadlineExceeded {
+                    table: self.cfg.name.clone(),
+                    op: "insert",
+                    waited: guard.waited(),
+                    reason,
+                });
+            }
+        }
+    }
+
+    fn check_sample(&self, batch_size: usize) -> Result<(), TableError> {
+        if batch_size == 0 {
+            return Err(TableError::ZeroBatch);
+        }
+        if batch_size > self.cfg.capacity {
+            return Err(TableError::SampleTooLarge {
+                table: self.cfg.name.clone(),
+                batch_size,
+                capacity: self.cfg.capacity,
+            });
+        }
+        Ok(())
+    }
+
+    /// Draws `batch_size` rows uniformly with replacement, waiting until the rate limiter admits
+    /// the sample and the table holds at least `batch_size` rows, or `deadline` passes.
+    pub async fn sample(
+        &self,
+        batch_size: usize,
+        deadline: Instant,
+    ) -> Result<TransitionBatch, TableError> {
+        self.check_sample(batch_size)?;
+        let mut guard = WaitGuard {
+            started: None,
+            waiting: &self.samples_waiting,
+            blocked_ns: &self.sample_blocked_ns,
+        };
+        let mut out =
+            TransitionBatch::with_capacity(self.cfg.obs_dim, self.cfg.act_dim, batch_size);
+        loop {
+            let notified = self.sample_ready.notified();
+            tokio::pin!(notified);
+            notified.as_mut().enable();
+            let reason = {
+                let mut st = self.lock();
+                if st.closed {
+                    return Err(TableError::Closed {
+                        table: self.cfg.name.clone(),
+                    });
+                }
+                let size = st.store.size;
+                if size >= batch_size && st.limiter.can_sample() {
+                    let State { store, rng, .. } = &mut *st;
+                    let oldest = store.oldest();
+                    for _ in 0..batch_size {
+                        let g = oldest + rng.random_range(0..size as u64);
+                        store.push_row(store.slot(g), &mut out);
+                    }
+                    st.limiter.sampled(batch_size as u64);
+                    drop(st);
+                    self.insert_ready.notify_waiters();
+                    return Ok(out);
+                }
+                if !st.limiter.can_sample() {
+                    st.limiter.sample_wait_reason()
+                } else {
+                    format!(
+                        "the table holds {size} transitions, fewer than batch_size {batch_size}"
+                    )
+                }
+            };
+            guard.start();
+            if tokio::time::timeout_at(deadline.into(), notified)
+                .await
+                .is_err()
+            {
+                return Err(TableError::DeadlineExceeded {
+                    table: self.cfg.name.clone(),
+                    op: "sample",
+                    waited: guard.waited(),
+                    reason,
+                });
+            }
+        }
+    }
+
+    /// Refuses new work and wakes every waiter, which returns [`TableError::Closed`].
+    pub fn close(&self) {
+        self.lock().closed = true;
+        self.insert_ready.notify_waiters();
+        self.sample_ready.notify_waiters();
+    }
+
+    pub fn stats(&self) -> TableStats {
+        let st = self.lock();
+        TableStats {
+            size: st.store.size,
+            capacity: st.store.capacity,
+            inserted_real: st.limiter.real_inserts(),
+            inserted_hindsight: st.inserted_hindsight,
+            sampled: st.limiter.samples(),
+            evicted: st.evicted,
+            limiter: st.limiter.clone(),
+            can_insert: st.limiter.can_insert(1),
+            can_sample: st.store.size > 0 && st.limiter.can_sample(),
+            inserts_waiting: self.inserts_waiting.load(Ordering::Relaxed),
+            samples_waiting: self.samples_waiting.load(Ordering::Relaxed),
+            insert_blocked: Duration::from_nanos(self.insert_blocked_ns.load(Ordering::Relaxed)),
+            sample_blocked: Duration::from_nanos(self.sample_blocked_ns.load(Ordering::Relaxed)),
+            checkpointed_inserts: self.checkpointed_inserts.load(Ordering::Relaxed),
+        }
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::config::RateLimiterConfig;
+
+    pub(crate) fn cfg(capacity: usize, limiter: RateLimiterConfig) -> TableConfig {
+        TableConfig {
+            name: "t".into(),
+            obs_dim: 3,
+            act_dim: 2,
+            capacity,
+            seed: Some(7),
+            rate_limiter: limiter,
+        }
+    }
+
+    /// Rows whose every value encodes their id, so samples can be traced back.
+    pub(crate) fn rows(ids: std::ops::Range<u32>, hindsight: bool) -> TransitionBatch {
+        let mut b = TransitionBatch::with_capacity(3, 2, ids.len());
+        for id in ids {
+            let v = id as f32;
+            b.push(
+                &[v, v + 0.25, v + 0.5],
+                &[v, -v],
+                v,
+                &[v + 1.0, v + 1.25, v + 1.5],
+                id % 5 == 0,
+                hindsight,
+            );
+        }
+        b
+    }
+
+    fn soon() -> Instant {
+        Instant::now() + Duration::from_secs(5)
+    }
+
+    fn ids(b: &TransitionBatch) -> Vec<u32> {
+        b.reward.iter().map(|&r| r as u32).collect()
+    }
+
+    #[tokio::test]
+    async fn fifo_eviction_keeps_the_newest() {
+        let t = Table::new(cfg(10, RateLimiterConfig::disabled()));
+        let r = t.insert(&rows(0..7, false), soon()).await.expect("fits");
+        assert_eq!((r.size, r.evicted), (7, 0));
+        // Wraps around the ring: evicts 0..4.
+        let r = t.insert(&rows(7..14, false), soon()).await.expect("fits");
+        assert_eq!((r.size, r.evicted), (10, 4));
+        let st = t.lock();
+        assert_eq!(st.store.oldest(), 4);
+        let mut seen: Vec<u32> = (st.store.oldest()..st.store.total)
+            .map(|g| st.store.reward[st.store.slot(g)] as u32)
+            .collect();
+        seen.sort();
+        assert_eq!(seen, (4..14).collect::<Vec<_>>());
+        // Rows stay intact across the wrap: obs and next_obs belong to the same id.
+        for g in st.store.oldest()..st.store.total {
+            let s = st.store.slot(g);
+            let id = st.store.reward[s];
+            assert_eq!(&st.store.obs[s * 3..s * 3 + 3], &[id, id + 0.25, id + 0.5]);
+            assert_eq!(st.store.next_obs[s * 3], id + 1.0);
+            assert_eq!(&st.store.action[s * 2..s * 2 + 2], &[id, -id]);
+        }
+        drop(st);
+        let s = t.stats();
+        assert_eq!((s.evicted, s.inserted_real), (4, 14));
+        // Samples only ever return live rows.
+        for _ in 0..50 {
+            let b = t.sample(10, soon()).await.expect("samples");
+            assert!(
+                ids(&b).iter().all(|id| (4..14).contains(id)),
+                "{:?}",
+                ids(&b)
+            );
+            assert_eq!(b.validate(), Ok(()));
+        }
+    }
+
+    #[tokio::test]
+    async fn refusals_change_nothing() {
+        let t = Table::new(cfg(10, RateLimiterConfig::disabled()));
+        t.insert(&rows(0..3, false), soon()).await.expect("fits");
+        let before = t.stats();
+        assert!(matches!(
+            t.insert(&rows(0..11, false), soon()).await,
+            Err(TableError::InsertTooLarge {
+                rows: 11,
+                capacity: 10,
+                ..
+            })
+        ));
+        let mut wrong = rows(0..2, false);
+        wrong.obs_dim = 4;
+        assert!(matches!(
+            t.insert(&wrong, soon()).await,
+            Err(TableError::Dims {
+                field: "obs_dim",
+                expected: 3,
+                got: 4,
+                ..
+            })
+        ));
+        assert_eq!(t.sample(0, soon()).await, Err(TableError::ZeroBatch));
+        assert!(matches!(
+            t.sample(11, soon()).await,
+            Err(TableError::SampleTooLarge { batch_size: 11, .. })
+        ));
+        assert_eq!(t.stats(), before);
+    }
+
+    /// Chi-square goodness of fit of sampled row ids against the uniform distribution, fixed seed.
+    /// With 99 degrees of freedom the 0.999 quantile is 148.2; a selector that favoured recent
+    /// rows, or skipped the ring's wrapped part, lands far above it.
+    #[tokio::test]
+    async fn sampling_is_uniform() {
+        let t = Table::new(cfg(100, RateLimiterConfig::disabled()));
+        // Wrap the ring so the live rows are split across its end.
+        t.insert(&rows(0..60, false), soon()).await.expect("fits");
+        t.insert(&rows(60..160, false), soon()).await.expect("fits");
+        let mut counts = [0u64; 100];
+        let draws = 100_000;
+        for _ in 0..draws / 100 {
+            for id in ids(&t.sample(100, soon()).await.expect("samples")) {
+                counts[(id - 60) as usize] += 1;
+            }
+        }
+        let expected = draws as f64 / 100.0;
+        let chi2: f64 = counts
+            .iter()
+            .map(|&c| (c as f64 - expected).powi(2) / expected)
+            .sum();
+        assert!(
+            chi2 < 148.2,
+            "chi-square {chi2} over 99 dof: not uniform, counts {counts:?}"
+        );
+        // And it is not trivially flat either (a broken "uniform" that cycles would give ~0).
+        assert!(
+            chi2 > 50.0,
+            "chi-square {chi2} suspiciously low, counts {counts:?}"
+        );
+    }
+
+    #[tokio::test]
+    async fn blocked_calls_hit_their_deadline() {
+        let lim = RateLimiterConfig {
+            enabled: true,
+            samples_per_insert: 1.0,
+            min_size_to_sample: 4,
+            error_buffer: Some(2.0),
+        };
+        let t = Table::new(cfg(100, lim));
+        // Warm-up: sampling waits, and says why.
+        let started = Instant::now();
+        let err = t
+            .sample(2, Instant::now() + Duration::from_millis(50))
+            .await
+            .expect_err("warming up");
+        assert!(started.elapsed() < Duration::from_secs(2));
+        match &err {
+            TableError::DeadlineExceeded {
+                op: "sample",
+                reason,
+                ..
+            } => {
+                assert!(reason.contains("warming up"), "{reason}")
+            }
+            other => panic!("{other:?}"),
+        }
+        t.insert(&rows(0..4, false), soon())
+            .await
+            .expect("warm-up insert");
+        // diff = 4 = offset; max_diff = 6: two more real inserts fit, then the learner is behind.
+        t.insert(&rows(4..6, false), soon())
+            .await
+            .expect("within buffer");
+        let err = t
+            .insert(
+                &rows(6..7, false),
+                Instant::now() + Duration::from_millis(50),
+            )
+            .await
+            .expect_err("learner behind");
+        assert!(
+            matches!(err, TableError::DeadlineExceeded { op: "insert", .. }),
+            "{err:?}"
+        );
+        // Hindsight-only inserts are not limited.
+        t.insert(&rows(100..110, true), soon())
+            .await
+            .expect("hindsight passes");
+        let s = t.stats();
+        assert_eq!((s.inserted_real, s.inserted_hindsight, s.size), (6, 10, 16));
+        assert!(s.insert_blocked >= Duration::from_millis(40));
+        assert!(s.sample_blocked >= Duration::from_millis(40));
+        assert_eq!((s.inserts_waiting, s.samples_waiting), (0, 0));
+    }
+
+    #[tokio::test]
+    async fn a_sample_unblocks_a_waiting_insert() {
+        let lim = RateLimiterConfig {
+            enabled: true,
+            samples_per_insert: 1.0,
+            min_size_to_sample: 2,
+            error_buffer: Some(1.0),
+        };
+        let t = std::sync::Arc::new(Table::new(cfg(100, lim)));
+        t.insert(&rows(0..3, false), soon())
+            .await
+            .expect("warm-up + 1");
+        // diff = 3 > max_diff - spi = 2: blocked until the learner samples.
+        let t2 = t.clone();
+        let waiter = tokio::spawn(async move { t2.insert(&rows(3..4, false), soon()).await });
+        tokio::time::sleep(Duration::from_millis(30)).await;
+        assert!(!waiter.is_finished());
+        assert_eq!(t.stats().inserts_waiting, 1);
+        t.sample(1, soon()).await.expect("sample admitted");
+        let r = waiter
+            .await
+            .expect("joins")
+            .expect("admitted after the sample");
+        assert_eq!(r.size, 4);
+    }
+
+    #[tokio::test]
+    async fn close_wakes_waiters() {
+        let t = std::sync::Arc::new(Table::new(cfg(100, RateLimiterConfig::default())));
+        let t2 = t.clone();
+        let waiter = tokio::spawn(async move { t2.sample(1, soon()).await });
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        t.close();
+        let r = tokio::time::timeout(Duration::from_secs(1), waiter).await;
+        assert!(matches!(r, Ok(Ok(Err(TableError::Closed { .. })))), "{r:?}");
+    }
+}
