@@ -591,3 +591,241 @@ fn load_table(
         tm.evicted + skip,
     ))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::RateLimiterConfig;
+    use crate::table::tests::{cfg, rows};
+
+    fn soon() -> Instant {
+        Instant::now() + Duration::from_secs(5)
+    }
+
+    /// Every live row's id (the id is stored in `reward`), oldest first, plus the counters.
+    fn contents(t: &Table) -> (Vec<u32>, u64, u64, u64, u64, u64) {
+        let st = t.lock();
+        let ids = (st.store.oldest()..st.store.total)
+            .map(|g| st.store.reward[(g % st.store.capacity as u64) as usize] as u32)
+            .collect();
+        (
+            ids,
+            st.store.total,
+            st.limiter.real_inserts(),
+            st.inserted_hindsight,
+            st.limiter.samples(),
+            st.evicted,
+        )
+    }
+
+    fn full_rows_match(t: &Table) {
+        let st = t.lock();
+        for g in st.store.oldest()..st.store.total {
+            let s = (g % st.store.capacity as u64) as usize;
+            let id = st.store.reward[s];
+            assert_eq!(&st.store.obs[s * 3..s * 3 + 3], &[id, id + 0.25, id + 0.5]);
+            assert_eq!(
+                &st.store.next_obs[s * 3..s * 3 + 3],
+                &[id + 1.0, id + 1.25, id + 1.5]
+            );
+            assert_eq!(&st.store.action[s * 2..s * 2 + 2], &[id, -id]);
+            let term = if (id as u32) % 5 == 0 { 1.0 } else { 0.0 };
+            assert_eq!(st.store.terminal[s], term);
+        }
+    }
+
+    #[tokio::test]
+    async fn round_trip_restores_rows_and_counters() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let t = Arc::new(Table::new(cfg(10, RateLimiterConfig::disabled())));
+        t.insert(&rows(0..7, false), soon()).await.expect("insert");
+        t.insert(&rows(7..13, true), soon())
+            .await
+            .expect("insert wraps");
+        t.sample(4, soon()).await.expect("sample");
+        let before = contents(&t);
+        assert_eq!(before.0, (3..13).collect::<Vec<_>>());
+
+        let mut ck = Checkpointer::new(dir.path().to_owned(), 2, 3).expect("checkpointer");
+        let w = ck.write(std::slice::from_ref(&t)).expect("written");
+        assert_eq!(w.transitions, 10);
+        assert!(w.path.join(DONE).exists());
+
+        let r = restore_latest(dir.path(), &[t.config().clone()], 4)
+            .expect("restores")
+            .expect("found one");
+        assert_eq!(r.id, w.id);
+        let back = &r.tables[0].table;
+        assert_eq!(contents(back), before);
+        full_rows_match(back);
+        let hs: Vec<u8> = {
+            let st = back.lock();
+            (st.store.oldest()..st.store.total)
+                .map(|g| st.store.hindsight[(g % 10) as usize])
+                .collect()
+        };
+        assert_eq!(hs, [0, 0, 0, 0, 1, 1, 1, 1, 1, 1]);
+        // The restored table keeps working: FIFO continues from the restored position.
+        back.insert(&rows(13..15, false), soon())
+            .await
+            .expect("insert after restore");
+        assert_eq!(contents(back).0, (5..15).collect::<Vec<_>>());
+
+        // A smaller configured capacity keeps the newest rows.
+        let mut small = t.config().clone();
+        small.capacity = 4;
+        let r = restore_latest(dir.path(), &[small], 4)
+            .expect("ok")
+            .expect("found");
+        let c = contents(&r.tables[0].table);
+        assert_eq!(c.0, vec![9, 10, 11, 12]);
+        assert_eq!(c.5, before.5 + 6);
+
+        // Changed dimensions are refused, not silently restored or skipped.
+        let mut wrong = t.config().clone();
+        wrong.obs_dim = 4;
+        assert!(matches!(
+            restore_latest(dir.path(), &[wrong], 4),
+            Err(CheckpointError::Mismatch {
+                field: "obs_dim",
+                ..
+            })
+        ));
+    }
+
+    #[tokio::test]
+    async fn a_crash_mid_checkpoint_leaves_the_previous_one() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let t = Arc::new(Table::new(cfg(1000, RateLimiterConfig::disabled())));
+        t.insert(&rows(0..100, false), soon())
+            .await
+            .expect("insert");
+        let mut ck = Checkpointer::new(dir.path().to_owned(), 5, 16).expect("checkpointer");
+        let a = ck.write(std::slice::from_ref(&t)).expect("checkpoint A");
+        let at_a = contents(&t);
+
+        t.insert(&rows(100..400, false), soon())
+            .await
+            .expect("more");
+        // A "complete" checkpoint whose data file was truncated afterwards (bit rot, a lying disk).
+        let b = ck.write(std::slice::from_ref(&t)).expect("checkpoint B");
+        let obs = b.path.join(t.name()).join("obs.f32le");
+        let len = fs::metadata(&obs).expect("obs").len();
+        fs::OpenOptions::new()
+            .write(true)
+            .open(&obs)
+            .and_then(|f| f.set_len(len - 12))
+            .expect("truncate");
+
+        // Then crashes at each stage of a newer one.
+        for fail in [
+            FailPoint::MidData,
+            FailPoint::BeforeRename,
+            FailPoint::BeforeDone,
+        ] {
+            let err = ck
+                .write_with(std::slice::from_ref(&t), Some(fail))
+                .expect_err("injected");
+            assert!(matches!(err, CheckpointError::Injected(f) if f == fail));
+            // Inserts are not left blocked behind a dead checkpoint's cursor.
+            assert_eq!(t.lock().checkpoint_cursor, None);
+        }
+        let names: Vec<String> = fs::read_dir(dir.path())
+            .expect("ls")
+            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+            .collect();
+        assert!(names.iter().any(|n| n.starts_with(TMP_PREFIX)), "{names:?}");
+        assert_eq!(
+            names.iter().filter(|n| n.starts_with(PREFIX)).count(),
+            3,
+            "{names:?}"
+        );
+
+        let r = restore_latest(dir.path(), &[t.config().clone()], 64)
+            .expect("restores")
+            .expect("found A");
+        assert_eq!(r.id, a.id, "restored {} instead of A", r.path.display());
+        assert_eq!(contents(&r.tables[0].table), at_a);
+        full_rows_match(&r.tables[0].table);
+    }
+
+    #[tokio::test]
+    async fn pruning_keeps_the_newest_complete() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let t = Arc::new(Table::new(cfg(10, RateLimiterConfig::disabled())));
+        let mut ck = Checkpointer::new(dir.path().to_owned(), 2, 4).expect("checkpointer");
+        let mut ids = Vec::new();
+        for i in 0..4 {
+            t.insert(&rows(i..i + 1, false), soon())
+                .await
+                .expect("insert");
+            ids.push(ck.write(std::slice::from_ref(&t)).expect("write").id);
+        }
+        let left: Vec<u64> = list(dir.path())
+            .expect("ls")
+            .into_iter()
+            .map(|(id, _)| id)
+            .collect();
+        assert_eq!(left, vec![ids[3], ids[2]]);
+        // Ids keep increasing across a restart of the checkpointer.
+        let mut ck2 = Checkpointer::new(dir.path().to_owned(), 2, 4).expect("again");
+        assert!(ck2.write(std::slice::from_ref(&t)).expect("write").id > ids[3]);
+    }
+
+    /// Inserts keep flowing while a checkpoint copies (chunk of 7 rows, ring of 50, constant
+    /// eviction), and the checkpoint is still exactly one instant of the table: consecutive ids
+    /// ending at `total - 1`, with the counters of that instant.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn snapshot_is_consistent_under_concurrent_inserts() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let t = Arc::new(Table::new(cfg(50, RateLimiterConfig::disabled())));
+        t.insert(&rows(0..50, false), soon()).await.expect("fill");
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (t2, stop2) = (t.clone(), stop.clone());
+        let writer = tokio::spawn(async move {
+            let mut next = 50u32;
+            while !stop2.load(std::sync::atomic::Ordering::Relaxed) {
+                t2.insert(&rows(next..next + 3, next % 2 == 0), soon())
+                    .await
+                    .expect("insert");
+                next += 3;
+                tokio::task::yield_now().await;
+            }
+            next
+        });
+        let mut ck = Checkpointer::new(dir.path().to_owned(), 50, 7).expect("checkpointer");
+        for _ in 0..20 {
+            let tables = vec![t.clone()];
+            let (c, w) = tokio::task::spawn_blocking(move || {
+                let w = ck.write(&tables);
+                (ck, w)
+            })
+            .await
+            .expect("join");
+            ck = c;
+            let w = w.expect("written");
+            let r = restore_latest(dir.path(), &[t.config().clone()], 7)
+                .expect("restores")
+                .expect("found");
+            assert_eq!(r.id, w.id);
+            let (ids, total, real, hind, _, evicted) = contents(&r.tables[0].table);
+            assert_eq!(ids.len(), 50);
+            let first = ids[0];
+            assert_eq!(
+                ids,
+                (first..first + 50).collect::<Vec<_>>(),
+                "a torn snapshot"
+            );
+            assert_eq!(total as u32, first + 50);
+            assert_eq!(real + hind, total);
+            assert_eq!(evicted, total - 50);
+            full_rows_match(&r.tables[0].table);
+        }
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        let inserted = writer.await.expect("writer");
+        assert!(
+            inserted > 50,
+            "the writer made no progress during checkpoints"
+        );
+    }
+}
