@@ -6,5 +6,8 @@
 //! - [`replay`]: the replay service. `replay::v1` is the generated code (messages, tonic client
 //!   and server); [`replay::TransitionBatch`] is the columnar domain batch, with checked
 //!   conversions to and from the wire's little-endian `bytes` columns.
+//! - [`learner`]: the learner service (weight broadcast, status, evaluation reports);
+//!   `learner::v1` is the generated code.
 
+pub mod learner;
 pub mod replay;

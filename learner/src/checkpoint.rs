@@ -1,0 +1,220 @@
+//! Learner checkpoints: `<dir>/step-<020>/` holding `ddpg.safetensors` (nets, targets, optimiser
+//! state, step) and `meta.json`, written to a temporary folder, fsynced, renamed into place, and
+//! only then marked complete with a `DONE` file. A folder without `DONE` is skipped with a warning.
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+pub const STATE_FILE: &str = "ddpg.safetensors";
+pub const META_FILE: &str = "meta.json";
+pub const DONE_FILE: &str = "DONE";
+
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("{op} {path}: {source}")]
+    Io {
+        op: &'static str,
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: {message}")]
+    Corrupt { path: PathBuf, message: String },
+    #[error("saving the learner state: {0}")]
+    Model(#[from] model::ModelError),
+}
+
+fn io<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> CheckpointError + 'a {
+    move |source| CheckpointError::Io {
+        op,
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// What a checkpoint records beside the DDPG state.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Meta {
+    pub learner_step: u64,
+    /// The last published weights version, so a resumed learner keeps versions increasing.
+    pub weights_version: u64,
+}
+
+fn step_dir_name(step: u64) -> String {
+    format!("step-{step:020}")
+}
+
+fn fsync_dir(path: &Path) -> Result<(), CheckpointError> {
+    fs::File::open(path)
+        .and_then(|f| f.sync_all())
+        .map_err(io("fsync", path))
+}
+
+fn write_synced(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
+    let mut f = fs::File::create(path).map_err(io("create", path))?;
+    f.write_all(bytes).map_err(io("write", path))?;
+    f.sync_all().map_err(io("fsync", path))
+}
+
+/// Writes one checkpoint of `ddpg` under `dir` and prunes all but the newest `keep` complete
+/// ones. Returns the checkpoint's folder.
+pub fn write(
+    dir: &Path,
+    ddpg: &model::Ddpg,
+    meta: &Meta,
+    keep: usize,
+) -> Result<PathBuf, CheckpointError> {
+    fs::create_dir_all(dir).map_err(io("create", dir))?;
+    let name = step_dir_name(meta.learner_step);
+    let tmp = dir.join(format!(".tmp-{name}"));
+    let done = dir.join(&name);
+    if tmp.exists() {
+        fs::remove_dir_all(&tmp).map_err(io("remove", &tmp))?;
+    }
+    if done.exists() {
+        // The same step written again (e.g. the final checkpoint right after a periodic one).
+        fs::remove_dir_all(&done).map_err(io("remove", &done))?;
+    }
+    fs::create_dir(&tmp).map_err(io("create", &tmp))?;
+    let state = tmp.join(STATE_FILE);
+    ddpg.save(&state)?;
+    fs::File::open(&state)
+        .and_then(|f| f.sync_all())
+        .map_err(io("fsync", &state))?;
+    let meta_json = serde_json::to_vec_pretty(meta).map_err(|e| CheckpointError::Corrupt {
+        path: tmp.join(META_FILE),
+        message: e.to_string(),
+    })?;
+    write_synced(&tmp.join(META_FILE), &meta_json)?;
+    fsync_dir(&tmp)?;
+    fs::rename(&tmp, &done).map_err(io("rename", &tmp))?;
+    fsync_dir(dir)?;
+    write_synced(&done.join(DONE_FILE), b"")?;
+    fsync_dir(&done)?;
+    prune(dir, keep)?;
+    Ok(done)
+}
+
+/// Complete checkpoints under `dir`, oldest first. Incomplete ones are logged and skipped.
+pub fn complete(dir: &Path) -> Result<Vec<(u64, PathBuf)>, CheckpointError> {
+    let mut out = Vec::new();
+    let entries = match fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(out),
+        Err(e) => return Err(io("read", dir)(e)),
+    };
+    for entry in entries {
+        let entry = entry.map_err(io("read", dir))?;
+        let name = entry.file_name();
+        let Some(step) = name
+            .to_str()
+            .and_then(|n| n.strip_prefix("step-"))
+            .and_then(|s| s.parse::<u64>().ok())
+        else {
+            continue;
+        };
+        let path = entry.path();
+        if path.join(DONE_FILE).is_file() {
+            out.push((step, path));
+        } else {
+            tracing::warn!(path = %path.display(), "skipping incomplete learner checkpoint (no DONE)");
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// The newest complete checkpoint under `dir`, if any.
+pub fn latest(dir: &Path) -> Result<Option<PathBuf>, CheckpointError> {
+    Ok(complete(dir)?.pop().map(|(_, p)| p))
+}
+
+/// Reads a checkpoint folder: its meta and the DDPG state on `device`.
+pub fn load(path: &Path, device: model::Device) -> Result<(Meta, model::Ddpg), CheckpointError> {
+    if !path.join(DONE_FILE).is_file() {
+        return Err(CheckpointError::Corrupt {
+            path: path.to_path_buf(),
+            message: "not a complete learner checkpoint (no DONE file)".into(),
+        });
+    }
+    let meta_path = path.join(META_FILE);
+    let bytes = fs::read(&meta_path).map_err(io("read", &meta_path))?;
+    let meta: Meta = serde_json::from_slice(&bytes).map_err(|e| CheckpointError::Corrupt {
+        path: meta_path.clone(),
+        message: e.to_string(),
+    })?;
+    let ddpg = model::Ddpg::load(path.join(STATE_FILE), device)?;
+    if ddpg.step() != meta.learner_step {
+        return Err(CheckpointError::Corrupt {
+            path: path.to_path_buf(),
+            message: format!(
+                "meta says step {} but the state holds step {}",
+                meta.learner_step,
+                ddpg.step()
+            ),
+        });
+    }
+    Ok((meta, ddpg))
+}
+
+fn prune(dir: &Path, keep: usize) -> Result<(), CheckpointError> {
+    let all = complete(dir)?;
+    let excess = all.len().saturating_sub(keep.max(1));
+    for (_, path) in all.into_iter().take(excess) {
+        fs::remove_dir_all(&path).map_err(io("remove", &path))?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small() -> model::Ddpg {
+        let cfg = model::DdpgConfig {
+            hidden: vec![8, 8],
+            ..Default::default()
+        };
+        model::Ddpg::new(cfg, model::Device::Cpu).unwrap()
+    }
+
+    #[test]
+    fn round_trip_prune_and_incomplete_skipped() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut d = small();
+        let b = model::Batch::synthetic(16, 20, 2, 1, model::Device::Cpu).unwrap();
+        for step in 1..=3u64 {
+            d.update(&b).unwrap();
+            write(
+                dir.path(),
+                &d,
+                &Meta {
+                    learner_step: step,
+                    weights_version: step * 10,
+                },
+                2,
+            )
+            .unwrap();
+        }
+        let all = complete(dir.path()).unwrap();
+        assert_eq!(all.iter().map(|(s, _)| *s).collect::<Vec<_>>(), vec![2, 3]);
+        // A crash after the rename but before DONE leaves a folder that must be ignored.
+        let torn = dir.path().join(step_dir_name(4));
+        fs::create_dir(&torn).unwrap();
+        fs::write(torn.join(STATE_FILE), b"garbage").unwrap();
+        let newest = latest(dir.path()).unwrap().unwrap();
+        let (meta, loaded) = load(&newest, model::Device::Cpu).unwrap();
+        assert_eq!(
+            meta,
+            Meta {
+                learner_step: 3,
+                weights_version: 30
+            }
+        );
+        assert_eq!(loaded.step(), 3);
+        assert_eq!(loaded.actor_bytes().unwrap(), d.actor_bytes().unwrap());
+        assert!(load(&torn, model::Device::Cpu).is_err());
+    }
+}

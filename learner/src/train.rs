@@ -1,0 +1,357 @@
+//! The learner loop: a sampler task keeps `prefetch` batches in flight on a replay sample stream
+//! and queues them; a dedicated update thread (libtorch is synchronous) turns each batch into a
+//! DDPG update, publishes weights every `publish_every` updates, writes metrics and checkpoints.
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use model::{Batch, Columns, Ddpg, DdpgConfig};
+use replay_server::{ReplayClient, TransitionBatch};
+use tokio::sync::{mpsc, watch};
+use tonic::Code;
+use transport::{Backoff, BackoffConfig};
+
+use crate::checkpoint::{self, CheckpointError, Meta};
+use crate::config::LearnerConfig;
+use crate::service::LearnerState;
+
+#[derive(Debug, thiserror::Error)]
+pub enum LearnerError {
+    #[error("invalid learner configuration: {0}")]
+    Config(String),
+    #[error(transparent)]
+    Model(#[from] model::ModelError),
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    #[error("{op} {path}: {source}")]
+    Io {
+        op: &'static str,
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("the update thread panicked: {0}")]
+    Panicked(String),
+}
+
+/// Where the learner writes, and whether it resumes.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// `metrics.jsonl` and `checkpoints/` go here.
+    pub dir: PathBuf,
+    /// Continue from the newest complete checkpoint under `dir/checkpoints` if there is one.
+    pub resume: bool,
+}
+
+/// How a learner run ended.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct LearnerSummary {
+    pub learner_step: u64,
+    pub weights_version: u64,
+    /// Updates done by this process (a resumed run counts from its checkpoint).
+    pub updates_this_run: u64,
+    pub elapsed_s: f64,
+    pub updates_per_s: f64,
+    /// True when `total_updates` was reached; false when stopped early by shutdown.
+    pub finished: bool,
+    pub last_checkpoint: Option<PathBuf>,
+}
+
+/// Runs the learner until `total_updates` or until `shutdown` resolves. On either, it publishes
+/// its final weights and writes a final checkpoint.
+pub async fn run(
+    cfg: LearnerConfig,
+    ddpg_cfg: DdpgConfig,
+    replay: ReplayClient,
+    state: LearnerState,
+    opts: RunOptions,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> Result<LearnerSummary, LearnerError> {
+    cfg.validate().map_err(LearnerError::Config)?;
+    ddpg_cfg
+        .validate()
+        .map_err(|e| LearnerError::Config(e.to_string()))?;
+    let device = model::parse_device(&cfg.device)?;
+    if cfg.threads > 0 {
+        tch::set_num_threads(cfg.threads);
+    }
+    fs::create_dir_all(&opts.dir).map_err(|source| LearnerError::Io {
+        op: "create",
+        path: opts.dir.clone(),
+        source,
+    })?;
+    let ckpt_dir = opts.dir.join("checkpoints");
+
+    let (ddpg, version) = match opts
+        .resume
+        .then(|| checkpoint::latest(&ckpt_dir))
+        .transpose()?
+    {
+        Some(Some(path)) => {
+            let (meta, ddpg) = checkpoint::load(&path, device)?;
+            tracing::info!(path = %path.display(), step = meta.learner_step, "resuming learner");
+            (ddpg, meta.weights_version)
+        }
+        Some(None) => {
+            tracing::info!(dir = %ckpt_dir.display(), "no complete checkpoint to resume; starting fresh");
+            (Ddpg::new(ddpg_cfg, device)?, 0)
+        }
+        None => (Ddpg::new(ddpg_cfg, device)?, 0),
+    };
+    if ddpg.step() > 0 {
+        // A resumed learner publishes at once, so actors don't fall back to random actions.
+        state
+            .hub
+            .publish_version(version + 1, ddpg.step(), ddpg.actor_bytes()?);
+    }
+    state.set_progress(|p| {
+        p.learner_step = ddpg.step();
+        p.target_updates = cfg.total_updates;
+        p.finished = ddpg.step() >= cfg.total_updates;
+    });
+
+    let (batch_tx, batch_rx) = mpsc::channel::<TransitionBatch>(cfg.prefetch);
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let stop_flag = Arc::new(AtomicBool::new(false));
+    let sampler = tokio::spawn(sample_loop(cfg.clone(), replay, batch_tx, stop_rx));
+
+    let update = {
+        let (cfg, state, stop_flag) = (cfg.clone(), state.clone(), stop_flag.clone());
+        let dir = opts.dir.clone();
+        tokio::task::spawn_blocking(move || {
+            update_loop(cfg, ddpg, batch_rx, state, &dir, &stop_flag)
+        })
+    };
+    tokio::pin!(update);
+    tokio::pin!(shutdown);
+    let result = tokio::select! {
+        r = &mut update => r,
+        _ = &mut shutdown => {
+            tracing::info!("learner stopping on shutdown; writing a final checkpoint");
+            stop_flag.store(true, Ordering::SeqCst);
+            let _ = stop_tx.send(true);
+            update.await
+        }
+    };
+    let _ = stop_tx.send(true);
+    sampler.abort();
+    result.map_err(|e| LearnerError::Panicked(e.to_string()))?
+}
+
+/// Keeps a sample stream open and its batches queued. Reopens on deadline (the rate limiter held
+/// the batch back, e.g. during warm-up) and on errors, with capped backoff for the latter.
+async fn sample_loop(
+    cfg: LearnerConfig,
+    replay: ReplayClient,
+    tx: mpsc::Sender<TransitionBatch>,
+    mut stop: watch::Receiver<bool>,
+) {
+    let timeout = Duration::from_millis(cfg.sample_timeout_ms);
+    let mut backoff = Backoff::new(BackoffConfig::default());
+    let mut waits = 0u64;
+    'outer: loop {
+        if *stop.borrow() {
+            return;
+        }
+        let mut stream = tokio::select! {
+            s = replay.sample_stream(&cfg.table, cfg.batch_size, cfg.prefetch, timeout) => match s {
+                Ok(s) => s,
+                Err(e) => {
+                    tracing::warn!(error = %e, "cannot open a sample stream; retrying");
+                    backoff.wait().await;
+                    continue;
+                }
+            },
+            _ = stop.changed() => return,
+        };
+        loop {
+            let item = tokio::select! {
+                item = stream.next() => item,
+                _ = stop.changed() => return,
+            };
+            match item {
+                None => continue 'outer,
+                Some(Ok(batch)) => {
+                    backoff.reset();
+                    if tx.send(batch).await.is_err() {
+                        return;
+                    }
+                }
+                Some(Err(e)) if e.code() == Code::DeadlineExceeded => {
+                    waits += 1;
+                    if waits == 1 || waits.is_multiple_of(10) {
+                        tracing::info!(
+                            waits,
+                            "waiting for the replay rate limiter (warm-up or actors behind)"
+                        );
+                    }
+                    continue 'outer;
+                }
+                Some(Err(e)) => {
+                    tracing::warn!(error = %e, "sample stream failed; reopening");
+                    backoff.wait().await;
+                    continue 'outer;
+                }
+            }
+        }
+    }
+}
+
+struct MetricsFile {
+    path: PathBuf,
+    file: fs::File,
+}
+
+impl MetricsFile {
+    fn open(dir: &Path) -> Result<Self, LearnerError> {
+        let path = dir.join("metrics.jsonl");
+        let file = fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(|source| LearnerError::Io {
+                op: "open",
+                path: path.clone(),
+                source,
+            })?;
+        Ok(MetricsFile { path, file })
+    }
+
+    fn line(&mut self, v: &serde_json::Value) -> Result<(), LearnerError> {
+        writeln!(self.file, "{v}").map_err(|source| LearnerError::Io {
+            op: "write",
+            path: self.path.clone(),
+            source,
+        })
+    }
+}
+
+fn update_loop(
+    cfg: LearnerConfig,
+    mut ddpg: Ddpg,
+    mut rx: mpsc::Receiver<TransitionBatch>,
+    state: LearnerState,
+    dir: &Path,
+    stop: &AtomicBool,
+) -> Result<LearnerSummary, LearnerError> {
+    let ckpt_dir = dir.join("checkpoints");
+    let mut metrics = MetricsFile::open(dir)?;
+    let (obs_dim, act_dim) = (ddpg.config().obs_dim, ddpg.config().act_dim);
+    let device = ddpg.device();
+    let started = Instant::now();
+    let start_step = ddpg.step();
+    let mut window = (Instant::now(), ddpg.step());
+    let mut last_ckpt = None;
+    let mut last_published = 0;
+    let write_ckpt = |ddpg: &Ddpg, version: u64| -> Result<PathBuf, LearnerError> {
+        let meta = Meta {
+            learner_step: ddpg.step(),
+            weights_version: version,
+        };
+        Ok(checkpoint::write(
+            &ckpt_dir,
+            ddpg,
+            &meta,
+            cfg.keep_checkpoints,
+        )?)
+    };
+
+    while ddpg.step() < cfg.total_updates && !stop.load(Ordering::SeqCst) {
+        let Some(tb) = rx.blocking_recv() else { break };
+        if tb.obs_dim != obs_dim || tb.act_dim != act_dim {
+            return Err(LearnerError::Config(format!(
+                "replay table holds obs_dim {} act_dim {}, the networks expect {obs_dim} and {act_dim}",
+                tb.obs_dim, tb.act_dim
+            )));
+        }
+        let batch = Batch::from_columns(
+            Columns {
+                obs: &tb.obs,
+                action: &tb.action,
+                reward: &tb.reward,
+                next_obs: &tb.next_obs,
+                terminal: &tb.terminal,
+            },
+            obs_dim,
+            act_dim,
+            device,
+        )?;
+        let m = ddpg.update(&batch)?;
+        let step = m.step;
+        if step.is_multiple_of(cfg.publish_every) {
+            last_published = state.hub.publish(step, ddpg.actor_bytes()?);
+        }
+        if step.is_multiple_of(cfg.metrics_every) {
+            let (t0, s0) = window;
+            let rate = (step - s0) as f64 / t0.elapsed().as_secs_f64().max(1e-9);
+            window = (Instant::now(), step);
+            state.set_progress(|p| {
+                p.learner_step = step;
+                p.updates_per_s = rate;
+                p.critic_loss = m.critic_loss;
+                p.actor_loss = m.actor_loss;
+                p.mean_q = m.mean_q;
+            });
+            metrics.line(&serde_json::json!({
+                "kind": "update",
+                "step": step,
+                "wall_s": started.elapsed().as_secs_f64(),
+                "updates_per_s": rate,
+                "critic_loss": m.critic_loss,
+                "actor_loss": m.actor_loss,
+                "mean_q": m.mean_q,
+                "critic_grad_norm": m.critic_grad_norm,
+                "actor_grad_norm": m.actor_grad_norm,
+            }))?;
+            tracing::debug!(
+                step,
+                rate,
+                critic_loss = m.critic_loss,
+                mean_q = m.mean_q,
+                "learner"
+            );
+        } else {
+            state.set_progress(|p| p.learner_step = step);
+        }
+        if cfg.checkpoint_every > 0 && step.is_multiple_of(cfg.checkpoint_every) {
+            last_ckpt = Some(write_ckpt(&ddpg, state.hub.version())?);
+        }
+    }
+
+    // Final weights and checkpoint, unless this exact state is already out.
+    let step = ddpg.step();
+    if step > 0
+        && (last_published == 0 || state.hub.latest().is_none_or(|w| w.learner_step != step))
+    {
+        state.hub.publish(step, ddpg.actor_bytes()?);
+    }
+    if step > start_step || last_ckpt.is_none() {
+        last_ckpt = Some(write_ckpt(&ddpg, state.hub.version())?);
+    }
+    let finished = step >= cfg.total_updates;
+    let elapsed = started.elapsed().as_secs_f64();
+    let done = step - start_step;
+    state.set_progress(|p| {
+        p.learner_step = step;
+        p.finished = finished;
+    });
+    metrics.line(&serde_json::json!({
+        "kind": "end",
+        "step": step,
+        "finished": finished,
+        "wall_s": elapsed,
+        "updates_per_s": done as f64 / elapsed.max(1e-9),
+    }))?;
+    Ok(LearnerSummary {
+        learner_step: step,
+        weights_version: state.hub.version(),
+        updates_this_run: done,
+        elapsed_s: elapsed,
+        updates_per_s: done as f64 / elapsed.max(1e-9),
+        finished,
+        last_checkpoint: last_ckpt,
+    })
+}
