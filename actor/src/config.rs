@@ -1,0 +1,171 @@
+//! Actor, evaluator and world settings. Every field has a default and a TOML twin.
+
+use env::{Level, Strategy};
+use serde::{Deserialize, Serialize};
+
+/// Which workspaces the agent trains and is tested on.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct WorldConfig {
+    /// Level of the training buffer (the report trains on `medium`).
+    pub train_level: Level,
+    /// Workspaces per buffer (training and test buffers alike).
+    pub buffer_size: usize,
+    /// Seed of the workspace buffers. The test buffer of every level comes from the same seed,
+    /// from seeds distinct from the training buffer's.
+    pub buffer_seed: u64,
+}
+
+impl Default for WorldConfig {
+    fn default() -> Self {
+        WorldConfig {
+            train_level: Level::Medium,
+            buffer_size: 100,
+            buffer_seed: 0,
+        }
+    }
+}
+
+impl WorldConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        if self.buffer_size == 0 {
+            return Err("world.buffer_size must be at least 1".into());
+        }
+        Ok(())
+    }
+
+    /// The training buffer.
+    pub fn train_buffer(&self) -> env::WorkspaceBuffer {
+        env::WorkspaceBuffer::train_test(self.train_level, self.buffer_size, self.buffer_seed).0
+    }
+
+    /// The test buffer of `level` (unseen workspaces).
+    pub fn test_buffer(&self, level: Level) -> env::WorkspaceBuffer {
+        env::WorkspaceBuffer::train_test(level, self.buffer_size, self.buffer_seed).1
+    }
+}
+
+/// One actor process (or task).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ActorConfig {
+    /// Environments per actor, stepped together with one batched policy forward.
+    pub envs: usize,
+    /// Exploration: Gaussian noise N(0, σ) on each action component, then normalised.
+    pub sigma: f64,
+    /// Relabeling: `none`, `ct`, `ct+zigzag-filter`, `rp`, `rp+zigzag-filter`, `sl`.
+    pub strategy: Strategy,
+    /// Radians; the zig-zag filter skips episodes whose mean turn angle exceeds it.
+    pub zigzag_threshold: f64,
+    /// Replay table to insert into.
+    pub table: String,
+    /// Send a batch once this many transitions are pending.
+    pub flush_transitions: usize,
+    /// Batches sent ahead of their acknowledgements.
+    pub insert_window: usize,
+    /// The longest one batch may wait on the replay server's rate limiter before the actor
+    /// retries it.
+    pub insert_timeout_ms: u64,
+    /// Stop after this many real environment steps; 0 = run until stopped.
+    pub max_env_steps: u64,
+}
+
+impl Default for ActorConfig {
+    fn default() -> Self {
+        ActorConfig {
+            envs: 16,
+            sigma: 0.1,
+            strategy: "rp".parse().expect("a built-in strategy name"),
+            zigzag_threshold: env::relabel::DEFAULT_ZIGZAG_THRESHOLD,
+            table: "transitions".into(),
+            flush_transitions: 512,
+            insert_window: 4,
+            insert_timeout_ms: 10_000,
+            max_env_steps: 0,
+        }
+    }
+}
+
+impl ActorConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        if self.envs == 0 || self.envs > 4096 {
+            return Err(format!("actor.envs must be in 1..=4096, got {}", self.envs));
+        }
+        if !(self.sigma.is_finite() && self.sigma >= 0.0) {
+            return Err(format!(
+                "actor.sigma must be finite and >= 0, got {}",
+                self.sigma
+            ));
+        }
+        if !(self.zigzag_threshold.is_finite() && self.zigzag_threshold > 0.0) {
+            return Err(format!(
+                "actor.zigzag_threshold must be a positive angle in radians, got {}",
+                self.zigzag_threshold
+            ));
+        }
+        if self.table.is_empty() {
+            return Err("actor.table must not be empty".into());
+        }
+        if self.flush_transitions == 0 {
+            return Err("actor.flush_transitions must be at least 1".into());
+        }
+        if self.insert_window == 0 {
+            return Err("actor.insert_window must be at least 1".into());
+        }
+        if self.insert_timeout_ms == 0 {
+            return Err("actor.insert_timeout_ms must be at least 1".into());
+        }
+        Ok(())
+    }
+
+    /// The strategy with the configured zig-zag threshold.
+    pub fn strategy(&self) -> Strategy {
+        self.strategy.with_zigzag_threshold(self.zigzag_threshold)
+    }
+}
+
+/// The evaluator.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalConfig {
+    /// Episodes per level in the final evaluation (the report: 1000).
+    pub episodes: usize,
+    /// Episodes per level in the evaluations during training (the learning curve).
+    pub curve_episodes: usize,
+    /// Levels evaluated; `empty` only when asked.
+    pub levels: Vec<env::Level>,
+    /// Re-evaluate whenever the weights advance by this many learner updates; 0 = final only.
+    pub every_updates: u64,
+    /// Environments stepped together (one batched forward per step).
+    pub parallel_envs: usize,
+    /// Seed of the evaluation episodes' starts and goals (the same episodes every time).
+    pub seed: u64,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        EvalConfig {
+            episodes: 1000,
+            curve_episodes: 200,
+            levels: vec![Level::Easy, Level::Medium, Level::Hard],
+            every_updates: 20_000,
+            parallel_envs: 250,
+            seed: 12_345,
+        }
+    }
+}
+
+impl EvalConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        if self.episodes == 0 || self.curve_episodes == 0 {
+            return Err("eval.episodes and eval.curve_episodes must be at least 1".into());
+        }
+        if self.levels.is_empty() {
+            return Err("eval.levels must name at least one level".into());
+        }
+        if self.parallel_envs == 0 {
+            return Err("eval.parallel_envs must be at least 1".into());
+        }
+        Ok(())
+    }
+}

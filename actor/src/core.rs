@@ -1,0 +1,239 @@
+//! The synchronous heart of an actor: K environments stepped together with one batched policy
+//! forward, exploration noise, relabeling of finished episodes, and their transitions gathered
+//! into columnar batches for the replay server.
+
+use std::collections::{BTreeMap, HashMap};
+
+use env::{Env, Episode, Recorder, Strategy, WorkspaceBuffer};
+use model::Policy;
+use proto::replay::TransitionBatch;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use serde::Serialize;
+
+use crate::latent::Latents;
+use crate::{ACT_DIM, ActorError, LATENT_DIM, OBS_DIM};
+
+/// Counters of one actor.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct ActorStats {
+    /// Real environment steps.
+    pub env_steps: u64,
+    pub episodes: u64,
+    pub successes: u64,
+    /// Episodes by outcome name.
+    pub outcomes: BTreeMap<String, u64>,
+    pub relabeled: u64,
+    /// Failed episodes not relabeled, by reason.
+    pub skipped: BTreeMap<String, u64>,
+    pub real_transitions: u64,
+    pub hindsight_transitions: u64,
+    /// Steps taken with random actions because no weights had arrived yet.
+    pub random_steps: u64,
+}
+
+/// K environments of the training buffer, with their recorders.
+pub struct ActorCore {
+    buffer: WorkspaceBuffer,
+    latents: Latents,
+    strategy: Strategy,
+    noise: Option<Normal<f64>>,
+    rng: ChaCha8Rng,
+    envs: Vec<Env>,
+    ws: Vec<usize>,
+    recs: Vec<Recorder>,
+    obs: Vec<f32>,
+    /// Finished episodes not yet turned into transitions, with their buffer index.
+    finished: Vec<(Episode, usize)>,
+    pub stats: ActorStats,
+}
+
+impl ActorCore {
+    /// `seed` decides every start, goal, exploration draw and relabeling of this actor.
+    pub fn new(
+        envs: usize,
+        sigma: f64,
+        strategy: Strategy,
+        buffer: WorkspaceBuffer,
+        latents: Latents,
+        seed: u64,
+    ) -> Result<ActorCore, ActorError> {
+        if envs == 0 {
+            return Err(ActorError::Config(
+                "an actor needs at least one environment".into(),
+            ));
+        }
+        let noise = if sigma > 0.0 {
+            Some(Normal::new(0.0, sigma).map_err(|e| ActorError::Config(e.to_string()))?)
+        } else {
+            None
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut all = Vec::with_capacity(envs);
+        let mut ws = Vec::with_capacity(envs);
+        for _ in 0..envs {
+            let (i, w) = buffer.sample(&mut rng);
+            all.push(Env::in_workspace(w, &mut rng)?);
+            ws.push(i);
+        }
+        let recs = all.iter().map(Recorder::new).collect();
+        Ok(ActorCore {
+            buffer,
+            latents,
+            strategy,
+            noise,
+            rng,
+            envs: all,
+            ws,
+            recs,
+            obs: vec![0.0; envs * OBS_DIM],
+            finished: Vec::new(),
+            stats: ActorStats::default(),
+        })
+    }
+
+    pub fn envs(&self) -> usize {
+        self.envs.len()
+    }
+
+    /// Episodes finished and waiting for [`ActorCore::drain`].
+    pub fn pending_episodes(&self) -> usize {
+        self.finished.len()
+    }
+
+    /// One step of every environment. With `policy`, one batched forward plus N(0, σ) noise;
+    /// without (no weights yet), uniformly random unit actions.
+    pub fn step(&mut self, policy: Option<&Policy>) -> Result<(), ActorError> {
+        let k = self.envs.len();
+        let actions: Vec<[f64; 2]> = match policy {
+            Some(p) => {
+                for (i, e) in self.envs.iter().enumerate() {
+                    let row = &mut self.obs[i * OBS_DIM..(i + 1) * OBS_DIM];
+                    row[..4].copy_from_slice(&e.obs_prefix());
+                    row[4..].copy_from_slice(self.latents.of(self.ws[i]));
+                }
+                let out = p.act(&self.obs)?;
+                (0..k)
+                    .map(|i| {
+                        let mut a = [out[i * ACT_DIM] as f64, out[i * ACT_DIM + 1] as f64];
+                        if let Some(n) = &self.noise {
+                            a[0] += n.sample(&mut self.rng);
+                            a[1] += n.sample(&mut self.rng);
+                        }
+                        if a[0] * a[0] + a[1] * a[1] < 1e-12 {
+                            // Noise cancelled the action exactly: take a random direction.
+                            a = env::random_action(&mut self.rng);
+                        }
+                        a
+                    })
+                    .collect()
+            }
+            None => {
+                self.stats.random_steps += k as u64;
+                (0..k).map(|_| env::random_action(&mut self.rng)).collect()
+            }
+        };
+        for (i, a) in actions.into_iter().enumerate() {
+            let s = self.envs[i].step(a)?;
+            self.recs[i].record(&s);
+            self.stats.env_steps += 1;
+            if s.outcome.is_some() {
+                let (wi, w) = self.buffer.sample(&mut self.rng);
+                let fresh = Env::in_workspace(w, &mut self.rng)?;
+                let rec = std::mem::replace(&mut self.recs[i], Recorder::new(&fresh));
+                self.envs[i] = fresh;
+                let old_ws = std::mem::replace(&mut self.ws[i], wi);
+                if let Some(ep) = rec.finish() {
+                    self.finished.push((ep, old_ws));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Turns the finished episodes into transitions appended to `out`: each original (real),
+    /// then, for a failed one, its relabeled copy (hindsight). New workspaces are encoded in one
+    /// batched forward.
+    pub fn drain(&mut self, out: &mut TransitionBatch) -> Result<(), ActorError> {
+        let finished = std::mem::take(&mut self.finished);
+        let mut relabeled: Vec<Episode> = Vec::new();
+        for (ep, wi) in &finished {
+            self.stats.episodes += 1;
+            *self
+                .stats
+                .outcomes
+                .entry(ep.outcome.name().to_string())
+                .or_default() += 1;
+            if ep.is_success() {
+                self.stats.successes += 1;
+            }
+            push_episode(out, ep, self.latents.of(*wi), false);
+            self.stats.real_transitions += ep.len() as u64;
+            if ep.is_success() || self.strategy.method == env::Method::None {
+                continue;
+            }
+            match env::relabel(ep, &self.strategy, &mut self.rng) {
+                Ok(r) => {
+                    self.stats.relabeled += 1;
+                    relabeled.push(r);
+                }
+                Err(skip) => {
+                    *self
+                        .stats
+                        .skipped
+                        .entry(skip.name().to_string())
+                        .or_default() += 1
+                }
+            }
+        }
+        // A relabeled episode keeps its original's latent when its grid is unchanged (time-outs
+        // and obstacle cuts of `ct`); shifted and random-passage workspaces need a new one.
+        let originals: HashMap<env::Grid, [f32; LATENT_DIM]> = finished
+            .iter()
+            .map(|(ep, wi)| (ep.grid, *self.latents.of(*wi)))
+            .collect();
+        let new_grids: Vec<env::Grid> = relabeled
+            .iter()
+            .filter(|r| !originals.contains_key(&r.grid))
+            .map(|r| r.grid)
+            .collect();
+        let encoded = self.latents.encode(&new_grids)?;
+        let mut fresh = encoded.iter();
+        for r in &relabeled {
+            let latent = match originals.get(&r.grid) {
+                Some(l) => *l,
+                None => *fresh
+                    .next()
+                    .ok_or_else(|| ActorError::Config("encoder returned too few latents".into()))?,
+            };
+            push_episode(out, r, &latent, true);
+            self.stats.hindsight_transitions += r.len() as u64;
+        }
+        Ok(())
+    }
+}
+
+/// Appends an episode's transitions with `latent` to `out`.
+pub fn push_episode(
+    out: &mut TransitionBatch,
+    ep: &Episode,
+    latent: &[f32; LATENT_DIM],
+    hindsight: bool,
+) {
+    for t in ep.transitions() {
+        out.obs.extend_from_slice(&t.obs);
+        out.obs.extend_from_slice(latent);
+        out.action.extend_from_slice(&t.action);
+        out.reward.push(t.reward);
+        out.next_obs.extend_from_slice(&t.next_obs);
+        out.next_obs.extend_from_slice(latent);
+        out.terminal.push(if t.terminal { 1.0 } else { 0.0 });
+        out.hindsight.push(hindsight);
+    }
+}
+
+/// An empty batch of this system's dimensions.
+pub fn empty_batch(rows: usize) -> TransitionBatch {
+    TransitionBatch::with_capacity(OBS_DIM, ACT_DIM, rows)
+}

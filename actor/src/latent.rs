@@ -1,0 +1,49 @@
+//! CAE latents of workspaces: computed once per buffer, and in batches for relabeled workspaces.
+
+use std::sync::Arc;
+
+use env::{Grid, WorkspaceBuffer};
+
+use crate::LATENT_DIM;
+
+/// Something that summarises workspaces in `LATENT_DIM` numbers, many per call: the frozen CAE
+/// encoder in the system (`model::Cae`).
+pub trait Encoder: Send + Sync {
+    fn encode(&self, grids: &[Grid]) -> model::Result<Vec<[f32; LATENT_DIM]>>;
+}
+
+/// The frozen encoder plus the latents of one buffer's workspaces, by buffer index.
+#[derive(Clone)]
+pub struct Latents {
+    cae: Arc<dyn Encoder>,
+    buffer: Arc<Vec<[f32; LATENT_DIM]>>,
+}
+
+impl Latents {
+    /// Encodes every workspace of `buffer` in one batched forward.
+    pub fn for_buffer(cae: Arc<dyn Encoder>, buffer: &WorkspaceBuffer) -> model::Result<Latents> {
+        let grids: Vec<Grid> = buffer.workspaces.iter().map(|w| w.grid).collect();
+        let latents = cae.encode(&grids)?;
+        Ok(Latents {
+            cae,
+            buffer: Arc::new(latents),
+        })
+    }
+
+    /// The latent of buffer workspace `index`.
+    pub fn of(&self, index: usize) -> &[f32; LATENT_DIM] {
+        &self.buffer[index]
+    }
+
+    /// Encodes `grids` in one batched forward.
+    pub fn encode(&self, grids: &[Grid]) -> model::Result<Vec<[f32; LATENT_DIM]>> {
+        if grids.is_empty() {
+            return Ok(Vec::new());
+        }
+        self.cae.encode(grids)
+    }
+
+    pub fn encoder(&self) -> &Arc<dyn Encoder> {
+        &self.cae
+    }
+}

@@ -1,0 +1,63 @@
+//! The actor runtime and the evaluator.
+//!
+//! # Layout
+//! - [`config`]: [`WorldConfig`] (train level, buffers), [`ActorConfig`], [`EvalConfig`].
+//! - [`latent`]: [`Latents`], the CAE latent of each workspace, encoded in batches.
+//! - [`core`]: [`ActorCore`], synchronous: K environments, one batched policy forward per step,
+//!   exploration noise, relabeling of finished episodes, transitions into columnar batches.
+//! - [`weights`]: [`watch_weights`], the background task that follows the learner's broadcast.
+//! - [`runtime`]: [`run_actor`], the async actor: core thread → insert stream, with backpressure,
+//!   reconnects and resends of unacknowledged batches.
+//! - [`evaluate`]: deterministic evaluation on the test buffers ([`evaluate_level`]), the report's
+//!   table columns ([`LevelResult`]), and the evaluator role ([`run_evaluator`]).
+//!
+//! # Architecture invariants
+//! - **One batched forward per step** over all of an actor's environments.
+//! - **Backpressure reaches the environments**: the core thread blocks when the insert stream's
+//!   window is full, and the window fills when the replay server's rate limiter holds inserts.
+//! - **A batch is forgotten only once acknowledged**: unacknowledged batches are resent after a
+//!   reconnect (at-least-once delivery).
+//! - Real and hindsight transitions are flagged as such, so the rate limiter counts only real ones.
+
+pub mod config;
+pub mod core;
+pub mod evaluate;
+pub mod latent;
+pub mod runtime;
+pub mod weights;
+
+pub use config::{ActorConfig, EvalConfig, WorldConfig};
+pub use core::{ActorCore, ActorStats};
+pub use evaluate::{Evaluation, LevelResult, evaluate_level, run_evaluator};
+pub use latent::{Encoder, Latents};
+pub use runtime::{ActorSummary, run_actor};
+pub use weights::{WeightsUpdate, watch_weights};
+
+/// Observation size: scaled position (2) + scaled goal (2) + CAE latent.
+pub const OBS_DIM: usize = 4 + LATENT_DIM;
+/// Size of the CAE's workspace summary.
+pub const LATENT_DIM: usize = 16;
+pub const ACT_DIM: usize = 2;
+
+/// Why an actor or evaluator stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum ActorError {
+    #[error("invalid configuration: {0}")]
+    Config(String),
+    #[error(transparent)]
+    Env(#[from] env::EnvError),
+    #[error(transparent)]
+    Model(#[from] model::ModelError),
+    #[error(transparent)]
+    Replay(#[from] replay_server::ClientError),
+    #[error("learner: {0}")]
+    Learner(#[from] tonic::Status),
+    #[error("{op} {path}: {source}")]
+    Io {
+        op: &'static str,
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
+    #[error("a worker thread failed: {0}")]
+    Join(String),
+}

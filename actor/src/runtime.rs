@@ -1,0 +1,295 @@
+//! The async actor: a core thread steps the environments and hands over batches of transitions;
+//! this task streams them to the replay server, resending what was not acknowledged after a
+//! reconnect. Weights are followed in the background.
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+use std::time::Duration;
+
+use model::Policy;
+use proto::learner::v1::learner_client::LearnerClient;
+use proto::replay::TransitionBatch;
+use replay_server::{InsertStream, ReplayClient};
+use serde::Serialize;
+use tokio::sync::{mpsc, watch};
+use transport::{AuthChannel, Backoff, BackoffConfig};
+
+use crate::ActorError;
+use crate::config::{ActorConfig, WorldConfig};
+use crate::core::{ActorCore, ActorStats, empty_batch};
+use crate::latent::{Encoder, Latents};
+use crate::weights::{WeightsUpdate, watch_weights};
+
+/// How an actor run ended.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct ActorSummary {
+    pub id: u64,
+    pub stats: ActorStats,
+    /// Batches and transitions the replay server acknowledged (stored).
+    pub batches_acked: u64,
+    pub transitions_acked: u64,
+    /// Insert streams reopened after a failure.
+    pub reconnects: u64,
+    /// The newest weights version the actor acted with (0 = only random actions).
+    pub weights_version: u64,
+}
+
+/// Live counters, shared with whoever wants to watch the actor (progress bars, tests).
+#[derive(Clone, Debug, Default)]
+pub struct ActorProgress {
+    pub env_steps: u64,
+    pub transitions_acked: u64,
+    pub weights_version: u64,
+}
+
+/// Runs one actor until `shutdown` resolves or `cfg.max_env_steps` real steps are done.
+#[allow(clippy::too_many_arguments)]
+pub async fn run_actor(
+    cfg: ActorConfig,
+    world: WorldConfig,
+    id: u64,
+    seed: u64,
+    cae: Arc<dyn Encoder>,
+    replay: ReplayClient,
+    learner: LearnerClient<AuthChannel>,
+    progress: Option<watch::Sender<ActorProgress>>,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> Result<ActorSummary, ActorError> {
+    cfg.validate().map_err(ActorError::Config)?;
+    world.validate().map_err(ActorError::Config)?;
+    let buffer = world.train_buffer();
+    let latents = Latents::for_buffer(cae, &buffer)?;
+    let core = ActorCore::new(cfg.envs, cfg.sigma, cfg.strategy(), buffer, latents, seed)?;
+    let progress = progress.unwrap_or_else(|| watch::channel(ActorProgress::default()).0);
+
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let (weights_tx, weights_rx) = watch::channel::<Option<WeightsUpdate>>(None);
+    let watcher = tokio::spawn(watch_weights(learner, weights_tx, stop_rx.clone()));
+
+    // Capacity 1: the core thread blocks as soon as the sender is behind, so backpressure from
+    // the replay server reaches the environments.
+    let (batch_tx, mut batch_rx) = mpsc::channel::<TransitionBatch>(1);
+    let core_task = {
+        let (cfg, stop_rx, progress) = (cfg.clone(), stop_rx.clone(), progress.clone());
+        tokio::task::spawn_blocking(move || {
+            core_loop(cfg, core, weights_rx, batch_tx, stop_rx, progress)
+        })
+    };
+
+    let mut sender = Sender::new(&cfg, replay);
+    tokio::pin!(shutdown);
+    let mut stopping = false;
+    loop {
+        tokio::select! {
+            b = batch_rx.recv() => match b {
+                Some(batch) => {
+                    sender.send(batch, &stop_rx).await?;
+                    progress.send_modify(|p| p.transitions_acked = sender.transitions_acked);
+                }
+                None => break,
+            },
+            _ = &mut shutdown, if !stopping => {
+                stopping = true;
+                let _ = stop_tx.send(true);
+            }
+        }
+    }
+    let _ = stop_tx.send(true);
+    let (stats, version) = core_task
+        .await
+        .map_err(|e| ActorError::Join(e.to_string()))??;
+    // Whatever was sent gets its acknowledgement before the actor reports, if the server lives.
+    if let Err(e) = sender.finish().await {
+        tracing::warn!(actor = id, error = %e, unacked = sender.unacked.len(), "could not flush the last batches");
+    }
+    watcher.abort();
+    progress.send_modify(|p| p.transitions_acked = sender.transitions_acked);
+    Ok(ActorSummary {
+        id,
+        stats,
+        batches_acked: sender.batches_acked,
+        transitions_acked: sender.transitions_acked,
+        reconnects: sender.reconnects,
+        weights_version: version,
+    })
+}
+
+fn core_loop(
+    cfg: ActorConfig,
+    mut core: ActorCore,
+    mut weights: watch::Receiver<Option<WeightsUpdate>>,
+    tx: mpsc::Sender<TransitionBatch>,
+    stop: watch::Receiver<bool>,
+    progress: watch::Sender<ActorProgress>,
+) -> Result<(ActorStats, u64), ActorError> {
+    let mut policy: Option<Policy> = None;
+    let mut version = 0;
+    let mut out = empty_batch(cfg.flush_transitions * 2);
+    loop {
+        if *stop.borrow() {
+            break;
+        }
+        if weights.has_changed().unwrap_or(false) {
+            let w = weights.borrow_and_update().clone();
+            if let Some(w) = w {
+                match Policy::from_bytes(&w.actor, model::Device::Cpu) {
+                    Ok(p) => {
+                        if version == 0 {
+                            tracing::info!(
+                                version = w.version,
+                                step = w.learner_step,
+                                "first weights: acting with the policy"
+                            );
+                        }
+                        policy = Some(p);
+                        version = w.version;
+                    }
+                    Err(e) => {
+                        tracing::warn!(version = w.version, error = %e, "ignoring undecodable weights")
+                    }
+                }
+            }
+        }
+        core.step(policy.as_ref())?;
+        let done = cfg.max_env_steps > 0 && core.stats.env_steps >= cfg.max_env_steps;
+        if core.pending_episodes() > 0 {
+            core.drain(&mut out)?;
+        }
+        if out.len() >= cfg.flush_transitions || (done && !out.is_empty()) {
+            let batch = std::mem::replace(&mut out, empty_batch(cfg.flush_transitions * 2));
+            if tx.blocking_send(batch).is_err() {
+                break;
+            }
+        }
+        progress.send_modify(|p| {
+            p.env_steps = core.stats.env_steps;
+            p.weights_version = version;
+        });
+        if done {
+            break;
+        }
+    }
+    Ok((core.stats, version))
+}
+
+/// The insert side: one stream, reopened on failure, with every unacknowledged batch kept for
+/// resending.
+struct Sender {
+    replay: ReplayClient,
+    table: String,
+    timeout: Duration,
+    window: usize,
+    stream: Option<InsertStream>,
+    /// Sent and not yet acknowledged, oldest first: (sequence on the current stream, batch).
+    unacked: VecDeque<(u64, TransitionBatch)>,
+    backoff: Backoff,
+    batches_acked: u64,
+    transitions_acked: u64,
+    reconnects: u64,
+}
+
+impl Sender {
+    fn new(cfg: &ActorConfig, replay: ReplayClient) -> Self {
+        Sender {
+            replay,
+            table: cfg.table.clone(),
+            timeout: Duration::from_millis(cfg.insert_timeout_ms),
+            window: cfg.insert_window,
+            stream: None,
+            unacked: VecDeque::new(),
+            backoff: Backoff::new(BackoffConfig::default()),
+            batches_acked: 0,
+            transitions_acked: 0,
+            reconnects: 0,
+        }
+    }
+
+    fn settle(&mut self) {
+        if let Some(s) = self.stream.as_mut() {
+            for ack in s.take_acks() {
+                while self
+                    .unacked
+                    .front()
+                    .is_some_and(|(seq, _)| *seq <= ack.sequence)
+                {
+                    if let Some((_, b)) = self.unacked.pop_front() {
+                        self.batches_acked += 1;
+                        self.transitions_acked += b.len() as u64;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Sends `batch`, reconnecting and resending until it is handed to a live stream. Gives up
+    /// only when `stop` turns true (the batch then stays unacknowledged and is reported).
+    async fn send(
+        &mut self,
+        batch: TransitionBatch,
+        stop: &watch::Receiver<bool>,
+    ) -> Result<(), ActorError> {
+        self.unacked.push_back((0, batch));
+        loop {
+            match self.try_send_pending().await {
+                Ok(()) => {
+                    self.backoff.reset();
+                    return Ok(());
+                }
+                Err(e) => {
+                    if *stop.borrow() {
+                        return Ok(());
+                    }
+                    if matches!(e, replay_server::ClientError::Batch(_)) {
+                        // The batch itself is invalid: resending cannot help. A bug, not a peer.
+                        return Err(e.into());
+                    }
+                    tracing::warn!(error = %e, unacked = self.unacked.len(), "insert stream failed; reconnecting");
+                    self.stream = None;
+                    self.reconnects += 1;
+                    self.backoff.wait().await;
+                }
+            }
+        }
+    }
+
+    /// Opens a stream if needed and sends every batch not yet sent on it.
+    async fn try_send_pending(&mut self) -> Result<(), replay_server::ClientError> {
+        if self.stream.is_none() {
+            let s = self
+                .replay
+                .insert_stream(&self.table, self.timeout, self.window)
+                .await?;
+            self.stream = Some(s);
+            // A new stream numbers from 1: everything unacknowledged goes again.
+            for entry in self.unacked.iter_mut() {
+                entry.0 = 0;
+            }
+        }
+        let n = self.unacked.len();
+        for i in 0..n {
+            if self.unacked[i].0 != 0 {
+                continue;
+            }
+            let stream = self.stream.as_mut().expect("opened above");
+            let seq = stream.send(&self.unacked[i].1).await?;
+            self.unacked[i].0 = seq;
+        }
+        self.settle();
+        Ok(())
+    }
+
+    async fn finish(&mut self) -> Result<(), replay_server::ClientError> {
+        if self.unacked.iter().any(|(seq, _)| *seq == 0) {
+            self.try_send_pending().await?;
+        }
+        if let Some(mut s) = self.stream.take() {
+            s.flush().await?;
+            self.stream = Some(s);
+            self.settle();
+            if let Some(s) = self.stream.take() {
+                s.finish().await?;
+            }
+        }
+        Ok(())
+    }
+}
