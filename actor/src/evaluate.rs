@@ -18,7 +18,7 @@ use tokio::sync::watch;
 use transport::AuthChannel;
 
 use crate::config::{EvalConfig, WorldConfig};
-use crate::latent::{Encoder, Latents};
+use crate::latent::{Latents, SharedEncoder};
 use crate::weights::{WeightsUpdate, watch_weights};
 use crate::{ACT_DIM, ActorError, OBS_DIM};
 
@@ -211,7 +211,7 @@ pub struct TestSet {
 
 impl TestSet {
     pub fn new(
-        cae: Arc<dyn Encoder>,
+        cae: SharedEncoder,
         world: &WorldConfig,
         levels: &[Level],
     ) -> Result<TestSet, ActorError> {
@@ -266,7 +266,7 @@ pub const CURVE_FILE: &str = "evaluations.jsonl";
 pub async fn run_evaluator(
     cfg: EvalConfig,
     world: WorldConfig,
-    cae: Arc<dyn Encoder>,
+    cae: SharedEncoder,
     learner: LearnerClient<AuthChannel>,
     dir: PathBuf,
     shutdown: impl std::future::Future<Output = ()>,

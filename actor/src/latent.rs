@@ -1,6 +1,6 @@
 //! CAE latents of workspaces: computed once per buffer, and in batches for relabeled workspaces.
 
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use env::{Grid, WorkspaceBuffer};
 
@@ -8,22 +8,30 @@ use crate::LATENT_DIM;
 
 /// Something that summarises workspaces in `LATENT_DIM` numbers, many per call: the frozen CAE
 /// encoder in the system (`model::Cae`).
-pub trait Encoder: Send + Sync {
+/// Used behind a mutex (libtorch tensors are `Send`, not `Sync`); encoding is short.
+pub trait Encoder: Send {
     fn encode(&self, grids: &[Grid]) -> model::Result<Vec<[f32; LATENT_DIM]>>;
+}
+
+/// An encoder shared by the tasks of a process.
+pub type SharedEncoder = Arc<Mutex<dyn Encoder>>;
+
+fn lock(e: &SharedEncoder) -> std::sync::MutexGuard<'_, dyn Encoder + 'static> {
+    e.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 /// The frozen encoder plus the latents of one buffer's workspaces, by buffer index.
 #[derive(Clone)]
 pub struct Latents {
-    cae: Arc<dyn Encoder>,
+    cae: SharedEncoder,
     buffer: Arc<Vec<[f32; LATENT_DIM]>>,
 }
 
 impl Latents {
     /// Encodes every workspace of `buffer` in one batched forward.
-    pub fn for_buffer(cae: Arc<dyn Encoder>, buffer: &WorkspaceBuffer) -> model::Result<Latents> {
+    pub fn for_buffer(cae: SharedEncoder, buffer: &WorkspaceBuffer) -> model::Result<Latents> {
         let grids: Vec<Grid> = buffer.workspaces.iter().map(|w| w.grid).collect();
-        let latents = cae.encode(&grids)?;
+        let latents = lock(&cae).encode(&grids)?;
         Ok(Latents {
             cae,
             buffer: Arc::new(latents),
@@ -40,10 +48,10 @@ impl Latents {
         if grids.is_empty() {
             return Ok(Vec::new());
         }
-        self.cae.encode(grids)
+        lock(&self.cae).encode(grids)
     }
 
-    pub fn encoder(&self) -> &Arc<dyn Encoder> {
+    pub fn encoder(&self) -> &SharedEncoder {
         &self.cae
     }
 }

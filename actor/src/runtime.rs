@@ -3,7 +3,6 @@
 //! reconnect. Weights are followed in the background.
 
 use std::collections::VecDeque;
-use std::sync::Arc;
 use std::time::Duration;
 
 use model::Policy;
@@ -17,7 +16,7 @@ use transport::{AuthChannel, Backoff, BackoffConfig};
 use crate::ActorError;
 use crate::config::{ActorConfig, WorldConfig};
 use crate::core::{ActorCore, ActorStats, empty_batch};
-use crate::latent::{Encoder, Latents};
+use crate::latent::{Latents, SharedEncoder};
 use crate::weights::{WeightsUpdate, watch_weights};
 
 /// How an actor run ended.
@@ -49,7 +48,7 @@ pub async fn run_actor(
     world: WorldConfig,
     id: u64,
     seed: u64,
-    cae: Arc<dyn Encoder>,
+    cae: SharedEncoder,
     replay: ReplayClient,
     learner: LearnerClient<AuthChannel>,
     progress: Option<watch::Sender<ActorProgress>>,

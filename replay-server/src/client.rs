@@ -1,4 +1,5 @@
-//! A typed client for the replay service, over any tonic [`Channel`] (TCP, TLS, in-memory).
+//! A typed client for the replay service, over a [`transport::AuthChannel`] (TCP, TLS,
+//! in-memory; with the bearer token and default deadline that `transport::connect` sets up).
 //!
 //! **Architecture Invariant:** every call has a deadline. Unary calls and every wait for a
 //! streamed message are bounded by a client-side timer as well as by what the server is told,
@@ -18,8 +19,8 @@ use proto::replay::v1::{
 use proto::replay::{BatchError, TransitionBatch};
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
-use tonic::transport::{Channel, Endpoint};
 use tonic::{Code, Request, Status, Streaming};
+use transport::{AuthChannel, ClientSecurity, ConnectOptions, Target};
 
 /// Why a client call failed.
 #[derive(Debug, thiserror::Error)]
@@ -31,7 +32,7 @@ pub enum ClientError {
     #[error("connecting to {endpoint}: {source}")]
     Connect {
         endpoint: String,
-        source: tonic::transport::Error,
+        source: Box<transport::ConnectError>,
     },
     #[error("invalid batch: {0}")]
     Batch(#[from] BatchError),
@@ -94,43 +95,47 @@ async fn bounded<T>(
     }
 }
 
+/// Streams live as long as their user keeps them; each message has its own client-side bound,
+/// and keepalive notices a dead peer. This replaces the channel's default call deadline.
+fn long_lived<T>(mut req: Request<T>) -> Request<T> {
+    req.set_timeout(Duration::from_secs(7 * 24 * 3600));
+    req
+}
+
 #[derive(Clone)]
 pub struct ReplayClient {
-    inner: ReplayServiceClient<Channel>,
+    inner: ReplayServiceClient<AuthChannel>,
     cfg: ClientConfig,
 }
 
 impl ReplayClient {
-    pub fn new(channel: Channel) -> Self {
+    pub fn new(channel: AuthChannel) -> Self {
         Self::with_config(channel, ClientConfig::default())
     }
 
-    pub fn with_config(channel: Channel, cfg: ClientConfig) -> Self {
+    pub fn with_config(channel: AuthChannel, cfg: ClientConfig) -> Self {
         let inner = ReplayServiceClient::new(channel)
             .max_decoding_message_size(cfg.max_message_bytes)
             .max_encoding_message_size(cfg.max_message_bytes);
         Self { inner, cfg }
     }
 
-    /// Connects over plain TCP (`http://host:port`), with a connect timeout, TCP_NODELAY and
-    /// HTTP/2 keep-alives that notice a dead peer within about 20 s even on an idle stream.
+    /// Connects over plain TCP (`http://host:port`), without token, with `transport`'s
+    /// keepalives (a dead peer is noticed within about 30 s even on an idle stream). For TLS, a
+    /// token or in-memory connections, use `transport::connect` and [`ReplayClient::new`].
     pub async fn connect(uri: &str, connect_timeout: Duration) -> Result<Self, ClientError> {
-        let err = |source| ClientError::Connect {
-            endpoint: uri.to_string(),
-            source,
+        let opts = ConnectOptions {
+            connect_timeout,
+            deadline: connect_timeout,
+            max_attempts: Some(1),
+            ..ConnectOptions::default()
         };
-        let channel = Endpoint::from_shared(uri.to_string())
-            .map_err(err)?
-            .connect_timeout(connect_timeout)
-            .tcp_nodelay(true)
-            .http2_keep_alive_interval(Duration::from_secs(10))
-            .keep_alive_timeout(Duration::from_secs(10))
-            .keep_alive_while_idle(true)
-            .initial_stream_window_size(Some(4 << 20))
-            .initial_connection_window_size(Some(16 << 20))
-            .connect()
+        let channel = transport::connect(Target::url(uri), &ClientSecurity::insecure(), opts)
             .await
-            .map_err(err)?;
+            .map_err(|e| ClientError::Connect {
+                endpoint: uri.to_string(),
+                source: Box::new(e),
+            })?;
         Ok(Self::new(channel))
     }
 
@@ -149,7 +154,7 @@ impl ReplayClient {
         let acks = bounded(
             "opening an insert stream",
             self.cfg.call_timeout,
-            inner.insert(Request::new(ReceiverStream::new(rx))),
+            inner.insert(long_lived(Request::new(ReceiverStream::new(rx)))),
         )
         .await?
         .into_inner();
@@ -199,13 +204,13 @@ impl ReplayClient {
         in_flight: usize,
         per_batch_deadline: Duration,
     ) -> Result<SampleStream, ClientError> {
-        let req = Request::new(SampleStreamRequest {
+        let req = long_lived(Request::new(SampleStreamRequest {
             table: table.to_string(),
             batch_size: u32::try_from(batch_size).unwrap_or(u32::MAX),
             timeout_ms: server_budget(per_batch_deadline),
             max_in_flight: u32::try_from(in_flight).unwrap_or(u32::MAX),
             max_batches: 0,
-        });
+        }));
         let mut inner = self.inner.clone();
         let inner = bounded(
             "opening a sample stream",
