@@ -272,11 +272,130 @@ fn check_terminal(terminal: &[f32]) -> Result<(), BatchError> {
 
 /// Packs f32 values as little-endian bytes.
 pub fn encode_f32(values: &[f32]) -> Bytes {
-    let mut out = Vec::with_capacity(values.len() * 4);
-    for v in values {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
+    let mut out = vec![0u8; values.len() * 4];
+    put_f32(&mut out, values);
     Bytes::from(out)
+}
+
+/// Writes `values` little-endian into `out` (exactly `4 * values.len()` bytes). A fixed-size
+/// loop the compiler turns into a plain copy on little-endian machines.
+fn put_f32(out: &mut [u8], values: &[f32]) {
+    for (dst, v) in out.chunks_exact_mut(4).zip(values) {
+        dst.copy_from_slice(&v.to_le_bytes());
+    }
+}
+
+/// Anything rows can be appended to: a [`TransitionBatch`], or a [`WireBatchBuilder`] that
+/// writes the wire columns directly.
+pub trait RowSink {
+    fn push_row(
+        &mut self,
+        obs: &[f32],
+        action: &[f32],
+        reward: f32,
+        next_obs: &[f32],
+        terminal: f32,
+        hindsight: bool,
+    );
+}
+
+impl RowSink for TransitionBatch {
+    fn push_row(
+        &mut self,
+        obs: &[f32],
+        action: &[f32],
+        reward: f32,
+        next_obs: &[f32],
+        terminal: f32,
+        hindsight: bool,
+    ) {
+        self.obs.extend_from_slice(obs);
+        self.action.extend_from_slice(action);
+        self.reward.push(reward);
+        self.next_obs.extend_from_slice(next_obs);
+        self.terminal.push(terminal);
+        self.hindsight.push(hindsight);
+    }
+}
+
+/// Builds a wire batch row by row without an intermediate [`TransitionBatch`]. For rows that
+/// were validated when they came in (the replay server's sample path): it does not check them
+/// again.
+#[derive(Debug)]
+pub struct WireBatchBuilder {
+    obs_dim: usize,
+    act_dim: usize,
+    rows: usize,
+    obs: Vec<u8>,
+    action: Vec<u8>,
+    reward: Vec<u8>,
+    next_obs: Vec<u8>,
+    terminal: Vec<u8>,
+    hindsight: Vec<u8>,
+}
+
+impl WireBatchBuilder {
+    pub fn with_capacity(obs_dim: usize, act_dim: usize, rows: usize) -> Self {
+        Self {
+            obs_dim,
+            act_dim,
+            rows: 0,
+            obs: Vec::with_capacity(rows * obs_dim * 4),
+            action: Vec::with_capacity(rows * act_dim * 4),
+            reward: Vec::with_capacity(rows * 4),
+            next_obs: Vec::with_capacity(rows * obs_dim * 4),
+            terminal: Vec::with_capacity(rows * 4),
+            hindsight: Vec::with_capacity(rows),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.rows
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.rows == 0
+    }
+
+    pub fn finish(self) -> v1::TransitionBatch {
+        v1::TransitionBatch {
+            count: self.rows as u32,
+            obs_dim: self.obs_dim as u32,
+            act_dim: self.act_dim as u32,
+            obs: self.obs.into(),
+            action: self.action.into(),
+            reward: self.reward.into(),
+            next_obs: self.next_obs.into(),
+            terminal: self.terminal.into(),
+            hindsight: self.hindsight.into(),
+        }
+    }
+}
+
+fn append_f32(out: &mut Vec<u8>, values: &[f32]) {
+    let start = out.len();
+    out.resize(start + values.len() * 4, 0);
+    put_f32(&mut out[start..], values);
+}
+
+impl RowSink for WireBatchBuilder {
+    fn push_row(
+        &mut self,
+        obs: &[f32],
+        action: &[f32],
+        reward: f32,
+        next_obs: &[f32],
+        terminal: f32,
+        hindsight: bool,
+    ) {
+        append_f32(&mut self.obs, obs);
+        append_f32(&mut self.action, action);
+        self.reward.extend_from_slice(&reward.to_le_bytes());
+        append_f32(&mut self.next_obs, next_obs);
+        self.terminal.extend_from_slice(&terminal.to_le_bytes());
+        self.hindsight.push(hindsight as u8);
+        self.rows += 1;
+    }
 }
 
 /// Unpacks `count * width` little-endian f32 values of `column`, checking the byte length and that
@@ -301,10 +420,10 @@ pub fn decode_f32(
             elem_bytes: 4,
         });
     }
-    let values: Vec<f32> = bytes
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect();
+    let mut values = vec![0f32; count * width];
+    for (v, c) in values.iter_mut().zip(bytes.chunks_exact(4)) {
+        *v = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+    }
     check_finite(column, &values, width)?;
     Ok(values)
 }
@@ -442,6 +561,24 @@ mod tests {
         let mut w = good;
         w.count = u32::MAX;
         assert!(TransitionBatch::from_wire(&w).is_err());
+    }
+
+    #[test]
+    fn builder_matches_to_wire() {
+        let b = batch(9, 4, 2);
+        let mut w = WireBatchBuilder::with_capacity(4, 2, 9);
+        for i in 0..9 {
+            w.push_row(
+                &b.obs[i * 4..i * 4 + 4],
+                &b.action[i * 2..i * 2 + 2],
+                b.reward[i],
+                &b.next_obs[i * 4..i * 4 + 4],
+                b.terminal[i],
+                b.hindsight[i],
+            );
+        }
+        assert_eq!(w.len(), 9);
+        assert_eq!(w.finish(), b.to_wire().expect("valid"));
     }
 
     #[test]

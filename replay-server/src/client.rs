@@ -120,6 +120,15 @@ impl ReplayClient {
         Self { inner, cfg }
     }
 
+    /// The same connection with other settings (deadlines, message limit).
+    pub fn configured(self, cfg: ClientConfig) -> Self {
+        let inner = self
+            .inner
+            .max_decoding_message_size(cfg.max_message_bytes)
+            .max_encoding_message_size(cfg.max_message_bytes);
+        Self { inner, cfg }
+    }
+
     /// Connects over plain TCP (`http://host:port`), without token, with `transport`'s
     /// keepalives (a dead peer is noticed within about 30 s even on an idle stream). For TLS, a
     /// token or in-memory connections, use `transport::connect` and [`ReplayClient::new`].

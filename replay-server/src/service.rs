@@ -9,7 +9,7 @@ use proto::replay::v1::{
     self, InsertAck, InsertRequest, SampleRequest, SampleResponse, SampleStreamRequest,
     replay_service_server::ReplayService,
 };
-use proto::replay::{BatchError, TransitionBatch};
+use proto::replay::{BatchError, TransitionBatch, WireBatchBuilder};
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Code, Request, Response, Status, Streaming};
@@ -222,13 +222,9 @@ impl ReplayService for ReplayServiceImpl {
         let table = self.core.table(&req.table)?;
         self.check_sample_size(table, req.batch_size)?;
         let deadline = self.deadline(req.timeout_ms, header);
-        let batch = table
-            .sample(req.batch_size as usize, deadline)
+        let wire = sample_wire(table, req.batch_size as usize, deadline)
             .await
             .map_err(table_status)?;
-        let wire = batch
-            .to_wire()
-            .map_err(|e| Status::internal(format!("stored rows failed validation: {e}")))?;
         Ok(Response::new(SampleResponse { batch: Some(wire) }))
     }
 
@@ -328,6 +324,17 @@ impl ReplayService for ReplayServiceImpl {
             seconds: w.elapsed.as_secs_f64(),
         }))
     }
+}
+
+/// Samples straight into wire columns: rows were validated on the way in.
+async fn sample_wire(
+    table: &Table,
+    batch_size: usize,
+    deadline: Instant,
+) -> Result<v1::TransitionBatch, TableError> {
+    let c = table.config();
+    let b = WireBatchBuilder::with_capacity(c.obs_dim, c.act_dim, batch_size);
+    Ok(table.sample_into(batch_size, deadline, b).await?.finish())
 }
 
 pub(crate) fn table_info(t: &Table) -> v1::TableInfo {

@@ -12,7 +12,7 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use proto::replay::TransitionBatch;
+use proto::replay::{RowSink, TransitionBatch};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tokio::sync::Notify;
@@ -128,17 +128,16 @@ impl Store {
     }
 
     /// Copies the row at `slot` onto the end of `out`.
-    pub(crate) fn push_row(&self, slot: usize, out: &mut TransitionBatch) {
+    pub(crate) fn push_row<S: RowSink>(&self, slot: usize, out: &mut S) {
         let (od, ad) = (self.obs_dim, self.act_dim);
-        out.obs
-            .extend_from_slice(&self.obs[slot * od..(slot + 1) * od]);
-        out.action
-            .extend_from_slice(&self.action[slot * ad..(slot + 1) * ad]);
-        out.reward.push(self.reward[slot]);
-        out.next_obs
-            .extend_from_slice(&self.next_obs[slot * od..(slot + 1) * od]);
-        out.terminal.push(self.terminal[slot]);
-        out.hindsight.push(self.hindsight[slot] != 0);
+        out.push_row(
+            &self.obs[slot * od..(slot + 1) * od],
+            &self.action[slot * ad..(slot + 1) * ad],
+            self.reward[slot],
+            &self.next_obs[slot * od..(slot + 1) * od],
+            self.terminal[slot],
+            self.hindsight[slot] != 0,
+        );
     }
 }
 
@@ -399,14 +398,29 @@ impl Table {
         batch_size: usize,
         deadline: Instant,
     ) -> Result<TransitionBatch, TableError> {
+        let (od, ad) = (self.cfg.obs_dim, self.cfg.act_dim);
+        self.sample_into(
+            batch_size,
+            deadline,
+            TransitionBatch::with_capacity(od, ad, batch_size),
+        )
+        .await
+    }
+
+    /// Like [`sample`](Self::sample), appending the rows to `out` (e.g. straight into wire
+    /// columns).
+    pub async fn sample_into<S: RowSink>(
+        &self,
+        batch_size: usize,
+        deadline: Instant,
+        mut out: S,
+    ) -> Result<S, TableError> {
         self.check_sample(batch_size)?;
         let mut guard = WaitGuard {
             started: None,
             waiting: &self.samples_waiting,
             blocked_ns: &self.sample_blocked_ns,
         };
-        let mut out =
-            TransitionBatch::with_capacity(self.cfg.obs_dim, self.cfg.act_dim, batch_size);
         loop {
             let notified = self.sample_ready.notified();
             tokio::pin!(notified);

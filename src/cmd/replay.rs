@@ -1,0 +1,514 @@
+//! `hwr replay-server` (the replay service) and `hwr bench replay` (its throughput over loopback).
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use clap::Args;
+use replay_server::config::parse_duration;
+use replay_server::{RateLimiterConfig, ReplayClient, ReplayConfig, ReplayServer, TableConfig};
+
+/// Flags of `hwr replay-server`. Each has a TOML twin (same name, `_` for `-`) in the config
+/// file's `[replay]` section; table flags have twins in `[[replay.tables]]`. Flags win.
+#[derive(Args, Debug, Default)]
+#[command(after_long_help = "\
+TOML example (a [replay] section of an experiment file, or a file of only its contents):
+
+  [replay]
+  listen = \"0.0.0.0:50051\"
+  metrics_listen = \"0.0.0.0:9464\"
+  checkpoint_dir = \"runs/replay\"
+  checkpoint_every = \"10m\"
+  [[replay.tables]]
+  name = \"transitions\"
+  obs_dim = 20
+  act_dim = 2
+  capacity = 1000000
+  rate_limiter = { samples_per_insert = 256, min_size_to_sample = 10000 }
+
+Shutdown (SIGTERM or Ctrl-C): stop accepting, finish in-flight batches, write a final checkpoint.
+On start the newest complete checkpoint in --checkpoint-dir is restored; incomplete ones are
+skipped with a warning.")]
+pub struct ReplayServerArgs {
+    /// TOML configuration file.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Print the effective configuration as TOML and exit.
+    #[arg(long)]
+    pub print_config: bool,
+    /// gRPC listen address [default: 127.0.0.1:50051].
+    #[arg(long, value_name = "ADDR")]
+    pub listen: Option<String>,
+    /// Prometheus metrics at http://ADDR/metrics; "" disables [default: 127.0.0.1:9464].
+    #[arg(long, value_name = "ADDR")]
+    pub metrics_listen: Option<String>,
+    /// Largest gRPC message, bytes; larger inserts get RESOURCE_EXHAUSTED [default: 4194304].
+    #[arg(long, value_name = "BYTES")]
+    pub max_message_bytes: Option<usize>,
+    /// Longest any call waits on a rate limiter, whatever the client asks [default: 30s].
+    #[arg(long, value_name = "DURATION", value_parser = parse_duration)]
+    pub max_wait: Option<Duration>,
+    /// Checkpoint folder; restored from on start. Without it nothing is checkpointed.
+    #[arg(long, value_name = "DIR")]
+    pub checkpoint_dir: Option<PathBuf>,
+    /// Write a checkpoint this often, e.g. 10m (needs --checkpoint-dir).
+    #[arg(long, value_name = "DURATION", value_parser = parse_duration)]
+    pub checkpoint_every: Option<Duration>,
+    /// Complete checkpoints to keep [default: 2].
+    #[arg(long, value_name = "N")]
+    pub checkpoint_keep: Option<usize>,
+    /// Rows copied per checkpoint step; bounds checkpoint memory [default: 16384].
+    #[arg(long, value_name = "ROWS")]
+    pub checkpoint_chunk_rows: Option<usize>,
+    /// On shutdown, how long to wait for in-flight calls [default: 10s].
+    #[arg(long, value_name = "DURATION", value_parser = parse_duration)]
+    pub shutdown_grace: Option<Duration>,
+    #[command(flatten)]
+    pub table: TableFlags,
+}
+
+/// Table flags: they apply to the table named by --table, or to the only table.
+#[derive(Args, Debug, Default)]
+pub struct TableFlags {
+    /// Table the flags below apply to; renames the only table if none has this name
+    /// [default: transitions].
+    #[arg(long, value_name = "NAME")]
+    pub table: Option<String>,
+    /// Observation size [default: 20].
+    #[arg(long)]
+    pub obs_dim: Option<usize>,
+    /// Action size [default: 2].
+    #[arg(long)]
+    pub act_dim: Option<usize>,
+    /// Transitions held, FIFO eviction [default: 1000000].
+    #[arg(long)]
+    pub capacity: Option<usize>,
+    /// Seed of the uniform selector [default: from the OS].
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Sampled transitions per real inserted transition [default: 256].
+    #[arg(long)]
+    pub samples_per_insert: Option<f64>,
+    /// Real transitions inserted before sampling starts [default: 10000].
+    #[arg(long)]
+    pub min_size_to_sample: Option<u64>,
+    /// Slack around the target ratio, in sampled transitions [default: 1000 x samples_per_insert].
+    #[arg(long)]
+    pub error_buffer: Option<f64>,
+    /// No sample/insert ratio (min_size_to_sample still applies). TOML: rate_limiter.enabled = false.
+    #[arg(long)]
+    pub no_rate_limit: bool,
+}
+
+impl TableFlags {
+    fn any(&self) -> bool {
+        self.obs_dim.is_some()
+            || self.act_dim.is_some()
+            || self.capacity.is_some()
+            || self.seed.is_some()
+            || self.samples_per_insert.is_some()
+            || self.min_size_to_sample.is_some()
+            || self.error_buffer.is_some()
+            || self.no_rate_limit
+    }
+
+    fn apply(&self, tables: &mut Vec<TableConfig>) -> anyhow::Result<()> {
+        if self.table.is_none() && !self.any() {
+            return Ok(());
+        }
+        let idx = match &self.table {
+            Some(name) => match tables.iter().position(|t| &t.name == name) {
+                Some(i) => i,
+                None if tables.len() == 1 => {
+                    tables[0].name = name.clone();
+                    0
+                }
+                None => bail!("--table {name}: no such table in the configuration"),
+            },
+            None if tables.len() == 1 => 0,
+            None => bail!("table flags given but the configuration has several tables: name one with --table"),
+        };
+        let t = &mut tables[idx];
+        if let Some(v) = self.obs_dim {
+            t.obs_dim = v;
+        }
+        if let Some(v) = self.act_dim {
+            t.act_dim = v;
+        }
+        if let Some(v) = self.capacity {
+            t.capacity = v;
+        }
+        if self.seed.is_some() {
+            t.seed = self.seed;
+        }
+        let l = &mut t.rate_limiter;
+        if let Some(v) = self.samples_per_insert {
+            l.samples_per_insert = v;
+        }
+        if let Some(v) = self.min_size_to_sample {
+            l.min_size_to_sample = v;
+        }
+        if self.error_buffer.is_some() {
+            l.error_buffer = self.error_buffer;
+        }
+        if self.no_rate_limit {
+            l.enabled = false;
+        }
+        Ok(())
+    }
+}
+
+impl ReplayServerArgs {
+    /// The file (or defaults), then the flags.
+    pub fn resolve(&self) -> anyhow::Result<ReplayConfig> {
+        let mut cfg = match &self.config {
+            Some(p) => ReplayConfig::from_toml_file(p)?,
+            None => ReplayConfig::default(),
+        };
+        if let Some(v) = &self.listen {
+            cfg.listen = v.clone();
+        }
+        if let Some(v) = &self.metrics_listen {
+            cfg.metrics_listen = v.clone();
+        }
+        if let Some(v) = self.max_message_bytes {
+            cfg.max_message_bytes = v;
+        }
+        if let Some(v) = self.max_wait {
+            cfg.max_wait = v;
+        }
+        if self.checkpoint_dir.is_some() {
+            cfg.checkpoint_dir = self.checkpoint_dir.clone();
+        }
+        if self.checkpoint_every.is_some() {
+            cfg.checkpoint_every = self.checkpoint_every;
+        }
+        if let Some(v) = self.checkpoint_keep {
+            cfg.checkpoint_keep = v;
+        }
+        if let Some(v) = self.checkpoint_chunk_rows {
+            cfg.checkpoint_chunk_rows = v;
+        }
+        if let Some(v) = self.shutdown_grace {
+            cfg.shutdown_grace = v;
+        }
+        self.table.apply(&mut cfg.tables)?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
+fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")
+}
+
+/// Resolves on SIGTERM or Ctrl-C.
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        if let Err(e) = tokio::signal::ctrl_c().await {
+            tracing::error!(error = %e, "cannot listen for Ctrl-C");
+            std::future::pending::<()>().await;
+        }
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(e) => {
+                tracing::error!(error = %e, "cannot listen for SIGTERM");
+                std::future::pending::<()>().await;
+            }
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => tracing::info!("Ctrl-C received"),
+        _ = term => tracing::info!("SIGTERM received"),
+    }
+}
+
+pub fn run_server(args: ReplayServerArgs) -> anyhow::Result<()> {
+    let cfg = args.resolve()?;
+    if args.print_config {
+        print!("{}", toml::to_string(&toml::Table::from_iter([(
+            "replay".to_string(),
+            toml::Value::try_from(&cfg)?
+        )]))?);
+        return Ok(());
+    }
+    runtime()?.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(&cfg.listen)
+            .await
+            .with_context(|| format!("binding --listen {}", cfg.listen))?;
+        let metrics = if cfg.metrics_listen.is_empty() {
+            None
+        } else {
+            Some(
+                tokio::net::TcpListener::bind(&cfg.metrics_listen)
+                    .await
+                    .with_context(|| format!("binding --metrics-listen {}", cfg.metrics_listen))?,
+            )
+        };
+        let server = Arc::new(ReplayServer::new(cfg.clone()).await?);
+        let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+        if let Some(m) = metrics {
+            tracing::info!(addr = %m.local_addr()?, "metrics at http://{}/metrics", m.local_addr()?);
+            let mut rx = stop_rx.clone();
+            tokio::spawn(replay_server::metrics::serve_metrics(server.clone(), m, async move {
+                let _ = rx.wait_for(|s| *s).await;
+            }));
+        }
+        tracing::info!(addr = %listener.local_addr()?, tables = cfg.tables.len(), "replay server listening");
+        let done = server
+            .serve(listener, async move {
+                shutdown_signal().await;
+                let _ = stop_tx.send(true);
+            })
+            .await?;
+        if let Some(w) = done {
+            tracing::info!(path = %w.path.display(), transitions = w.transitions, "final checkpoint written");
+        }
+        drop(stop_rx);
+        Ok(())
+    })
+}
+
+/// `hwr bench replay`: a real server and clients over loopback TCP in this process.
+#[derive(Args, Debug)]
+pub struct BenchReplayArgs {
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+    /// Transitions to insert (the table's capacity, so the RSS figure is at this fill).
+    #[arg(long, default_value_t = 1_000_000)]
+    pub transitions: usize,
+    /// Concurrent insert streams, each on its own connection (actors).
+    #[arg(long, default_value_t = 4)]
+    pub streams: usize,
+    /// Transitions per insert batch (one episode).
+    #[arg(long, default_value_t = 50)]
+    pub episode: usize,
+    /// Unacknowledged batches each insert stream keeps in flight.
+    #[arg(long, default_value_t = 16)]
+    pub window: usize,
+    /// Sample batch size.
+    #[arg(long, default_value_t = 256)]
+    pub batch: usize,
+    /// Concurrent sample streams, each on its own connection (learners / loader threads).
+    #[arg(long, default_value_t = 2)]
+    pub sample_streams: usize,
+    /// Batches each sample stream keeps in flight.
+    #[arg(long, default_value_t = 8)]
+    pub in_flight: usize,
+    /// How long to measure sampling.
+    #[arg(long, default_value = "3s", value_parser = parse_duration)]
+    pub sample_for: Duration,
+    #[arg(long, default_value_t = 20)]
+    pub obs_dim: usize,
+    #[arg(long, default_value_t = 2)]
+    pub act_dim: usize,
+}
+
+/// Reverb's figures through its Python client, measured earlier on this machine and quoted from
+/// issue 5. They are the peer's numbers, not a result of this run.
+const REVERB_INSERT_PER_S: f64 = 6_000.0;
+const REVERB_SAMPLE_PER_S: f64 = 22_000.0;
+
+fn rss_mb() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+#[derive(serde::Serialize)]
+struct BenchReplayResult {
+    insert_per_s: f64,
+    sample_per_s: f64,
+    rss_mb_at_1m: Option<f64>,
+    rss_mb_before_server: Option<f64>,
+    table_bytes: usize,
+    transitions: usize,
+    obs_dim: usize,
+    act_dim: usize,
+    streams: usize,
+    episode: usize,
+    batch: usize,
+    sample_streams: usize,
+    in_flight: usize,
+    insert_seconds: f64,
+    sample_seconds: f64,
+    reverb_insert_per_s: f64,
+    reverb_sample_per_s: f64,
+    peer: &'static str,
+}
+
+fn episode_batch(obs_dim: usize, act_dim: usize, n: usize, seed: u64) -> replay_server::TransitionBatch {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut b = replay_server::TransitionBatch::with_capacity(obs_dim, act_dim, n);
+    for i in 0..n {
+        let o: Vec<f32> = (0..obs_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let a: Vec<f32> = (0..act_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let no: Vec<f32> = (0..obs_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+        b.push(&o, &a, -0.06, &no, i + 1 == n, i % 2 == 1);
+    }
+    b
+}
+
+pub fn bench(args: BenchReplayArgs) -> anyhow::Result<()> {
+    if args.streams == 0 || args.sample_streams == 0 || args.episode == 0 || args.transitions == 0 {
+        bail!("--streams, --sample-streams, --episode and --transitions must be at least 1");
+    }
+    let rss_before = rss_mb();
+    let table = TableConfig {
+        name: "bench".into(),
+        obs_dim: args.obs_dim,
+        act_dim: args.act_dim,
+        capacity: args.transitions,
+        seed: Some(1),
+        rate_limiter: RateLimiterConfig::disabled(),
+    };
+    let table_bytes = table.row_bytes() * table.capacity;
+    let cfg = ReplayConfig {
+        listen: "127.0.0.1:0".into(),
+        metrics_listen: String::new(),
+        max_message_bytes: 16 << 20,
+        tables: vec![table],
+        ..ReplayConfig::default()
+    };
+    let result = runtime()?.block_on(async move {
+        let server = Arc::new(ReplayServer::new(cfg).await?);
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        let uri = format!("http://{}", listener.local_addr()?);
+        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let srv = server.clone();
+        let serving = tokio::spawn(async move {
+            srv.serve(listener, async move {
+                let _ = stop_rx.await;
+            })
+            .await
+        });
+
+        // Insert: `streams` actors, each on its own connection, sending pre-encoded episodes.
+        let per_stream = args.transitions.div_ceil(args.streams);
+        let started = Instant::now();
+        let mut tasks = Vec::new();
+        for s in 0..args.streams {
+            let uri = uri.clone();
+            let (od, ad, ep, window) = (args.obs_dim, args.act_dim, args.episode, args.window);
+            let quota = per_stream.min(args.transitions.saturating_sub(s * per_stream));
+            tasks.push(tokio::spawn(async move {
+                let client = ReplayClient::connect(&uri, Duration::from_secs(5)).await?;
+                let wires: Vec<_> = (0..8)
+                    .map(|k| episode_batch(od, ad, ep, (s * 8 + k) as u64).to_wire())
+                    .collect::<Result<_, _>>()?;
+                let mut stream = client.insert_stream("bench", Duration::from_secs(10), window).await?;
+                let mut sent = 0usize;
+                let mut k = 0;
+                while sent < quota {
+                    let n = ep.min(quota - sent);
+                    let wire = if n == ep {
+                        wires[k % wires.len()].clone()
+                    } else {
+                        episode_batch(od, ad, n, 99).to_wire()?
+                    };
+                    stream.send_wire(wire).await?;
+                    stream.take_acks();
+                    sent += n;
+                    k += 1;
+                }
+                stream.finish().await?;
+                anyhow::Ok(sent)
+            }));
+        }
+        let mut inserted = 0;
+        for t in tasks {
+            inserted += t.await??;
+        }
+        let insert_secs = started.elapsed().as_secs_f64();
+        let rss_at = rss_mb();
+        let size = server.info().first().map(|t| t.size).unwrap_or(0);
+        if size as usize != args.transitions {
+            bail!("table holds {size} transitions after inserting {inserted}");
+        }
+
+        // Sample: `sample_streams` learners, each on its own connection, K batches in flight.
+        let started = Instant::now();
+        let until = started + args.sample_for;
+        let mut tasks = Vec::new();
+        for _ in 0..args.sample_streams {
+            let uri = uri.clone();
+            let (batch, k) = (args.batch, args.in_flight);
+            tasks.push(tokio::spawn(async move {
+                let client = ReplayClient::connect(&uri, Duration::from_secs(5)).await?;
+                let mut stream = client.sample_stream("bench", batch, k, Duration::from_secs(10)).await?;
+                let mut got = 0usize;
+                while Instant::now() < until {
+                    match stream.next().await {
+                        Some(b) => got += b?.len(),
+                        None => bail!("sample stream ended early"),
+                    }
+                }
+                anyhow::Ok(got)
+            }));
+        }
+        let mut sampled = 0;
+        for t in tasks {
+            sampled += t.await??;
+        }
+        let sample_secs = started.elapsed().as_secs_f64();
+        let _ = stop_tx.send(());
+        serving.await??;
+        anyhow::Ok(BenchReplayResult {
+            insert_per_s: inserted as f64 / insert_secs,
+            sample_per_s: sampled as f64 / sample_secs,
+            rss_mb_at_1m: rss_at,
+            rss_mb_before_server: rss_before,
+            table_bytes,
+            transitions: args.transitions,
+            obs_dim: args.obs_dim,
+            act_dim: args.act_dim,
+            streams: args.streams,
+            episode: args.episode,
+            batch: args.batch,
+            sample_streams: args.sample_streams,
+            in_flight: args.in_flight,
+            insert_seconds: insert_secs,
+            sample_seconds: sample_secs,
+            reverb_insert_per_s: REVERB_INSERT_PER_S,
+            reverb_sample_per_s: REVERB_SAMPLE_PER_S,
+            peer: "Reverb via its Python client on this machine, quoted from issue 5 (not measured by this run)",
+        })
+    })?;
+    if args.json {
+        return crate::cmd::print_json(&result);
+    }
+    let r = &result;
+    println!("replay server over loopback TCP ({} insert streams x {}-transition episodes, {} sample streams x batch {} x {} in flight)",
+        r.streams, r.episode, r.sample_streams, r.batch, r.in_flight);
+    println!("{:<28}{:>16}{:>16}{:>12}", "", "hwr", "Reverb (peer)", "goal");
+    println!("{:<28}{:>16.0}{:>16.0}{:>12}", "inserted transitions/s", r.insert_per_s, r.reverb_insert_per_s, ">= 500000");
+    println!("{:<28}{:>16.0}{:>16.0}{:>12}", "sampled transitions/s", r.sample_per_s, r.reverb_sample_per_s, ">= 1000000");
+    println!(
+        "{:<28}{:>16}{:>16}{:>12}",
+        format!("RSS MB at {} stored", r.transitions),
+        r.rss_mb_at_1m.map_or("n/a".into(), |v| format!("{v:.0}")),
+        "",
+        "<= 300"
+    );
+    println!(
+        "(RSS before the server started: {} MB; table payload {:.0} MB. Peer: {})",
+        r.rss_mb_before_server.map_or("n/a".into(), |v| format!("{v:.0}")),
+        r.table_bytes as f64 / 1e6,
+        r.peer
+    );
+    Ok(())
+}
