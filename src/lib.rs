@@ -1,0 +1,13 @@
+//! The `hwr` library behind the CLI: the experiment configuration that every role reads, and
+//! the whole system in one process.
+//!
+//! # Layout
+//! - [`config`]: [`ExperimentConfig`], one TOML file per experiment; each section is the
+//!   settings struct of the crate that uses it.
+//! - [`system`]: [`system::train`], replay-server, learner, actors and evaluator as tasks of one
+//!   process, speaking gRPC over in-memory connections; the run folder and `summary.json`.
+
+pub mod config;
+pub mod system;
+
+pub use config::ExperimentConfig;

@@ -1,0 +1,411 @@
+//! The whole system in one process: replay-server, learner, actors and evaluator as tokio tasks.
+//! They still speak gRPC, over in-memory (`tokio::io::duplex`) connections from `transport`, so
+//! this exercises the same services, clients, deadlines and streams as a multi-process run.
+//!
+//! The run ends when the evaluator has evaluated the learner's final weights. Then actors stop,
+//! the servers drain, and `summary.json` is written into the run folder:
+//!
+//! ```text
+//! runs/<name>/config.toml         the configuration used
+//! runs/<name>/learner/            metrics.jsonl, checkpoints/step-…/
+//! runs/<name>/evaluations.jsonl   one evaluation per line (the learning curve; the last is final)
+//! runs/<name>/summary.json        TrainSummary
+//! ```
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use actor::{ActorSummary, Evaluation, SharedEncoder, runtime::ActorProgress};
+use learner::{LearnerState, LearnerSummary};
+use proto::learner::v1::learner_client::LearnerClient;
+use replay_server::{ReplayClient, ReplayServer};
+use serde::Serialize;
+use tokio::sync::{mpsc, watch};
+use transport::{ClientSecurity, ConnectOptions, Listen, ServerSecurity, Target};
+
+use crate::config::ExperimentConfig;
+
+/// How a run failed.
+#[derive(Debug, thiserror::Error)]
+pub enum SystemError {
+    #[error("{op} {path}: {source}")]
+    Io {
+        op: &'static str,
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("replay server: {0}")]
+    Replay(#[from] replay_server::ServerError),
+    #[error("connecting in memory: {0}")]
+    Connect(#[from] transport::ConnectError),
+    #[error("learner: {0}")]
+    Learner(#[from] learner::LearnerError),
+    #[error("actor {id}: {source}")]
+    Actor { id: u64, source: actor::ActorError },
+    #[error("evaluator: {0}")]
+    Evaluator(actor::ActorError),
+    #[error("the evaluator stopped before the final evaluation")]
+    NoFinalEvaluation,
+    #[error("{0} task panicked or was cancelled: {1}")]
+    Task(&'static str, String),
+    #[error("interrupted (Ctrl-C); the learner wrote a final checkpoint under {0}")]
+    Interrupted(PathBuf),
+}
+
+/// Options of one in-process run.
+#[derive(Clone, Debug, Default)]
+pub struct TrainOptions {
+    /// Continue the learner from its newest complete checkpoint in the run folder.
+    pub resume: bool,
+    /// Draw a progress bar (only when stdout is a terminal).
+    pub progress: bool,
+}
+
+/// The replay table's counters at the end of a run.
+#[derive(Clone, Debug, Serialize)]
+pub struct ReplaySummary {
+    pub table: String,
+    pub size: u64,
+    pub inserted_real: u64,
+    pub inserted_hindsight: u64,
+    pub sampled: u64,
+    /// sampled / inserted_real: the learning-to-acting ratio the rate limiter held.
+    pub samples_per_real_insert: f64,
+    pub insert_blocked_s: f64,
+    pub sample_blocked_s: f64,
+}
+
+/// What `summary.json` holds.
+#[derive(Clone, Debug, Serialize)]
+pub struct TrainSummary {
+    pub name: String,
+    pub run_dir: PathBuf,
+    pub wall_s: f64,
+    pub env_steps: u64,
+    pub env_steps_per_s: f64,
+    pub updates_per_s: f64,
+    pub learner: LearnerSummary,
+    pub actors: Vec<ActorSummary>,
+    pub replay: Vec<ReplaySummary>,
+    pub evaluation: Evaluation,
+}
+
+impl ReplaySummary {
+    pub fn from_info(t: &proto::replay::v1::TableInfo) -> Self {
+        ReplaySummary {
+            table: t.name.clone(),
+            size: t.size,
+            inserted_real: t.inserted_real,
+            inserted_hindsight: t.inserted_hindsight,
+            sampled: t.sampled,
+            samples_per_real_insert: t.sampled as f64 / (t.inserted_real.max(1)) as f64,
+            insert_blocked_s: t.insert_blocked_seconds,
+            sample_blocked_s: t.sample_blocked_seconds,
+        }
+    }
+}
+
+fn io<'a>(
+    op: &'static str,
+    path: &'a std::path::Path,
+) -> impl FnOnce(std::io::Error) -> SystemError + 'a {
+    move |source| SystemError::Io {
+        op,
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+async fn signalled(mut rx: watch::Receiver<bool>) {
+    let _ = rx.wait_for(|v| *v).await;
+}
+
+/// Runs the experiment in this process until the final evaluation; see the module header.
+pub async fn train(
+    cfg: &ExperimentConfig,
+    encoder: SharedEncoder,
+    opts: TrainOptions,
+) -> Result<TrainSummary, SystemError> {
+    let started = Instant::now();
+    let run_dir = cfg.run_dir();
+    std::fs::create_dir_all(&run_dir).map_err(io("create", &run_dir))?;
+    let cfg_path = run_dir.join("config.toml");
+    std::fs::write(&cfg_path, cfg.to_toml()).map_err(io("write", &cfg_path))?;
+
+    // Servers, each on its own in-memory listener.
+    let (servers_tx, servers_rx) = watch::channel(false);
+    let replay = std::sync::Arc::new(ReplayServer::new(cfg.replay.clone()).await?);
+    let (replay_listener, replay_connector) = transport::in_memory();
+    let replay_task = {
+        let (routes, stop) = (replay.routes(), servers_rx.clone());
+        tokio::spawn(async move {
+            transport::serve(
+                routes,
+                Listen::InMemory(replay_listener),
+                &ServerSecurity::insecure(),
+                signalled(stop),
+            )
+            .await
+        })
+    };
+    let state = LearnerState::new();
+    let (learner_listener, learner_connector) = transport::in_memory();
+    let learner_server_task = {
+        let (routes, stop) = (learner::routes(state.clone()), servers_rx.clone());
+        tokio::spawn(async move {
+            transport::serve(
+                routes,
+                Listen::InMemory(learner_listener),
+                &ServerSecurity::insecure(),
+                signalled(stop),
+            )
+            .await
+        })
+    };
+    let insecure = ClientSecurity::insecure();
+    let replay_channel = |c: transport::InMemoryConnector| {
+        let insecure = insecure.clone();
+        async move {
+            transport::connect(Target::InMemory(c), &insecure, ConnectOptions::default()).await
+        }
+    };
+    let learner_channel = replay_channel(learner_connector.clone()).await?;
+
+    // The learner.
+    let (learner_stop_tx, learner_stop_rx) = watch::channel(false);
+    let mut learner_task = {
+        let replay_client = ReplayClient::new(replay_channel(replay_connector.clone()).await?);
+        let opts = learner::train::RunOptions {
+            dir: run_dir.join("learner"),
+            resume: opts.resume,
+        };
+        let (lcfg, dcfg, state) = (cfg.learner.clone(), cfg.ddpg.clone(), state.clone());
+        tokio::spawn(learner::run(
+            lcfg,
+            dcfg,
+            replay_client,
+            state,
+            opts,
+            signalled(learner_stop_rx),
+        ))
+    };
+
+    // Actors. A failing actor fails the run (in one process there is nothing to restart).
+    let (actors_tx, actors_rx) = watch::channel(false);
+    let (fail_tx, mut fail_rx) = mpsc::channel::<SystemError>(cfg.actors);
+    let mut actor_tasks = Vec::new();
+    let mut actor_progress = Vec::new();
+    for i in 0..cfg.actors as u64 {
+        let replay_client = ReplayClient::new(replay_channel(replay_connector.clone()).await?);
+        let learner_client = LearnerClient::new(learner_channel.clone());
+        let (ptx, prx) = watch::channel(ActorProgress::default());
+        actor_progress.push(prx);
+        let (acfg, world, enc, stop, fail) = (
+            cfg.actor.clone(),
+            cfg.world.clone(),
+            encoder.clone(),
+            actors_rx.clone(),
+            fail_tx.clone(),
+        );
+        let seed = cfg.seed.wrapping_add(i);
+        actor_tasks.push(tokio::spawn(async move {
+            let r = actor::run_actor(
+                acfg,
+                world,
+                i,
+                seed,
+                enc,
+                replay_client,
+                learner_client,
+                Some(ptx),
+                signalled(stop),
+            )
+            .await;
+            if let Err(e) = &r {
+                let _ = fail
+                    .send(SystemError::Actor {
+                        id: i,
+                        source: actor::ActorError::Config(e.to_string()),
+                    })
+                    .await;
+            }
+            r
+        }));
+    }
+    drop(fail_tx);
+
+    // The evaluator.
+    let (eval_stop_tx, eval_stop_rx) = watch::channel(false);
+    let mut eval_task = {
+        let (ecfg, world, enc, dir) = (
+            cfg.eval.clone(),
+            cfg.world.clone(),
+            encoder.clone(),
+            run_dir.clone(),
+        );
+        let client = LearnerClient::new(learner_channel.clone());
+        tokio::spawn(actor::run_evaluator(
+            ecfg,
+            world,
+            enc,
+            client,
+            dir,
+            signalled(eval_stop_rx),
+        ))
+    };
+
+    let progress_task = tokio::spawn(progress_loop(
+        opts.progress && std::io::stdout().is_terminal(),
+        state.clone(),
+        actor_progress,
+        cfg.learner.total_updates,
+    ));
+
+    // Wait for the final evaluation, a failure, or Ctrl-C.
+    let mut learner_summary: Option<LearnerSummary> = None;
+    let outcome: Result<Evaluation, SystemError> = loop {
+        tokio::select! {
+            r = &mut learner_task, if learner_summary.is_none() => match r {
+                Ok(Ok(s)) => {
+                    tracing::info!(step = s.learner_step, updates_per_s = s.updates_per_s, "learner finished its updates");
+                    learner_summary = Some(s);
+                }
+                Ok(Err(e)) => break Err(e.into()),
+                Err(e) => break Err(SystemError::Task("learner", e.to_string())),
+            },
+            r = &mut eval_task => match r {
+                Ok(Ok(Some(e))) => break Ok(e),
+                Ok(Ok(None)) => break Err(SystemError::NoFinalEvaluation),
+                Ok(Err(e)) => break Err(SystemError::Evaluator(e)),
+                Err(e) => break Err(SystemError::Task("evaluator", e.to_string())),
+            },
+            Some(e) = fail_rx.recv() => break Err(e),
+            _ = tokio::signal::ctrl_c() => break Err(SystemError::Interrupted(run_dir.join("learner").join("checkpoints"))),
+        }
+    };
+
+    // Stop in order: evaluator and actors, then the learner (final checkpoint), then servers.
+    let _ = eval_stop_tx.send(true);
+    let _ = actors_tx.send(true);
+    let mut actors = Vec::new();
+    for t in actor_tasks {
+        match t.await {
+            Ok(Ok(s)) => actors.push(s),
+            Ok(Err(e)) => tracing::warn!(error = %e, "actor ended with an error"),
+            Err(e) => tracing::warn!(error = %e, "actor task failed"),
+        }
+    }
+    let _ = learner_stop_tx.send(true);
+    if learner_summary.is_none() {
+        match learner_task.await {
+            Ok(Ok(s)) => learner_summary = Some(s),
+            Ok(Err(e)) => tracing::warn!(error = %e, "learner ended with an error"),
+            Err(e) => tracing::warn!(error = %e, "learner task failed"),
+        }
+    }
+    progress_task.abort();
+    let replay_info: Vec<ReplaySummary> =
+        replay.info().iter().map(ReplaySummary::from_info).collect();
+    state.close_streams();
+    let _ = servers_tx.send(true);
+    if let Err(e) = replay.shutdown().await {
+        tracing::warn!(error = %e, "replay server shutdown");
+    }
+    let _ = replay_task.await;
+    let _ = learner_server_task.await;
+
+    let evaluation = outcome?;
+    let learner = learner_summary.ok_or(SystemError::Task("learner", "no summary".into()))?;
+    let wall_s = started.elapsed().as_secs_f64();
+    let env_steps: u64 = actors.iter().map(|a| a.stats.env_steps).sum();
+    let summary = TrainSummary {
+        name: cfg.name.clone(),
+        run_dir: run_dir.clone(),
+        wall_s,
+        env_steps,
+        env_steps_per_s: env_steps as f64 / wall_s.max(1e-9),
+        updates_per_s: learner.updates_per_s,
+        learner,
+        actors,
+        replay: replay_info,
+        evaluation,
+    };
+    let path = run_dir.join("summary.json");
+    let json = serde_json::to_vec_pretty(&summary)
+        .map_err(|e| io("encode", &path)(std::io::Error::other(e)))?;
+    std::fs::write(&path, json).map_err(io("write", &path))?;
+    Ok(summary)
+}
+
+/// One line of progress: learner step, rates, latest success.
+pub fn progress_line(
+    step: u64,
+    target: u64,
+    env_steps_per_s: f64,
+    updates_per_s: f64,
+    success: Option<&[(String, f64)]>,
+) -> String {
+    let success = match success {
+        Some(levels) if !levels.is_empty() => levels
+            .iter()
+            .map(|(l, s)| format!("{l} {:.0}%", 100.0 * s))
+            .collect::<Vec<_>>()
+            .join(" "),
+        _ => "no evaluation yet".into(),
+    };
+    format!(
+        "step {step}/{target} | {env_steps_per_s:.0} env steps/s | {updates_per_s:.0} updates/s | {success}"
+    )
+}
+
+async fn progress_loop(
+    bar: bool,
+    state: LearnerState,
+    actors: Vec<watch::Receiver<ActorProgress>>,
+    target: u64,
+) {
+    let pb = bar.then(|| {
+        let pb = indicatif::ProgressBar::new(target);
+        pb.set_style(
+            indicatif::ProgressStyle::with_template("{bar:30} {msg}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        pb
+    });
+    let mut last = (Instant::now(), 0u64);
+    let mut tick = tokio::time::interval(if bar {
+        Duration::from_millis(500)
+    } else {
+        Duration::from_secs(10)
+    });
+    tick.tick().await;
+    loop {
+        tick.tick().await;
+        let steps: u64 = actors.iter().map(|a| a.borrow().env_steps).sum();
+        let dt = last.0.elapsed().as_secs_f64().max(1e-9);
+        let rate = steps.saturating_sub(last.1) as f64 / dt;
+        last = (Instant::now(), steps);
+        let p = state.progress();
+        let success: Option<Vec<(String, f64)>> = state.latest_evaluation().map(|e| {
+            e.levels
+                .iter()
+                .map(|l| (l.level.clone(), l.success))
+                .collect()
+        });
+        let line = progress_line(
+            p.learner_step,
+            target,
+            rate,
+            p.updates_per_s,
+            success.as_deref(),
+        );
+        match &pb {
+            Some(pb) => {
+                pb.set_position(p.learner_step);
+                pb.set_message(line);
+            }
+            None => tracing::info!("{line}"),
+        }
+    }
+}
