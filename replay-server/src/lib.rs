@@ -10,7 +10,9 @@
 //! - [`server`]: [`ReplayServer`]: construction (with restore), routes, shutdown, `serve`.
 //! - [`metrics`]: Prometheus text and its HTTP listener.
 //! - [`client`]: [`ReplayClient`], with a deadline on every call.
+//! - [`bench`]: the loopback throughput benchmark behind `hwr bench replay`.
 
+pub mod bench;
 pub mod checkpoint;
 pub mod client;
 pub mod config;

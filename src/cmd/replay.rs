@@ -2,12 +2,12 @@
 
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::{Context, bail};
 use clap::Args;
 use replay_server::config::parse_duration;
-use replay_server::{RateLimiterConfig, ReplayClient, ReplayConfig, ReplayServer, TableConfig};
+use replay_server::{ReplayConfig, ReplayServer, TableConfig};
 
 /// Flags of `hwr replay-server`. Each has a TOML twin (same name, `_` for `-`) in the config
 /// file's `[replay]` section; table flags have twins in `[[replay.tables]]`. Flags win.
@@ -127,7 +127,9 @@ impl TableFlags {
                 None => bail!("--table {name}: no such table in the configuration"),
             },
             None if tables.len() == 1 => 0,
-            None => bail!("table flags given but the configuration has several tables: name one with --table"),
+            None => bail!(
+                "table flags given but the configuration has several tables: name one with --table"
+            ),
         };
         let t = &mut tables[idx];
         if let Some(v) = self.obs_dim {
@@ -237,10 +239,13 @@ async fn shutdown_signal() {
 pub fn run_server(args: ReplayServerArgs) -> anyhow::Result<()> {
     let cfg = args.resolve()?;
     if args.print_config {
-        print!("{}", toml::to_string(&toml::Table::from_iter([(
-            "replay".to_string(),
-            toml::Value::try_from(&cfg)?
-        )]))?);
+        print!(
+            "{}",
+            toml::to_string(&toml::Table::from_iter([(
+                "replay".to_string(),
+                toml::Value::try_from(&cfg)?
+            )]))?
+        );
         return Ok(());
     }
     runtime()?.block_on(async move {
@@ -320,183 +325,58 @@ pub struct BenchReplayArgs {
 /// issue 5. They are the peer's numbers, not a result of this run.
 const REVERB_INSERT_PER_S: f64 = 6_000.0;
 const REVERB_SAMPLE_PER_S: f64 = 22_000.0;
-
-fn rss_mb() -> Option<f64> {
-    let s = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = s.lines().find(|l| l.starts_with("VmRSS:"))?;
-    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb / 1024.0)
-}
+const PEER: &str =
+    "Reverb via its Python client on this machine, quoted from issue 5 (not measured by this run)";
 
 #[derive(serde::Serialize)]
-struct BenchReplayResult {
-    insert_per_s: f64,
-    sample_per_s: f64,
-    rss_mb_at_1m: Option<f64>,
-    rss_mb_before_server: Option<f64>,
-    table_bytes: usize,
-    transitions: usize,
-    obs_dim: usize,
-    act_dim: usize,
-    streams: usize,
-    episode: usize,
-    batch: usize,
-    sample_streams: usize,
-    in_flight: usize,
-    insert_seconds: f64,
-    sample_seconds: f64,
+struct BenchReplayOutput {
+    #[serde(flatten)]
+    ours: replay_server::bench::BenchReport,
     reverb_insert_per_s: f64,
     reverb_sample_per_s: f64,
     peer: &'static str,
 }
 
-fn episode_batch(obs_dim: usize, act_dim: usize, n: usize, seed: u64) -> replay_server::TransitionBatch {
-    use rand::{Rng, SeedableRng};
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let mut b = replay_server::TransitionBatch::with_capacity(obs_dim, act_dim, n);
-    for i in 0..n {
-        let o: Vec<f32> = (0..obs_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let a: Vec<f32> = (0..act_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let no: Vec<f32> = (0..obs_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
-        b.push(&o, &a, -0.06, &no, i + 1 == n, i % 2 == 1);
-    }
-    b
-}
-
 pub fn bench(args: BenchReplayArgs) -> anyhow::Result<()> {
-    if args.streams == 0 || args.sample_streams == 0 || args.episode == 0 || args.transitions == 0 {
-        bail!("--streams, --sample-streams, --episode and --transitions must be at least 1");
-    }
-    let rss_before = rss_mb();
-    let table = TableConfig {
-        name: "bench".into(),
+    let opts = replay_server::bench::BenchOptions {
+        transitions: args.transitions,
+        streams: args.streams,
+        episode: args.episode,
+        window: args.window,
+        batch: args.batch,
+        sample_streams: args.sample_streams,
+        in_flight: args.in_flight,
+        sample_for: args.sample_for,
         obs_dim: args.obs_dim,
         act_dim: args.act_dim,
-        capacity: args.transitions,
-        seed: Some(1),
-        rate_limiter: RateLimiterConfig::disabled(),
     };
-    let table_bytes = table.row_bytes() * table.capacity;
-    let cfg = ReplayConfig {
-        listen: "127.0.0.1:0".into(),
-        metrics_listen: String::new(),
-        max_message_bytes: 16 << 20,
-        tables: vec![table],
-        ..ReplayConfig::default()
+    let ours = runtime()?.block_on(replay_server::bench::run(opts))?;
+    let result = BenchReplayOutput {
+        ours,
+        reverb_insert_per_s: REVERB_INSERT_PER_S,
+        reverb_sample_per_s: REVERB_SAMPLE_PER_S,
+        peer: PEER,
     };
-    let result = runtime()?.block_on(async move {
-        let server = Arc::new(ReplayServer::new(cfg).await?);
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
-        let uri = format!("http://{}", listener.local_addr()?);
-        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-        let srv = server.clone();
-        let serving = tokio::spawn(async move {
-            srv.serve(listener, async move {
-                let _ = stop_rx.await;
-            })
-            .await
-        });
-
-        // Insert: `streams` actors, each on its own connection, sending pre-encoded episodes.
-        let per_stream = args.transitions.div_ceil(args.streams);
-        let started = Instant::now();
-        let mut tasks = Vec::new();
-        for s in 0..args.streams {
-            let uri = uri.clone();
-            let (od, ad, ep, window) = (args.obs_dim, args.act_dim, args.episode, args.window);
-            let quota = per_stream.min(args.transitions.saturating_sub(s * per_stream));
-            tasks.push(tokio::spawn(async move {
-                let client = ReplayClient::connect(&uri, Duration::from_secs(5)).await?;
-                let wires: Vec<_> = (0..8)
-                    .map(|k| episode_batch(od, ad, ep, (s * 8 + k) as u64).to_wire())
-                    .collect::<Result<_, _>>()?;
-                let mut stream = client.insert_stream("bench", Duration::from_secs(10), window).await?;
-                let mut sent = 0usize;
-                let mut k = 0;
-                while sent < quota {
-                    let n = ep.min(quota - sent);
-                    let wire = if n == ep {
-                        wires[k % wires.len()].clone()
-                    } else {
-                        episode_batch(od, ad, n, 99).to_wire()?
-                    };
-                    stream.send_wire(wire).await?;
-                    stream.take_acks();
-                    sent += n;
-                    k += 1;
-                }
-                stream.finish().await?;
-                anyhow::Ok(sent)
-            }));
-        }
-        let mut inserted = 0;
-        for t in tasks {
-            inserted += t.await??;
-        }
-        let insert_secs = started.elapsed().as_secs_f64();
-        let rss_at = rss_mb();
-        let size = server.info().first().map(|t| t.size).unwrap_or(0);
-        if size as usize != args.transitions {
-            bail!("table holds {size} transitions after inserting {inserted}");
-        }
-
-        // Sample: `sample_streams` learners, each on its own connection, K batches in flight.
-        let started = Instant::now();
-        let until = started + args.sample_for;
-        let mut tasks = Vec::new();
-        for _ in 0..args.sample_streams {
-            let uri = uri.clone();
-            let (batch, k) = (args.batch, args.in_flight);
-            tasks.push(tokio::spawn(async move {
-                let client = ReplayClient::connect(&uri, Duration::from_secs(5)).await?;
-                let mut stream = client.sample_stream("bench", batch, k, Duration::from_secs(10)).await?;
-                let mut got = 0usize;
-                while Instant::now() < until {
-                    match stream.next().await {
-                        Some(b) => got += b?.len(),
-                        None => bail!("sample stream ended early"),
-                    }
-                }
-                anyhow::Ok(got)
-            }));
-        }
-        let mut sampled = 0;
-        for t in tasks {
-            sampled += t.await??;
-        }
-        let sample_secs = started.elapsed().as_secs_f64();
-        let _ = stop_tx.send(());
-        serving.await??;
-        anyhow::Ok(BenchReplayResult {
-            insert_per_s: inserted as f64 / insert_secs,
-            sample_per_s: sampled as f64 / sample_secs,
-            rss_mb_at_1m: rss_at,
-            rss_mb_before_server: rss_before,
-            table_bytes,
-            transitions: args.transitions,
-            obs_dim: args.obs_dim,
-            act_dim: args.act_dim,
-            streams: args.streams,
-            episode: args.episode,
-            batch: args.batch,
-            sample_streams: args.sample_streams,
-            in_flight: args.in_flight,
-            insert_seconds: insert_secs,
-            sample_seconds: sample_secs,
-            reverb_insert_per_s: REVERB_INSERT_PER_S,
-            reverb_sample_per_s: REVERB_SAMPLE_PER_S,
-            peer: "Reverb via its Python client on this machine, quoted from issue 5 (not measured by this run)",
-        })
-    })?;
     if args.json {
         return crate::cmd::print_json(&result);
     }
-    let r = &result;
-    println!("replay server over loopback TCP ({} insert streams x {}-transition episodes, {} sample streams x batch {} x {} in flight)",
-        r.streams, r.episode, r.sample_streams, r.batch, r.in_flight);
-    println!("{:<28}{:>16}{:>16}{:>12}", "", "hwr", "Reverb (peer)", "goal");
-    println!("{:<28}{:>16.0}{:>16.0}{:>12}", "inserted transitions/s", r.insert_per_s, r.reverb_insert_per_s, ">= 500000");
-    println!("{:<28}{:>16.0}{:>16.0}{:>12}", "sampled transitions/s", r.sample_per_s, r.reverb_sample_per_s, ">= 1000000");
+    let (r, o) = (&result.ours, &result);
+    println!(
+        "replay server over loopback TCP ({} insert streams x {}-transition episodes, {} sample streams x batch {} x {} in flight)",
+        r.streams, r.episode, r.sample_streams, r.batch, r.in_flight
+    );
+    println!(
+        "{:<28}{:>16}{:>16}{:>12}",
+        "", "hwr", "Reverb (peer)", "goal"
+    );
+    println!(
+        "{:<28}{:>16.0}{:>16.0}{:>12}",
+        "inserted transitions/s", r.insert_per_s, o.reverb_insert_per_s, ">= 500000"
+    );
+    println!(
+        "{:<28}{:>16.0}{:>16.0}{:>12}",
+        "sampled transitions/s", r.sample_per_s, o.reverb_sample_per_s, ">= 1000000"
+    );
     println!(
         "{:<28}{:>16}{:>16}{:>12}",
         format!("RSS MB at {} stored", r.transitions),
@@ -506,9 +386,10 @@ pub fn bench(args: BenchReplayArgs) -> anyhow::Result<()> {
     );
     println!(
         "(RSS before the server started: {} MB; table payload {:.0} MB. Peer: {})",
-        r.rss_mb_before_server.map_or("n/a".into(), |v| format!("{v:.0}")),
-        r.table_bytes as f64 / 1e6,
-        r.peer
+        r.rss_mb_before_server
+            .map_or("n/a".into(), |v| format!("{v:.0}")),
+        r.table_mb,
+        o.peer
     );
     Ok(())
 }
