@@ -16,7 +16,8 @@
 //!    from each wall closer than 1.5 to the last position; cells shifted in are free. Time-out:
 //!    keep the trajectory.
 //! 3. New goal: the last position + 0.99·R along the last motion; if that one does not fit, up
-//!    to 1000 random retries at 0.5–0.99·R from the last position within ±90° of the last motion.
+//!    to [`GOAL_RETRIES`] (100; configurable) random retries, uniform over the half annulus
+//!    0.5–0.99·R from the last position ahead of the last motion (within ±90° of it).
 //!    It fits when no earlier position (start included) is within R of it, it lies inside the
 //!    grid, and the 5×5 block around its nearest cell is free (see [`goal_is_clear`]).
 //! 4. `rp` only, new workspace: 5 rectangles with sides ~ N(8, 2) (whole cells, at least 1) centred
@@ -38,8 +39,11 @@ use crate::world::{Env, Outcome, RADIUS, reached, unit_action};
 
 /// Steps cut after an obstacle collision: radius + 2.
 pub const CUT_STEPS: usize = 3;
-/// Random retries for the new goal after the first candidate.
-pub const GOAL_RETRIES: usize = 1000;
+/// Default random retries for the new goal after the first candidate. The authors' code used
+/// 1000; on medium with a random policy 100 fit all but 1.7% of the episodes 1000 fit (70.5% vs
+/// 72.2% of failed episodes relabeled by `ct`) at about 4× the speed, since an episode that fits
+/// no goal pays for every retry. [`Strategy::with_goal_retries`] sets another bound.
+pub const GOAL_RETRIES: usize = 100;
 /// The first goal candidate's distance from the last position, in radii.
 pub const GOAL_DISTANCE: f64 = 0.99;
 /// Half-width of the free block the new goal needs (5×5).
@@ -76,6 +80,8 @@ pub struct Strategy {
     pub zigzag_filter: bool,
     /// Radians; used when `zigzag_filter` is on.
     pub zigzag_threshold: f64,
+    /// Random retries for the new goal after the first candidate (`ct`, `rp`).
+    pub goal_retries: usize,
 }
 
 impl Strategy {
@@ -84,6 +90,14 @@ impl Strategy {
             method,
             zigzag_filter,
             zigzag_threshold: DEFAULT_ZIGZAG_THRESHOLD,
+            goal_retries: GOAL_RETRIES,
+        }
+    }
+
+    pub fn with_goal_retries(self, retries: usize) -> Strategy {
+        Strategy {
+            goal_retries: retries,
+            ..self
         }
     }
 
@@ -172,7 +186,7 @@ pub enum Skip {
     TooShort { steps: usize },
     #[error("the cut or shifted trajectory collides in the new workspace")]
     Collides,
-    #[error("no new goal fitted after {GOAL_RETRIES} retries")]
+    #[error("no new goal fitted within the retries")]
     NoGoalFitted,
     #[error("the straight line from start to goal is not feasible")]
     SlInfeasible,
@@ -263,8 +277,14 @@ pub fn relabel<R: Rng + ?Sized>(
     };
     let positions = trace(&base, start, actions).ok_or(Skip::Collides)?;
     // 3. New goal.
-    let goal =
-        fit_goal(&base, &positions, actions[actions.len() - 1], rng).ok_or(Skip::NoGoalFitted)?;
+    let goal = fit_goal(
+        &base,
+        &positions,
+        actions[actions.len() - 1],
+        strategy.goal_retries,
+        rng,
+    )
+    .ok_or(Skip::NoGoalFitted)?;
     // 4. New workspace.
     let grid = match strategy.method {
         Method::Rp => random_passage(&positions, goal, rng),
@@ -314,14 +334,62 @@ fn fit_goal<R: Rng + ?Sized>(
     grid: &Grid,
     positions: &[[f64; 2]],
     last_action: [f64; 2],
+    retries: usize,
     rng: &mut R,
 ) -> Option<[f64; 2]> {
-    let (last, earlier) = positions.split_last()?;
-    let heading = last_action[1].atan2(last_action[0]);
-    let fits = |g: [f64; 2]| {
-        reached(*last, g) && !earlier.iter().any(|&p| reached(p, g)) && goal_is_clear(grid, g)
-    };
+    let (&last, earlier) = positions.split_last()?;
     let u = unit_action(last_action).ok()?;
+    let d2 =
+        |p: [f64; 2], q: [f64; 2]| (p[0] - q[0]) * (p[0] - q[0]) + (p[1] - q[1]) * (p[1] - q[1]);
+    // A goal within R of the last position can only be within R of earlier positions that are
+    // within 2R of the last one; those are the only ones to check.
+    let near: Vec<[f64; 2]> = earlier
+        .iter()
+        .copied()
+        .filter(|&p| d2(p, last) <= 4.0 * RADIUS * RADIUS)
+        .collect();
+    // An earlier position within 0.0099 of the last is within 1 of every candidate (≤ 0.99 R
+    // away): nothing can fit.
+    if near.iter().any(|&p| d2(p, last) <= 0.0099 * 0.0099) {
+        return None;
+    }
+    // Every candidate is within 0.99 R of `last`, so its nearest cell is within one cell of
+    // `last`'s nearest cell c (c ≥ 1 on both axes: `last` is collision-free). Whether each of
+    // those 3×3 cells has a clear 5×5 block is worked out once.
+    let (cx, cy) = nearest_cell(last);
+    let mut clear = [[false; 3]; 3];
+    for (j, row) in clear.iter_mut().enumerate() {
+        for (i, c) in row.iter_mut().enumerate() {
+            let (x, y) = (cx + i as i32 - 1, cy + j as i32 - 1);
+            *c = goal_is_clear(grid, [x as f64, y as f64]);
+        }
+    }
+    if clear.iter().flatten().all(|c| !c) {
+        return None;
+    }
+    let max = (SIZE - 1) as f64;
+    let cell_is_clear = |g: [f64; 2]| {
+        let step = |o: f64| {
+            if o < -0.5 {
+                0
+            } else if o >= 0.5 {
+                2
+            } else {
+                1
+            }
+        };
+        (0.0..=max).contains(&g[0])
+            && (0.0..=max).contains(&g[1])
+            && clear[step(g[1] - cy as f64)][step(g[0] - cx as f64)]
+    };
+    let fits = |g: [f64; 2]| {
+        let ok = reached(last, g) && cell_is_clear(g) && !near.iter().any(|&p| reached(p, g));
+        debug_assert_eq!(
+            ok,
+            reached(last, g) && goal_is_clear(grid, g) && !near.iter().any(|&p| reached(p, g))
+        );
+        ok
+    };
     let first = [
         last[0] + GOAL_DISTANCE * RADIUS * u[0],
         last[1] + GOAL_DISTANCE * RADIUS * u[1],
@@ -329,10 +397,22 @@ fn fit_goal<R: Rng + ?Sized>(
     if fits(first) {
         return Some(first);
     }
-    for _ in 0..GOAL_RETRIES {
-        let r = rng.random_range(0.5..GOAL_DISTANCE) * RADIUS;
-        let (s, c) = (heading + rng.random_range(-FRAC_PI_2..FRAC_PI_2)).sin_cos();
-        let g = [last[0] + r * c, last[1] + r * s];
+    // Retries: uniform over the half annulus 0.5 R..0.99 R ahead of the last motion (within ±90°
+    // of it), by rejection from its bounding box; a = along the motion, b = across it.
+    let hi = GOAL_DISTANCE * RADIUS;
+    let (lo2, hi2) = ((0.5 * RADIUS).powi(2), hi * hi);
+    const TO_UNIT: f64 = 1.0 / 4_294_967_296.0;
+    for _ in 0..retries {
+        let (a, b) = loop {
+            let bits = rng.next_u64();
+            let a = (bits >> 32) as f64 * TO_UNIT * hi;
+            let b = ((bits as u32) as f64 * TO_UNIT * 2.0 - 1.0) * hi;
+            let r2 = a * a + b * b;
+            if r2 >= lo2 && r2 < hi2 {
+                break (a, b);
+            }
+        };
+        let g = [last[0] + a * u[0] - b * u[1], last[1] + a * u[1] + b * u[0]];
         if fits(g) {
             return Some(g);
         }
@@ -561,7 +641,14 @@ mod tests {
         let positions = [[9.0, 11.5], [11.0, 11.0], [10.0, 11.0]];
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         for _ in 0..100 {
-            let g = fit_goal(&Grid::empty(), &positions, [-1.0, 0.0], &mut rng).unwrap();
+            let g = fit_goal(
+                &Grid::empty(),
+                &positions,
+                [-1.0, 0.0],
+                GOAL_RETRIES,
+                &mut rng,
+            )
+            .unwrap();
             assert_ne!(g, [10.0 - GOAL_DISTANCE, 11.0]);
             assert!(
                 reached(positions[2], g) && !reached(positions[0], g) && !reached(positions[1], g)
@@ -583,7 +670,13 @@ mod tests {
         let mut g = Grid::empty();
         g.set(11, 10, true);
         assert_eq!(
-            fit_goal(&g, &[[8.0, 10.0], [9.0, 10.0]], [1.0, 0.0], &mut rng),
+            fit_goal(
+                &g,
+                &[[8.0, 10.0], [9.0, 10.0]],
+                [1.0, 0.0],
+                GOAL_RETRIES,
+                &mut rng
+            ),
             None
         );
     }
