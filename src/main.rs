@@ -5,6 +5,7 @@
 //! and their thin run functions, which call into the library crates.
 
 mod cmd;
+mod render;
 
 use clap::{Parser, Subcommand};
 
@@ -28,6 +29,16 @@ struct Cli {
 enum Command {
     /// Show what this build links against: libtorch version, threads, CUDA.
     Doctor(cmd::doctor::DoctorArgs),
+    /// Workspace tools: `hwr workspaces stats` (SL feasibility, obstacles, free cells per level).
+    Workspaces(cmd::world::WorkspacesArgs),
+    /// Run episodes with a built-in policy and write them as episode JSONL.
+    Episodes(cmd::world::EpisodesArgs),
+    /// Run episodes and write every failed one followed by its relabeled copy (episode JSONL).
+    Relabel(cmd::world::RelabelArgs),
+    /// Draw a workspace, or an episode from a JSONL file (original and relabeled side by side).
+    Render(cmd::world::RenderArgs),
+    /// Measurements: `hwr bench env`, `hwr bench relabel`.
+    Bench(cmd::bench::BenchArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -35,6 +46,11 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Doctor(args) => cmd::doctor::run(args),
+        Command::Workspaces(args) => cmd::world::workspaces(args),
+        Command::Episodes(args) => cmd::world::episodes(args),
+        Command::Relabel(args) => cmd::world::relabel_cmd(args),
+        Command::Render(args) => cmd::world::render(args),
+        Command::Bench(args) => cmd::bench::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -1,6 +1,8 @@
 //! Subcommand implementations, one module per area. Each is thin: parse, call a library, print.
 
+pub mod bench;
 pub mod doctor;
+pub mod world;
 
 /// Logs go to stderr, filtered by `RUST_LOG` (default `info`), so that `--json` output on stdout
 /// stays machine-readable.

@@ -1,0 +1,26 @@
+//! `hwr bench …`: measurements, each printing its figure beside a peer figure. A plain
+//! dispatcher: each variant's arguments and run function live with the area they measure.
+
+use clap::{Args, Subcommand};
+
+#[derive(Args)]
+pub struct BenchArgs {
+    #[command(subcommand)]
+    pub which: BenchCommand,
+}
+
+#[derive(Subcommand)]
+pub enum BenchCommand {
+    /// Environment steps per second on one thread: random unit actions, no policy, resets
+    /// included. `--json` prints {"env_steps_per_s": …, …}.
+    Env(crate::cmd::world::BenchEnvArgs),
+    /// Relabeled episodes per second per strategy on one thread, over a pool of failed episodes.
+    Relabel(crate::cmd::world::BenchRelabelArgs),
+}
+
+pub fn run(args: BenchArgs) -> anyhow::Result<()> {
+    match args.which {
+        BenchCommand::Env(a) => crate::cmd::world::bench_env(a),
+        BenchCommand::Relabel(a) => crate::cmd::world::bench_relabel(a),
+    }
+}

@@ -1,0 +1,151 @@
+//! Drawing with plotters, into PNG files.
+//!
+//! Layout: [`init_fonts`] registers the bundled DejaVu Sans (`assets/fonts`, plotters' `ab_glyph`
+//! backend: no system fontconfig/freetype) as [`FONT`]; [`png_root`] opens a white PNG drawing
+//! area; [`draw_episode`] draws one workspace panel like the report's Fig. 1 (obstacles, walls,
+//! robot disk, goal, path) into any drawing area; [`render_panels`] puts panels side by side in
+//! one PNG (Fig. 4: original and relabeled). Other plots (learning curves) reuse `init_fonts`
+//! and `png_root`.
+
+use std::path::Path;
+use std::sync::OnceLock;
+
+use anyhow::{Context, anyhow};
+use env::grid::SIZE;
+use env::{Grid, Outcome};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+
+/// The family name every drawing uses.
+pub const FONT: &str = "sans-serif";
+static DEJAVU_SANS: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
+
+/// Registers the bundled font as [`FONT`] (normal and bold). Safe to call many times.
+pub fn init_fonts() -> anyhow::Result<()> {
+    static DONE: OnceLock<Result<(), String>> = OnceLock::new();
+    DONE.get_or_init(|| {
+        for style in [FontStyle::Normal, FontStyle::Bold] {
+            plotters::style::register_font(FONT, style, DEJAVU_SANS)
+                .map_err(|_| "the bundled DejaVu Sans font could not be read".to_string())?;
+        }
+        Ok(())
+    })
+    .clone()
+    .map_err(|e| anyhow!(e))
+}
+
+/// A white PNG drawing area of `size` pixels that is written to `path` when dropped or
+/// `present`ed. Registers the fonts first.
+pub fn png_root(
+    path: &Path,
+    size: (u32, u32),
+) -> anyhow::Result<DrawingArea<BitMapBackend<'_>, Shift>> {
+    init_fonts()?;
+    let root = BitMapBackend::new(path, size).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow!("drawing: {e}"))?;
+    Ok(root)
+}
+
+/// One panel: a workspace with a start, a goal and, optionally, a path.
+pub struct Panel<'a> {
+    pub title: String,
+    pub grid: &'a Grid,
+    pub start: [f64; 2],
+    pub goal: [f64; 2],
+    /// Start first, one position per step.
+    pub path: &'a [[f64; 2]],
+    pub outcome: Option<Outcome>,
+}
+
+const BACKGROUND: RGBColor = RGBColor(20, 24, 48);
+const OBSTACLE: RGBColor = RGBColor(135, 206, 250);
+const WALL: RGBColor = RGBColor(90, 90, 100);
+const GOAL: RGBColor = RGBColor(60, 200, 80);
+const PATH: RGBColor = RGBColor(255, 170, 40);
+const HIT: RGBColor = RGBColor(240, 60, 60);
+
+fn disk(c: [f64; 2], r: f64) -> Vec<(f64, f64)> {
+    (0..48)
+        .map(|i| {
+            let t = i as f64 / 48.0 * std::f64::consts::TAU;
+            (c[0] + r * t.cos(), c[1] + r * t.sin())
+        })
+        .collect()
+}
+
+/// Draws one panel into `area`. The view is the grid plus one ring of wall cells; y grows
+/// downwards, so row 0 of `grid[y][x]` is at the top, as in an image.
+pub fn draw_episode<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    panel: &Panel,
+) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("drawing: {e}");
+    let lo = -1.5;
+    let hi = SIZE as f64 + 0.5;
+    let chart = ChartBuilder::on(area)
+        .caption(&panel.title, (FONT, 18))
+        .margin(8)
+        .build_cartesian_2d(lo..hi, hi..lo)
+        .map_err(err)?;
+    let plot = chart.plotting_area();
+    plot.fill(&WALL).map_err(err)?;
+    plot.draw(&Rectangle::new(
+        [(-0.5, -0.5), (SIZE as f64 - 0.5, SIZE as f64 - 0.5)],
+        BACKGROUND.filled(),
+    ))
+    .map_err(err)?;
+    for y in 0..SIZE {
+        for x in 0..SIZE {
+            if panel.grid.get(x, y) {
+                let (x, y) = (x as f64, y as f64);
+                plot.draw(&Rectangle::new(
+                    [(x - 0.5, y - 0.5), (x + 0.5, y + 0.5)],
+                    OBSTACLE.filled(),
+                ))
+                .map_err(err)?;
+            }
+        }
+    }
+    // Goal region (‖p − g‖ ≤ 1) and the robot's disk (radius 1) at the start.
+    plot.draw(&Polygon::new(disk(panel.goal, 1.0), GOAL.filled()))
+        .map_err(err)?;
+    plot.draw(&Polygon::new(disk(panel.start, 1.0), WHITE.filled()))
+        .map_err(err)?;
+    if panel.path.len() > 1 {
+        let pts: Vec<(f64, f64)> = panel.path.iter().map(|p| (p[0], p[1])).collect();
+        plot.draw(&PathElement::new(pts.clone(), PATH.stroke_width(2)))
+            .map_err(err)?;
+        for p in &pts[1..] {
+            plot.draw(&Circle::new(*p, 2, PATH.filled())).map_err(err)?;
+        }
+        let last = *panel.path.last().unwrap_or(&panel.start);
+        let colour = match panel.outcome {
+            Some(Outcome::Collision | Outcome::Wall) => HIT,
+            Some(Outcome::Goal) => GOAL,
+            _ => WHITE,
+        };
+        let mut ring = disk(last, 1.0);
+        ring.push(ring[0]);
+        plot.draw(&PathElement::new(ring, colour.stroke_width(2)))
+            .map_err(err)?;
+    }
+    Ok(())
+}
+
+/// Draws `panels` side by side into one PNG at `path`, each `panel_size` pixels.
+pub fn render_panels(path: &Path, panels: &[Panel], panel_size: (u32, u32)) -> anyhow::Result<()> {
+    let n = panels.len().max(1);
+    let root = png_root(path, (panel_size.0 * n as u32, panel_size.1))?;
+    let areas = root.split_evenly((1, n));
+    for (area, panel) in areas.iter().zip(panels) {
+        draw_episode(area, panel)?;
+    }
+    root.present()
+        .map_err(|e| anyhow!("writing {}: {e}", path.display()))
+        .with_context(|| format!("rendering {}", path.display()))?;
+    Ok(())
+}
