@@ -671,3 +671,96 @@ async fn shutdown_checkpoints_and_restart_restores() {
     }
     run.stop().await;
 }
+
+#[tokio::test]
+async fn periodic_checkpoints_and_the_metrics_endpoint() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut cfg = config(vec![table("t", 100, RateLimiterConfig::disabled())]);
+    cfg.checkpoint_dir = Some(dir.path().to_owned());
+    cfg.checkpoint_every = Some(Duration::from_millis(150));
+    cfg.checkpoint_keep = 3;
+    let run = start(cfg).await;
+    let c = client(&run.uri).await;
+    c.insert_stream("t", Duration::from_secs(1), 1)
+        .await
+        .expect("stream")
+        .insert(&batch(0..9, 4, false))
+        .await
+        .expect("stored");
+    // Within a few periods a checkpoint holds the 9 rows, without anyone asking.
+    let t0 = Instant::now();
+    loop {
+        let info = &c.info(Some("t")).await.expect("info")[0];
+        if info.checkpointed_inserts == 9 {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "no periodic checkpoint: {info:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let done: Vec<_> = std::fs::read_dir(dir.path())
+        .expect("ls")
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().join("DONE").exists())
+        .collect();
+    assert!(
+        !done.is_empty() && done.len() <= 3,
+        "{} complete checkpoints",
+        done.len()
+    );
+
+    let ml = TcpListener::bind("127.0.0.1:0").await.expect("bind");
+    let maddr = ml.local_addr().expect("addr");
+    let (mtx, mrx) = oneshot::channel::<()>();
+    let metrics = tokio::spawn(replay_server::metrics::serve_metrics(
+        run.server.clone(),
+        ml,
+        async move {
+            let _ = mrx.await;
+        },
+    ));
+    let get = |path: &'static str| async move {
+        let mut s = tokio::net::TcpStream::connect(maddr)
+            .await
+            .expect("connect");
+        s.write_all(
+            format!("GET {path} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").as_bytes(),
+        )
+        .await
+        .expect("write");
+        let mut out = String::new();
+        tokio::time::timeout(Duration::from_secs(5), s.read_to_string(&mut out))
+            .await
+            .expect("answered")
+            .expect("read");
+        out
+    };
+    let page = get("/metrics").await;
+    assert!(page.starts_with("HTTP/1.1 200"), "{page}");
+    assert!(
+        page.contains("# TYPE hwr_replay_inserted_total counter"),
+        "{page}"
+    );
+    assert!(
+        page.contains("hwr_replay_inserted_total{table=\"t\",kind=\"real\"} 9"),
+        "{page}"
+    );
+    assert!(
+        page.contains("hwr_replay_blocked_seconds_total{table=\"t\",op=\"insert\"}"),
+        "{page}"
+    );
+    assert!(
+        page.contains("hwr_replay_checkpointed_inserts{table=\"t\"} 9"),
+        "{page}"
+    );
+    assert!(get("/nope").await.starts_with("HTTP/1.1 404"));
+    let _ = mtx.send(());
+    metrics
+        .await
+        .expect("joined")
+        .expect("metrics server ended cleanly");
+    run.stop().await.expect("final checkpoint");
+}
