@@ -93,24 +93,8 @@ pub enum SupervisorError {
         source: io::Error,
     },
     /// The role kept running but never reported `SERVING` in time.
-    #[error(
-        "{role} did not report SERVING for service {service:?} on {addr} within {timeout:?} (last probe: {last_probe}); see {}",
-        log.display()
-    )]
-    NeverHealthy {
-        /// The role's name.
-        role: String,
-        /// The address probed.
-        addr: SocketAddr,
-        /// The service name probed.
-        service: String,
-        /// How long the supervisor waited.
-        timeout: Duration,
-        /// What the last probe saw.
-        last_probe: String,
-        /// The role's log file.
-        log: PathBuf,
-    },
+    #[error(transparent)]
+    NeverHealthy(Box<HealthTimeout>),
     /// A role (the one starting or one started earlier) failed while roles were starting.
     #[error(transparent)]
     RoleFailed(#[from] RoleFailure),
@@ -120,4 +104,25 @@ pub enum SupervisorError {
         /// The role whose clean exit ended the run.
         role: String,
     },
+}
+
+/// A role that kept running but never reported `SERVING` in time.
+#[derive(Debug, Clone, thiserror::Error)]
+#[error(
+    "{role} did not report SERVING for service {service:?} on {addr} within {timeout:?} (last probe: {last_probe}); see {}",
+    log.display()
+)]
+pub struct HealthTimeout {
+    /// The role's name.
+    pub role: String,
+    /// The address probed.
+    pub addr: SocketAddr,
+    /// The service name probed.
+    pub service: String,
+    /// How long the supervisor waited.
+    pub timeout: Duration,
+    /// What the last probe saw.
+    pub last_probe: String,
+    /// The role's log file.
+    pub log: PathBuf,
 }

@@ -54,7 +54,7 @@ mod process;
 pub mod spec;
 pub mod supervisor;
 
-pub use error::{FailureReason, RoleFailure, SupervisorError};
+pub use error::{FailureReason, HealthTimeout, RoleFailure, SupervisorError};
 pub use process::{ParentDeathSignal, describe_exit, status_text};
 pub use spec::{
     Backoff, CleanExit, HealthCheck, RoleKind, RoleSpec, free_loopback_addr, free_loopback_port,

@@ -138,14 +138,23 @@ fn spawn_now(request: SpawnRequest) -> io::Result<Child> {
     command.spawn()
 }
 
-/// Sends `signal` to the process group led by `pid` (every child leads its own group).
+/// Sends `signal` to the process group led by `pid` (every child leads its own group), or to
+/// `pid` alone if that group is gone (the child moved itself to another group).
 ///
 /// Only call this for a child that has not been reaped yet, so that `pid` cannot have been
 /// reused.
 pub(crate) fn signal_group(pid: u32, signal: libc::c_int) -> io::Result<()> {
-    let pgid = libc::pid_t::try_from(pid).map_err(|_| io::Error::other("pid out of range"))?;
+    let pid = libc::pid_t::try_from(pid).map_err(|_| io::Error::other("pid out of range"))?;
     // SAFETY: kill(2) has no memory-safety preconditions.
-    if unsafe { libc::kill(-pgid, signal) } == 0 {
+    if unsafe { libc::kill(-pid, signal) } == 0 {
+        return Ok(());
+    }
+    let err = io::Error::last_os_error();
+    if err.raw_os_error() != Some(libc::ESRCH) {
+        return Err(err);
+    }
+    // SAFETY: as above.
+    if unsafe { libc::kill(pid, signal) } == 0 {
         return Ok(());
     }
     let err = io::Error::last_os_error();

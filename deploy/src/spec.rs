@@ -25,6 +25,7 @@ pub struct RoleSpec {
     /// What a clean exit (status 0) means.
     pub on_clean_exit: CleanExit,
     /// How the supervisor learns that the role is ready. `None`: ready as soon as it is spawned.
+    /// Checked at start-up only; a restarted role counts as running once it is spawned.
     pub health: Option<HealthCheck>,
 }
 

@@ -5,6 +5,7 @@
 //! that waits on its children, and it checks `try_wait` right before each signal under `&mut self`,
 //! so a pid it signals can never have been reused by an unrelated process.
 
+use std::collections::HashMap;
 use std::fmt;
 use std::fs::{File, OpenOptions};
 use std::future::Future;
@@ -18,7 +19,7 @@ use tokio::task::JoinSet;
 use tokio::time::{Instant, MissedTickBehavior, interval, sleep};
 use tracing::{error, info, warn};
 
-use crate::error::{FailureReason, RoleFailure, SupervisorError};
+use crate::error::{FailureReason, HealthTimeout, RoleFailure, SupervisorError};
 use crate::health::wait_serving;
 use crate::process::{ParentDeathSignal, SpawnRequest, Spawner, signal_group, status_text};
 use crate::spec::{CleanExit, HealthCheck, RoleKind, RoleSpec};
@@ -197,8 +198,8 @@ impl RunOutcome {
             Ending::StartupFailed(error) => match error {
                 SupervisorError::LogFile { role, .. }
                 | SupervisorError::Spawn { role, .. }
-                | SupervisorError::NeverHealthy { role, .. }
                 | SupervisorError::InvalidRoleName { role, .. } => Some(role),
+                SupervisorError::NeverHealthy(timeout) => Some(&timeout.role),
                 SupervisorError::RoleFailed(failure) => Some(&failure.role),
                 _ => None,
             },
@@ -432,6 +433,7 @@ impl Supervisor {
         self.stages += 1;
         let deadline = Instant::now() + self.config.health_timeout;
         let mut probes = JoinSet::new();
+        let mut probe_roles = HashMap::new();
         for spec in specs {
             let index = self.roles.len();
             let log = self.log_path(&spec.name);
@@ -455,10 +457,11 @@ impl Supervisor {
             });
             if let Some(HealthCheck::Grpc { addr, service }) = health {
                 let every = self.config.health_poll;
-                probes.spawn(async move {
+                let task = probes.spawn(async move {
                     let result = wait_serving(addr, &service, deadline, every).await;
                     (index, result)
                 });
+                probe_roles.insert(task.id(), index);
             }
         }
         self.publish();
@@ -467,20 +470,15 @@ impl Supervisor {
         ticker.set_missed_tick_behavior(MissedTickBehavior::Delay);
         while !probes.is_empty() {
             tokio::select! {
-                joined = probes.join_next() => {
+                joined = probes.join_next_with_id() => {
                     let Some(joined) = joined else { break };
                     let (index, result) = match joined {
-                        Ok(done) => done,
-                        Err(e) => {
-                            // A probe task panicked or was cancelled; nothing says which role, so
-                            // name the first one still starting.
-                            let role = self.roles.iter().find(|r| matches!(r.proc, Proc::Running { healthy: false, .. }));
-                            let (role, log, addr, service) = match role.map(|r| (r, r.spec.health.clone())) {
-                                Some((r, Some(HealthCheck::Grpc { addr, service }))) => (r.spec.name.clone(), r.log.clone(), addr, service),
-                                _ => continue,
-                            };
-                            return Err(SupervisorError::NeverHealthy { role, addr, service, timeout: self.config.health_timeout, last_probe: format!("probe task failed: {e}"), log });
-                        }
+                        Ok((_, done)) => done,
+                        // Only a panic in the probe gets here; blame the role it probed.
+                        Err(e) => match probe_roles.get(&e.id()) {
+                            Some(&index) => (index, Err(format!("probe task failed: {e}"))),
+                            None => continue,
+                        },
                     };
                     match result {
                         Ok(()) => self.mark_healthy(index),
@@ -490,18 +488,16 @@ impl Supervisor {
                                 return Err(self.end_during_startup(event));
                             }
                             let role = &self.roles[index];
-                            let (addr, service) = match &role.spec.health {
-                                Some(HealthCheck::Grpc { addr, service }) => (*addr, service.clone()),
-                                None => continue,
-                            };
-                            return Err(SupervisorError::NeverHealthy {
-                                role: role.spec.name.clone(),
-                                addr,
-                                service,
-                                timeout: self.config.health_timeout,
-                                last_probe,
-                                log: role.log.clone(),
-                            });
+                            if let Some(HealthCheck::Grpc { addr, service }) = &role.spec.health {
+                                return Err(SupervisorError::NeverHealthy(Box::new(HealthTimeout {
+                                    role: role.spec.name.clone(),
+                                    addr: *addr,
+                                    service: service.clone(),
+                                    timeout: self.config.health_timeout,
+                                    last_probe,
+                                    log: role.log.clone(),
+                                })));
+                            }
                         }
                     }
                 }
@@ -517,6 +513,10 @@ impl Supervisor {
 
     /// Supervises until a role ends the run, every role has finished, or `shutdown` resolves;
     /// then stops every child (see [`Supervisor::shutdown`]) and reports.
+    ///
+    /// Roles are watched only while `start_stage` or `run` is being awaited; an exit in between
+    /// is not lost, it is handled at the next poll. To draw progress meanwhile, `tokio::spawn`
+    /// this and read [`Supervisor::subscribe`]'s receiver.
     pub async fn run<F: Future>(mut self, shutdown: F) -> RunOutcome {
         let ending = self.supervise(shutdown).await;
         self.stop_all(ending).await
@@ -525,7 +525,7 @@ impl Supervisor {
     /// Stops every child: stage by stage in reverse start order (actors before the learner
     /// before the replay server), SIGTERM to each process group, up to
     /// [`SupervisorConfig::grace`] to exit, then SIGKILL. Every child is reaped before this
-    /// returns.
+    /// returns. Worst case it takes one grace period per stage.
     pub async fn shutdown(mut self) -> RunOutcome {
         let ending = match self.ended.take() {
             Some(event) => ending_of(event),

@@ -165,10 +165,7 @@ async fn never_healthy_role_times_out_naming_the_role_and_its_log() -> TestResul
         waited >= Duration::from_millis(1500) && waited < Duration::from_secs(4),
         "{waited:?}"
     );
-    assert!(
-        matches!(err, SupervisorError::NeverHealthy { .. }),
-        "{err:?}"
-    );
+    assert!(matches!(err, SupervisorError::NeverHealthy(_)), "{err:?}");
     let message = err.to_string();
     let log = dir.path().join("logs/learner.log");
     assert!(
@@ -601,13 +598,22 @@ async fn launch_reports_a_start_failure_and_stops_what_started() -> TestResult {
     let dir = tempfile::tempdir()?;
     let pids = dir.path().join("pids");
     let missing = dir.path().join("no-such-program");
+    let replay = free_loopback_addr()?;
     let stages = vec![
-        vec![child("replay-server", &pids)],
+        vec![
+            child("replay-server", &pids)
+                .args(["--health", &replay.to_string()])
+                .health_grpc(replay, ""),
+        ],
         vec![RoleSpec::critical("learner", &missing)],
     ];
     let sup = Supervisor::new(config(dir.path()))?;
     let outcome = sup.launch(stages, std::future::pending::<()>()).await;
-    wait_pids(&pids, 1);
+    assert_eq!(
+        pids_in(&pids).len(),
+        1,
+        "replay-server was up before the learner"
+    );
     let Ending::StartupFailed(err) = &outcome.ending else {
         return Err(format!("expected a start failure, got {}", outcome.ending).into());
     };
