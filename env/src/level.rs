@@ -11,6 +11,24 @@
 //! origin (its top-left cell) is uniform over the grid, and it is clipped at the grid edge.
 //! Every workspace has at least two start/goal positions (a free 7×7 block inside the grid
 //! around the nearest cell) more than one cell apart, else it is drawn again.
+//!
+//! # Calibration against the report (SL-feasible fraction)
+//! `hwr workspaces stats --level L --count 100 --episodes 1000 --seed S` (S = 0, 1, 2) gives easy
+//! 0.896 / 0.868 / 0.867 (report 87–90%: matches), medium 0.740 / 0.751 / 0.742 (report 55–59%)
+//! and hard 0.761 / 0.797 / 0.737 (report 1%). What we found, measuring variants of the
+//! generator over 4000 draws (not kept in the code):
+//! - medium: no variant of the rectangle rule moves it far: sides rounded instead of truncated
+//!   0.79, sd 2 instead of 1 0.76. Dropping the 7×7 free block around start and goal (any
+//!   collision-free position instead) gives medium 0.59, in the report's range, but then easy
+//!   falls to 0.77, out of its range. No one rule we tried fits both; we keep the stated one
+//!   (7×7 block), which fits easy.
+//! - hard: with each passage rectangle *centred* half its diagonal + 1.5 from the line (the
+//!   stated rule), the line clears both passage rectangles (the passage alone: 2000 of 2000
+//!   straight lines feasible), so SL feasibility is set by the 3–4 other rectangles (≈ 0.76). Anchoring a passage rectangle's top-left
+//!   cell at the offset point instead makes one of the pair reach across the line and gives 0.17.
+//!   A 1% SL rate needs the passage itself to block the straight line almost always, which the
+//!   stated offset rule rules out; the authors' generator must differ in a way NOTES.md does not
+//!   record. We keep the stated rule.
 
 use std::fmt;
 use std::str::FromStr;
