@@ -279,7 +279,7 @@ fn list(dir: &Path) -> Result<Vec<(u64, PathBuf)>, CheckpointError> {
             out.push((id, entry.path()));
         }
     }
-    out.sort_by(|a, b| b.0.cmp(&a.0));
+    out.sort_by_key(|e| std::cmp::Reverse(e.0));
     Ok(out)
 }
 
@@ -629,7 +629,11 @@ mod tests {
                 &[id + 1.0, id + 1.25, id + 1.5]
             );
             assert_eq!(&st.store.action[s * 2..s * 2 + 2], &[id, -id]);
-            let term = if (id as u32) % 5 == 0 { 1.0 } else { 0.0 };
+            let term = if (id as u32).is_multiple_of(5) {
+                1.0
+            } else {
+                0.0
+            };
             assert_eq!(st.store.terminal[s], term);
         }
     }
@@ -785,7 +789,7 @@ mod tests {
         let writer = tokio::spawn(async move {
             let mut next = 50u32;
             while !stop2.load(std::sync::atomic::Ordering::Relaxed) {
-                t2.insert(&rows(next..next + 3, next % 2 == 0), soon())
+                t2.insert(&rows(next..next + 3, next.is_multiple_of(2)), soon())
                     .await
                     .expect("insert");
                 next += 3;

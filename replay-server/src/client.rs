@@ -342,7 +342,7 @@ impl InsertStream {
         };
         match self.pending.pop_front() {
             Some((seq, _)) if seq == ack.sequence => {
-                self.acked.push(ack.clone());
+                self.acked.push(ack);
                 Ok(ack)
             }
             other => Err(ClientError::Protocol(format!(

@@ -408,8 +408,10 @@ mod tests {
         let mut cfg = ReplayConfig::default();
         cfg.tables.push(TableConfig::default());
         assert!(cfg.validate().unwrap_err().to_string().contains("twice"));
-        let mut cfg = ReplayConfig::default();
-        cfg.checkpoint_every = Some(Duration::from_secs(1));
+        let cfg = ReplayConfig {
+            checkpoint_every: Some(Duration::from_secs(1)),
+            ..Default::default()
+        };
         assert!(cfg.validate().is_err());
         assert_eq!(parse_duration("250ms"), Ok(Duration::from_millis(250)));
         assert!(parse_duration("ten").is_err());

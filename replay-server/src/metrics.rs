@@ -98,7 +98,7 @@ pub fn render(tables: &[TableInfo], uptime: Duration) -> String {
     );
     let mut waiting = Vec::new();
     for t in tables {
-        let l = t.rate_limiter.clone().unwrap_or_default();
+        let l = t.rate_limiter.unwrap_or_default();
         waiting.push((
             format!("table=\"{}\",op=\"insert\"", t.name),
             l.inserts_waiting as f64,

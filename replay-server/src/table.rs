@@ -545,22 +545,23 @@ pub(crate) mod tests {
         // Wraps around the ring: evicts 0..4.
         let r = t.insert(&rows(7..14, false), soon()).await.expect("fits");
         assert_eq!((r.size, r.evicted), (10, 4));
-        let st = t.lock();
-        assert_eq!(st.store.oldest(), 4);
-        let mut seen: Vec<u32> = (st.store.oldest()..st.store.total)
-            .map(|g| st.store.reward[st.store.slot(g)] as u32)
-            .collect();
-        seen.sort();
-        assert_eq!(seen, (4..14).collect::<Vec<_>>());
-        // Rows stay intact across the wrap: obs and next_obs belong to the same id.
-        for g in st.store.oldest()..st.store.total {
-            let s = st.store.slot(g);
-            let id = st.store.reward[s];
-            assert_eq!(&st.store.obs[s * 3..s * 3 + 3], &[id, id + 0.25, id + 0.5]);
-            assert_eq!(st.store.next_obs[s * 3], id + 1.0);
-            assert_eq!(&st.store.action[s * 2..s * 2 + 2], &[id, -id]);
+        {
+            let st = t.lock();
+            assert_eq!(st.store.oldest(), 4);
+            let mut seen: Vec<u32> = (st.store.oldest()..st.store.total)
+                .map(|g| st.store.reward[st.store.slot(g)] as u32)
+                .collect();
+            seen.sort();
+            assert_eq!(seen, (4..14).collect::<Vec<_>>());
+            // Rows stay intact across the wrap: obs and next_obs belong to the same id.
+            for g in st.store.oldest()..st.store.total {
+                let s = st.store.slot(g);
+                let id = st.store.reward[s];
+                assert_eq!(&st.store.obs[s * 3..s * 3 + 3], &[id, id + 0.25, id + 0.5]);
+                assert_eq!(st.store.next_obs[s * 3], id + 1.0);
+                assert_eq!(&st.store.action[s * 2..s * 2 + 2], &[id, -id]);
+            }
         }
-        drop(st);
         let s = t.stats();
         assert_eq!((s.evicted, s.inserted_real), (4, 14));
         // Samples only ever return live rows.
