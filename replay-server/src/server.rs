@@ -226,6 +226,21 @@ impl ReplayServer {
         self.routes.clone()
     }
 
+    /// Another health service backed by the same statuses as the one in [`routes`](Self::routes)
+    /// (SERVING until shutdown begins), e.g. for a plaintext probe-only port.
+    pub fn health_service(
+        &self,
+    ) -> tonic_health::pb::health_server::HealthServer<tonic_health::server::HealthService> {
+        tonic_health::pb::health_server::HealthServer::new(
+            tonic_health::server::HealthService::from_health_reporter(self.health.clone()),
+        )
+    }
+
+    /// The reporter behind the health statuses.
+    pub fn health_reporter(&self) -> HealthReporter {
+        self.health.clone()
+    }
+
     pub fn config(&self) -> &ReplayConfig {
         &self.core.cfg
     }

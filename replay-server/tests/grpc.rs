@@ -110,6 +110,26 @@ async fn raw(uri: &str) -> ReplayServiceClient<Channel> {
         .max_decoding_message_size(8 << 20)
 }
 
+use tonic_health::ServingStatus;
+
+/// The replay service's status as the extra health service reports it.
+async fn health(server: &ReplayServer) -> ServingStatus {
+    use tonic_health::pb::health_server::Health;
+    let svc = tonic_health::server::HealthService::from_health_reporter(server.health_reporter());
+    let r = svc
+        .check(tonic::Request::new(tonic_health::pb::HealthCheckRequest {
+            service: "hwr.replay.v1.ReplayService".into(),
+        }))
+        .await
+        .expect("health")
+        .into_inner();
+    match r.status {
+        1 => ServingStatus::Serving,
+        2 => ServingStatus::NotServing,
+        _ => ServingStatus::Unknown,
+    }
+}
+
 async fn size(c: &ReplayClient, table: &str) -> u64 {
     c.info(Some(table)).await.expect("info")[0].size
 }
@@ -620,8 +640,11 @@ async fn shutdown_checkpoints_and_restart_restores() {
         .await
         .expect("sample");
     let before = c.info(None).await.expect("info");
+    let server = run.server.clone();
+    assert_eq!(health(&server).await, ServingStatus::Serving);
     // The open stream is ended by the shutdown, not left hanging.
     let w = run.stop().await.expect("final checkpoint written");
+    assert_eq!(health(&server).await, ServingStatus::NotServing);
     assert_eq!(w.transitions, 57);
     let e = s
         .insert(&batch(80..81, 4, false))
