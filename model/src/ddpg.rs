@@ -160,11 +160,11 @@ impl DdpgConfig {
         Ok(())
     }
 
-    fn actor_sizes(&self) -> Vec<usize> {
+    pub(crate) fn actor_sizes(&self) -> Vec<usize> {
         [vec![self.obs_dim], self.hidden.clone(), vec![self.act_dim]].concat()
     }
 
-    fn critic_sizes(&self) -> Vec<usize> {
+    pub(crate) fn critic_sizes(&self) -> Vec<usize> {
         [
             vec![self.obs_dim + self.act_dim],
             self.hidden.clone(),
@@ -323,6 +323,65 @@ pub struct UpdateMetrics {
     pub actor_grad_norm: f64,
 }
 
+/// Milliseconds spent per phase of [`Ddpg::update`], summed over the updates profiled.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct PhaseTimes {
+    /// Target actor and critic forwards, y.
+    pub target_ms: f64,
+    pub critic_forward_ms: f64,
+    pub critic_backward_ms: f64,
+    /// Clipping, Adam, decay, soft target update of the critic.
+    pub critic_optimizer_ms: f64,
+    /// Actor forward and critic forward on its actions.
+    pub actor_forward_ms: f64,
+    /// Backward through the critic into the actor's parameters.
+    pub actor_backward_ms: f64,
+    pub actor_optimizer_ms: f64,
+    /// Reading the loss scalars.
+    pub metrics_ms: f64,
+}
+
+impl PhaseTimes {
+    pub fn total_ms(&self) -> f64 {
+        self.target_ms
+            + self.critic_forward_ms
+            + self.critic_backward_ms
+            + self.critic_optimizer_ms
+            + self.actor_forward_ms
+            + self.actor_backward_ms
+            + self.actor_optimizer_ms
+            + self.metrics_ms
+    }
+
+    /// Each phase divided by `n`.
+    pub fn per_update(&self, n: usize) -> PhaseTimes {
+        let k = 1.0 / n.max(1) as f64;
+        PhaseTimes {
+            target_ms: self.target_ms * k,
+            critic_forward_ms: self.critic_forward_ms * k,
+            critic_backward_ms: self.critic_backward_ms * k,
+            critic_optimizer_ms: self.critic_optimizer_ms * k,
+            actor_forward_ms: self.actor_forward_ms * k,
+            actor_backward_ms: self.actor_backward_ms * k,
+            actor_optimizer_ms: self.actor_optimizer_ms * k,
+            metrics_ms: self.metrics_ms * k,
+        }
+    }
+}
+
+/// Multiply-adds of the matrix products one update needs, per sample: target actor and critic
+/// forwards; critic forward, weight gradients and input gradients of all but its first layer;
+/// actor forward, critic forward, critic input gradients of every layer (down to the action),
+/// actor weight gradients and input gradients of all but its first layer. `2 ×` this `× batch`
+/// is the FLOP count the benchmark reports.
+pub fn update_macs_per_sample(cfg: &DdpgConfig) -> u64 {
+    let fwd = |s: &[usize]| s.windows(2).map(|w| (w[0] * w[1]) as u64).sum::<u64>();
+    let (a, c) = (cfg.actor_sizes(), cfg.critic_sizes());
+    let (fa, fc) = (fwd(&a), fwd(&c));
+    let (fa1, fc1) = (fwd(&a[1..]), fwd(&c[1..]));
+    (fa + fc) + (fc + fc + fc1) + (fa + fc + fc + fa + fa1)
+}
+
 /// `tanh`, then each row divided by `max(‖row‖, eps)`.
 pub(crate) fn unit_actions(z: &Tensor, eps: f64) -> Tensor {
     let a = z.tanh();
@@ -384,8 +443,9 @@ pub struct Ddpg {
     actor: Net,
     critic: Net,
     step: u64,
-    /// The fused CPU optimiser (on by default; off only in the test that compares both paths).
-    fused: bool,
+    /// The fused CPU optimiser (on by default; off in the tests and the benchmark that compare
+    /// both paths).
+    pub(crate) fused: bool,
 }
 
 const STATE_FORMAT: &str = "hwr-ddpg-state-v1";
@@ -490,6 +550,32 @@ impl Ddpg {
     /// One DDPG update (critic, then actor, then both targets). Errors leave the state unchanged
     /// when they come from the batch.
     pub fn update(&mut self, batch: &Batch) -> Result<UpdateMetrics> {
+        self.update_inner(batch, None)
+    }
+
+    /// [`Ddpg::update`], adding the wall time of each phase to `phases` (a profile for the
+    /// benchmark; on the CPU libtorch runs synchronously, so the split is exact).
+    pub fn update_profiled(
+        &mut self,
+        batch: &Batch,
+        phases: &mut PhaseTimes,
+    ) -> Result<UpdateMetrics> {
+        self.update_inner(batch, Some(phases))
+    }
+
+    fn update_inner(
+        &mut self,
+        batch: &Batch,
+        mut phases: Option<&mut PhaseTimes>,
+    ) -> Result<UpdateMetrics> {
+        let mut clock = std::time::Instant::now();
+        let mut lap = |slot: fn(&mut PhaseTimes) -> &mut f64| {
+            if let Some(p) = phases.as_deref_mut() {
+                let now = std::time::Instant::now();
+                *slot(p) += (now - clock).as_secs_f64() * 1e3;
+                clock = now;
+            }
+        };
         self.check_batch(batch)?;
         let moved;
         let b = if batch.obs.device() == self.device {
@@ -504,14 +590,17 @@ impl Ddpg {
             let q2 = self.critic_forward(&self.critic.target, &b.next_obs, &a2);
             &b.reward + (&b.not_done * q2) * self.cfg.gamma
         });
+        lap(|p| &mut p.target_ms);
         // 2. Critic.
         let q = self.critic_forward(&self.critic.online, &b.obs, &b.action);
         let critic_loss = match self.cfg.critic_loss {
             CriticLoss::Huber => q.f_huber_loss(&y, Reduction::Mean, self.cfg.huber_delta)?,
             CriticLoss::Mse => q.f_mse_loss(&y, Reduction::Mean)?,
         };
+        lap(|p| &mut p.critic_forward_ms);
         let grads =
             Tensor::f_run_backward(&[&critic_loss], &self.critic.online.params(), false, false)?;
+        lap(|p| &mut p.critic_backward_ms);
         let hp = self.step_params(self.cfg.critic_lr);
         let critic_grad_norm = optimizer_step(
             &self.critic.online,
@@ -523,13 +612,16 @@ impl Ddpg {
             self.fused,
         )?;
         drop(grads);
+        lap(|p| &mut p.critic_optimizer_ms);
         // 3. Actor, through the updated critic.
         let a = self.actor_forward(&self.actor.online, &b.obs);
         let actor_loss = -self
             .critic_forward(&self.critic.online, &b.obs, &a)
             .mean(Kind::Float);
+        lap(|p| &mut p.actor_forward_ms);
         let grads =
             Tensor::f_run_backward(&[&actor_loss], &self.actor.online.params(), false, false)?;
+        lap(|p| &mut p.actor_backward_ms);
         let hp = self.step_params(self.cfg.actor_lr);
         let actor_grad_norm = optimizer_step(
             &self.actor.online,
@@ -540,6 +632,7 @@ impl Ddpg {
             hp,
             self.fused,
         )?;
+        lap(|p| &mut p.actor_optimizer_ms);
         self.step += 1;
         let scalars = Tensor::stack(
             &[
@@ -552,6 +645,7 @@ impl Ddpg {
         .to_device(Device::Cpu);
         let mut s = [0f32; 3];
         scalars.f_copy_data(&mut s, 3)?;
+        lap(|p| &mut p.metrics_ms);
         Ok(UpdateMetrics {
             step: self.step,
             critic_loss: s[0] as f64,

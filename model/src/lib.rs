@@ -2,6 +2,7 @@
 //! 16 numbers, and the DDPG actor-critic learner core. Nothing here touches the network.
 //!
 //! Layout:
+//! - [`cae`]: [`Cae`] (batched `encode`), [`CaeConfig`], training and evaluation.
 //! - [`ddpg`]: [`DdpgConfig`], [`Batch`], [`Ddpg`], [`UpdateMetrics`].
 //! - [`policy`]: [`Policy`], the actor alone for batched inference in actors.
 //! - `mlp`: the MLPs and the fused CPU optimiser step.
@@ -9,6 +10,8 @@
 //! - [`device`]: `cpu` / `cuda` selection with a clear error when CUDA is absent.
 //! - [`error`]: [`ModelError`].
 
+pub mod bench;
+pub mod cae;
 pub mod ddpg;
 pub mod device;
 pub mod error;
@@ -16,7 +19,11 @@ mod mlp;
 pub mod policy;
 mod st;
 
-pub use ddpg::{Batch, Columns, CriticLoss, Ddpg, DdpgConfig, UpdateMetrics, WeightDecayMode};
+pub use cae::{Cae, CaeConfig, LATENT};
+pub use ddpg::{
+    Batch, Columns, CriticLoss, Ddpg, DdpgConfig, PhaseTimes, UpdateMetrics, WeightDecayMode,
+    update_macs_per_sample,
+};
 pub use device::{device_name, parse_device};
 pub use error::{ModelError, Result};
 pub use mlp::Precision;

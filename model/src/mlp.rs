@@ -310,16 +310,21 @@ fn fused_step(
                 as_mut_slice(g) as &[f32],
             )
         };
-        for k in 0..p.len() {
-            let gk = (g[k] + l2 * p[k]) * scale;
-            let pk = p[k] * decay;
-            let mk = b1 * m[k] + (1.0 - b1) * gk;
-            let vk = b2 * v[k] + (1.0 - b2) * gk * gk;
-            let pk = pk - step_size * mk / (vk.sqrt() * inv_sqrt_bc2 + eps);
-            m[k] = mk;
-            v[k] = vk;
-            p[k] = pk;
-            tg[k] += tau * (pk - tg[k]);
+        for ((((p, tg), m), v), g) in p
+            .iter_mut()
+            .zip(tg.iter_mut())
+            .zip(m.iter_mut())
+            .zip(v.iter_mut())
+            .zip(g)
+        {
+            let gk = (g + l2 * *p) * scale;
+            let mk = b1 * *m + (1.0 - b1) * gk;
+            let vk = b2 * *v + (1.0 - b2) * gk * gk;
+            let pk = *p * decay - step_size * mk / (vk.sqrt() * inv_sqrt_bc2 + eps);
+            *m = mk;
+            *v = vk;
+            *p = pk;
+            *tg += tau * (pk - *tg);
         }
     }
     norm

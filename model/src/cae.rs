@@ -1,0 +1,594 @@
+//! The convolutional autoencoder (CAE): a 32×32 workspace in, 16 numbers out (the observation's
+//! workspace part), and a decoder that draws the workspace back from them.
+//!
+//! Layout:
+//! - [`Cae`]: the networks; [`Cae::encode`] (batched, CPU-cheap, no autograd) is what actors call.
+//! - [`CaeConfig`] + [`train`]: weighted binary cross-entropy training on generated workspaces.
+//! - [`Source`] + [`workspaces`]: where training and evaluation grids come from.
+//! - [`evaluate`]: pixel accuracy and obstacle IoU.
+//!
+//! Architecture (NOTES.md): encoder 3 × [conv 3×3 (4, 8, 16 filters, padding 1), ReLU, max-pool
+//! 2×2] → 16·4·4 → linear → 16, tanh. Decoder, mirrored: linear 16 → 256, ReLU, reshape 16×4×4,
+//! 3 × [transposed conv 4×4 stride 2 (16 → 8 → 4 → 4 channels), ReLU] → 32×32, conv 3×3 → 1,
+//! sigmoid. Loss: binary cross-entropy with the obstacle (positive) term weighted by β (default
+//! 1024 / (3·64) ≈ 5.33), computed on logits for stability.
+//!
+//! The shipped weights `assets/cae.safetensors` are regenerated with:
+//!
+//! ```text
+//! ./target/release/hwr cae train --out assets/cae.safetensors
+//! ```
+//!
+//! (defaults: 10 000 workspaces, equal shares of train, easy, medium, hard and random-passage
+//! grids, seed 0; see `hwr cae train --help`), and checked with
+//! `./target/release/hwr cae eval --weights assets/cae.safetensors`.
+
+use crate::error::{ModelError, Result};
+use crate::st;
+use env::grid::{CELLS, SIZE};
+use env::{Grid, Level};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+use tch::nn::{self, Module, OptimizerConfig};
+use tch::{Device, Kind, Tensor};
+
+/// Size of the latent code.
+pub const LATENT: usize = 16;
+const FILTERS: [i64; 3] = [4, 8, 16];
+const FORMAT: &str = "hwr-cae-v1";
+
+/// Where workspaces come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Source {
+    Level(Level),
+    /// Random-passage relabeled workspaces (`rp`): what an RP-trained agent sees after
+    /// relabeling. Made from failed noisy straight-line episodes in train workspaces.
+    Rp,
+}
+
+impl Source {
+    pub fn name(self) -> &'static str {
+        match self {
+            Source::Level(l) => l.name(),
+            Source::Rp => "rp",
+        }
+    }
+
+    /// The sources CAE training uses by default: the training level, the three test levels,
+    /// and random-passage grids.
+    pub const TRAINING: [Source; 5] = [
+        Source::Level(Level::Train),
+        Source::Level(Level::Easy),
+        Source::Level(Level::Medium),
+        Source::Level(Level::Hard),
+        Source::Rp,
+    ];
+}
+
+impl std::str::FromStr for Source {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        if s == "rp" {
+            return Ok(Source::Rp);
+        }
+        s.parse::<Level>()
+            .map(Source::Level)
+            .map_err(|e| format!("{e}, or rp"))
+    }
+}
+
+impl std::fmt::Display for Source {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// `n` workspaces from `source`, deterministic in `seed`.
+pub fn workspaces(source: Source, n: usize, seed: u64) -> Vec<Grid> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x00ca_e5ee_d000_0000);
+    match source {
+        Source::Level(level) => (0..n).map(|_| level.generate(rng.random()).grid).collect(),
+        Source::Rp => {
+            let strategy = env::Strategy::new(env::relabel::Method::Rp, false);
+            let mut out = Vec::with_capacity(n);
+            let mut attempts = 0usize;
+            while out.len() < n {
+                attempts += 1;
+                assert!(
+                    attempts < 1000 * (n + 10),
+                    "random-passage relabeling keeps failing"
+                );
+                let ws = Level::Train.generate(rng.random());
+                let Ok(mut e) = env::Env::in_workspace(&ws, &mut rng) else {
+                    continue;
+                };
+                // Noisy straight-line steps: smooth-ish paths that often collide or time out.
+                let noise: f64 = rng.random_range(0.2..1.2);
+                let Ok(ep) = env::episode::run_episode(&mut e, |env| {
+                    let a = env::episode::straight_action(env);
+                    let n = a[0].hypot(a[1]).max(1e-9);
+                    let r = env::episode::random_action(&mut rand::rng());
+                    [a[0] / n + noise * r[0], a[1] / n + noise * r[1]]
+                }) else {
+                    continue;
+                };
+                if let Ok(relabeled) = env::relabel(&ep, &strategy, &mut rng) {
+                    out.push(relabeled.grid);
+                }
+            }
+            out
+        }
+    }
+}
+
+/// `n` workspaces split as evenly as possible over `sources`, shuffled.
+pub fn mixed_workspaces(sources: &[Source], n: usize, seed: u64) -> Vec<Grid> {
+    let k = sources.len().max(1);
+    let mut out: Vec<Grid> = sources
+        .iter()
+        .enumerate()
+        .flat_map(|(i, &s)| {
+            workspaces(
+                s,
+                n / k + usize::from(i < n % k),
+                seed.wrapping_add(i as u64 * 7919),
+            )
+        })
+        .collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    for i in (1..out.len()).rev() {
+        out.swap(i, rng.random_range(0..=i));
+    }
+    out
+}
+
+/// Training settings. `Default` = NOTES.md (Adam 1e-3, 200 epochs, batch 32, 10 000 workspaces,
+/// β = 1024/(3·64)).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CaeConfig {
+    pub workspaces: usize,
+    pub epochs: usize,
+    pub batch: usize,
+    pub lr: f64,
+    /// β, the weight of the obstacle (1) term of the binary cross-entropy.
+    pub obstacle_weight: f64,
+    pub sources: Vec<Source>,
+    pub seed: u64,
+    /// Decoder channels at 4×4, 8×8, 16×16 and 32×32. The strict mirror of the encoder is
+    /// `[16, 8, 4, 4]`; the default is wider, because the mirror cannot draw the rectangles back
+    /// sharply enough for the IoU goal (it plateaued near 0.6 IoU at epoch 16 here, where the
+    /// wider one was at … see the report). The encoder, whose latent the agent sees, is the
+    /// report's either way.
+    pub decoder_channels: [i64; 4],
+}
+
+impl Default for CaeConfig {
+    fn default() -> Self {
+        CaeConfig {
+            workspaces: 10_000,
+            epochs: 200,
+            batch: 32,
+            lr: 1e-3,
+            obstacle_weight: 1024.0 / (3.0 * 64.0),
+            sources: Source::TRAINING.to_vec(),
+            seed: 0,
+            decoder_channels: [32, 32, 16, 8],
+        }
+    }
+}
+
+/// The autoencoder. Its weights live on one device; `encode` accepts grids and returns plain
+/// arrays, so callers need no tch.
+pub struct Cae {
+    vs: nn::VarStore,
+    encoder: nn::Sequential,
+    dec_linear: nn::Linear,
+    dec_convs: nn::Sequential,
+    decoder_channels: [i64; 4],
+    /// β of the training loss. A pixel is drawn as obstacle when its decoder logit is ≥ ln β: the
+    /// weighted loss makes the sigmoid estimate βp / (βp + 1 − p), so this is p ≥ 0.5 for the
+    /// unweighted obstacle probability p.
+    obstacle_weight: f64,
+}
+
+fn build(vs: &nn::VarStore, chans: [i64; 4]) -> (nn::Sequential, nn::Linear, nn::Sequential) {
+    let root = vs.root();
+    let conv = nn::ConvConfig {
+        padding: 1,
+        ..Default::default()
+    };
+    let mut encoder = nn::seq();
+    let mut c_in = 1;
+    for (i, &c) in FILTERS.iter().enumerate() {
+        encoder = encoder
+            .add(nn::conv2d(&root / format!("enc_conv{i}"), c_in, c, 3, conv))
+            .add_fn(|x| x.relu().max_pool2d_default(2));
+        c_in = c;
+    }
+    let flat = FILTERS[2] * 4 * 4;
+    let encoder = encoder
+        .add_fn(move |x| x.flatten(1, -1))
+        .add(nn::linear(
+            &root / "enc_linear",
+            flat,
+            LATENT as i64,
+            Default::default(),
+        ))
+        .add_fn(|x| x.tanh());
+    let dec_linear = nn::linear(
+        &root / "dec_linear",
+        LATENT as i64,
+        chans[0] * 4 * 4,
+        Default::default(),
+    );
+    let up = nn::ConvTransposeConfig {
+        stride: 2,
+        padding: 1,
+        ..Default::default()
+    };
+    let mut dec_convs = nn::seq();
+    for i in 0..3 {
+        dec_convs = dec_convs
+            .add(nn::conv_transpose2d(
+                &root / format!("dec_up{i}"),
+                chans[i],
+                chans[i + 1],
+                4,
+                up,
+            ))
+            .add_fn(|x| x.relu());
+    }
+    let dec_convs = dec_convs.add(nn::conv2d(&root / "dec_out", chans[3], 1, 3, conv));
+    (encoder, dec_linear, dec_convs)
+}
+
+/// Grids as a `[n, 1, 32, 32]` f32 tensor, 1 = obstacle.
+pub fn grids_tensor(grids: &[Grid], device: Device) -> Result<Tensor> {
+    let mut data = Vec::with_capacity(grids.len() * CELLS);
+    for g in grids {
+        data.extend_from_slice(&g.to_f32());
+    }
+    Ok(Tensor::f_from_slice(&data)?
+        .f_reshape([grids.len() as i64, 1, SIZE as i64, SIZE as i64])?
+        .f_to_device(device)?)
+}
+
+impl Cae {
+    /// Fresh weights, initialised from `seed`, with the decoder's channel counts at 4×4, 8×8,
+    /// 16×16 and 32×32 (see [`CaeConfig::decoder_channels`]).
+    pub fn new(seed: u64, decoder_channels: [i64; 4], device: Device) -> Cae {
+        let vs = nn::VarStore::new(device);
+        // tch's initialisers draw from libtorch's global generator.
+        tch::manual_seed(seed as i64);
+        let (encoder, dec_linear, dec_convs) = build(&vs, decoder_channels);
+        Cae {
+            vs,
+            encoder,
+            dec_linear,
+            dec_convs,
+            decoder_channels,
+            obstacle_weight: CaeConfig::default().obstacle_weight,
+        }
+    }
+
+    pub fn decoder_channels(&self) -> [i64; 4] {
+        self.decoder_channels
+    }
+
+    /// β of the loss these weights were trained with (see the field's docs).
+    pub fn obstacle_weight(&self) -> f64 {
+        self.obstacle_weight
+    }
+
+    /// The decoder logit at and above which a pixel counts as obstacle: ln β.
+    pub fn logit_threshold(&self) -> f64 {
+        self.obstacle_weight.ln()
+    }
+
+    /// Reconstructed occupancy (obstacle where the logit is ≥ [`Cae::logit_threshold`]),
+    /// `[n, 32, 32]` booleans on the CPU.
+    pub fn reconstruct_binary(&self, grids: &[Grid]) -> Result<Tensor> {
+        let x = grids_tensor(grids, self.device())?;
+        let logits = tch::no_grad(|| self.decode_logits(&self.encode_tensor(&x)));
+        Ok(logits
+            .ge(self.logit_threshold())
+            .f_view([-1, SIZE as i64, SIZE as i64])?
+            .f_to_device(Device::Cpu)?)
+    }
+
+    pub fn device(&self) -> Device {
+        self.vs.device()
+    }
+
+    /// The latent codes, `[n, 16]`, of `x` (`[n, 1, 32, 32]`).
+    pub fn encode_tensor(&self, x: &Tensor) -> Tensor {
+        self.encoder.forward(x)
+    }
+
+    /// Decoder logits, `[n, 1, 32, 32]`.
+    pub fn decode_logits(&self, z: &Tensor) -> Tensor {
+        let h = self
+            .dec_linear
+            .forward(z)
+            .relu()
+            .view([-1, self.decoder_channels[0], 4, 4]);
+        self.dec_convs.forward(&h)
+    }
+
+    /// Batched encoding: one forward for all `grids`, no autograd.
+    pub fn encode(&self, grids: &[Grid]) -> Result<Vec<[f32; LATENT]>> {
+        if grids.is_empty() {
+            return Ok(Vec::new());
+        }
+        let x = grids_tensor(grids, self.device())?;
+        let z = tch::no_grad(|| self.encode_tensor(&x))
+            .f_to_device(Device::Cpu)?
+            .f_contiguous()?;
+        let mut flat = vec![0f32; grids.len() * LATENT];
+        let len = flat.len();
+        z.f_copy_data(&mut flat, len)?;
+        Ok(flat
+            .chunks_exact(LATENT)
+            .map(|c| c.try_into().expect("16 floats"))
+            .collect())
+    }
+
+    /// Obstacle probabilities of the reconstructions, `[n, 32, 32]` on the CPU.
+    pub fn reconstruct(&self, grids: &[Grid]) -> Result<Tensor> {
+        let x = grids_tensor(grids, self.device())?;
+        Ok(
+            tch::no_grad(|| self.decode_logits(&self.encode_tensor(&x)).sigmoid())
+                .f_view([-1, SIZE as i64, SIZE as i64])?
+                .f_to_device(Device::Cpu)?,
+        )
+    }
+
+    fn named(&self) -> Vec<(String, Tensor)> {
+        let mut v: Vec<(String, Tensor)> = self.vs.variables().into_iter().collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    }
+
+    /// Safetensors bytes with the format in the metadata.
+    pub fn to_bytes(&self) -> Result<Vec<u8>> {
+        let named = self.named();
+        let refs: Vec<(String, &Tensor)> = named.iter().map(|(n, t)| (n.clone(), t)).collect();
+        let meta = BTreeMap::from([
+            ("format".to_string(), FORMAT.to_string()),
+            ("latent".to_string(), LATENT.to_string()),
+            (
+                "obstacle_weight".to_string(),
+                self.obstacle_weight.to_string(),
+            ),
+            (
+                "decoder_channels".to_string(),
+                serde_json::to_string(&self.decoder_channels).expect("[i64; 4]"),
+            ),
+        ]);
+        st::encode(&refs, &meta)
+    }
+
+    /// Reads [`Cae::to_bytes`] output. Missing, extra or mis-shaped tensors are errors.
+    pub fn from_bytes(bytes: &[u8], device: Device) -> Result<Cae> {
+        let mut d = st::decode(bytes, device)?;
+        if d.meta("format")? != FORMAT {
+            return Err(ModelError::Weights(format!("not {FORMAT} weights")));
+        }
+        let chans: [i64; 4] = serde_json::from_str(d.meta("decoder_channels")?)
+            .map_err(|e| ModelError::Weights(format!("decoder_channels: {e}")))?;
+        if chans.iter().any(|&c| c < 1) {
+            return Err(ModelError::Weights(format!(
+                "bad decoder_channels {chans:?}"
+            )));
+        }
+        let obstacle_weight: f64 = d
+            .meta("obstacle_weight")?
+            .parse()
+            .map_err(|e| ModelError::Weights(format!("obstacle_weight: {e}")))?;
+        if !(obstacle_weight.is_finite() && obstacle_weight > 0.0) {
+            return Err(ModelError::Weights(format!(
+                "bad obstacle_weight {obstacle_weight}"
+            )));
+        }
+        let mut cae = Cae::new(0, chans, device);
+        cae.obstacle_weight = obstacle_weight;
+        tch::no_grad(|| -> Result<()> {
+            for (name, mut var) in cae.named() {
+                let t = d.take(&name, &var.size())?;
+                var.f_copy_(&t)?;
+            }
+            Ok(())
+        })?;
+        if let Some(extra) = d.tensors.keys().next() {
+            return Err(ModelError::Weights(format!("unexpected tensor {extra:?}")));
+        }
+        Ok(cae)
+    }
+
+    pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
+        let path = path.as_ref();
+        let io = |source| ModelError::Io {
+            path: path.display().to_string(),
+            source,
+        };
+        let tmp = path.with_extension("tmp-save");
+        std::fs::write(&tmp, self.to_bytes()?).map_err(io)?;
+        std::fs::rename(&tmp, path).map_err(io)
+    }
+
+    pub fn load(path: impl AsRef<Path>, device: Device) -> Result<Cae> {
+        let path = path.as_ref();
+        let bytes = std::fs::read(path).map_err(|source| ModelError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Cae::from_bytes(&bytes, device)
+    }
+}
+
+/// Mean weighted BCE of `cae` on `x` (`[n, 1, 32, 32]`), as a graph node.
+pub fn loss(cae: &Cae, x: &Tensor, obstacle_weight: f64) -> Tensor {
+    let logits = cae.decode_logits(&cae.encode_tensor(x));
+    let pos = Tensor::from(obstacle_weight as f32).to_device(x.device());
+    logits.binary_cross_entropy_with_logits::<Tensor>(x, None, Some(pos), tch::Reduction::Mean)
+}
+
+/// One epoch's summary, passed to the progress callback.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct EpochLog {
+    pub epoch: usize,
+    pub epochs: usize,
+    pub train_loss: f64,
+    /// On a held-out 5% of the generated workspaces.
+    pub validation_loss: f64,
+    pub validation_pixel_accuracy: f64,
+    pub validation_obstacle_iou: f64,
+}
+
+/// Trains a CAE from scratch. `on_batch(done, total)` and `on_epoch(log, model so far)` report
+/// progress; `on_epoch` may save the model so far.
+pub fn train(
+    cfg: &CaeConfig,
+    device: Device,
+    mut on_batch: impl FnMut(usize, usize),
+    mut on_epoch: impl FnMut(&EpochLog, &Cae) -> Result<()>,
+) -> Result<Cae> {
+    if cfg.workspaces < 20 || cfg.batch == 0 || cfg.epochs == 0 || cfg.sources.is_empty() {
+        return Err(ModelError::Config(format!(
+            "need >= 20 workspaces, batch >= 1, epochs >= 1 and a source: {cfg:?}"
+        )));
+    }
+    if !(cfg.obstacle_weight > 0.0 && cfg.lr > 0.0) {
+        return Err(ModelError::Config(
+            "obstacle_weight and lr must be positive".into(),
+        ));
+    }
+    let grids = mixed_workspaces(&cfg.sources, cfg.workspaces, cfg.seed);
+    let n_val = (grids.len() / 20).max(1);
+    let val = grids_tensor(&grids[..n_val], device)?;
+    let data = grids_tensor(&grids[n_val..], device)?;
+    let n = data.size()[0];
+    if cfg.decoder_channels.iter().any(|&c| c < 1) {
+        return Err(ModelError::Config(format!(
+            "bad decoder_channels {:?}",
+            cfg.decoder_channels
+        )));
+    }
+    let mut cae = Cae::new(cfg.seed, cfg.decoder_channels, device);
+    cae.obstacle_weight = cfg.obstacle_weight;
+    let mut opt = nn::Adam::default().build(&cae.vs, cfg.lr)?;
+    let batches = (n as usize).div_ceil(cfg.batch);
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(1));
+    for epoch in 1..=cfg.epochs {
+        let mut perm: Vec<i64> = (0..n).collect();
+        for i in (1..perm.len()).rev() {
+            perm.swap(i, rng.random_range(0..=i));
+        }
+        let perm = Tensor::from_slice(&perm).to_device(device);
+        let mut total = 0.0;
+        for b in 0..batches {
+            let lo = (b * cfg.batch) as i64;
+            let hi = ((b + 1) * cfg.batch).min(n as usize) as i64;
+            let x = data.index_select(0, &perm.narrow(0, lo, hi - lo));
+            let l = loss(&cae, &x, cfg.obstacle_weight);
+            opt.backward_step(&l);
+            total += l.double_value(&[]) * (hi - lo) as f64;
+            on_batch((epoch - 1) * batches + b + 1, cfg.epochs * batches);
+        }
+        let (validation_loss, m) = tch::no_grad(|| -> Result<(f64, Metrics)> {
+            let vl = loss(&cae, &val, cfg.obstacle_weight).double_value(&[]);
+            Ok((vl, metrics_of(&cae, &val)?))
+        })?;
+        let log = EpochLog {
+            epoch,
+            epochs: cfg.epochs,
+            train_loss: total / n as f64,
+            validation_loss,
+            validation_pixel_accuracy: m.pixel_accuracy,
+            validation_obstacle_iou: m.obstacle_iou,
+        };
+        tracing::info!(
+            epoch,
+            train_loss = log.train_loss,
+            validation_loss,
+            pixel_accuracy = m.pixel_accuracy,
+            obstacle_iou = m.obstacle_iou,
+            "cae epoch"
+        );
+        on_epoch(&log, &cae)?;
+    }
+    Ok(cae)
+}
+
+/// Reconstruction quality: a pixel is predicted obstacle when its decoder logit is ≥ ln β
+/// ([`Cae::logit_threshold`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Metrics {
+    pub workspaces: usize,
+    /// Fraction of all pixels predicted right.
+    pub pixel_accuracy: f64,
+    /// |predicted ∩ true obstacle| / |predicted ∪ true obstacle|, over all pixels of the set.
+    pub obstacle_iou: f64,
+    /// The mean of the same ratio per workspace.
+    pub mean_workspace_iou: f64,
+}
+
+fn metrics_of(cae: &Cae, x: &Tensor) -> Result<Metrics> {
+    let mut sums = [0f64; 4]; // correct, intersection, union, per-ws iou sum
+    let n = x.size()[0];
+    let chunk = 512;
+    let mut start = 0;
+    while start < n {
+        let len = chunk.min(n - start);
+        let xs = x.narrow(0, start, len);
+        let pred =
+            tch::no_grad(|| cae.decode_logits(&cae.encode_tensor(&xs))).ge(cae.logit_threshold());
+        let truth = xs.ge(0.5);
+        let inter = pred
+            .logical_and(&truth)
+            .to_kind(Kind::Float)
+            .sum_dim_intlist(&[1i64, 2, 3][..], false, Kind::Float);
+        let union = pred
+            .logical_or(&truth)
+            .to_kind(Kind::Float)
+            .sum_dim_intlist(&[1i64, 2, 3][..], false, Kind::Float);
+        sums[0] += pred
+            .eq_tensor(&truth)
+            .to_kind(Kind::Double)
+            .sum(Kind::Double)
+            .f_double_value(&[])?;
+        sums[1] += inter.sum(Kind::Double).f_double_value(&[])?;
+        sums[2] += union.sum(Kind::Double).f_double_value(&[])?;
+        // A workspace with no obstacle and none predicted counts as a perfect 1.
+        let per =
+            (&inter / union.clamp_min(1.0)).where_self(&union.gt(0.0), &Tensor::ones_like(&inter));
+        sums[3] += per.sum(Kind::Double).f_double_value(&[])?;
+        start += len;
+    }
+    Ok(Metrics {
+        workspaces: n as usize,
+        pixel_accuracy: sums[0] / (n as f64 * CELLS as f64),
+        obstacle_iou: if sums[2] > 0.0 {
+            sums[1] / sums[2]
+        } else {
+            1.0
+        },
+        mean_workspace_iou: sums[3] / n as f64,
+    })
+}
+
+/// Metrics of `cae` on `grids`.
+pub fn evaluate(cae: &Cae, grids: &[Grid]) -> Result<Metrics> {
+    if grids.is_empty() {
+        return Err(ModelError::EmptyBatch);
+    }
+    metrics_of(cae, &grids_tensor(grids, cae.device())?)
+}
+
+/// The seed of the held-out evaluation sets: far from any training seed stream.
+pub const EVAL_SEED: u64 = 0x5eed_e7a1_0000_0001;

@@ -1,0 +1,428 @@
+//! `hwr cae train`, `hwr cae eval` and `hwr bench learner`: thin wrappers over the `model` crate.
+
+use anyhow::Context;
+use clap::{Args, Subcommand};
+use model::bench::{LearnerBenchConfig, bench_learner};
+use model::cae::{self, Cae, CaeConfig, Source};
+use serde::Serialize;
+use std::io::IsTerminal;
+use std::path::PathBuf;
+
+/// The peer figure of issue 4: stable-baselines3's DDPG (PyTorch, 400-300 nets, batch 256, 2
+/// threads), measured on this kind of machine by the issue's author. It is a reference, not
+/// something this binary measures; the in-process baseline below is measured in the same run.
+const SB3_UPDATES_PER_S: f64 = 127.0;
+
+#[derive(Args)]
+pub struct LearnerBenchArgs {
+    /// Print one JSON object on stdout instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// libtorch intra-op threads (default: the number of CPU cores).
+    #[arg(long)]
+    pub threads: Option<i32>,
+    /// Matrix-product precision: f32, or bf16 (mixed: bf16 products, f32 master weights).
+    #[arg(long, default_value = "f32")]
+    pub precision: model::Precision,
+    #[arg(long, default_value_t = 256)]
+    pub batch: usize,
+    /// Timed rounds; the figure is their median.
+    #[arg(long, default_value_t = 7)]
+    pub rounds: usize,
+    #[arg(long, default_value_t = 200)]
+    pub updates_per_round: usize,
+    /// cpu, cuda or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// Skip the in-process baseline (same model, unfused tensor-op optimiser).
+    #[arg(long)]
+    pub no_baseline: bool,
+}
+
+#[derive(Serialize)]
+struct LearnerBenchOut {
+    #[serde(flatten)]
+    ours: model::bench::LearnerBenchReport,
+    peer: &'static str,
+    peer_updates_per_s: f64,
+    speedup_vs_peer: f64,
+    load_average_1m: Option<f64>,
+}
+
+fn load_average() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
+}
+
+pub fn bench_learner_cmd(args: LearnerBenchArgs) -> anyhow::Result<()> {
+    let threads = args.threads.unwrap_or_else(|| {
+        std::thread::available_parallelism()
+            .map(|n| n.get() as i32)
+            .unwrap_or(1)
+    });
+    tch::set_num_threads(threads);
+    let device = model::parse_device(&args.device)?;
+    let mut cfg = LearnerBenchConfig {
+        batch: args.batch,
+        rounds: args.rounds.max(1),
+        updates_per_round: args.updates_per_round.max(1),
+        device,
+        compare_unfused: !args.no_baseline,
+        ..Default::default()
+    };
+    cfg.ddpg.precision = args.precision;
+    tracing::info!(
+        threads,
+        precision = args.precision.name(),
+        batch = args.batch,
+        "benchmarking the learner"
+    );
+    let ours = bench_learner(&cfg).context("learner benchmark")?;
+    let out = LearnerBenchOut {
+        speedup_vs_peer: ours.updates_per_s / SB3_UPDATES_PER_S,
+        ours,
+        peer: "stable-baselines3 DDPG, PyTorch, batch 256, 2 threads (issue 4's measurement)",
+        peer_updates_per_s: SB3_UPDATES_PER_S,
+        load_average_1m: load_average(),
+    };
+    if args.json {
+        return crate::cmd::print_json(&out);
+    }
+    let o = &out.ours;
+    println!(
+        "learner: {:.0} updates/s (median of {} rounds, {:.0}–{:.0}), {:.2} ms/update, {:.0} GFLOP/s, {} on {} with {} threads, batch {}",
+        o.updates_per_s,
+        o.rounds,
+        o.updates_per_s_min,
+        o.updates_per_s_max,
+        o.ms_per_update,
+        o.gflops,
+        o.precision,
+        o.device,
+        o.threads,
+        o.batch
+    );
+    println!(
+        "peer:    {:.0} updates/s ({}); ours is {:.2}x",
+        out.peer_updates_per_s, out.peer, out.speedup_vs_peer
+    );
+    if let Some(u) = o.unfused_updates_per_s {
+        println!("baseline in this run (same model, tensor-op optimiser): {u:.0} updates/s");
+    }
+    let p = &o.phases_ms;
+    println!(
+        "per update (ms): target {:.3} | critic fwd {:.3} bwd {:.3} opt {:.3} | actor fwd {:.3} bwd {:.3} opt {:.3} | metrics {:.3} | total {:.3}",
+        p.target_ms,
+        p.critic_forward_ms,
+        p.critic_backward_ms,
+        p.critic_optimizer_ms,
+        p.actor_forward_ms,
+        p.actor_backward_ms,
+        p.actor_optimizer_ms,
+        p.metrics_ms,
+        p.total_ms()
+    );
+    if let Some(l) = out.load_average_1m {
+        println!(
+            "load average (1 min): {l:.2} on {} cores",
+            std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(0)
+        );
+    }
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct CaeArgs {
+    #[command(subcommand)]
+    pub which: CaeCommand,
+}
+
+#[derive(Subcommand)]
+pub enum CaeCommand {
+    /// Train the convolutional autoencoder on generated workspaces and write safetensors.
+    Train(CaeTrainArgs),
+    /// Pixel accuracy and obstacle IoU on held-out workspaces per level.
+    Eval(CaeEvalArgs),
+}
+
+#[derive(Args)]
+pub struct CaeTrainArgs {
+    /// A TOML file with CaeConfig keys (workspaces, epochs, batch, lr, obstacle_weight, sources,
+    /// seed); flags given on the command line override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Workspaces generated for training (5% of them are held out for validation).
+    #[arg(long)]
+    pub workspaces: Option<usize>,
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    #[arg(long)]
+    pub batch: Option<usize>,
+    #[arg(long)]
+    pub lr: Option<f64>,
+    /// β, the weight of the obstacle term of the binary cross-entropy (default 1024/(3·64)).
+    #[arg(long)]
+    pub obstacle_weight: Option<f64>,
+    /// Comma-separated sources: train, easy, medium, hard, empty, rp.
+    #[arg(long, value_delimiter = ',')]
+    pub sources: Option<Vec<Source>>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Where to write the weights.
+    #[arg(long, default_value = "cae.safetensors")]
+    pub out: PathBuf,
+    /// cpu, cuda or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// libtorch intra-op threads (default: the number of CPU cores).
+    #[arg(long)]
+    pub threads: Option<i32>,
+}
+
+fn set_threads(threads: Option<i32>) {
+    let n = threads.unwrap_or_else(|| {
+        std::thread::available_parallelism()
+            .map(|n| n.get() as i32)
+            .unwrap_or(1)
+    });
+    tch::set_num_threads(n);
+}
+
+pub fn cae_run(args: CaeArgs) -> anyhow::Result<()> {
+    match args.which {
+        CaeCommand::Train(a) => cae_train(a),
+        CaeCommand::Eval(a) => cae_eval(a),
+    }
+}
+
+fn cae_train(args: CaeTrainArgs) -> anyhow::Result<()> {
+    let mut cfg: CaeConfig = match &args.config {
+        Some(p) => toml::from_str(
+            &std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+        )
+        .with_context(|| format!("parsing {}", p.display()))?,
+        None => CaeConfig::default(),
+    };
+    if let Some(v) = args.workspaces {
+        cfg.workspaces = v;
+    }
+    if let Some(v) = args.epochs {
+        cfg.epochs = v;
+    }
+    if let Some(v) = args.batch {
+        cfg.batch = v;
+    }
+    if let Some(v) = args.lr {
+        cfg.lr = v;
+    }
+    if let Some(v) = args.obstacle_weight {
+        cfg.obstacle_weight = v;
+    }
+    if let Some(v) = args.sources {
+        cfg.sources = v;
+    }
+    if let Some(v) = args.seed {
+        cfg.seed = v;
+    }
+    set_threads(args.threads);
+    let device = model::parse_device(&args.device)?;
+    tracing::info!(config = ?cfg, device = %args.device, out = %args.out.display(), "training the CAE");
+    let bar = if std::io::stdout().is_terminal() {
+        let b = indicatif::ProgressBar::new(1);
+        b.set_style(indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} batches, {elapsed} elapsed, eta {eta} {msg}",
+        )?);
+        Some(b)
+    } else {
+        None
+    };
+    let started = std::time::Instant::now();
+    let cae = cae::train(
+        &cfg,
+        device,
+        |done, total| {
+            if let Some(b) = &bar {
+                b.set_length(total as u64);
+                b.set_position(done as u64);
+            }
+        },
+        |log, cae| {
+            if let Some(b) = &bar {
+                b.set_message(format!(
+                    "epoch {} loss {:.4} val acc {:.4} iou {:.3}",
+                    log.epoch,
+                    log.train_loss,
+                    log.validation_pixel_accuracy,
+                    log.validation_obstacle_iou
+                ));
+            }
+            // The file always holds the latest finished epoch, so an interrupted run leaves
+            // usable weights.
+            cae.save(&args.out)
+        },
+    )?;
+    if let Some(b) = bar {
+        b.finish();
+    }
+    cae.save(&args.out)?;
+    tracing::info!(out = %args.out.display(), seconds = started.elapsed().as_secs_f64(), "wrote CAE weights");
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct CaeEvalArgs {
+    #[arg(long, default_value = "assets/cae.safetensors")]
+    pub weights: PathBuf,
+    /// Held-out workspaces per level.
+    #[arg(long, default_value_t = 1000)]
+    pub workspaces: usize,
+    /// Comma-separated levels (train, easy, medium, hard, empty, rp).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "easy,medium,hard,train,rp"
+    )]
+    pub levels: Vec<Source>,
+    /// Print one JSON object on stdout instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// Also draw originals beside reconstructions (like the report's Fig. 2) into this PNG.
+    #[arg(long)]
+    pub render: Option<PathBuf>,
+    /// Rows in the rendering, one held-out workspace each, taken in turn from the levels.
+    #[arg(long, default_value_t = 6)]
+    pub render_rows: usize,
+    #[arg(long)]
+    pub threads: Option<i32>,
+}
+
+#[derive(Serialize)]
+struct CaeEvalOut {
+    weights: String,
+    /// Level name → metrics.
+    levels: std::collections::BTreeMap<String, cae::Metrics>,
+    goal: &'static str,
+    goal_met_on_medium: Option<bool>,
+}
+
+/// The issue's goal for the medium level.
+pub const GOAL_PIXEL_ACCURACY: f64 = 0.97;
+pub const GOAL_OBSTACLE_IOU: f64 = 0.80;
+
+fn cae_eval(args: CaeEvalArgs) -> anyhow::Result<()> {
+    set_threads(args.threads);
+    let cae = Cae::load(&args.weights, model::Device::Cpu)?;
+    let mut levels = std::collections::BTreeMap::new();
+    let mut samples = Vec::new();
+    for &source in &args.levels {
+        let grids = cae::workspaces(source, args.workspaces, cae::EVAL_SEED);
+        let m = cae::evaluate(&cae, &grids)?;
+        tracing::info!(level = %source, pixel_accuracy = m.pixel_accuracy, obstacle_iou = m.obstacle_iou, "cae eval");
+        samples.push((source, grids));
+        levels.insert(source.name().to_string(), m);
+    }
+    let medium = levels
+        .get("medium")
+        .map(|m| m.pixel_accuracy >= GOAL_PIXEL_ACCURACY && m.obstacle_iou >= GOAL_OBSTACLE_IOU);
+    if let Some(path) = &args.render {
+        let mut rows = Vec::new();
+        for i in 0..args.render_rows {
+            if samples.is_empty() {
+                break;
+            }
+            let (source, grids) = &samples[i % samples.len()];
+            if let Some(g) = grids.get(i / samples.len()) {
+                rows.push((source.name(), *g));
+            }
+        }
+        render_reconstructions(&cae, &rows, path)?;
+        tracing::info!(path = %path.display(), "wrote reconstructions");
+    }
+    let out = CaeEvalOut {
+        weights: args.weights.display().to_string(),
+        levels,
+        goal: "medium: pixel accuracy >= 0.97 and obstacle IoU >= 0.80",
+        goal_met_on_medium: medium,
+    };
+    if args.json {
+        return crate::cmd::print_json(&out);
+    }
+    println!(
+        "{} on {} held-out workspaces per level:",
+        out.weights, args.workspaces
+    );
+    for (name, m) in &out.levels {
+        println!(
+            "  {name:<7} pixel accuracy {:.4}  obstacle IoU {:.4}  (mean per workspace {:.4})",
+            m.pixel_accuracy, m.obstacle_iou, m.mean_workspace_iou
+        );
+    }
+    if let Some(met) = out.goal_met_on_medium {
+        println!(
+            "goal ({}): {}",
+            out.goal,
+            if met { "met" } else { "NOT met" }
+        );
+    }
+    Ok(())
+}
+
+/// Rows of (original | reconstruction probability), drawn with plotters.
+fn render_reconstructions(
+    cae: &Cae,
+    rows: &[(&str, env::Grid)],
+    path: &std::path::Path,
+) -> anyhow::Result<()> {
+    use plotters::prelude::*;
+    let grids: Vec<env::Grid> = rows.iter().map(|r| r.1).collect();
+    let probs = cae.reconstruct(&grids)?;
+    let probs: Vec<f32> = Vec::<f32>::try_from(&probs.reshape([-1]))?;
+    let (cell, pad, label) = (6i32, 12i32, 120i32);
+    let side = 32 * cell;
+    let width = (label + 2 * side + 3 * pad) as u32;
+    let height = (rows.len() as i32 * (side + pad) + pad + 20) as u32;
+    let root = crate::render::png_root(path, (width, height))?;
+    let font = (crate::render::FONT, 16).into_font();
+    let err = |e: DrawingAreaErrorKind<_>| anyhow::anyhow!("drawing: {e:?}");
+    root.draw(&Text::new("original", (label + pad, 4), font.clone()))
+        .map_err(err)?;
+    root.draw(&Text::new(
+        "reconstruction",
+        (label + 2 * pad + side, 4),
+        font.clone(),
+    ))
+    .map_err(err)?;
+    for (r, (name, grid)) in rows.iter().enumerate() {
+        let y0 = 20 + pad + r as i32 * (side + pad);
+        root.draw(&Text::new(
+            name.to_string(),
+            (8, y0 + side / 2),
+            font.clone(),
+        ))
+        .map_err(err)?;
+        for y in 0..32 {
+            for x in 0..32 {
+                let v = if grid.get(x, y) { 0u8 } else { 255 };
+                let p = probs[r * 1024 + y * 32 + x];
+                let q = (255.0 * (1.0 - p.clamp(0.0, 1.0))) as u8;
+                for (k, shade) in [(0, v), (1, q)] {
+                    let x0 = label + pad + k * (side + pad) + x as i32 * cell;
+                    let yy = y0 + y as i32 * cell;
+                    root.draw(&Rectangle::new(
+                        [(x0, yy), (x0 + cell, yy + cell)],
+                        RGBColor(shade, shade, shade).filled(),
+                    ))
+                    .map_err(err)?;
+                }
+            }
+        }
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}
