@@ -440,6 +440,7 @@ pub fn relabel_cmd(args: RelabelArgs) -> anyhow::Result<()> {
 // hwr render
 
 #[derive(Args)]
+#[command(group(clap::ArgGroup::new("source").required(true).args(["level", "episodes"])))]
 pub struct RenderArgs {
     /// Draw a generated workspace of this level (with --seed), with a start, goal and the
     /// straight-line path.
