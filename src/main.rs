@@ -39,6 +39,8 @@ enum Command {
     Render(cmd::world::RenderArgs),
     /// Measurements: `hwr bench env`, `hwr bench relabel`.
     Bench(cmd::bench::BenchArgs),
+    /// The convolutional autoencoder: `hwr cae train`, `hwr cae eval`.
+    Cae(cmd::models::CaeArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -51,6 +53,7 @@ fn main() -> std::process::ExitCode {
         Command::Relabel(args) => cmd::world::relabel_cmd(args),
         Command::Render(args) => cmd::world::render(args),
         Command::Bench(args) => cmd::bench::run(args),
+        Command::Cae(args) => cmd::models::cae_run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -16,11 +16,16 @@ pub enum BenchCommand {
     Env(crate::cmd::world::BenchEnvArgs),
     /// Relabeled episodes per second per strategy on one thread, over a pool of failed episodes.
     Relabel(crate::cmd::world::BenchRelabelArgs),
+    /// DDPG updates per second at batch 256, obs 20, action 2, 400-300 nets, on synthetic
+    /// batches, with a per-phase profile. `--json` prints {"updates_per_s": …, "gflops": …,
+    /// "precision": …, "peer_updates_per_s": …, …}.
+    Learner(crate::cmd::models::LearnerBenchArgs),
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     match args.which {
         BenchCommand::Env(a) => crate::cmd::world::bench_env(a),
         BenchCommand::Relabel(a) => crate::cmd::world::bench_relabel(a),
+        BenchCommand::Learner(a) => crate::cmd::models::bench_learner_cmd(a),
     }
 }
