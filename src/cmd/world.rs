@@ -444,11 +444,7 @@ pub fn relabel_cmd(args: RelabelArgs) -> anyhow::Result<()> {
 pub struct RenderArgs {
     /// Draw a generated workspace of this level (with --seed), with a start, goal and the
     /// straight-line path.
-    #[arg(
-        long,
-        required_unless_present = "episodes",
-        conflicts_with = "episodes"
-    )]
+    #[arg(long, conflicts_with = "episodes")]
     pub level: Option<Level>,
     /// Workspace seed (with --level); the start and goal are drawn from it too.
     #[arg(long, default_value_t = 0)]
