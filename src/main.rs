@@ -41,6 +41,8 @@ enum Command {
     Bench(cmd::bench::BenchArgs),
     /// The convolutional autoencoder: `hwr cae train`, `hwr cae eval`.
     Cae(cmd::models::CaeArgs),
+    /// Train: replay-server, learner, actors and evaluator in one process (in-memory gRPC).
+    Train(cmd::train::TrainArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -54,6 +56,7 @@ fn main() -> std::process::ExitCode {
         Command::Render(args) => cmd::world::render(args),
         Command::Bench(args) => cmd::bench::run(args),
         Command::Cae(args) => cmd::models::cae_run(args),
+        Command::Train(args) => cmd::train::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

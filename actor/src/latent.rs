@@ -55,3 +55,17 @@ impl Latents {
         &self.cae
     }
 }
+
+const _: () = assert!(model::LATENT == LATENT_DIM, "the CAE's latent size must match the observation");
+
+impl Encoder for model::Cae {
+    fn encode(&self, grids: &[Grid]) -> model::Result<Vec<[f32; LATENT_DIM]>> {
+        model::Cae::encode(self, grids)
+    }
+}
+
+/// Loads the frozen CAE from `path` on the CPU, as the encoder every task of a process shares.
+pub fn load_encoder(path: &std::path::Path) -> model::Result<SharedEncoder> {
+    let cae = model::Cae::load(path, model::Device::Cpu)?;
+    Ok(Arc::new(Mutex::new(cae)))
+}

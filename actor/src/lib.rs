@@ -29,7 +29,7 @@ pub mod weights;
 pub use config::{ActorConfig, EvalConfig, WorldConfig};
 pub use core::{ActorCore, ActorStats};
 pub use evaluate::{Evaluation, LevelResult, evaluate_level, run_evaluator};
-pub use latent::{Encoder, Latents, SharedEncoder};
+pub use latent::{Encoder, Latents, SharedEncoder, load_encoder};
 pub use runtime::{ActorSummary, run_actor};
 pub use weights::{WeightsUpdate, watch_weights};
 

@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod doctor;
 pub mod models;
+pub mod train;
 pub mod world;
 
 /// Logs go to stderr, filtered by `RUST_LOG` (default `info`), so that `--json` output on stdout
