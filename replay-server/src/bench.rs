@@ -69,6 +69,8 @@ pub struct BenchReport {
     pub rss_mb_at_1m: Option<f64>,
     /// Process RSS before the server was created (the binary, its libraries, the runtime).
     pub rss_mb_before_server: Option<f64>,
+    /// `rss_mb_at_1m - rss_mb_before_server`: what the server and its clients added.
+    pub rss_mb_growth: Option<f64>,
     /// The table's payload: capacity x row bytes.
     pub table_mb: f64,
     pub transitions: usize,
@@ -234,6 +236,7 @@ pub async fn run(o: BenchOptions) -> Result<BenchReport, BenchError> {
         sample_per_s: sampled as f64 / sample_seconds,
         rss_mb_at_1m: rss_at,
         rss_mb_before_server: rss_before,
+        rss_mb_growth: rss_at.zip(rss_before).map(|(a, b)| a - b),
         table_mb,
         transitions: o.transitions,
         obs_dim: o.obs_dim,

@@ -64,6 +64,12 @@ pub struct ReplayServerArgs {
     /// On shutdown, how long to wait for in-flight calls [default: 10s].
     #[arg(long, value_name = "DURATION", value_parser = parse_duration)]
     pub shutdown_grace: Option<Duration>,
+    /// Also serve gRPC health alone, in plaintext, here (for Kubernetes probes).
+    #[arg(long, value_name = "ADDR", env = "HWR_HEALTH_LISTEN")]
+    pub health_listen: Option<String>,
+    /// Token and TLS (--token-file / $HWR_TOKEN, --tls-cert, --tls-key, --tls-client-ca).
+    #[command(flatten)]
+    pub security: crate::cmd::roles::ServerFlags,
     #[command(flatten)]
     pub table: TableFlags,
 }
@@ -248,6 +254,7 @@ pub fn run_server(args: ReplayServerArgs) -> anyhow::Result<()> {
         );
         return Ok(());
     }
+    let security = args.security.security()?;
     runtime()?.block_on(async move {
         let listener = tokio::net::TcpListener::bind(&cfg.listen)
             .await
@@ -271,6 +278,9 @@ pub fn run_server(args: ReplayServerArgs) -> anyhow::Result<()> {
             }));
         }
         tracing::info!(addr = %listener.local_addr()?, tables = cfg.tables.len(), "replay server listening");
+        if security.tls.is_some() || security.token.is_some() || args.health_listen.is_some() {
+            return serve_secured(server, listener, security, args.health_listen.as_deref(), stop_tx).await;
+        }
         let done = server
             .serve(listener, async move {
                 shutdown_signal().await;
@@ -283,6 +293,54 @@ pub fn run_server(args: ReplayServerArgs) -> anyhow::Result<()> {
         drop(stop_rx);
         Ok(())
     })
+}
+
+/// Serving with a token and/or TLS (through `transport::serve`, like every other role) and an
+/// optional plaintext health-only port. On SIGTERM/Ctrl-C: health goes NOT_SERVING, streams end,
+/// in-flight calls drain and the final checkpoint is written, as in `ReplayServer::serve`.
+async fn serve_secured(
+    server: Arc<ReplayServer>,
+    listener: tokio::net::TcpListener,
+    security: transport::ServerSecurity,
+    health_listen: Option<&str>,
+    stop_tx: tokio::sync::watch::Sender<bool>,
+) -> anyhow::Result<()> {
+    let (reporter, health) = tonic_health::server::health_reporter();
+    let health_task = match health_listen {
+        Some(addr) => {
+            let l = tokio::net::TcpListener::bind(addr)
+                .await
+                .with_context(|| format!("binding --health-listen {addr}"))?;
+            let mut rx = stop_tx.subscribe();
+            Some(tokio::spawn(transport::serve_health(
+                health,
+                l.into(),
+                async move {
+                    let _ = rx.wait_for(|s| *s).await;
+                },
+            )))
+        }
+        None => None,
+    };
+    let srv = server.clone();
+    transport::serve(server.routes(), listener.into(), &security, async move {
+        shutdown_signal().await;
+        reporter
+            .set_service_status("", tonic_health::ServingStatus::NotServing)
+            .await;
+        match srv.shutdown().await {
+            Ok(Some(w)) => tracing::info!(path = %w.path.display(), transitions = w.transitions, "final checkpoint written"),
+            Ok(None) => {}
+            Err(e) => tracing::error!(error = %e, "shutting down the replay server"),
+        }
+        let _ = stop_tx.send(true);
+    })
+    .await?;
+    server.shutdown().await?;
+    if let Some(h) = health_task {
+        h.await.context("the health port's task")??;
+    }
+    Ok(())
 }
 
 /// `hwr bench replay`: a real server and clients over loopback TCP in this process.
@@ -385,9 +443,11 @@ pub fn bench(args: BenchReplayArgs) -> anyhow::Result<()> {
         "<= 300"
     );
     println!(
-        "(RSS before the server started: {} MB; table payload {:.0} MB. Peer: {})",
+        "(RSS before the server started: {} MB, so the server added {} MB; table payload {:.0} MB. \
+         Peer: {})",
         r.rss_mb_before_server
             .map_or("n/a".into(), |v| format!("{v:.0}")),
+        r.rss_mb_growth.map_or("n/a".into(), |v| format!("{v:.0}")),
         r.table_mb,
         o.peer
     );
