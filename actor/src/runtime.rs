@@ -19,6 +19,9 @@ use crate::core::{ActorCore, ActorStats, empty_batch};
 use crate::latent::{Latents, SharedEncoder};
 use crate::weights::{WeightsUpdate, watch_weights};
 
+/// How long a stopping actor waits for its last acknowledgements.
+const FLUSH_ON_SHUTDOWN: Duration = Duration::from_secs(2);
+
 /// How an actor run ended.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct ActorSummary {
@@ -29,6 +32,8 @@ pub struct ActorSummary {
     pub transitions_acked: u64,
     /// Insert streams reopened after a failure.
     pub reconnects: u64,
+    /// Batches handed to the sender but not acknowledged when the actor stopped.
+    pub batches_unacked: u64,
     /// The newest weights version the actor acted with (0 = only random actions).
     pub weights_version: u64,
 }
@@ -81,8 +86,19 @@ pub async fn run_actor(
     loop {
         tokio::select! {
             b = batch_rx.recv() => match b {
+                // Once stopping, batches still coming from the core thread are dropped: the
+                // replay server may be holding inserts back (a finished learner samples no more).
+                Some(_) if stopping => {}
                 Some(batch) => {
-                    sender.send(batch, &stop_rx).await?;
+                    tokio::select! {
+                        r = sender.send(batch, &stop_rx) => r?,
+                        // A send can wait on the rate limiter; shutdown must not wait behind it.
+                        // The batch stays unacknowledged and is counted as such.
+                        _ = &mut shutdown, if !stopping => {
+                            stopping = true;
+                            let _ = stop_tx.send(true);
+                        }
+                    }
                     progress.send_modify(|p| p.transitions_acked = sender.transitions_acked);
                 }
                 None => break,
@@ -97,9 +113,23 @@ pub async fn run_actor(
     let (stats, version) = core_task
         .await
         .map_err(|e| ActorError::Join(e.to_string()))??;
-    // Whatever was sent gets its acknowledgement before the actor reports, if the server lives.
-    if let Err(e) = sender.finish().await {
-        tracing::warn!(actor = id, error = %e, unacked = sender.unacked.len(), "could not flush the last batches");
+    // Whatever was sent gets its acknowledgement before the actor reports, if the server answers
+    // soon; after a shutdown the rate limiter may hold inserts back for good, so this is bounded.
+    let flush_for = if stopping {
+        FLUSH_ON_SHUTDOWN
+    } else {
+        Duration::from_millis(cfg.insert_timeout_ms) * 2
+    };
+    match tokio::time::timeout(flush_for, sender.finish()).await {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => {
+            tracing::warn!(actor = id, error = %e, unacked = sender.unacked.len(), "could not flush the last batches")
+        }
+        Err(_) => tracing::info!(
+            actor = id,
+            unacked = sender.unacked.len(),
+            "stopped with batches not acknowledged"
+        ),
     }
     watcher.abort();
     progress.send_modify(|p| p.transitions_acked = sender.transitions_acked);
@@ -109,6 +139,7 @@ pub async fn run_actor(
         batches_acked: sender.batches_acked,
         transitions_acked: sender.transitions_acked,
         reconnects: sender.reconnects,
+        batches_unacked: sender.unacked.len() as u64,
         weights_version: version,
     })
 }
