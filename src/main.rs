@@ -41,6 +41,19 @@ enum Command {
     Bench(cmd::bench::BenchArgs),
     /// The convolutional autoencoder: `hwr cae train`, `hwr cae eval`.
     Cae(cmd::models::CaeArgs),
+    /// The replay server: transition tables with a rate limiter and checkpoints, over gRPC.
+    ReplayServer(cmd::replay::ReplayServerArgs),
+    /// The learner role: samples from a replay server, trains, serves weights and status.
+    Learner(cmd::roles::LearnerArgs),
+    /// The actor role: runs environments with the newest policy, streams transitions to replay.
+    Actor(cmd::roles::ActorArgs),
+    /// Evaluate: the evaluator role of a run (--learner URL), or a checkpoint offline
+    /// (--checkpoint DIR --level L).
+    Evaluate(cmd::roles::EvaluateArgs),
+    /// A running replay server's tables and learner's progress (Info, GetStatus).
+    Status(cmd::roles::StatusArgs),
+    /// The local multi-process cluster: `hwr cluster up --config FILE.toml --actors N`.
+    Cluster(cmd::cluster::ClusterArgs),
     /// Train: replay-server, learner, actors and evaluator in one process (in-memory gRPC).
     Train(cmd::train::TrainArgs),
 }
@@ -56,6 +69,12 @@ fn main() -> std::process::ExitCode {
         Command::Render(args) => cmd::world::render(args),
         Command::Bench(args) => cmd::bench::run(args),
         Command::Cae(args) => cmd::models::cae_run(args),
+        Command::ReplayServer(args) => cmd::replay::run_server(args),
+        Command::Learner(args) => cmd::roles::run_learner(args),
+        Command::Actor(args) => cmd::roles::run_actor(args),
+        Command::Evaluate(args) => cmd::roles::run_evaluate(args),
+        Command::Status(args) => cmd::roles::run_status(args),
+        Command::Cluster(args) => cmd::cluster::run(args),
         Command::Train(args) => cmd::train::run(args),
     };
     match result {

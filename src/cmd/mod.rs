@@ -1,8 +1,11 @@
 //! Subcommand implementations, one module per area. Each is thin: parse, call a library, print.
 
 pub mod bench;
+pub mod cluster;
 pub mod doctor;
 pub mod models;
+pub mod replay;
+pub mod roles;
 pub mod train;
 pub mod world;
 

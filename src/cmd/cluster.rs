@@ -1,0 +1,504 @@
+//! `hwr cluster up`: the local multi-process cluster. Replay-server, learner, N actors and the
+//! evaluator run as separate OS processes (this same `hwr` binary) on free loopback ports, under
+//! `deploy::Supervisor`.
+//!
+//! Layout: [`ClusterUpArgs`] → [`up`]: prepare the run folder, build the role specs (three stages:
+//! replay-server; learner; evaluator + actors, each waited on through gRPC health), run the
+//! supervisor beside a progress task that polls the learner's `GetStatus` and the replay server's
+//! `Info`, then write `summary.json` ([`ClusterSummary`]) and print the table.
+//!
+//! How the run ends: the evaluator exits 0 after the final evaluation (it has written
+//! `summary.json`); the supervisor then stops every role (SIGTERM, grace, SIGKILL; actors and
+//! evaluator first, then the learner, which writes a final checkpoint, then the replay server).
+//! A crashed actor is restarted with capped backoff; a crashed replay-server, learner or
+//! evaluator stops the run with a message naming it and its log. Ctrl-C/SIGTERM stops every
+//! child the same way. Exit status: 0 completed, 1 a role failed, 130 stopped on request.
+//!
+//! ```text
+//! runs/<name>/config.toml        the effective experiment (every role reads this file)
+//! runs/<name>/logs/<role>.log    each role's stdout and stderr, with supervisor lines
+//! runs/<name>/learner/           metrics.jsonl, checkpoints/step-…/, learner.json
+//! runs/<name>/actors/actor-<i>.json   each actor's summary when it stopped
+//! runs/<name>/evaluations.jsonl  the learning curve (the evaluator)
+//! runs/<name>/evaluation.txt     the final table (the evaluator)
+//! runs/<name>/summary.json       ClusterSummary (the evaluator's RunSummary, completed here)
+//! ```
+//! A previous run folder of the same name is moved to `<name>.previous` first.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use clap::{Args, Subcommand};
+use deploy::{Backoff, Ending, RoleSpec, Supervisor, SupervisorConfig, free_loopback_addr};
+use hwr::ExperimentConfig;
+use hwr::system::{ReplaySummary, progress_line};
+use proto::learner::v1::LearnerStatus;
+use proto::learner::v1::learner_client::LearnerClient;
+use proto::replay::v1::TableInfo;
+use replay_server::ReplayClient;
+use replay_server::config::parse_duration;
+use serde::Serialize;
+
+use crate::cmd::roles::{RunSummary, SUMMARY_FILE, runtime, write_json};
+
+/// `hwr cluster …`
+#[derive(Args, Debug)]
+pub struct ClusterArgs {
+    #[command(subcommand)]
+    pub which: ClusterCommand,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum ClusterCommand {
+    /// Run an experiment as a local multi-process cluster until its final evaluation.
+    Up(ClusterUpArgs),
+}
+
+/// Flags of `hwr cluster up`.
+#[derive(Args, Debug)]
+#[command(after_long_help = "\
+Starts replay-server, learner, N actors and the evaluator as separate processes on free loopback
+ports, waits for each to report healthy, and supervises them: a crashed actor is restarted with
+backoff; a crashed replay-server, learner or evaluator stops the run, naming the role and its log.
+The run ends when the evaluator has evaluated the learner's final weights; then every process is
+stopped (SIGTERM, a grace period, SIGKILL), the table is printed and runs/<name>/summary.json is
+written. Ctrl-C stops every process the same way. No process outlives the cluster: if it is
+killed, the kernel kills its children (PR_SET_PDEATHSIG).
+
+Exit status: 0 completed, 1 a role failed (or bad input), 130 stopped by Ctrl-C/SIGTERM.
+
+Every role gets a fresh random token ($HWR_TOKEN); the ports are loopback only.
+
+Example:
+  hwr cluster up --config configs/empty-sl.toml --actors 2")]
+pub struct ClusterUpArgs {
+    /// The experiment's TOML file (see configs/).
+    #[arg(long, short, value_name = "FILE.toml")]
+    pub config: PathBuf,
+    /// Actor processes [default: `actors` from the config].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..=256))]
+    pub actors: Option<u16>,
+    /// Folder holding run folders [default: `runs_dir` from the config].
+    #[arg(long, value_name = "DIR")]
+    pub runs_dir: Option<PathBuf>,
+    /// Override the run's name (its folder is <runs-dir>/<name>).
+    #[arg(long)]
+    pub name: Option<String>,
+    /// How long a role has after SIGTERM before SIGKILL.
+    #[arg(long, value_name = "DURATION", default_value = "10s", value_parser = parse_duration)]
+    pub grace: Duration,
+    /// How long a role may take to report healthy at start-up.
+    #[arg(long, value_name = "DURATION", default_value = "120s", value_parser = parse_duration)]
+    pub health_timeout: Duration,
+    /// Restarts each actor gets over the run before its next crash fails the run.
+    #[arg(long, value_name = "N", default_value_t = 5)]
+    pub max_restarts: u32,
+    /// Print the summary as one JSON object on stdout instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(args: ClusterArgs) -> anyhow::Result<()> {
+    match args.which {
+        ClusterCommand::Up(a) => up(a),
+    }
+}
+
+/// One role in `summary.json`.
+#[derive(Debug, Serialize)]
+pub struct RoleSummary {
+    pub name: String,
+    pub log: PathBuf,
+    pub restarts: u32,
+    pub last_pid: Option<u32>,
+    /// How its last process exited ("exit status 0", "killed by SIGKILL", …).
+    pub exit: Option<String>,
+}
+
+/// The `cluster` section of `summary.json`.
+#[derive(Debug, Serialize)]
+pub struct ClusterSummary {
+    pub wall_s: f64,
+    /// Start of the first role to all roles healthy.
+    pub startup_s: Option<f64>,
+    pub actors: usize,
+    pub ending: String,
+    /// Real env steps (transitions the replay server counted as real inserts).
+    pub env_steps: u64,
+    pub env_steps_per_s: f64,
+    pub updates_per_s: Option<f64>,
+    /// The replay tables, as last polled (at most about a second before the end).
+    pub replay: Vec<ReplaySummary>,
+    pub learner: Option<serde_json::Value>,
+    pub actor_summaries: Vec<serde_json::Value>,
+    pub roles: Vec<RoleSummary>,
+}
+
+/// What the progress task saw last.
+#[derive(Default)]
+struct Seen {
+    status: Option<LearnerStatus>,
+    tables: Vec<TableInfo>,
+    all_healthy_at: Option<Instant>,
+}
+
+fn random_token() -> String {
+    use rand::Rng;
+    rand::rng()
+        .sample_iter(rand::distr::Alphanumeric)
+        .take(40)
+        .map(char::from)
+        .collect()
+}
+
+/// Moves a previous run folder aside, so this run's files are its own.
+fn fresh_run_dir(dir: &Path) -> anyhow::Result<()> {
+    if dir.exists() {
+        let prev = PathBuf::from(format!("{}.previous", dir.display()));
+        if prev.exists() {
+            std::fs::remove_dir_all(&prev)
+                .with_context(|| format!("removing {}", prev.display()))?;
+        }
+        std::fs::rename(dir, &prev).with_context(|| {
+            format!(
+                "moving the previous run {} to {}",
+                dir.display(),
+                prev.display()
+            )
+        })?;
+        eprintln!("moved the previous run folder to {}", prev.display());
+    }
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))
+}
+
+pub fn up(args: ClusterUpArgs) -> anyhow::Result<()> {
+    let mut cfg = ExperimentConfig::from_file(&args.config)?;
+    if let Some(n) = args.actors {
+        cfg.actors = n as usize;
+    }
+    if let Some(d) = &args.runs_dir {
+        cfg.runs_dir = d.clone();
+    }
+    if let Some(n) = &args.name {
+        cfg.name = n.clone();
+    }
+    cfg.validate()
+        .map_err(|m| anyhow::anyhow!("{}: {m}", args.config.display()))?;
+    if !cfg.cae.weights.is_file() {
+        bail!(
+            "{}: the CAE weights {} ([cae] weights) do not exist; make them with `hwr cae train --out {}`",
+            args.config.display(),
+            cfg.cae.weights.display(),
+            cfg.cae.weights.display()
+        );
+    }
+    let hwr = std::env::current_exe().context("finding the hwr executable")?;
+    let run_dir = cfg.run_dir();
+    fresh_run_dir(&run_dir)?;
+    let cfg_path = run_dir.join("config.toml");
+    std::fs::write(&cfg_path, cfg.to_toml())
+        .with_context(|| format!("writing {}", cfg_path.display()))?;
+    let token = random_token();
+
+    let started = Instant::now();
+    let rt = runtime()?;
+    let (outcome, seen) = rt.block_on(async {
+        let addr = || free_loopback_addr().context("finding a free loopback port");
+        let (replay, metrics, learner) = (addr()?, addr()?, addr()?);
+        let replay_url = format!("http://{replay}");
+        let learner_url = format!("http://{learner}");
+        let cfg_arg = cfg_path.display().to_string();
+        let run_arg = run_dir.display().to_string();
+        let log_dir = run_dir.join("logs");
+        let common = |spec: RoleSpec| spec.env("HWR_TOKEN", &token);
+
+        let replay_role = common(RoleSpec::critical("replay-server", &hwr))
+            .args(["replay-server", "--config", &cfg_arg])
+            .args(["--listen", &replay.to_string(), "--metrics-listen", &metrics.to_string()])
+            .health_grpc(replay, "");
+        let learner_role = common(RoleSpec::critical("learner", &hwr))
+            .args(["learner", "--config", &cfg_arg, "--run-dir", &run_arg])
+            .args(["--listen", &learner.to_string(), "--replay", &replay_url])
+            .args(["--connect-timeout", "30s"])
+            .health_grpc(learner, "");
+        let mut last = Vec::new();
+        let eval_health = addr()?;
+        last.push(
+            one_thread(common(RoleSpec::critical("evaluator", &hwr)))
+                .args(["evaluate", "--config", &cfg_arg, "--run-dir", &run_arg])
+                .args(["--learner", &learner_url, "--health-listen", &eval_health.to_string()])
+                .args(["--connect-timeout", "30s"])
+                .health_grpc(eval_health, "")
+                .completes_run(),
+        );
+        let backoff = Backoff::new(Duration::from_secs(1), Duration::from_secs(30));
+        for i in 0..cfg.actors {
+            let health = addr()?;
+            let summary = run_dir.join("actors").join(format!("actor-{i}.json"));
+            last.push(
+                one_thread(common(RoleSpec::restartable(
+                    format!("actor-{i}"),
+                    &hwr,
+                    backoff,
+                    args.max_restarts,
+                )))
+                .args(["actor", "--config", &cfg_arg, "--id", &i.to_string()])
+                .args(["--replay", &replay_url, "--learner", &learner_url])
+                .args(["--health-listen", &health.to_string(), "--connect-timeout", "30s"])
+                .args(["--summary-out", &summary.display().to_string()])
+                .health_grpc(health, ""),
+            );
+        }
+        let stages = vec![vec![replay_role], vec![learner_role], last];
+        let n_roles: usize = stages.iter().map(Vec::len).sum();
+
+        let supervisor = Supervisor::new(
+            SupervisorConfig::new(&log_dir)
+                .grace(args.grace)
+                .health_timeout(args.health_timeout),
+        )?;
+        let snapshots = supervisor.subscribe();
+        let seen = Arc::new(Mutex::new(Seen::default()));
+        let progress = tokio::spawn(progress_loop(
+            std::io::stdout().is_terminal() && !args.json,
+            replay_url.clone(),
+            learner_url.clone(),
+            token.clone(),
+            cfg.learner.total_updates,
+            n_roles,
+            snapshots,
+            seen.clone(),
+        ));
+        eprintln!(
+            "cluster {}: replay-server {replay}, learner {learner}, {} actors, evaluator; logs in {}",
+            cfg.name,
+            cfg.actors,
+            log_dir.display()
+        );
+        let shutdown = deploy::termination_signal().context("installing signal handlers")?;
+        let outcome = supervisor.launch(stages, shutdown).await;
+        progress.abort();
+        let _ = progress.await;
+        anyhow::Ok((outcome, seen))
+    })?;
+    let wall_s = started.elapsed().as_secs_f64();
+    let seen = seen.lock().unwrap_or_else(|e| e.into_inner());
+
+    // Summary: the evaluator's RunSummary (if it got that far) plus what the cluster knows.
+    let summary_path = run_dir.join(SUMMARY_FILE);
+    let eval_summary: Option<RunSummary> = std::fs::read(&summary_path)
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok());
+    let env_steps: u64 = seen.tables.iter().map(|t| t.inserted_real).sum();
+    let read_json = |p: PathBuf| -> Option<serde_json::Value> {
+        std::fs::read(p)
+            .ok()
+            .and_then(|b| serde_json::from_slice(&b).ok())
+    };
+    let cluster = ClusterSummary {
+        wall_s,
+        startup_s: seen.all_healthy_at.map(|t| (t - started).as_secs_f64()),
+        actors: cfg.actors,
+        ending: outcome.ending.to_string(),
+        env_steps,
+        env_steps_per_s: env_steps as f64 / wall_s.max(1e-9),
+        updates_per_s: seen.status.as_ref().map(|s| s.updates_per_s),
+        replay: seen.tables.iter().map(ReplaySummary::from_info).collect(),
+        learner: read_json(run_dir.join("learner").join("learner.json")),
+        actor_summaries: (0..cfg.actors)
+            .filter_map(|i| read_json(run_dir.join("actors").join(format!("actor-{i}.json"))))
+            .collect(),
+        roles: outcome
+            .roles
+            .iter()
+            .map(|r| RoleSummary {
+                name: r.name.clone(),
+                log: r.log.clone(),
+                restarts: r.restarts,
+                last_pid: r.last_pid,
+                exit: r.exit.map(deploy::status_text),
+            })
+            .collect(),
+    };
+    eprint!("{outcome}");
+    if !outcome.success() {
+        // Keep whatever the roles wrote; record how the run ended beside it.
+        write_json(&run_dir.join("cluster.json"), &cluster)?;
+        let code = outcome.exit_code();
+        if matches!(outcome.ending, Ending::ShutdownRequested) {
+            eprintln!(
+                "stopped on request; every role has exited. Logs: {}",
+                run_dir.join("logs").display()
+            );
+            std::process::exit(code);
+        }
+        match outcome.failed_role() {
+            Some(role) => bail!(
+                "the run failed: {} (log: {})",
+                outcome.ending,
+                run_dir.join("logs").join(format!("{role}.log")).display()
+            ),
+            None => bail!("the run failed: {}", outcome.ending),
+        }
+    }
+    let Some(mut summary) = eval_summary else {
+        write_json(&run_dir.join("cluster.json"), &cluster)?;
+        bail!(
+            "the evaluator finished but {} is missing or unreadable; see {}",
+            summary_path.display(),
+            run_dir.join("logs").join("evaluator.log").display()
+        );
+    };
+    summary.cluster = Some(serde_json::to_value(&cluster)?);
+    write_json(&summary_path, &summary)?;
+    if args.json {
+        return crate::cmd::print_json(&summary);
+    }
+    println!(
+        "final evaluation at learner step {} ({:.0} s, {} env steps, {:.0} env steps/s):",
+        summary.learner_step, wall_s, env_steps, cluster.env_steps_per_s
+    );
+    print!("{}", summary.table);
+    println!("summary: {}", summary_path.display());
+    Ok(())
+}
+
+/// Actors and the evaluator run one libtorch thread each unless the user chose otherwise, so
+/// that N processes don't oversubscribe the cores.
+fn one_thread(spec: RoleSpec) -> RoleSpec {
+    if std::env::var_os("OMP_NUM_THREADS").is_some() {
+        spec
+    } else {
+        spec.env("OMP_NUM_THREADS", "1")
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+async fn progress_loop(
+    bar: bool,
+    replay_url: String,
+    learner_url: String,
+    token: String,
+    target: u64,
+    n_roles: usize,
+    mut snapshots: tokio::sync::watch::Receiver<deploy::Snapshot>,
+    seen: Arc<Mutex<Seen>>,
+) {
+    let pb = bar.then(|| {
+        let pb = indicatif::ProgressBar::new(target);
+        pb.set_style(
+            indicatif::ProgressStyle::with_template("{elapsed_precise} {bar:30} {msg}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        pb.set_message("starting roles");
+        pb
+    });
+    // Wait until every role is up, reporting start-up as it goes.
+    loop {
+        let (healthy, total) = {
+            let s = snapshots.borrow_and_update();
+            let healthy = s
+                .roles
+                .iter()
+                .filter(|r| matches!(r.state, deploy::RoleState::Running))
+                .count();
+            (healthy, s.roles.len())
+        };
+        if let Some(pb) = &pb {
+            pb.set_message(format!("starting roles: {healthy}/{n_roles} healthy"));
+        }
+        if healthy == n_roles && total == n_roles {
+            break;
+        }
+        if snapshots.changed().await.is_err() {
+            return;
+        }
+    }
+    seen.lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .all_healthy_at = Some(Instant::now());
+    tracing::info!("every role is healthy");
+
+    let sec = transport::ClientSecurity {
+        tls: None,
+        token: transport::Secret::new(token).ok(),
+    };
+    let opts = transport::ConnectOptions {
+        deadline: Duration::from_secs(10),
+        request_timeout: Some(Duration::from_secs(5)),
+        ..Default::default()
+    };
+    let Ok(replay) = transport::connect(transport::Target::url(&replay_url), &sec, opts).await
+    else {
+        tracing::warn!("progress: cannot reach the replay server");
+        return;
+    };
+    let Ok(learner) = transport::connect(transport::Target::url(&learner_url), &sec, opts).await
+    else {
+        tracing::warn!("progress: cannot reach the learner");
+        return;
+    };
+    let replay = ReplayClient::new(replay);
+    let mut learner = LearnerClient::new(learner);
+    let mut tick = tokio::time::interval(Duration::from_secs(1));
+    let mut last: Option<(Instant, u64)> = None;
+    let mut rate = 0.0;
+    let mut last_log = Instant::now();
+    loop {
+        tick.tick().await;
+        let status = learner
+            .get_status(proto::learner::v1::GetStatusRequest {})
+            .await
+            .map(|r| r.into_inner())
+            .ok();
+        let tables = replay.info(None).await.ok();
+        if let Some(t) = &tables {
+            let real: u64 = t.iter().map(|t| t.inserted_real).sum();
+            if let Some((at, before)) = last {
+                rate = real.saturating_sub(before) as f64 / at.elapsed().as_secs_f64().max(1e-9);
+            }
+            last = Some((Instant::now(), real));
+        }
+        let mut s = seen.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(st) = status {
+            s.status = Some(st);
+        }
+        if let Some(t) = tables {
+            s.tables = t;
+        }
+        let Some(st) = s.status.clone() else { continue };
+        drop(s);
+        let success: Option<Vec<(String, f64)>> = st.latest_evaluation.as_ref().map(|e| {
+            e.levels
+                .iter()
+                .map(|l| (l.level.clone(), l.success))
+                .collect()
+        });
+        let line = progress_line(
+            st.learner_step,
+            target,
+            rate,
+            st.updates_per_s,
+            success.as_deref(),
+        );
+        let line = if st.finished {
+            format!("{line} | learner finished; final evaluation running")
+        } else {
+            line
+        };
+        match &pb {
+            Some(pb) => {
+                pb.set_position(st.learner_step);
+                pb.set_message(line);
+            }
+            None if last_log.elapsed() >= Duration::from_secs(10) => {
+                last_log = Instant::now();
+                tracing::info!("{line}");
+            }
+            None => {}
+        }
+    }
+}

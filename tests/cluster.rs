@@ -1,0 +1,464 @@
+//! `hwr cluster up` as a real process: a tiny run completes with `summary.json` and leaves no
+//! process behind, also after one of its actors is SIGKILLed mid-run; SIGTERM mid-run stops every
+//! child with exit status 130; bad input fails fast with a message naming what was wrong.
+//!
+//! Every child of the cluster is recorded while it runs by walking `/proc` for processes whose
+//! parent is the cluster; afterwards each recorded pid must be gone (an orphan would have been
+//! re-parented and still be alive).
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+const HWR: &str = env!("CARGO_BIN_EXE_hwr");
+
+/// A small CAE, trained once per test binary (its quality doesn't matter here).
+fn cae() -> &'static Path {
+    static CAE: OnceLock<PathBuf> = OnceLock::new();
+    CAE.get_or_init(|| {
+        let dir = std::env::temp_dir().join(format!("hwr-cluster-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let out = dir.join("cae.safetensors");
+        let o = Command::new(HWR)
+            .args([
+                "cae",
+                "train",
+                "--workspaces",
+                "64",
+                "--epochs",
+                "1",
+                "--batch",
+                "32",
+            ])
+            .args(["--threads", "1", "--out"])
+            .arg(&out)
+            .output()
+            .expect("run hwr cae train");
+        assert!(
+            o.status.success(),
+            "hwr cae train failed: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        out
+    })
+}
+
+fn config(dir: &Path, name: &str, total_updates: u64) -> PathBuf {
+    let text = format!(
+        r#"
+name = "{name}"
+runs_dir = "{runs}"
+seed = 7
+actors = 2
+
+[cae]
+weights = "{cae}"
+
+[world]
+train_level = "empty"
+buffer_size = 8
+
+[learner]
+batch_size = 32
+total_updates = {total_updates}
+publish_every = 50
+checkpoint_every = 0
+metrics_every = 100
+threads = 1
+
+[actor]
+envs = 4
+strategy = "sl"
+flush_transitions = 64
+
+[eval]
+episodes = 20
+curve_episodes = 10
+levels = ["empty"]
+every_updates = 0
+parallel_envs = 20
+
+[[replay.tables]]
+name = "transitions"
+obs_dim = 20
+act_dim = 2
+capacity = 20000
+rate_limiter = {{ samples_per_insert = 32.0, min_size_to_sample = 500 }}
+"#,
+        runs = dir.join("runs").display(),
+        cae = cae().display(),
+    );
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, text).expect("write config");
+    path
+}
+
+/// Direct children of `pid`, from `/proc/*/stat`.
+fn children_of(pid: u32) -> BTreeSet<u32> {
+    let mut out = BTreeSet::new();
+    let Ok(entries) = std::fs::read_dir("/proc") else {
+        return out;
+    };
+    for e in entries.flatten() {
+        let Some(p) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{p}/stat")) else {
+            continue;
+        };
+        // The field after the parenthesised command name: state, then ppid.
+        let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else {
+            continue;
+        };
+        let mut f = rest.split_whitespace();
+        let (_state, ppid) = (f.next(), f.next().and_then(|s| s.parse::<u32>().ok()));
+        if ppid == Some(pid) {
+            out.insert(p);
+        }
+    }
+    out
+}
+
+fn alive(pid: u32) -> bool {
+    // A pid that exists and is not a zombie.
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(stat) => !stat
+            .rsplit_once(')')
+            .is_some_and(|(_, r)| r.trim_start().starts_with('Z')),
+        Err(_) => false,
+    }
+}
+
+/// Waits for `child`, recording its children meanwhile. Kills it and panics after `limit`.
+fn wait_recording(
+    child: &mut Child,
+    seen: &mut BTreeSet<u32>,
+    limit: Duration,
+) -> std::process::ExitStatus {
+    let start = Instant::now();
+    loop {
+        seen.extend(children_of(child.id()));
+        if let Some(status) = child.try_wait().expect("try_wait") {
+            return status;
+        }
+        if start.elapsed() > limit {
+            let _ = child.kill();
+            panic!("the cluster did not finish within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn output_of(child: Child) -> (String, String) {
+    let o: Output = child.wait_with_output().expect("output");
+    (
+        String::from_utf8_lossy(&o.stdout).into(),
+        String::from_utf8_lossy(&o.stderr).into(),
+    )
+}
+
+fn assert_all_gone(pids: &BTreeSet<u32>) {
+    // The cluster reaps every child before it exits, so none may still be alive.
+    let left: Vec<u32> = pids.iter().copied().filter(|&p| alive(p)).collect();
+    assert!(
+        left.is_empty(),
+        "children still alive after the cluster exited: {left:?}"
+    );
+}
+
+fn cluster(cfg: &Path) -> Command {
+    let mut c = Command::new(HWR);
+    c.args(["cluster", "up", "--config"])
+        .arg(cfg)
+        .args(["--grace", "5s"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    c
+}
+
+fn log_has(path: &Path, needle: &str) -> bool {
+    std::fs::read_to_string(path).is_ok_and(|t| t.contains(needle))
+}
+
+#[test]
+fn a_tiny_run_completes_with_a_summary_survives_an_actor_crash_and_leaves_no_process() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cfg = config(dir.path(), "tiny", 300);
+    let run = dir.path().join("runs").join("tiny");
+    let started = Instant::now();
+    let mut child = cluster(&cfg)
+        .args(["--actors", "2"])
+        .spawn()
+        .expect("spawn hwr cluster up");
+
+    // Once actor-0 is running (past its health check), SIGKILL it: the cluster must restart it.
+    let mut seen = BTreeSet::new();
+    let actor_log = run.join("logs").join("actor-0.log");
+    let mut killed = None;
+    while killed.is_none() && started.elapsed() < Duration::from_secs(90) {
+        seen.extend(children_of(child.id()));
+        if child.try_wait().expect("try_wait").is_some() {
+            break;
+        }
+        if log_has(&actor_log, "actor running") {
+            std::thread::sleep(Duration::from_millis(500));
+            let pid = children_of(child.id()).into_iter().find(|&p| {
+                std::fs::read(format!("/proc/{p}/cmdline"))
+                    .is_ok_and(|c| String::from_utf8_lossy(&c).contains("actor-0.json"))
+            });
+            if let Some(pid) = pid {
+                let ok = Command::new("kill")
+                    .args(["-KILL", &pid.to_string()])
+                    .status()
+                    .expect("kill");
+                assert!(ok.success());
+                killed = Some(pid);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(
+        killed.is_some(),
+        "actor-0 never came up (see {})",
+        actor_log.display()
+    );
+
+    let status = wait_recording(&mut child, &mut seen, Duration::from_secs(120));
+    let (stdout, stderr) = output_of(child);
+    let secs = started.elapsed().as_secs_f64();
+    assert!(status.success(), "cluster failed ({status}):\n{stderr}");
+    eprintln!("tiny cluster run: {secs:.1} s");
+
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("summary.json")).expect("summary.json"))
+            .expect("summary.json is JSON");
+    let levels = summary["evaluation"]["levels"].as_array().expect("levels");
+    assert_eq!(levels.len(), 1, "{summary}");
+    assert_eq!(levels[0]["level"], "empty");
+    assert_eq!(levels[0]["episodes"], 20);
+    assert!(summary["evaluation"]["final"].as_bool().unwrap_or(false));
+    assert!(
+        summary["learner_step"].as_u64().unwrap_or(0) >= 300,
+        "{summary}"
+    );
+    let cl = &summary["cluster"];
+    assert!(
+        cl["env_steps"].as_u64().unwrap_or(0) >= 500,
+        "fewer env steps than the warm-up: {cl}"
+    );
+    let roles = cl["roles"].as_array().expect("roles");
+    let names: Vec<&str> = roles.iter().filter_map(|r| r["name"].as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "replay-server",
+            "learner",
+            "evaluator",
+            "actor-0",
+            "actor-1"
+        ]
+    );
+    let actor0 = roles
+        .iter()
+        .find(|r| r["name"] == "actor-0")
+        .expect("actor-0");
+    assert_eq!(
+        actor0["restarts"], 1,
+        "the SIGKILLed actor was restarted once: {actor0}"
+    );
+    assert!(
+        stdout.contains("SL feasible"),
+        "the table is printed: {stdout}"
+    );
+    assert!(run.join("config.toml").is_file());
+    assert!(run.join("learner").join("metrics.jsonl").is_file());
+    for r in [
+        "replay-server",
+        "learner",
+        "evaluator",
+        "actor-0",
+        "actor-1",
+    ] {
+        assert!(
+            run.join("logs").join(format!("{r}.log")).is_file(),
+            "{r}.log"
+        );
+    }
+
+    // Every process the cluster started: replay, learner, evaluator, 2 actors, 1 restart.
+    assert!(seen.len() >= 6, "recorded only {seen:?}");
+    for r in roles {
+        if let Some(p) = r["last_pid"].as_u64() {
+            seen.insert(p as u32);
+        }
+    }
+    assert_all_gone(&seen);
+}
+
+#[test]
+fn sigterm_mid_run_stops_every_child_and_exits_130() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cfg = config(dir.path(), "long", 1_000_000);
+    let run = dir.path().join("runs").join("long");
+    let mut child = cluster(&cfg)
+        .args(["--actors", "2"])
+        .spawn()
+        .expect("spawn");
+    let mut seen = BTreeSet::new();
+    let start = Instant::now();
+    // Wait until learning is under way: the learner has logged updates.
+    while !log_has(&run.join("learner").join("metrics.jsonl"), "step") {
+        seen.extend(children_of(child.id()));
+        assert!(
+            child.try_wait().expect("try_wait").is_none(),
+            "cluster exited early"
+        );
+        assert!(
+            start.elapsed() < Duration::from_secs(90),
+            "learning never started"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    seen.extend(children_of(child.id()));
+    assert!(seen.len() >= 5, "expected 5 children, saw {seen:?}");
+    let t = Instant::now();
+    let ok = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .expect("kill");
+    assert!(ok.success());
+    let status = wait_recording(&mut child, &mut seen, Duration::from_secs(60));
+    let stop_s = t.elapsed().as_secs_f64();
+    let (_, stderr) = output_of(child);
+    assert_eq!(
+        status.code(),
+        Some(130),
+        "exit status after SIGTERM:\n{stderr}"
+    );
+    assert!(stderr.contains("stopped on request"), "{stderr}");
+    eprintln!("stopped {} children in {stop_s:.1} s", seen.len());
+    assert_all_gone(&seen);
+    let cl: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("cluster.json")).expect("cluster.json"))
+            .expect("json");
+    assert!(
+        cl["ending"]
+            .as_str()
+            .unwrap_or("")
+            .contains("stopped on request"),
+        "{cl}"
+    );
+    assert!(
+        !run.join("summary.json").exists(),
+        "no final evaluation, so no summary"
+    );
+    // The learner wrote its final checkpoint on SIGTERM.
+    assert!(run.join("learner").join("learner.json").is_file());
+}
+
+fn run_quick(args: &[&str], limit: Duration) -> (Option<i32>, String) {
+    let start = Instant::now();
+    let mut child = Command::new(HWR)
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn");
+    loop {
+        if child.try_wait().expect("try_wait").is_some() {
+            break;
+        }
+        if start.elapsed() > limit {
+            let _ = child.kill();
+            panic!("hwr {args:?} still running after {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let o = child.wait_with_output().expect("output");
+    (o.status.code(), String::from_utf8_lossy(&o.stderr).into())
+}
+
+#[test]
+fn bad_input_fails_fast_and_says_why() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let missing = dir.path().join("nope.toml");
+    let missing = missing.to_str().expect("utf-8");
+    let (code, err) = run_quick(
+        &["cluster", "up", "--config", missing],
+        Duration::from_secs(10),
+    );
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("nope.toml"), "{err}");
+
+    let cfg = config(dir.path(), "bad", 300);
+    let cfg = cfg.to_str().expect("utf-8");
+    let (code, err) = run_quick(
+        &["cluster", "up", "--config", cfg, "--actors", "0"],
+        Duration::from_secs(10),
+    );
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("--actors"), "{err}");
+
+    // A peer that is not there: a clear error within the connect timeout, not a hang.
+    let (code, err) = run_quick(
+        &[
+            "actor",
+            "--config",
+            cfg,
+            "--replay",
+            "http://127.0.0.1:9",
+            "--learner",
+            "http://127.0.0.1:9",
+            "--connect-timeout",
+            "1s",
+        ],
+        Duration::from_secs(20),
+    );
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("--replay http://127.0.0.1:9"), "{err}");
+    let (code, err) = run_quick(
+        &[
+            "evaluate",
+            "--config",
+            cfg,
+            "--learner",
+            "http://127.0.0.1:9",
+            "--connect-timeout",
+            "1s",
+        ],
+        Duration::from_secs(20),
+    );
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("--learner http://127.0.0.1:9"), "{err}");
+    let (code, err) = run_quick(
+        &[
+            "learner",
+            "--config",
+            cfg,
+            "--listen",
+            "127.0.0.1:0",
+            "--replay",
+            "https://127.0.0.1:9",
+        ],
+        Duration::from_secs(20),
+    );
+    assert_eq!(code, Some(1), "{err}");
+    assert!(
+        err.contains("--tls-ca"),
+        "https without a CA is refused: {err}"
+    );
+    let (code, err) = run_quick(
+        &[
+            "evaluate",
+            "--checkpoint",
+            dir.path().to_str().expect("utf-8"),
+            "--level",
+            "empty",
+        ],
+        Duration::from_secs(20),
+    );
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("no complete learner checkpoint"), "{err}");
+}
