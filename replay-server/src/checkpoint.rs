@@ -22,9 +22,10 @@
 //! snapshot is exactly the table as of the moment it was taken.
 //!
 //! **Memory bound.** One chunk at a time for the whole checkpoint: `chunk_rows * (row_bytes +
-//! 4 * obs_dim)` bytes (the chunk, and its widest column encoded) plus six 64 KiB write buffers.
-//! With the defaults (16 384 rows, obs_dim 20, act_dim 2: 177 + 80 bytes a row) that is 4.2 MB
-//! + 0.4 MB, whatever the table size.
+//! 4 * obs_dim)` bytes (the chunk, and its widest column encoded) plus six 64 KiB write buffers,
+//! plus a copy of the writer table (at most `MAX_WRITERS` ids of at most 256 bytes; a few KB for
+//! a few hundred actors). With the defaults (16 384 rows, obs_dim 20, act_dim 2: 177 + 80 bytes
+//! a row) that is 4.2 MB + 0.4 MB, whatever the table size.
 
 use std::fs::{self, File};
 use std::io::{BufWriter, Read, Write};
@@ -106,6 +107,11 @@ pub struct TableMeta {
     pub inserted_hindsight: u64,
     pub sampled: u64,
     pub evicted: u64,
+    /// The last stored sequence of each writer id (for de-duplicating resends after a restore).
+    #[serde(default)]
+    pub writers: std::collections::BTreeMap<String, u64>,
+    #[serde(default)]
+    pub duplicates: u64,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -191,6 +197,8 @@ fn write_table(
             inserted_hindsight: st.inserted_hindsight,
             sampled: st.limiter.samples(),
             evicted: st.evicted,
+            writers: st.writers.iter().map(|(k, v)| (k.clone(), *v)).collect(),
+            duplicates: st.duplicates,
         };
         (st.store.oldest(), st.store.total, meta)
     };
@@ -587,8 +595,12 @@ fn load_table(
         cfg.clone(),
         store,
         limiter,
-        tm.inserted_hindsight,
-        tm.evicted + skip,
+        crate::table::Restored {
+            inserted_hindsight: tm.inserted_hindsight,
+            evicted: tm.evicted + skip,
+            writers: tm.writers.iter().map(|(k, v)| (k.clone(), *v)).collect(),
+            duplicates: tm.duplicates,
+        },
     ))
 }
 

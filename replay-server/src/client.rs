@@ -157,6 +157,23 @@ impl ReplayClient {
         batch_timeout: Duration,
         window: usize,
     ) -> Result<InsertStream, ClientError> {
+        self.insert_stream_as(table, "", 1, batch_timeout, window)
+            .await
+    }
+
+    /// Like [`insert_stream`](Self::insert_stream), as writer `writer` (empty: none), numbering
+    /// batches from `first_seq`. A writer that reopens its stream after a failure continues with
+    /// [`InsertStream::next_sequence`] of the old one minus its unacknowledged batches, resends
+    /// those, and the server stores each batch once: resends it already stored come back with
+    /// `duplicate = true`.
+    pub async fn insert_stream_as(
+        &self,
+        table: &str,
+        writer: &str,
+        first_seq: u64,
+        batch_timeout: Duration,
+        window: usize,
+    ) -> Result<InsertStream, ClientError> {
         let window = window.max(1);
         let (tx, rx) = mpsc::channel(window);
         let mut inner = self.inner.clone();
@@ -171,7 +188,8 @@ impl ReplayClient {
             tx: Some(tx),
             acks,
             table: table.to_string(),
-            next_seq: 1,
+            writer: writer.to_string(),
+            next_seq: first_seq.max(1),
             pending: VecDeque::new(),
             acked: Vec::new(),
             window,
@@ -259,12 +277,14 @@ impl ReplayClient {
     }
 }
 
-/// An open insert stream. Batches are numbered 1, 2, 3, … in the order sent; the server
-/// acknowledges them in that order once stored.
+/// An open insert stream. Batches are numbered consecutively from the first sequence (1 for
+/// [`ReplayClient::insert_stream`]) in the order sent; the server acknowledges them in that
+/// order once stored.
 pub struct InsertStream {
     tx: Option<mpsc::Sender<InsertRequest>>,
     acks: Streaming<InsertAck>,
     table: String,
+    writer: String,
     next_seq: u64,
     /// Sequence numbers sent and not yet acknowledged, oldest first, with their row counts.
     pending: VecDeque<(u64, usize)>,
@@ -294,6 +314,7 @@ impl InsertStream {
             sequence: seq,
             batch: Some(wire),
             timeout_ms: self.batch_timeout.as_millis().clamp(1, u32::MAX as u128) as u32,
+            writer: self.writer.clone(),
         };
         let tx = self.tx.as_ref().ok_or(ClientError::StreamEnded {
             pending: self.pending.len(),
@@ -351,6 +372,11 @@ impl InsertStream {
                 other.map(|o| o.0)
             ))),
         }
+    }
+
+    /// The sequence number the next batch will get.
+    pub fn next_sequence(&self) -> u64 {
+        self.next_seq
     }
 
     /// Batches sent and not yet acknowledged.

@@ -115,6 +115,12 @@ pub fn render(tables: &[TableInfo], uptime: Duration) -> String {
         waiting,
     );
     family(
+        "hwr_replay_duplicates_total",
+        "counter",
+        "Batches a writer resent that were already stored (acknowledged, not stored again).",
+        per(&|t| t.duplicates as f64),
+    );
+    family(
         "hwr_replay_checkpointed_inserts",
         "gauge",
         "Transitions inserted as of the newest durable checkpoint.",

@@ -31,6 +31,8 @@ pub(crate) fn table_status(e: TableError) -> Status {
         | TableError::SampleTooLarge { .. } => Status::invalid_argument(msg),
         TableError::DeadlineExceeded { .. } => Status::deadline_exceeded(msg),
         TableError::Closed { .. } => Status::unavailable(msg),
+        TableError::WriterTooLong { .. } => Status::invalid_argument(msg),
+        TableError::TooManyWriters { .. } => Status::resource_exhausted(msg),
     }
 }
 
@@ -137,20 +139,25 @@ impl ReplayServiceImpl {
         let batch =
             TransitionBatch::from_wire(wire).map_err(|e| batch_status(seq, &req.table, e))?;
         let deadline = self.deadline(req.timeout_ms, None);
-        let done = table.insert(&batch, deadline).await.map_err(|e| {
-            let s = table_status(e);
-            Status::new(
-                s.code(),
-                format!(
-                    "insert seq {seq}: {}; nothing from this batch was stored",
-                    s.message()
-                ),
-            )
-        })?;
+        let writer = (!req.writer.is_empty()).then_some((req.writer.as_str(), seq));
+        let done = table
+            .insert_as(&batch, writer, deadline)
+            .await
+            .map_err(|e| {
+                let s = table_status(e);
+                Status::new(
+                    s.code(),
+                    format!(
+                        "insert seq {seq}: {}; nothing from this batch was stored",
+                        s.message()
+                    ),
+                )
+            })?;
         Ok(InsertAck {
             sequence: seq,
             stored: done.rows as u32,
             table_size: done.size as u64,
+            duplicate: done.duplicate,
         })
     }
 }
@@ -367,5 +374,7 @@ pub(crate) fn table_info(t: &Table) -> v1::TableInfo {
         insert_blocked_seconds: s.insert_blocked.as_secs_f64(),
         sample_blocked_seconds: s.sample_blocked.as_secs_f64(),
         checkpointed_inserts: s.checkpointed_inserts,
+        duplicates: s.duplicates,
+        writers: s.writers as u32,
     }
 }

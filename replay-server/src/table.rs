@@ -8,6 +8,7 @@
 //! **Architecture Invariant:** a batch is stored whole or not at all. Every check that can fail
 //! runs before the first byte is copied, and the copy happens under the lock.
 
+use std::collections::HashMap;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
@@ -53,6 +54,10 @@ pub enum TableError {
     },
     #[error("table `{table}` is shutting down")]
     Closed { table: String },
+    #[error("writer id of {len} bytes is longer than {MAX_WRITER_BYTES}")]
+    WriterTooLong { len: usize },
+    #[error("table `{table}` already tracks {MAX_WRITERS} writers; refusing a new one")]
+    TooManyWriters { table: String },
 }
 
 /// The columnar ring. Global insert index `g` lives in slot `g % capacity`.
@@ -151,6 +156,24 @@ pub(crate) struct State {
     /// that would evict a row at or past it wait.
     pub checkpoint_cursor: Option<u64>,
     pub closed: bool,
+    /// The last sequence number stored for each writer id.
+    pub writers: HashMap<String, u64>,
+    /// Batches acknowledged as duplicates.
+    pub duplicates: u64,
+}
+
+/// Writers a table remembers at most; a new writer beyond this is refused.
+pub const MAX_WRITERS: usize = 65_536;
+/// Longest writer id.
+pub const MAX_WRITER_BYTES: usize = 256;
+
+/// What a table restored from a checkpoint starts with, besides its rows.
+#[derive(Debug, Default)]
+pub(crate) struct Restored {
+    pub inserted_hindsight: u64,
+    pub evicted: u64,
+    pub writers: HashMap<String, u64>,
+    pub duplicates: u64,
 }
 
 /// Counters and state of a table at one instant.
@@ -170,6 +193,8 @@ pub struct TableStats {
     pub insert_blocked: Duration,
     pub sample_blocked: Duration,
     pub checkpointed_inserts: u64,
+    pub duplicates: u64,
+    pub writers: usize,
 }
 
 /// What an admitted insert did.
@@ -178,6 +203,8 @@ pub struct Inserted {
     pub rows: usize,
     pub evicted: usize,
     pub size: usize,
+    /// The writer had already stored this sequence: nothing was stored (`rows` is 0).
+    pub duplicate: bool,
 }
 
 pub struct Table {
@@ -228,15 +255,14 @@ impl Table {
     pub fn new(cfg: TableConfig) -> Self {
         let store = Store::new(cfg.obs_dim, cfg.act_dim, cfg.capacity);
         let limiter = RateLimiter::new(cfg.rate_limiter);
-        Self::from_parts(cfg, store, limiter, 0, 0)
+        Self::from_parts(cfg, store, limiter, Restored::default())
     }
 
     pub(crate) fn from_parts(
         cfg: TableConfig,
         store: Store,
         limiter: RateLimiter,
-        inserted_hindsight: u64,
-        evicted: u64,
+        restored: Restored,
     ) -> Self {
         let rng = match cfg.seed {
             Some(s) => ChaCha8Rng::seed_from_u64(s),
@@ -248,10 +274,12 @@ impl Table {
                 store,
                 limiter,
                 rng,
-                inserted_hindsight,
-                evicted,
+                inserted_hindsight: restored.inserted_hindsight,
+                evicted: restored.evicted,
                 checkpoint_cursor: None,
                 closed: false,
+                writers: restored.writers,
+                duplicates: restored.duplicates,
             }),
             cfg,
             insert_ready: Notify::new(),
@@ -318,7 +346,25 @@ impl Table {
         b: &TransitionBatch,
         deadline: Instant,
     ) -> Result<Inserted, TableError> {
+        self.insert_as(b, None, deadline).await
+    }
+
+    /// Like [`insert`](Self::insert), for a writer `(id, sequence)`: if the writer already stored
+    /// a sequence at or above this one, the batch is a resend and is acknowledged as a duplicate
+    /// without being stored or counted. The check and the store happen under one lock, so two
+    /// streams of the same writer racing with the same batch store it once.
+    pub async fn insert_as(
+        &self,
+        b: &TransitionBatch,
+        writer: Option<(&str, u64)>,
+        deadline: Instant,
+    ) -> Result<Inserted, TableError> {
         self.check_insert(b)?;
+        if let Some((w, _)) = writer
+            && w.len() > MAX_WRITER_BYTES
+        {
+            return Err(TableError::WriterTooLong { len: w.len() });
+        }
         let real = b.real_count() as u64;
         let hindsight = b.len() as u64 - real;
         let mut guard = WaitGuard {
@@ -337,6 +383,25 @@ impl Table {
                         table: self.cfg.name.clone(),
                     });
                 }
+                if let Some((w, seq)) = writer {
+                    match st.writers.get(w) {
+                        Some(&last) if seq <= last => {
+                            st.duplicates += 1;
+                            return Ok(Inserted {
+                                rows: 0,
+                                evicted: 0,
+                                size: st.store.size,
+                                duplicate: true,
+                            });
+                        }
+                        None if st.writers.len() >= MAX_WRITERS => {
+                            return Err(TableError::TooManyWriters {
+                                table: self.cfg.name.clone(),
+                            });
+                        }
+                        _ => {}
+                    }
+                }
                 let evicts = (st.store.size + b.len()).saturating_sub(st.store.capacity) as u64;
                 let ckpt_ok = match st.checkpoint_cursor {
                     Some(c) => st.store.oldest() + evicts <= c,
@@ -347,6 +412,9 @@ impl Table {
                     st.limiter.inserted(real);
                     st.inserted_hindsight += hindsight;
                     st.evicted += evicted as u64;
+                    if let Some((w, seq)) = writer {
+                        st.writers.insert(w.to_string(), seq);
+                    }
                     let size = st.store.size;
                     drop(st);
                     self.sample_ready.notify_waiters();
@@ -354,6 +422,7 @@ impl Table {
                         rows: b.len(),
                         evicted,
                         size,
+                        duplicate: false,
                     });
                 }
                 if ckpt_ok {
@@ -492,6 +561,8 @@ impl Table {
             insert_blocked: Duration::from_nanos(self.insert_blocked_ns.load(Ordering::Relaxed)),
             sample_blocked: Duration::from_nanos(self.sample_blocked_ns.load(Ordering::Relaxed)),
             checkpointed_inserts: self.checkpointed_inserts.load(Ordering::Relaxed),
+            duplicates: st.duplicates,
+            writers: st.writers.len(),
         }
     }
 }
@@ -719,6 +790,54 @@ pub(crate) mod tests {
             .expect("joins")
             .expect("admitted after the sample");
         assert_eq!(r.size, 4);
+    }
+
+    #[tokio::test]
+    async fn a_writer_resend_is_stored_once() {
+        let t = Table::new(cfg(100, RateLimiterConfig::disabled()));
+        for seq in 1..=3 {
+            let r = t
+                .insert_as(
+                    &rows(seq * 10..seq * 10 + 5, false),
+                    Some(("a", seq as u64)),
+                    soon(),
+                )
+                .await
+                .expect("stored");
+            assert!(!r.duplicate);
+        }
+        // Reconnected, resending 2 and 3, then new work as 4; another writer is independent.
+        for seq in [2u32, 3] {
+            let r = t
+                .insert_as(
+                    &rows(seq * 10..seq * 10 + 5, false),
+                    Some(("a", seq as u64)),
+                    soon(),
+                )
+                .await
+                .expect("acknowledged");
+            assert!(r.duplicate && r.rows == 0, "{r:?}");
+        }
+        t.insert_as(&rows(40..45, false), Some(("a", 4)), soon())
+            .await
+            .expect("stored");
+        t.insert_as(&rows(50..55, false), Some(("b", 2)), soon())
+            .await
+            .expect("stored");
+        t.insert(&rows(60..65, false), soon())
+            .await
+            .expect("no writer, no dedup");
+        let s = t.stats();
+        assert_eq!(
+            (s.size, s.inserted_real, s.duplicates, s.writers),
+            (30, 30, 2, 2)
+        );
+        let long = "x".repeat(MAX_WRITER_BYTES + 1);
+        assert!(matches!(
+            t.insert_as(&rows(0..1, false), Some((&long, 1)), soon())
+                .await,
+            Err(TableError::WriterTooLong { .. })
+        ));
     }
 
     #[tokio::test]

@@ -242,6 +242,7 @@ fn req(table: &str, seq: u64, wire: v1::TransitionBatch) -> InsertRequest {
         sequence: seq,
         batch: Some(wire),
         timeout_ms: 1000,
+        writer: String::new(),
     }
 }
 
@@ -330,6 +331,7 @@ async fn every_bad_input_gets_a_precise_error_and_stores_nothing() {
             sequence: 1,
             batch: None,
             timeout_ms: 0,
+            writer: String::new(),
         },
         Code::InvalidArgument,
         "no batch",
@@ -786,4 +788,74 @@ async fn periodic_checkpoints_and_the_metrics_endpoint() {
         .expect("joined")
         .expect("metrics server ended cleanly");
     run.stop().await.expect("final checkpoint");
+}
+
+/// A writer that loses its stream resends what was not acknowledged on a new one; the server
+/// stores each batch once, also across a restart from a checkpoint.
+#[tokio::test]
+async fn writer_resends_are_stored_once() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut cfg = config(vec![table("t", 1000, RateLimiterConfig::disabled())]);
+    cfg.checkpoint_dir = Some(dir.path().to_owned());
+    let run = start(cfg.clone()).await;
+    let c = client(&run.uri).await;
+    let mut s = c
+        .insert_stream_as("t", "actor-7", 1, Duration::from_secs(1), 4)
+        .await
+        .expect("stream");
+    for k in 0..4u32 {
+        s.send(&batch(k * 10..k * 10 + 10, 4, false))
+            .await
+            .expect("sent");
+    }
+    s.flush().await.expect("acknowledged");
+    assert_eq!(s.next_sequence(), 5);
+    // Pretend the acks of 3 and 4 were lost: a new stream resends them, then sends 5.
+    let mut s2 = c
+        .insert_stream_as("t", "actor-7", 3, Duration::from_secs(1), 4)
+        .await
+        .expect("stream");
+    let a3 = s2.insert(&batch(20..30, 4, false)).await.expect("ack");
+    let a4 = s2.insert(&batch(30..40, 4, false)).await.expect("ack");
+    let a5 = s2.insert(&batch(40..50, 4, false)).await.expect("ack");
+    assert!(
+        a3.duplicate && a4.duplicate && !a5.duplicate,
+        "{a3:?} {a4:?} {a5:?}"
+    );
+    assert_eq!((a3.stored, a5.stored), (0, 10));
+    let info = &c.info(Some("t")).await.expect("info")[0];
+    assert_eq!(
+        (info.size, info.inserted_real, info.duplicates, info.writers),
+        (50, 50, 2, 1)
+    );
+    drop((s, s2));
+    run.stop().await.expect("final checkpoint");
+
+    let run = start(cfg).await;
+    let c = client(&run.uri).await;
+    let mut s = c
+        .insert_stream_as("t", "actor-7", 5, Duration::from_secs(1), 4)
+        .await
+        .expect("stream");
+    assert!(
+        s.insert(&batch(40..50, 4, false))
+            .await
+            .expect("ack")
+            .duplicate
+    );
+    assert!(
+        !s.insert(&batch(50..60, 4, false))
+            .await
+            .expect("ack")
+            .duplicate
+    );
+    assert_eq!(size(&c, "t").await, 60);
+    // An oversize writer id is refused.
+    let mut r = raw(&run.uri).await;
+    let mut rq = req("t", 1, batch(0..1, 4, false).to_wire().expect("valid"));
+    rq.writer = "w".repeat(300);
+    let st = insert_status(&mut r, rq).await;
+    assert_eq!(st.code(), Code::InvalidArgument, "{st:?}");
+    assert!(st.message().contains("writer id of 300 bytes"), "{st:?}");
+    run.stop().await;
 }
