@@ -287,6 +287,33 @@ fn a_tiny_run_completes_with_a_summary_survives_an_actor_crash_and_leaves_no_pro
         );
     }
 
+    // Offline evaluation of the learner's final checkpoint, with its episodes written out.
+    let eps = dir.path().join("episodes.jsonl");
+    let o = Command::new(HWR)
+        .args(["evaluate", "--checkpoint"])
+        .arg(run.join("learner"))
+        .args([
+            "--level",
+            "empty",
+            "--episodes",
+            "10",
+            "--json",
+            "--episodes-out",
+        ])
+        .arg(&eps)
+        .output()
+        .expect("hwr evaluate --checkpoint");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let offline: serde_json::Value = serde_json::from_slice(&o.stdout).expect("one JSON object");
+    assert_eq!(offline["result"]["episodes"], 10, "{offline}");
+    assert_eq!(offline["learner_step"], 300, "{offline}");
+    let lines = std::fs::read_to_string(&eps).expect("episodes file");
+    assert_eq!(lines.lines().count(), 10);
+    for l in lines.lines() {
+        let ep: serde_json::Value = serde_json::from_str(l).expect("episode JSON");
+        assert!(ep.get("outcome").is_some(), "{l}");
+    }
+
     // Every process the cluster started: replay, learner, evaluator, 2 actors, 1 restart.
     assert!(seen.len() >= 6, "recorded only {seen:?}");
     for r in roles {
