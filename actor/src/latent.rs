@@ -56,7 +56,10 @@ impl Latents {
     }
 }
 
-const _: () = assert!(model::LATENT == LATENT_DIM, "the CAE's latent size must match the observation");
+const _: () = assert!(
+    model::LATENT == LATENT_DIM,
+    "the CAE's latent size must match the observation"
+);
 
 impl Encoder for model::Cae {
     fn encode(&self, grids: &[Grid]) -> model::Result<Vec<[f32; LATENT_DIM]>> {
