@@ -1,4 +1,5 @@
 //! Probe: libtorch GEMM speed at the learner's shapes (f32 and bf16), for the benchmark notes.
+//! `gemm_probe [threads]`
 use std::time::Instant;
 use tch::{Device, Kind, Tensor};
 
@@ -6,7 +7,7 @@ fn time(n: usize, f: &dyn Fn()) -> f64 {
     for _ in 0..20 {
         f();
     }
-    let mut v: Vec<f64> = (0..5)
+    let mut v: Vec<f64> = (0..7)
         .map(|_| {
             let t = Instant::now();
             for _ in 0..n {
@@ -16,7 +17,7 @@ fn time(n: usize, f: &dyn Fn()) -> f64 {
         })
         .collect();
     v.sort_by(|a, b| a.total_cmp(b));
-    v[2]
+    v[3]
 }
 
 fn main() {
@@ -34,38 +35,36 @@ fn main() {
     );
     for kind in [Kind::Float, Kind::BFloat16] {
         for (m, k, n) in [
-            (256, 400, 300),
             (256, 22, 400),
-            (300, 256, 400),
-            (256, 300, 400),
+            (256, 400, 300),
+            (256, 300, 1),
+            (256, 300, 2),
         ] {
             let a = Tensor::randn([m, k], (Kind::Float, Device::Cpu)).to_kind(kind);
             let b = Tensor::randn([k, n], (Kind::Float, Device::Cpu)).to_kind(kind);
+            let bt = b.tr().contiguous();
             let bias = Tensor::randn([n], (Kind::Float, Device::Cpu)).to_kind(kind);
-            let s = time(200, &|| {
+            let fl = 2.0 * (m * k * n) as f64;
+            let s1 = time(200, &|| {
                 let _ = bias.addmm(&a, &b);
             });
-            let at = a.tr().contiguous().tr();
             let s2 = time(200, &|| {
-                let _ = at.mm(&b);
+                let _ = a.mm(&b) + &bias;
             });
-            let fl = 2.0 * (m * k * n) as f64;
+            let s3 = time(200, &|| {
+                let _ = a.linear(&bt, Some(&bias));
+            });
+            let s4 = time(200, &|| {
+                let _ = a.mm(&b);
+            });
             println!(
-                "{kind:?} {m}x{k}x{n}: addmm {:.1} us {:.0} GFLOP/s; mm(a^T-layout) {:.1} us {:.0} GFLOP/s",
-                s * 1e6,
-                fl / s / 1e9,
+                "{kind:?} {m}x{k}x{n}: addmm {:.1} us | mm+add {:.1} us | linear(W[out,in]) {:.1} us | mm {:.1} us ({:.0} GFLOP/s)",
+                s1 * 1e6,
                 s2 * 1e6,
-                fl / s2 / 1e9
+                s3 * 1e6,
+                s4 * 1e6,
+                fl / s4 / 1e9
             );
         }
     }
-    let x = Tensor::randn([120000], (Kind::Float, Device::Cpu));
-    let s = time(200, &|| {
-        let _ = x.to_kind(Kind::BFloat16);
-    });
-    println!("cast 120k f32->bf16: {:.1} us", s * 1e6);
-    let s = time(200, &|| {
-        let _ = x.relu();
-    });
-    println!("relu 120k: {:.1} us", s * 1e6);
 }

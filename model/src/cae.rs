@@ -160,11 +160,15 @@ pub struct CaeConfig {
     pub sources: Vec<Source>,
     pub seed: u64,
     /// Decoder channels at 4×4, 8×8, 16×16 and 32×32. The strict mirror of the encoder is
-    /// `[16, 8, 4, 4]`; the default is wider, because the mirror cannot draw the rectangles back
-    /// sharply enough for the IoU goal (it plateaued near 0.6 IoU at epoch 16 here, where the
-    /// wider one was at … see the report). The encoder, whose latent the agent sees, is the
-    /// report's either way.
+    /// `[16, 8, 4, 4]` (≈ 6k decoder weights); the default `[32, 32, 16, 8]` (≈ 36k) gives the
+    /// decoder room to draw sharp rectangle edges back. Measured here on 10 000 workspaces,
+    /// batch 32, lr 1e-3: mirror 0.595 / wide 0.607 validation IoU after 12 epochs, both still
+    /// far from the 0.80 goal; the wider one is kept because decoding quality, not the encoder,
+    /// is what limits IoU. The encoder, whose latent the agent sees, is the report's either way.
     pub decoder_channels: [i64; 4],
+    /// The learning rate decays along a cosine from `lr` to `lr · lr_final_fraction` over the
+    /// epochs; 1 keeps it constant (the report's setting).
+    pub lr_final_fraction: f64,
 }
 
 impl Default for CaeConfig {
@@ -178,6 +182,7 @@ impl Default for CaeConfig {
             sources: Source::TRAINING.to_vec(),
             seed: 0,
             decoder_channels: [32, 32, 16, 8],
+            lr_final_fraction: 1.0,
         }
     }
 }
@@ -468,6 +473,11 @@ pub fn train(
             "obstacle_weight and lr must be positive".into(),
         ));
     }
+    if !(cfg.lr_final_fraction > 0.0 && cfg.lr_final_fraction <= 1.0) {
+        return Err(ModelError::Config(
+            "lr_final_fraction must be in (0, 1]".into(),
+        ));
+    }
     let grids = mixed_workspaces(&cfg.sources, cfg.workspaces, cfg.seed);
     let n_val = (grids.len() / 20).max(1);
     let val = grids_tensor(&grids[..n_val], device)?;
@@ -485,6 +495,12 @@ pub fn train(
     let batches = (n as usize).div_ceil(cfg.batch);
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(1));
     for epoch in 1..=cfg.epochs {
+        // Cosine decay from lr to lr·lr_final_fraction over the epochs (constant when 1).
+        let progress = (epoch - 1) as f64 / (cfg.epochs.max(2) - 1) as f64;
+        let f = cfg.lr_final_fraction;
+        opt.set_lr(
+            cfg.lr * (f + (1.0 - f) * 0.5 * (1.0 + (std::f64::consts::PI * progress).cos())),
+        );
         let mut perm: Vec<i64> = (0..n).collect();
         for i in (1..perm.len()).rev() {
             perm.swap(i, rng.random_range(0..=i));
@@ -592,3 +608,86 @@ pub fn evaluate(cae: &Cae, grids: &[Grid]) -> Result<Metrics> {
 
 /// The seed of the held-out evaluation sets: far from any training seed stream.
 pub const EVAL_SEED: u64 = 0x5eed_e7a1_0000_0001;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grids(n: usize) -> Vec<Grid> {
+        workspaces(Source::Level(Level::Medium), n, 3)
+    }
+
+    #[test]
+    fn bytes_round_trip_exactly_and_bad_bytes_are_errors() {
+        let cae = Cae::new(1, [8, 8, 4, 4], Device::Cpu);
+        let bytes = cae.to_bytes().unwrap();
+        let back = Cae::from_bytes(&bytes, Device::Cpu).unwrap();
+        assert_eq!(back.to_bytes().unwrap(), bytes);
+        assert_eq!(back.decoder_channels(), [8, 8, 4, 4]);
+        let g = grids(5);
+        assert_eq!(cae.encode(&g).unwrap(), back.encode(&g).unwrap());
+        assert!(Cae::from_bytes(&bytes[..bytes.len() / 2], Device::Cpu).is_err());
+        // Weights for another architecture do not load into this one's shapes silently.
+        let other = Cae::new(1, [16, 8, 4, 4], Device::Cpu).to_bytes().unwrap();
+        assert_eq!(
+            Cae::from_bytes(&other, Device::Cpu)
+                .unwrap()
+                .decoder_channels(),
+            [16, 8, 4, 4]
+        );
+    }
+
+    #[test]
+    fn encoding_is_batched_and_row_independent() {
+        let cae = Cae::new(2, [8, 8, 4, 4], Device::Cpu);
+        let g = grids(7);
+        let all = cae.encode(&g).unwrap();
+        assert_eq!(all.len(), 7);
+        for (i, z) in all.iter().enumerate() {
+            let one = cae.encode(&g[i..i + 1]).unwrap()[0];
+            for k in 0..LATENT {
+                assert!((z[k] - one[k]).abs() < 1e-5);
+                assert!(z[k].abs() <= 1.0);
+            }
+        }
+        assert!(all[0] != all[1], "different workspaces, different codes");
+        assert!(cae.encode(&[]).unwrap().is_empty());
+    }
+
+    #[test]
+    fn training_lowers_the_loss_and_rp_grids_are_made() {
+        let rp = workspaces(Source::Rp, 4, 9);
+        assert_eq!(rp.len(), 4);
+        assert!(rp.iter().all(|g| g.obstacle_cells() > 0));
+        let cfg = CaeConfig {
+            workspaces: 120,
+            epochs: 3,
+            batch: 16,
+            lr: 3e-3,
+            decoder_channels: [8, 8, 4, 4],
+            sources: vec![Source::Level(Level::Train), Source::Level(Level::Hard)],
+            ..Default::default()
+        };
+        let mut logs = Vec::new();
+        train(
+            &cfg,
+            Device::Cpu,
+            |_, _| {},
+            |l, _| {
+                logs.push(*l);
+                Ok(())
+            },
+        )
+        .unwrap();
+        assert_eq!(logs.len(), 3);
+        assert!(logs[2].train_loss < logs[0].train_loss, "{logs:?}");
+        let bad = CaeConfig {
+            lr_final_fraction: 0.0,
+            ..cfg
+        };
+        assert!(matches!(
+            train(&bad, Device::Cpu, |_, _| {}, |_, _| Ok(())),
+            Err(ModelError::Config(_))
+        ));
+    }
+}

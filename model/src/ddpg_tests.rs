@@ -73,7 +73,18 @@ fn dir(i: usize) -> [f32; 2] {
 /// next state is B). With γ = 0.9: Q(A) = 0.9, Q(B) = 1, Q(C) = 0, whatever the action.
 #[test]
 fn critic_converges_to_the_known_q_of_a_two_step_chain() {
+    chain(crate::Precision::F32);
+}
+
+/// The same in bf16 mixed precision: evidence that the cheaper arithmetic still learns values.
+#[test]
+fn critic_converges_to_the_known_q_of_a_two_step_chain_in_bf16() {
+    chain(crate::Precision::Bf16);
+}
+
+fn chain(precision: crate::Precision) {
     let cfg = small(DdpgConfig {
+        precision,
         critic_lr: 1e-3,
         actor_lr: 1e-4,
         gamma: 0.9,
@@ -121,7 +132,17 @@ fn critic_converges_to_the_known_q_of_a_two_step_chain() {
 /// One-step bandit: reward = a·d for a fixed direction d, terminal. The actor must turn to d.
 #[test]
 fn actor_moves_toward_the_better_action() {
+    bandit(crate::Precision::F32);
+}
+
+#[test]
+fn actor_moves_toward_the_better_action_in_bf16() {
+    bandit(crate::Precision::Bf16);
+}
+
+fn bandit(precision: crate::Precision) {
     let cfg = small(DdpgConfig {
+        precision,
         critic_lr: 1e-3,
         actor_lr: 1e-3,
         tau: 0.05,

@@ -174,6 +174,12 @@ pub struct CaeTrainArgs {
     pub sources: Option<Vec<Source>>,
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Cosine learning-rate decay to lr × this by the last epoch (1 = constant).
+    #[arg(long)]
+    pub lr_final_fraction: Option<f64>,
+    /// Decoder channels at 4x4, 8x8, 16x16, 32x32, comma-separated (mirror: 16,8,4,4).
+    #[arg(long, value_delimiter = ',', num_args = 4)]
+    pub decoder_channels: Option<Vec<i64>>,
     /// Where to write the weights.
     #[arg(long, default_value = "cae.safetensors")]
     pub out: PathBuf,
@@ -229,6 +235,14 @@ fn cae_train(args: CaeTrainArgs) -> anyhow::Result<()> {
     }
     if let Some(v) = args.seed {
         cfg.seed = v;
+    }
+    if let Some(v) = args.lr_final_fraction {
+        cfg.lr_final_fraction = v;
+    }
+    if let Some(v) = args.decoder_channels {
+        cfg.decoder_channels = v
+            .try_into()
+            .map_err(|_| anyhow::anyhow!("--decoder-channels takes 4 numbers"))?;
     }
     set_threads(args.threads);
     let device = model::parse_device(&args.device)?;
