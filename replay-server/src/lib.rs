@@ -10,7 +10,15 @@
 //! - [`server`]: [`ReplayServer`]: construction (with restore), routes, shutdown, `serve`.
 //! - [`metrics`]: Prometheus text and its HTTP listener.
 //! - [`client`]: [`ReplayClient`], with a deadline on every call.
-//! - [`bench`]: the loopback throughput benchmark behind `hwr bench replay`.
+//! - [`bench`](mod@bench): the loopback throughput benchmark behind `hwr bench replay`.
+//!
+//! What survives a crash (SIGKILL, power loss): every table exactly as of the start of the
+//! newest checkpoint with a `DONE` marker: rows, counters, rate-limiter state and each writer's
+//! last sequence. Batches acknowledged after that checkpoint began are lost, and not silently:
+//! `Info.checkpointed_inserts` (and the `hwr_replay_checkpointed_inserts` metric) says how many
+//! inserts are durable. A graceful shutdown (SIGTERM, Ctrl-C) writes a final checkpoint, so
+//! nothing acknowledged is lost. Tested in `checkpoint` (crash at each stage, truncated files)
+//! and `tests/crash.rs` (SIGKILL of a real server process, also mid-checkpoint).
 
 pub mod bench;
 pub mod checkpoint;
