@@ -56,6 +56,8 @@ enum Command {
     Cluster(cmd::cluster::ClusterArgs),
     /// Train: replay-server, learner, actors and evaluator in one process (in-memory gRPC).
     Train(cmd::train::TrainArgs),
+    /// Learning curves (success vs learner updates) of one or more runs, as a PNG.
+    Plot(cmd::plot::PlotArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -76,6 +78,7 @@ fn main() -> std::process::ExitCode {
         Command::Status(args) => cmd::roles::run_status(args),
         Command::Cluster(args) => cmd::cluster::run(args),
         Command::Train(args) => cmd::train::run(args),
+        Command::Plot(args) => cmd::plot::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

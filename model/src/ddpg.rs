@@ -95,7 +95,10 @@ impl Default for DdpgConfig {
             critic_loss: CriticLoss::Huber,
             huber_delta: 1.0,
             weight_decay: 0.001,
-            weight_decay_mode: WeightDecayMode::L2,
+            // Decoupled, not L2-in-the-loss: with Adam, an L2 term swamps the actor's small
+            // policy gradient (Adam rescales it to a full step) and collapsed the policy in
+            // configs/empty-sl.toml (4% success at 2k updates vs 82% decoupled). See ARCHITECTURE.md.
+            weight_decay_mode: WeightDecayMode::Decoupled,
             max_grad_norm: Some(1.0),
             adam_beta1: 0.9,
             adam_beta2: 0.999,

@@ -4,6 +4,7 @@ pub mod bench;
 pub mod cluster;
 pub mod doctor;
 pub mod models;
+pub mod plot;
 pub mod replay;
 pub mod roles;
 pub mod train;
