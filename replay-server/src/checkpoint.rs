@@ -646,7 +646,7 @@ mod tests {
             } else {
                 0.0
             };
-            assert_eq!(st.store.terminal[s], term);
+            assert_eq!((st.store.flags[s] & 1) as f32, term);
         }
     }
 
@@ -677,7 +677,7 @@ mod tests {
         let hs: Vec<u8> = {
             let st = back.lock();
             (st.store.oldest()..st.store.total)
-                .map(|g| st.store.hindsight[(g % 10) as usize])
+                .map(|g| st.store.flags[(g % 10) as usize] >> 1)
                 .collect()
         };
         assert_eq!(hs, [0, 0, 0, 0, 1, 1, 1, 1, 1, 1]);

@@ -191,9 +191,15 @@ impl TableConfig {
         self.rate_limiter.validate(t)
     }
 
-    /// Bytes one stored transition takes: obs, next_obs, action, reward, terminal (f32) and a
-    /// hindsight flag (u8).
+    /// Bytes one stored transition takes: obs, next_obs, action, reward (f32) and one byte of
+    /// flags (terminal, hindsight).
     pub fn row_bytes(&self) -> usize {
+        4 * (2 * self.obs_dim + self.act_dim + 1) + 1
+    }
+
+    /// Bytes one transition takes on the wire: the f32 columns, terminal included, and the
+    /// hindsight byte.
+    pub fn wire_row_bytes(&self) -> usize {
         4 * (2 * self.obs_dim + self.act_dim + 2) + 1
     }
 }

@@ -75,7 +75,7 @@ impl ReplayServiceImpl {
     }
 
     fn check_sample_size(&self, table: &Table, batch_size: u32) -> Result<(), Status> {
-        let row = table.config().row_bytes() + 3; // hindsight byte + f32s, and a little slack
+        let row = table.config().wire_row_bytes() + 3; // and a little slack for framing
         let bytes = (batch_size as usize).saturating_mul(row) + BATCH_OVERHEAD;
         if batch_size as usize <= table.config().capacity && bytes > self.core.cfg.max_message_bytes
         {

@@ -3,7 +3,8 @@
 //! sleep-poll.
 //!
 //! Memory: `capacity * row_bytes` allocated up front with zeroed pages, so the resident size grows
-//! as the ring fills: for obs_dim 20, act_dim 2 that is 177 bytes a transition, 177 MB at 1M.
+//! as the ring fills: obs, next_obs, action and reward as f32, terminal and hindsight packed in
+//! one flag byte; for obs_dim 20, act_dim 2 that is 173 bytes a transition, 173 MB at 1M.
 //!
 //! **Architecture Invariant:** a batch is stored whole or not at all. Every check that can fail
 //! runs before the first byte is copied, and the copy happens under the lock.
@@ -70,8 +71,8 @@ pub(crate) struct Store {
     pub action: Vec<f32>,
     pub reward: Vec<f32>,
     pub next_obs: Vec<f32>,
-    pub terminal: Vec<f32>,
-    pub hindsight: Vec<u8>,
+    /// Per row: bit 0 terminal, bit 1 hindsight (both are flags by the batch invariant).
+    pub flags: Vec<u8>,
     /// Rows stored now (≤ capacity).
     pub size: usize,
     /// Rows ever stored (real + hindsight); the next row gets this global index.
@@ -90,8 +91,7 @@ impl Store {
             action: vec![0.0; capacity * act_dim],
             reward: vec![0.0; capacity],
             next_obs: vec![0.0; capacity * obs_dim],
-            terminal: vec![0.0; capacity],
-            hindsight: vec![0; capacity],
+            flags: vec![0; capacity],
             size: 0,
             total: 0,
         }
@@ -120,9 +120,9 @@ impl Store {
             self.next_obs[s * od..e * od].copy_from_slice(&b.next_obs[bs * od..be * od]);
             self.action[s * ad..e * ad].copy_from_slice(&b.action[bs * ad..be * ad]);
             self.reward[s..e].copy_from_slice(&b.reward[bs..be]);
-            self.terminal[s..e].copy_from_slice(&b.terminal[bs..be]);
-            for (dst, &h) in self.hindsight[s..e].iter_mut().zip(&b.hindsight[bs..be]) {
-                *dst = h as u8;
+            let src = b.terminal[bs..be].iter().zip(&b.hindsight[bs..be]);
+            for (dst, (&t, &h)) in self.flags[s..e].iter_mut().zip(src) {
+                *dst = (t == 1.0) as u8 | (h as u8) << 1;
             }
             done += run;
         }
@@ -140,8 +140,8 @@ impl Store {
             &self.action[slot * ad..(slot + 1) * ad],
             self.reward[slot],
             &self.next_obs[slot * od..(slot + 1) * od],
-            self.terminal[slot],
-            self.hindsight[slot] != 0,
+            (self.flags[slot] & 1) as f32,
+            self.flags[slot] & 2 != 0,
         );
     }
 }
