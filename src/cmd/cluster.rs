@@ -444,7 +444,9 @@ async fn progress_loop(
     let replay = ReplayClient::new(replay);
     let mut learner = LearnerClient::new(learner);
     let mut tick = tokio::time::interval(Duration::from_secs(1));
-    let mut last: Option<(Instant, u64)> = None;
+    // Actors insert in batches (and wait on the rate limiter), so the rate is taken over the last
+    // ~30 s, not the last tick.
+    let mut window: std::collections::VecDeque<(Instant, u64)> = Default::default();
     let mut rate = 0.0;
     let mut last_log = Instant::now();
     loop {
@@ -457,10 +459,14 @@ async fn progress_loop(
         let tables = replay.info(None).await.ok();
         if let Some(t) = &tables {
             let real: u64 = t.iter().map(|t| t.inserted_real).sum();
-            if let Some((at, before)) = last {
-                rate = real.saturating_sub(before) as f64 / at.elapsed().as_secs_f64().max(1e-9);
+            let now = Instant::now();
+            window.push_back((now, real));
+            while window.len() > 2 && now - window[0].0 > Duration::from_secs(30) {
+                window.pop_front();
             }
-            last = Some((Instant::now(), real));
+            if let (Some(&(t0, r0)), true) = (window.front(), window.len() > 1) {
+                rate = real.saturating_sub(r0) as f64 / (now - t0).as_secs_f64().max(1e-9);
+            }
         }
         let mut s = seen.lock().unwrap_or_else(|e| e.into_inner());
         if let Some(st) = status {
