@@ -20,12 +20,17 @@ pub enum BenchCommand {
     /// batches, with a per-phase profile. `--json` prints {"updates_per_s": …, "gflops": …,
     /// "precision": …, "peer_updates_per_s": …, …}.
     Learner(crate::cmd::models::LearnerBenchArgs),
+    /// Replay server throughput over loopback TCP: concurrent episode-sized insert streams, then
+    /// streamed sampling of batches of 256, and RSS at 1M stored transitions. `--json` prints
+    /// {"insert_per_s": …, "sample_per_s": …, "rss_mb_at_1m": …} beside Reverb's figures.
+    Replay(crate::cmd::replay::BenchReplayArgs),
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     match args.which {
         BenchCommand::Env(a) => crate::cmd::world::bench_env(a),
         BenchCommand::Relabel(a) => crate::cmd::world::bench_relabel(a),
+        BenchCommand::Replay(a) => crate::cmd::replay::bench(a),
         BenchCommand::Learner(a) => crate::cmd::models::bench_learner_cmd(a),
     }
 }
