@@ -129,6 +129,8 @@ pub struct Written {
     pub id: u64,
     pub transitions: u64,
     pub elapsed: Duration,
+    /// (rows ever inserted, sampled, duplicates) per table, as snapshotted.
+    pub fingerprint: Vec<(u64, u64, u64)>,
 }
 
 const COLUMNS: [&str; 6] = [
@@ -370,6 +372,11 @@ impl Checkpointer {
             id,
             transitions,
             elapsed: started.elapsed(),
+            fingerprint: meta
+                .tables
+                .iter()
+                .map(|t| (t.total, t.sampled, t.duplicates))
+                .collect(),
         })
     }
 

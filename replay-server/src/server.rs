@@ -94,6 +94,17 @@ impl Core {
         Ok(w)
     }
 
+    /// (rows ever inserted, sampled, duplicates) per table: equal fingerprints, equal state.
+    fn fingerprint(&self) -> Vec<(u64, u64, u64)> {
+        self.tables
+            .iter()
+            .map(|t| {
+                let st = t.lock();
+                (st.store.total, st.limiter.samples(), st.duplicates)
+            })
+            .collect()
+    }
+
     fn begin_shutdown(&self) {
         if self.closing.send_replace(true) {
             return;
@@ -201,12 +212,20 @@ impl ReplayServer {
                 let mut closing = core2.closing();
                 let mut tick = tokio::time::interval_at(tokio::time::Instant::now() + every, every);
                 tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+                // Starting state is either empty or the restored checkpoint: nothing new to write.
+                let mut last = Some(core2.fingerprint());
                 loop {
                     tokio::select! {
                         _ = crate::server::closed(&mut closing) => break,
                         _ = tick.tick() => {
-                            if let Err(e) = core2.checkpoint().await {
-                                tracing::error!(error = %e, "periodic checkpoint failed");
+                            // Nothing inserted or sampled since the last one: nothing to write.
+                            let now = core2.fingerprint();
+                            if last.as_ref() == Some(&now) {
+                                continue;
+                            }
+                            match core2.checkpoint().await {
+                                Ok(w) => last = Some(w.fingerprint),
+                                Err(e) => tracing::error!(error = %e, "periodic checkpoint failed"),
                             }
                         }
                     }

@@ -726,16 +726,25 @@ async fn periodic_checkpoints_and_the_metrics_endpoint() {
         );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    let done: Vec<_> = std::fs::read_dir(dir.path())
-        .expect("ls")
-        .filter_map(|e| e.ok())
-        .filter(|e| e.path().join("DONE").exists())
-        .collect();
+    let complete = || {
+        let mut v: Vec<String> = std::fs::read_dir(dir.path())
+            .expect("ls")
+            .filter_map(|e| e.ok())
+            .filter(|e| e.path().join("DONE").exists())
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    };
+    let done = complete();
     assert!(
         !done.is_empty() && done.len() <= 3,
         "{} complete checkpoints",
         done.len()
     );
+    // Nothing changes: several periods pass without a new checkpoint.
+    tokio::time::sleep(Duration::from_millis(600)).await;
+    assert_eq!(complete(), done, "checkpoints of an unchanged table");
 
     let ml = TcpListener::bind("127.0.0.1:0").await.expect("bind");
     let maddr = ml.local_addr().expect("addr");
