@@ -390,8 +390,9 @@ actor.max_env_steps real steps), then flushes what it sent and exits 0.
 Seeds: --seed, else the config's seed + --id, else one from the OS (logged). Give every actor of
 a run its own --id (or nothing, on Kubernetes).")]
 pub struct ActorArgs {
-    #[command(flatten)]
-    pub experiment: ExperimentFlags,
+    /// The experiment's TOML file (see configs/); every role of a run reads the same one.
+    #[arg(long, value_name = "FILE.toml", env = "HWR_CONFIG_FILE")]
+    pub config: PathBuf,
     /// The replay server's URL (https:// for TLS).
     #[arg(
         long,
@@ -455,7 +456,7 @@ fn os_seed() -> u64 {
 }
 
 pub fn run_actor(args: ActorArgs) -> anyhow::Result<()> {
-    let (mut cfg, _dir) = args.experiment.load()?;
+    let mut cfg = ExperimentConfig::from_file(&args.config)?;
     if let Some(n) = args.envs {
         cfg.actor.envs = n;
     }
