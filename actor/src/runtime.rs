@@ -80,7 +80,7 @@ pub async fn run_actor(
         })
     };
 
-    let mut sender = Sender::new(&cfg, replay);
+    let mut sender = Sender::new(&cfg, replay, id);
     tokio::pin!(shutdown);
     let mut stopping = false;
     loop {
@@ -203,15 +203,22 @@ fn core_loop(
 }
 
 /// The insert side: one stream, reopened on failure, with every unacknowledged batch kept for
-/// resending.
+/// resending. The actor inserts as a named writer with its own sequence numbers that survive
+/// reconnects, so a resent batch the server had already stored (its acknowledgement was lost) is
+/// recognised as a duplicate and stored once: exactly-once delivery per actor process.
 struct Sender {
     replay: ReplayClient,
     table: String,
+    /// Unique per actor process: `actor-<id>-<nonce>`.
+    writer: String,
     timeout: Duration,
     window: usize,
     stream: Option<InsertStream>,
-    /// Sent and not yet acknowledged, oldest first: (sequence on the current stream, batch).
-    unacked: VecDeque<(u64, TransitionBatch)>,
+    /// The sequence number the next new batch gets.
+    next_seq: u64,
+    /// Not yet acknowledged, oldest first: (sequence, batch, sent on the current stream).
+    /// Acknowledgements come in order, so these are always consecutive sequence numbers.
+    unacked: VecDeque<(u64, TransitionBatch, bool)>,
     backoff: Backoff,
     batches_acked: u64,
     transitions_acked: u64,
@@ -219,13 +226,20 @@ struct Sender {
 }
 
 impl Sender {
-    fn new(cfg: &ActorConfig, replay: ReplayClient) -> Self {
+    fn new(cfg: &ActorConfig, replay: ReplayClient, id: u64) -> Self {
+        let nonce = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos() as u64)
+            .unwrap_or(0)
+            ^ ((std::process::id() as u64) << 32);
         Sender {
             replay,
             table: cfg.table.clone(),
+            writer: format!("actor-{id}-{nonce:016x}"),
             timeout: Duration::from_millis(cfg.insert_timeout_ms),
             window: cfg.insert_window,
             stream: None,
+            next_seq: 1,
             unacked: VecDeque::new(),
             backoff: Backoff::new(BackoffConfig::default()),
             batches_acked: 0,
@@ -240,9 +254,9 @@ impl Sender {
                 while self
                     .unacked
                     .front()
-                    .is_some_and(|(seq, _)| *seq <= ack.sequence)
+                    .is_some_and(|(seq, _, _)| *seq <= ack.sequence)
                 {
-                    if let Some((_, b)) = self.unacked.pop_front() {
+                    if let Some((_, b, _)) = self.unacked.pop_front() {
                         self.batches_acked += 1;
                         self.transitions_acked += b.len() as u64;
                     }
@@ -258,7 +272,8 @@ impl Sender {
         batch: TransitionBatch,
         stop: &watch::Receiver<bool>,
     ) -> Result<(), ActorError> {
-        self.unacked.push_back((0, batch));
+        self.unacked.push_back((self.next_seq, batch, false));
+        self.next_seq += 1;
         loop {
             match self.try_send_pending().await {
                 Ok(()) => {
@@ -273,7 +288,12 @@ impl Sender {
                         // The batch itself is invalid: resending cannot help. A bug, not a peer.
                         return Err(e.into());
                     }
-                    tracing::warn!(error = %e, unacked = self.unacked.len(), "insert stream failed; reconnecting");
+                    if e.code() == tonic::Code::DeadlineExceeded {
+                        // Backpressure: the rate limiter held the batch back (learner behind).
+                        tracing::debug!(error = %e, "insert held back by the rate limiter; retrying");
+                    } else {
+                        tracing::warn!(error = %e, unacked = self.unacked.len(), "insert stream failed; reconnecting");
+                    }
                     self.stream = None;
                     self.reconnects += 1;
                     self.backoff.wait().await;
@@ -282,34 +302,43 @@ impl Sender {
         }
     }
 
-    /// Opens a stream if needed and sends every batch not yet sent on it.
+    /// Opens a stream if needed (numbering from the oldest unacknowledged batch) and sends every
+    /// batch not yet sent on it.
     async fn try_send_pending(&mut self) -> Result<(), replay_server::ClientError> {
         if self.stream.is_none() {
+            let first = self
+                .unacked
+                .front()
+                .map_or(self.next_seq, |(seq, _, _)| *seq);
             let s = self
                 .replay
-                .insert_stream(&self.table, self.timeout, self.window)
+                .insert_stream_as(&self.table, &self.writer, first, self.timeout, self.window)
                 .await?;
             self.stream = Some(s);
-            // A new stream numbers from 1: everything unacknowledged goes again.
             for entry in self.unacked.iter_mut() {
-                entry.0 = 0;
+                entry.2 = false;
             }
         }
-        let n = self.unacked.len();
-        for i in 0..n {
-            if self.unacked[i].0 != 0 {
+        for i in 0..self.unacked.len() {
+            if self.unacked[i].2 {
                 continue;
             }
             let stream = self.stream.as_mut().expect("opened above");
             let seq = stream.send(&self.unacked[i].1).await?;
-            self.unacked[i].0 = seq;
+            if seq != self.unacked[i].0 {
+                return Err(replay_server::ClientError::Protocol(format!(
+                    "insert stream numbered a batch {seq}, expected {}",
+                    self.unacked[i].0
+                )));
+            }
+            self.unacked[i].2 = true;
         }
         self.settle();
         Ok(())
     }
 
     async fn finish(&mut self) -> Result<(), replay_server::ClientError> {
-        if self.unacked.iter().any(|(seq, _)| *seq == 0) {
+        if self.unacked.iter().any(|(_, _, sent)| !sent) {
             self.try_send_pending().await?;
         }
         if let Some(mut s) = self.stream.take() {
