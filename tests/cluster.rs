@@ -489,3 +489,50 @@ fn bad_input_fails_fast_and_says_why() {
     assert_eq!(code, Some(1), "{err}");
     assert!(err.contains("no complete learner checkpoint"), "{err}");
 }
+
+#[test]
+fn a_learner_crash_stops_the_run_naming_the_role_and_its_log() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cfg = config(dir.path(), "crash", 1_000_000);
+    let run = dir.path().join("runs").join("crash");
+    let mut child = cluster(&cfg)
+        .args(["--actors", "1"])
+        .spawn()
+        .expect("spawn");
+    let mut seen = BTreeSet::new();
+    let start = Instant::now();
+    while !log_has(&run.join("learner").join("metrics.jsonl"), "step") {
+        seen.extend(children_of(child.id()));
+        assert!(
+            child.try_wait().expect("try_wait").is_none(),
+            "cluster exited early"
+        );
+        assert!(
+            start.elapsed() < Duration::from_secs(90),
+            "learning never started"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let learner = children_of(child.id())
+        .into_iter()
+        .find(|&p| {
+            std::fs::read(format!("/proc/{p}/cmdline"))
+                .is_ok_and(|c| c.split(|&b| b == 0).nth(1) == Some(b"learner".as_slice()))
+        })
+        .expect("the learner process");
+    let ok = Command::new("kill")
+        .args(["-KILL", &learner.to_string()])
+        .status()
+        .expect("kill");
+    assert!(ok.success());
+    let status = wait_recording(&mut child, &mut seen, Duration::from_secs(60));
+    let (_, stderr) = output_of(child);
+    assert_eq!(status.code(), Some(1), "{stderr}");
+    let last = stderr.lines().last().unwrap_or("");
+    assert!(
+        last.contains("learner") && last.contains("learner.log") && last.contains("SIGKILL"),
+        "the last line names the role, how it died and its log: {last}"
+    );
+    eprintln!("{last}");
+    assert_all_gone(&seen);
+}

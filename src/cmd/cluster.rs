@@ -335,14 +335,8 @@ pub fn up(args: ClusterUpArgs) -> anyhow::Result<()> {
             );
             std::process::exit(code);
         }
-        match outcome.failed_role() {
-            Some(role) => bail!(
-                "the run failed: {} (log: {})",
-                outcome.ending,
-                run_dir.join("logs").join(format!("{role}.log")).display()
-            ),
-            None => bail!("the run failed: {}", outcome.ending),
-        }
+        // The ending names the failed role and its log ("failed: learner … ; see …/learner.log").
+        bail!("the run {}", outcome.ending);
     }
     let Some(mut summary) = eval_summary else {
         write_json(&run_dir.join("cluster.json"), &cluster)?;
