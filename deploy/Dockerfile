@@ -39,6 +39,11 @@ FROM debian:${DEBIAN_RELEASE}-slim AS runtime
 # libtorch_cpu.so finds through its RPATH ($ORIGIN/../../nvidia/...).
 COPY --from=build /out/torch /opt/torch
 COPY --from=build /out/hwr /usr/local/bin/hwr
+# The shipped CAE and the experiment configs; `[cae] weights = "assets/cae.safetensors"` is
+# relative to the working directory.
+COPY --from=build /src/assets /opt/hwr/assets
+COPY --from=build /src/configs /opt/hwr/configs
+WORKDIR /opt/hwr
 # The binary's baked-in rpath points into a checkout; in the image the loader looks here. The
 # ldd check below fails the build, not the pod, if a library is missing.
 ENV LD_LIBRARY_PATH=/opt/torch/torch/lib

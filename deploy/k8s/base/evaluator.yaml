@@ -42,6 +42,8 @@ spec:
             - --config=/config/$(HWR_CONFIG)
             - --token-file=/secrets/token/token
             - --tls-ca=/secrets/tls/ca.crt
+            # The root filesystem is read-only: the learning curve and summary go to the emptyDir.
+            - --run-dir=/tmp/run
           ports:
             - name: health
               containerPort: 8081

@@ -75,6 +75,8 @@ spec:
             - --replay=https://hwr-replay-server:50051
             - --config=/config/$(HWR_CONFIG)
             - --checkpoint-dir=/data/checkpoints
+            # A restarted pod continues from the newest complete checkpoint on its volume.
+            - --resume
             - --token-file=/secrets/token/token
             - --tls-cert=/secrets/tls/tls.crt
             - --tls-key=/secrets/tls/tls.key
