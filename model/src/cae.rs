@@ -13,15 +13,25 @@
 //! sigmoid. Loss: binary cross-entropy with the obstacle (positive) term weighted by β (default
 //! 1024 / (3·64) ≈ 5.33), computed on logits for stability.
 //!
-//! The shipped weights `assets/cae.safetensors` are regenerated with:
+//! The shipped weights `assets/cae.safetensors` are regenerated with (one line; ~45 min of one
+//! core on a quiet machine, stage 1 took 42 min and stage 2 16 min here under load):
 //!
 //! ```text
-//! ./target/release/hwr cae train --out assets/cae.safetensors
+//! ./target/release/hwr cae train --workspaces 50000 --epochs 40 --threads 1 --out /tmp/cae-stage1.safetensors && ./target/release/hwr cae train --init /tmp/cae-stage1.safetensors --workspaces 50000 --seed 1 --epochs 10 --lr-final-fraction 0.02 --threads 1 --out assets/cae.safetensors
 //! ```
 //!
-//! (defaults: 10 000 workspaces, equal shares of train, easy, medium, hard and random-passage
-//! grids, seed 0; see `hwr cae train --help`), and checked with
-//! `./target/release/hwr cae eval --weights assets/cae.safetensors`.
+//! Stage 1: 50 000 fresh workspaces (equal shares of train, easy, medium, hard and
+//! random-passage grids, seed 0), 40 epochs, batch 32, Adam 1e-3. Stage 2: fine-tuning on another
+//! 50 000 (seed 1) with the learning rate decaying along a cosine to 2e-5. More workspaces rather
+//! than the report's 200 epochs over 10 000: that schedule overfits here (validation loss flat
+//! from epoch ~60 at 0.259 while training loss fell to 0.197). Check with
+//! `./target/release/hwr cae eval --weights assets/cae.safetensors [--json] [--render FILE.png]`.
+//!
+//! What the shipped file reaches (1000 held-out workspaces per level, `EVAL_SEED`): medium pixel
+//! accuracy 0.954, obstacle IoU 0.790 — short of the issue's goal (0.97 / 0.80); easy 0.988 /
+//! 0.897, hard 0.947 / 0.785, train 0.962 / 0.814, rp 0.966 / 0.657. The report's 96% is on its
+//! own (unstated) test mix. The limit is reconstruction sharpness: edges blur by about a cell and
+//! nearby rectangles merge (see `--render`); a longer schedule or a wider decoder is the next step.
 
 use crate::error::{ModelError, Result};
 use crate::st;
@@ -460,6 +470,18 @@ pub struct EpochLog {
 pub fn train(
     cfg: &CaeConfig,
     device: Device,
+    on_batch: impl FnMut(usize, usize),
+    on_epoch: impl FnMut(&EpochLog, &Cae) -> Result<()>,
+) -> Result<Cae> {
+    train_from(cfg, None, device, on_batch, on_epoch)
+}
+
+/// [`train`], starting from the weights of `init` (fine-tuning) instead of fresh ones. `init`'s
+/// decoder channels replace `cfg.decoder_channels`.
+pub fn train_from(
+    cfg: &CaeConfig,
+    init: Option<&Cae>,
+    device: Device,
     mut on_batch: impl FnMut(usize, usize),
     mut on_epoch: impl FnMut(&EpochLog, &Cae) -> Result<()>,
 ) -> Result<Cae> {
@@ -489,7 +511,10 @@ pub fn train(
             cfg.decoder_channels
         )));
     }
-    let mut cae = Cae::new(cfg.seed, cfg.decoder_channels, device);
+    let mut cae = match init {
+        Some(init) => Cae::from_bytes(&init.to_bytes()?, device)?,
+        None => Cae::new(cfg.seed, cfg.decoder_channels, device),
+    };
     cae.obstacle_weight = cfg.obstacle_weight;
     let mut opt = nn::Adam::default().build(&cae.vs, cfg.lr)?;
     let batches = (n as usize).div_ceil(cfg.batch);

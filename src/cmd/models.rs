@@ -180,6 +180,9 @@ pub struct CaeTrainArgs {
     /// Decoder channels at 4x4, 8x8, 16x16, 32x32, comma-separated (mirror: 16,8,4,4).
     #[arg(long, value_delimiter = ',', num_args = 4)]
     pub decoder_channels: Option<Vec<i64>>,
+    /// Start from these weights (fine-tuning) instead of fresh ones.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
     /// Where to write the weights.
     #[arg(long, default_value = "cae.safetensors")]
     pub out: PathBuf,
@@ -257,8 +260,15 @@ fn cae_train(args: CaeTrainArgs) -> anyhow::Result<()> {
         None
     };
     let started = std::time::Instant::now();
-    let cae = cae::train(
+    let init = match &args.init {
+        Some(p) => {
+            Some(Cae::load(p, device).with_context(|| format!("loading --init {}", p.display()))?)
+        }
+        None => None,
+    };
+    let cae = cae::train_from(
         &cfg,
+        init.as_ref(),
         device,
         |done, total| {
             if let Some(b) = &bar {
@@ -351,7 +361,8 @@ fn cae_eval(args: CaeEvalArgs) -> anyhow::Result<()> {
                 break;
             }
             let (source, grids) = &samples[i % samples.len()];
-            if let Some(g) = grids.get(i / samples.len()) {
+            // Row i shows workspace i of its level, so rows never repeat a seed.
+            if let Some(g) = grids.get(i) {
                 rows.push((source.name(), *g));
             }
         }
@@ -435,6 +446,14 @@ fn render_reconstructions(
                     .map_err(err)?;
                 }
             }
+        }
+        for k in 0..2 {
+            let x0 = label + pad + k * (side + pad);
+            root.draw(&Rectangle::new(
+                [(x0 - 1, y0 - 1), (x0 + side + 1, y0 + side + 1)],
+                RGBColor(120, 120, 120).stroke_width(1),
+            ))
+            .map_err(err)?;
         }
     }
     root.present().map_err(err)?;
