@@ -20,7 +20,14 @@ fn hwr_binary_runs_without_ld_library_path() {
         .env_remove("LD_LIBRARY_PATH")
         .output()
         .expect("spawn hwr");
-    assert!(out.status.success(), "hwr doctor failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "hwr doctor failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
-    assert_eq!(v["matmul_check"], serde_json::json!([19.0, 22.0, 43.0, 50.0]));
+    assert_eq!(
+        v["matmul_check"],
+        serde_json::json!([19.0, 22.0, 43.0, 50.0])
+    );
 }

@@ -37,8 +37,14 @@ pub fn run(args: DoctorArgs) -> anyhow::Result<()> {
     } else {
         println!("hwr {}", report.hwr_version);
         println!("libtorch threads: {}", report.libtorch_threads);
-        println!("CUDA: {} ({} devices)", report.cuda_available, report.cuda_devices);
-        println!("matmul check: {:?} (expected [19, 22, 43, 50])", report.matmul_check);
+        println!(
+            "CUDA: {} ({} devices)",
+            report.cuda_available, report.cuda_devices
+        );
+        println!(
+            "matmul check: {:?} (expected [19, 22, 43, 50])",
+            report.matmul_check
+        );
         Ok(())
     }
 }

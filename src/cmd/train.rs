@@ -8,11 +8,13 @@ use hwr::ExperimentConfig;
 use hwr::system::{TrainOptions, train};
 
 #[derive(Args)]
-#[command(long_about = "Runs replay-server, learner, actors and evaluator as tasks of one process. \
+#[command(
+    long_about = "Runs replay-server, learner, actors and evaluator as tasks of one process. \
 They speak gRPC over in-memory connections. The run ends when the evaluator has evaluated the \
 learner's final weights on the test buffers; then the evaluation table is printed and \
 runs/<name>/summary.json is written (with config.toml, learner/metrics.jsonl, \
-learner/checkpoints/ and evaluations.jsonl beside it).")]
+learner/checkpoints/ and evaluations.jsonl beside it)."
+)]
 pub struct TrainArgs {
     /// The experiment's TOML file (see configs/).
     #[arg(long, short)]
@@ -70,7 +72,10 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             summary.env_steps_per_s
         );
         print!("{}", summary.evaluation.table());
-        println!("summary: {}", summary.run_dir.join("summary.json").display());
+        println!(
+            "summary: {}",
+            summary.run_dir.join("summary.json").display()
+        );
         Ok(())
     }
 }
