@@ -147,10 +147,10 @@ impl DdpgConfig {
                 self.weight_decay
             ));
         }
-        if let Some(m) = self.max_grad_norm {
-            if !(m.is_finite() && m > 0.0) {
-                return bad(format!("max_grad_norm must be positive, got {m}"));
-            }
+        if let Some(m) = self.max_grad_norm
+            && !(m.is_finite() && m > 0.0)
+        {
+            return bad(format!("max_grad_norm must be positive, got {m}"));
         }
         for (name, b) in [
             ("adam_beta1", self.adam_beta1),

@@ -8,7 +8,7 @@
 //! - `mlp`: the MLPs and the fused CPU optimiser step.
 //! - `st`: safetensors bytes, used for weight broadcasts and files alike.
 //! - [`device`]: `cpu` / `cuda` selection with a clear error when CUDA is absent.
-//! - [`error`]: [`ModelError`].
+//! - [`error`]: the error type, [`ModelError`].
 
 pub mod bench;
 pub mod cae;

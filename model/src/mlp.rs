@@ -232,6 +232,9 @@ fn clip_scale(norm: f64, max: Option<f64>) -> f64 {
 ///
 /// # Safety
 /// `t` must be a CPU, f32, contiguous tensor, and no other live slice may alias its storage.
+// A tch `Tensor` handle owns shared, interior-mutable libtorch storage, so a `&Tensor` is all
+// libtorch itself needs to write; the caller guarantees exclusivity (see Safety).
+#[allow(clippy::mut_from_ref)]
 unsafe fn as_mut_slice(t: &Tensor) -> &mut [f32] {
     unsafe { std::slice::from_raw_parts_mut(t.data_ptr() as *mut f32, t.numel()) }
 }

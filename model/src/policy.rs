@@ -42,7 +42,12 @@ impl Policy {
             .meta("action_eps")?
             .parse()
             .map_err(|_| parse("action_eps", "?"))?;
-        if obs_dim == 0 || act_dim == 0 || hidden.is_empty() || !(action_eps > 0.0) {
+        if obs_dim == 0
+            || act_dim == 0
+            || hidden.is_empty()
+            || action_eps.is_nan()
+            || action_eps <= 0.0
+        {
             return Err(ModelError::Weights(
                 "degenerate actor shape in metadata".into(),
             ));
@@ -127,7 +132,7 @@ impl Policy {
 
     /// Actions for `n` row-major observations (`obs.len() = n·obs_dim`): `n·act_dim` values.
     pub fn act(&self, obs: &[f32]) -> Result<Vec<f32>> {
-        if obs.len() % self.obs_dim != 0 {
+        if !obs.len().is_multiple_of(self.obs_dim) {
             return Err(ModelError::Dimension {
                 what: "observations (multiple of obs_dim)",
                 expected: self.obs_dim,
