@@ -86,6 +86,21 @@ async fn empty_workspace_with_sl_reaches_95_percent() {
         assert!(dir.join(f).is_file(), "{f} missing");
     }
     assert!(actor::evaluate::CURVE_FILE == "evaluations.jsonl");
+    // The learner's metrics hold update lines and replay-stats lines.
+    let metrics = std::fs::read_to_string(dir.join("learner/metrics.jsonl")).unwrap();
+    let kinds: Vec<String> = metrics
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).expect("metrics lines are JSON")["kind"]
+                .to_string()
+        })
+        .collect();
+    for kind in ["\"update\"", "\"replay\"", "\"end\""] {
+        assert!(
+            kinds.iter().any(|k| k == kind),
+            "no {kind} line in metrics.jsonl"
+        );
+    }
     assert!(
         learner::checkpoint::latest(&dir.join("learner/checkpoints"))
             .unwrap()

@@ -116,7 +116,18 @@ pub async fn run(
     let (batch_tx, batch_rx) = mpsc::channel::<TransitionBatch>(cfg.prefetch);
     let (stop_tx, stop_rx) = watch::channel(false);
     let stop_flag = Arc::new(AtomicBool::new(false));
-    let sampler = tokio::spawn(sample_loop(cfg.clone(), replay, batch_tx, stop_rx));
+    let sampler = tokio::spawn(sample_loop(
+        cfg.clone(),
+        replay.clone(),
+        batch_tx,
+        stop_rx.clone(),
+    ));
+    let replay_stats = tokio::spawn(replay_stats_loop(
+        cfg.table.clone(),
+        replay,
+        opts.dir.clone(),
+        stop_rx,
+    ));
 
     let update = {
         let (cfg, state, stop_flag) = (cfg.clone(), state.clone(), stop_flag.clone());
@@ -138,6 +149,7 @@ pub async fn run(
     };
     let _ = stop_tx.send(true);
     sampler.abort();
+    replay_stats.abort();
     result.map_err(|e| LearnerError::Panicked(e.to_string()))?
 }
 
@@ -200,6 +212,53 @@ async fn sample_loop(
     }
 }
 
+/// How often the learner records the replay table's counters in `metrics.jsonl`.
+const REPLAY_STATS_EVERY: Duration = Duration::from_secs(10);
+
+/// Appends `{"kind":"replay", …}` lines (size, inserts real/hindsight, samples, blocked time,
+/// limiter state) to `metrics.jsonl` every [`REPLAY_STATS_EVERY`].
+async fn replay_stats_loop(
+    table: String,
+    replay: ReplayClient,
+    dir: PathBuf,
+    mut stop: watch::Receiver<bool>,
+) {
+    let Ok(mut file) = MetricsFile::open(&dir) else {
+        return;
+    };
+    let started = Instant::now();
+    let mut tick = tokio::time::interval(REPLAY_STATS_EVERY);
+    loop {
+        tokio::select! {
+            _ = tick.tick() => {}
+            _ = stop.changed() => return,
+        }
+        let Ok(tables) = replay.info(Some(&table)).await else {
+            continue;
+        };
+        for t in tables {
+            let rl = t.rate_limiter.unwrap_or_default();
+            let line = serde_json::json!({
+                "kind": "replay",
+                "wall_s": started.elapsed().as_secs_f64(),
+                "table": t.name,
+                "size": t.size,
+                "inserted_real": t.inserted_real,
+                "inserted_hindsight": t.inserted_hindsight,
+                "sampled": t.sampled,
+                "insert_blocked_s": t.insert_blocked_seconds,
+                "sample_blocked_s": t.sample_blocked_seconds,
+                "limiter_diff": rl.diff,
+                "can_insert": rl.can_insert,
+                "can_sample": rl.can_sample,
+            });
+            if file.line(&line).is_err() {
+                return;
+            }
+        }
+    }
+}
+
 struct MetricsFile {
     path: PathBuf,
     file: fs::File,
@@ -220,12 +279,16 @@ impl MetricsFile {
         Ok(MetricsFile { path, file })
     }
 
+    /// One line in one write: the update thread and the replay-stats task append to the same
+    /// file (O_APPEND), and a single small write keeps their lines whole.
     fn line(&mut self, v: &serde_json::Value) -> Result<(), LearnerError> {
-        writeln!(self.file, "{v}").map_err(|source| LearnerError::Io {
-            op: "write",
-            path: self.path.clone(),
-            source,
-        })
+        self.file
+            .write_all(format!("{v}\n").as_bytes())
+            .map_err(|source| LearnerError::Io {
+                op: "write",
+                path: self.path.clone(),
+                source,
+            })
     }
 }
 
