@@ -237,3 +237,73 @@ pub fn push_episode(
 pub fn empty_batch(rows: usize) -> TransitionBatch {
     TransitionBatch::with_capacity(OBS_DIM, ACT_DIM, rows)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn latents(buffer: &WorkspaceBuffer) -> Latents {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/cae.safetensors");
+        Latents::for_buffer(crate::latent::load_encoder(&path).unwrap(), buffer).unwrap()
+    }
+
+    fn run(strategy: &str, seed: u64, steps: usize) -> (TransitionBatch, ActorStats) {
+        let buffer = WorkspaceBuffer::generate(env::Level::Medium, 10, 3);
+        let lat = latents(&buffer);
+        let mut core =
+            ActorCore::new(4, 0.1, strategy.parse().unwrap(), buffer, lat, seed).unwrap();
+        let mut out = empty_batch(0);
+        for _ in 0..steps {
+            core.step(None).unwrap();
+            core.drain(&mut out).unwrap();
+        }
+        (out, core.stats.clone())
+    }
+
+    #[test]
+    fn transitions_are_valid_and_flagged_real_or_hindsight() {
+        let (out, stats) = run("ct", 1, 300);
+        out.validate().expect("a valid batch");
+        assert_eq!(out.obs_dim, OBS_DIM);
+        assert_eq!(
+            out.len() as u64,
+            stats.real_transitions + stats.hindsight_transitions
+        );
+        assert_eq!(out.real_count() as u64, stats.real_transitions);
+        assert!(
+            stats.relabeled > 0 && stats.hindsight_transitions > 0,
+            "{stats:?}"
+        );
+        assert_eq!(stats.random_steps, 4 * 300);
+        // Only episode ends are terminal; every relabeled episode ends in a goal (+8, terminal).
+        let terminal_rewards: Vec<f32> = (0..out.len())
+            .filter(|&i| out.terminal[i] == 1.0 && out.hindsight[i])
+            .map(|i| out.reward[i])
+            .collect();
+        assert_eq!(terminal_rewards.len() as u64, stats.relabeled);
+        assert!(
+            terminal_rewards
+                .iter()
+                .all(|&r| r == env::world::REWARD_GOAL)
+        );
+        // Latents are appended to obs and next_obs alike.
+        for i in 0..out.len() {
+            let (o, n) = (
+                &out.obs[i * OBS_DIM..(i + 1) * OBS_DIM],
+                &out.next_obs[i * OBS_DIM..(i + 1) * OBS_DIM],
+            );
+            assert_eq!(o[4..], n[4..]);
+        }
+    }
+
+    #[test]
+    fn same_seed_same_transitions_and_none_relabels_nothing() {
+        let (a, _) = run("rp", 7, 120);
+        let (b, _) = run("rp", 7, 120);
+        assert_eq!(a, b);
+        let (c, stats) = run("none", 7, 120);
+        assert_eq!(stats.hindsight_transitions, 0);
+        assert!(c.hindsight.iter().all(|h| !h));
+    }
+}
