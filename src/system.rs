@@ -41,8 +41,8 @@ pub enum SystemError {
     Connect(#[from] transport::ConnectError),
     #[error("learner: {0}")]
     Learner(#[from] learner::LearnerError),
-    #[error("actor {id}: {source}")]
-    Actor { id: u64, source: actor::ActorError },
+    #[error("actor {id}: {message}")]
+    Actor { id: u64, message: String },
     #[error("evaluator: {0}")]
     Evaluator(actor::ActorError),
     #[error("the evaluator stopped before the final evaluation")]
@@ -226,7 +226,7 @@ pub async fn train(
                 let _ = fail
                     .send(SystemError::Actor {
                         id: i,
-                        source: actor::ActorError::Config(e.to_string()),
+                        message: e.to_string(),
                     })
                     .await;
             }
