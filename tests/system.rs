@@ -304,7 +304,7 @@ async fn medium_ct_beats_the_untrained_policy() {
         .expect("medium is evaluated");
     assert_eq!(after.episodes, before.episodes);
     assert!(
-        after.success >= before.success + 0.10,
+        after.success >= before.success + 0.25,
         "trained {:.3} vs untrained {:.3}: not a clear margin",
         after.success,
         before.success
