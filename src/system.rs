@@ -338,18 +338,19 @@ pub async fn train(
     Ok(summary)
 }
 
-/// One line of progress: learner step, rates, latest success.
+/// One line of progress: learner step, rates, latest success per evaluated level.
 pub fn progress_line(
     step: u64,
     target: u64,
     env_steps_per_s: f64,
     updates_per_s: f64,
-    success: Option<&[(String, f64)]>,
+    latest: Option<&proto::learner::v1::Evaluation>,
 ) -> String {
-    let success = match success {
-        Some(levels) if !levels.is_empty() => levels
+    let success = match latest {
+        Some(e) if !e.levels.is_empty() => e
+            .levels
             .iter()
-            .map(|(l, s)| format!("{l} {:.0}%", 100.0 * s))
+            .map(|l| format!("{} {:.0}%", l.level, 100.0 * l.success))
             .collect::<Vec<_>>()
             .join(" "),
         _ => "no evaluation yet".into(),
@@ -387,18 +388,13 @@ async fn progress_loop(
         let rate = steps.saturating_sub(last.1) as f64 / dt;
         last = (Instant::now(), steps);
         let p = state.progress();
-        let success: Option<Vec<(String, f64)>> = state.latest_evaluation().map(|e| {
-            e.levels
-                .iter()
-                .map(|l| (l.level.clone(), l.success))
-                .collect()
-        });
+        let latest = state.latest_evaluation();
         let line = progress_line(
             p.learner_step,
             target,
             rate,
             p.updates_per_s,
-            success.as_deref(),
+            latest.as_ref(),
         );
         match &pb {
             Some(pb) => {

@@ -471,18 +471,12 @@ async fn progress_loop(
         }
         let Some(st) = s.status.clone() else { continue };
         drop(s);
-        let success: Option<Vec<(String, f64)>> = st.latest_evaluation.as_ref().map(|e| {
-            e.levels
-                .iter()
-                .map(|l| (l.level.clone(), l.success))
-                .collect()
-        });
         let line = progress_line(
             st.learner_step,
             target,
             rate,
             st.updates_per_s,
-            success.as_deref(),
+            st.latest_evaluation.as_ref(),
         );
         let line = if st.finished {
             format!("{line} | learner finished; final evaluation running")
