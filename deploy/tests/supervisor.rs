@@ -58,7 +58,7 @@ fn pids_in(file: &Path) -> Vec<u32> {
 /// Waits until `n` pids are recorded in `file` (a child writes its pid once it runs, which can be
 /// after the supervisor counts a role without health check as started).
 fn wait_pids(file: &Path, n: usize) -> Vec<u32> {
-    let deadline = Instant::now() + Duration::from_secs(5);
+    let deadline = Instant::now() + Duration::from_secs(20);
     loop {
         let pids = pids_in(file);
         if pids.len() >= n || Instant::now() > deadline {

@@ -65,12 +65,14 @@ fn parse() -> Result<Opts, String> {
     Ok(opts)
 }
 
+/// Appends `line` and a newline in one `write` call: with O_APPEND a single write is atomic, while
+/// `writeln!` may split into several, letting two children interleave ("123456\n\n").
 fn append(path: &str, line: &str) -> std::io::Result<()> {
     let mut f = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
         .open(path)?;
-    writeln!(f, "{line}")
+    f.write_all(format!("{line}\n").as_bytes())
 }
 
 fn main() -> ExitCode {
