@@ -78,6 +78,7 @@ pub async fn run(
     if cfg.threads > 0 {
         tch::set_num_threads(cfg.threads);
     }
+    model::tune_allocator_for_updates();
     fs::create_dir_all(&opts.dir).map_err(|source| LearnerError::Io {
         op: "create",
         path: opts.dir.clone(),

@@ -84,6 +84,8 @@ fn rates(ddpg: &mut Ddpg, batches: &[Batch], cfg: &LearnerBenchConfig) -> Result
 
 /// Runs the benchmark. Thread count is whatever libtorch is set to (`tch::set_num_threads`).
 pub fn bench_learner(cfg: &LearnerBenchConfig) -> Result<LearnerBenchReport> {
+    // As the learner does (`learner::train::run`).
+    crate::tune_allocator_for_updates();
     let d = &cfg.ddpg;
     let batches: Vec<Batch> = (0..8)
         .map(|s| Batch::synthetic(cfg.batch, d.obs_dim, d.act_dim, s, cfg.device))

@@ -28,7 +28,7 @@ use crate::st;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
-use tch::{Device, Kind, Reduction, Tensor};
+use tch::{Device, Kind, Tensor};
 
 /// Critic loss.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -329,8 +329,9 @@ pub struct UpdateMetrics {
 /// Milliseconds spent per phase of [`Ddpg::update`], summed over the updates profiled.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct PhaseTimes {
-    /// Target actor and critic forwards, y.
+    /// The TD target y: target actor and critic forwards.
     pub target_ms: f64,
+    /// Critic forward on the batch actions, and the loss.
     pub critic_forward_ms: f64,
     pub critic_backward_ms: f64,
     /// Clipping, Adam, decay, soft target update of the critic.
@@ -387,13 +388,48 @@ pub fn update_macs_per_sample(cfg: &DdpgConfig) -> u64 {
 
 /// `tanh`, then each row divided by `max(‖row‖, eps)`.
 pub(crate) fn unit_actions(z: &Tensor, eps: f64) -> Tensor {
-    let a = z.tanh();
-    let norm = a
-        .square()
-        .sum_dim_intlist(&[1i64][..], true, Kind::Float)
-        .sqrt()
-        .clamp_min(eps);
-    a / norm
+    UnitActions::new(z, eps).a
+}
+
+/// [`unit_actions`] with what its hand-written backward needs.
+pub(crate) struct UnitActions {
+    /// tanh(z).
+    t: Tensor,
+    /// ‖t‖ per row ≥ eps (1.0) or clamped (0.0), `[n, 1]`.
+    unclamped: Tensor,
+    /// max(‖t‖, eps), `[n, 1]`.
+    norm: Tensor,
+    /// The unit actions t / norm.
+    pub a: Tensor,
+}
+
+impl UnitActions {
+    pub fn new(z: &Tensor, eps: f64) -> UnitActions {
+        let t = z.tanh();
+        let raw = t
+            .square()
+            .sum_dim_intlist(&[1i64][..], true, Kind::Float)
+            .sqrt();
+        let norm = raw.clamp_min(eps);
+        let unclamped = raw.ge(eps).to_kind(Kind::Float);
+        let a = &t / &norm;
+        UnitActions {
+            t,
+            unclamped,
+            norm,
+            a,
+        }
+    }
+
+    /// The gradient with respect to z, given the gradient `da` with respect to the actions:
+    /// dt = (da − a·(a·da)) / ‖t‖ (the projection term vanishes where the norm is clamped, as in
+    /// autograd's clamp), then dz = dt·(1 − t²).
+    pub fn backward(&self, da: &Tensor) -> Tensor {
+        let along =
+            (&self.a * da).sum_dim_intlist(&[1i64][..], true, Kind::Float) * &self.unclamped;
+        let dt = (da - &self.a * along) / &self.norm;
+        dt * (1.0 - self.t.square())
+    }
 }
 
 struct Net {
@@ -532,6 +568,22 @@ impl Ddpg {
         net.forward(&Tensor::cat(&[obs, action], 1), self.cfg.precision)
     }
 
+    /// The critic loss and its gradient with respect to q (mean over the batch).
+    pub(crate) fn critic_loss(&self, q: &Tensor, y: &Tensor) -> (Tensor, Tensor) {
+        let d = q - y;
+        let n = d.size()[0] as f64;
+        match self.cfg.critic_loss {
+            CriticLoss::Huber => {
+                let delta = self.cfg.huber_delta;
+                let abs = d.abs();
+                let quad = abs.clamp_max(delta);
+                let loss = (quad.square() * 0.5 + (abs - &quad) * delta).mean(Kind::Float);
+                (loss, d.clamp(-delta, delta) / n)
+            }
+            CriticLoss::Mse => (d.square().mean(Kind::Float), d * (2.0 / n)),
+        }
+    }
+
     fn step_params(&self, lr: f64) -> StepParams {
         let (l2, decoupled) = match self.cfg.weight_decay_mode {
             WeightDecayMode::L2 => (self.cfg.weight_decay, 0.0),
@@ -587,22 +639,30 @@ impl Ddpg {
             moved = self.batch_to_device(batch)?;
             &moved
         };
+        let precision = self.cfg.precision;
+        // Differentiated by hand (`Weights`), so no autograd graph is recorded anywhere.
+        let _no_grad = tch::no_grad_guard();
         // 1. Targets.
-        let y = tch::no_grad(|| {
-            let a2 = self.actor_forward(&self.actor.target, &b.next_obs);
-            let q2 = self.critic_forward(&self.critic.target, &b.next_obs, &a2);
+        let y = {
+            let a2 = unit_actions(
+                &self.actor.target.weights(precision).forward(&b.next_obs),
+                self.cfg.action_eps,
+            );
+            let q2 = self
+                .critic
+                .target
+                .weights(precision)
+                .forward(&Tensor::cat(&[&b.next_obs, &a2], 1));
             &b.reward + (&b.not_done * q2) * self.cfg.gamma
-        });
+        };
         lap(|p| &mut p.target_ms);
         // 2. Critic.
-        let q = self.critic_forward(&self.critic.online, &b.obs, &b.action);
-        let critic_loss = match self.cfg.critic_loss {
-            CriticLoss::Huber => q.f_huber_loss(&y, Reduction::Mean, self.cfg.huber_delta)?,
-            CriticLoss::Mse => q.f_mse_loss(&y, Reduction::Mean)?,
-        };
+        let critic = self.critic.online.weights(precision);
+        let (q, trace) = critic.forward_traced(&Tensor::cat(&[&b.obs, &b.action], 1));
+        let (critic_loss, dq) = self.critic_loss(&q, &y);
         lap(|p| &mut p.critic_forward_ms);
-        let grads =
-            Tensor::f_run_backward(&[&critic_loss], &self.critic.online.params(), false, false)?;
+        let grads = critic.param_grads(&trace, &dq);
+        drop((critic, trace));
         lap(|p| &mut p.critic_backward_ms);
         let hp = self.step_params(self.cfg.critic_lr);
         let critic_grad_norm = optimizer_step(
@@ -616,14 +676,22 @@ impl Ddpg {
         )?;
         drop(grads);
         lap(|p| &mut p.critic_optimizer_ms);
-        // 3. Actor, through the updated critic.
-        let a = self.actor_forward(&self.actor.online, &b.obs);
-        let actor_loss = -self
-            .critic_forward(&self.critic.online, &b.obs, &a)
-            .mean(Kind::Float);
+        // 3. Actor, through the updated critic: dQ/da only, no critic weight gradients.
+        let actor = self.actor.online.weights(precision);
+        let (z, actor_trace) = actor.forward_traced(&b.obs);
+        let unit = UnitActions::new(&z, self.cfg.action_eps);
+        let critic = self.critic.online.weights(precision);
+        let (q_pi, critic_trace) = critic.forward_traced(&Tensor::cat(&[&b.obs, &unit.a], 1));
+        let actor_loss = -q_pi.mean(Kind::Float);
         lap(|p| &mut p.actor_forward_ms);
-        let grads =
-            Tensor::f_run_backward(&[&actor_loss], &self.actor.online.params(), false, false)?;
+        let dq = q_pi.full_like(-1.0 / b.len as f64);
+        let da = critic.input_grad(
+            &critic_trace,
+            &dq,
+            self.cfg.obs_dim as i64,
+            self.cfg.act_dim as i64,
+        );
+        let grads = actor.param_grads(&actor_trace, &unit.backward(&da));
         lap(|p| &mut p.actor_backward_ms);
         let hp = self.step_params(self.cfg.actor_lr);
         let actor_grad_norm = optimizer_step(
@@ -637,15 +705,8 @@ impl Ddpg {
         )?;
         lap(|p| &mut p.actor_optimizer_ms);
         self.step += 1;
-        let scalars = Tensor::stack(
-            &[
-                critic_loss.detach(),
-                actor_loss.detach(),
-                q.detach().mean(Kind::Float),
-            ],
-            0,
-        )
-        .to_device(Device::Cpu);
+        let scalars = Tensor::stack(&[critic_loss, actor_loss, q.mean(Kind::Float)], 0)
+            .to_device(Device::Cpu);
         let mut s = [0f32; 3];
         scalars.f_copy_data(&mut s, 3)?;
         lap(|p| &mut p.metrics_ms);

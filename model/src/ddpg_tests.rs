@@ -8,7 +8,8 @@ fn small(cfg: DdpgConfig) -> DdpgConfig {
     DdpgConfig {
         obs_dim: 2,
         act_dim: 2,
-        hidden: vec![32, 32],
+        // 64 wide, so that the bf16 variants really run their hidden product in bf16.
+        hidden: vec![64, 64],
         ..cfg
     }
 }
@@ -673,4 +674,68 @@ fn config_round_trips_through_toml_style_serde_and_rejects_unknown_keys() {
     assert_eq!(partial.weight_decay_mode, WeightDecayMode::Decoupled);
     assert_eq!(partial.actor_lr, 3e-5);
     assert!(serde_json::from_str::<DdpgConfig>(r#"{"tua": 0.01}"#).is_err());
+}
+
+/// The hand-written backward of the unit-length normalisation equals autograd's, including a
+/// clamped row (‖tanh z‖ < ε). At exactly z = 0 autograd's sqrt gives NaN; ours stays finite.
+#[test]
+fn unit_action_backward_matches_autograd() {
+    use crate::ddpg::UnitActions;
+    tch::manual_seed(3);
+    let mut z = Tensor::randn([6, 2], (Kind::Float, Device::Cpu)) * 2.0;
+    let _ = z.get(2).fill_(3e-7);
+    let z = z.set_requires_grad(true);
+    let da = Tensor::randn([6, 2], (Kind::Float, Device::Cpu));
+    let unit = UnitActions::new(&z, 1e-6);
+    let want = Tensor::run_backward(&[(&unit.a * &da).sum(Kind::Float)], &[&z], false, false);
+    let got = unit.backward(&da);
+    let (got, want) = (to_vec(&got), to_vec(&want[0]));
+    for (g, w) in got.iter().zip(&want) {
+        assert!(
+            (g - w).abs() <= 1e-5 * w.abs().max(1.0),
+            "{got:?} vs autograd {want:?}"
+        );
+    }
+    assert!(
+        got[4].abs() > 1e4,
+        "the clamped row is scaled by 1/ε: {got:?}"
+    );
+    let zero = UnitActions::new(&Tensor::zeros([1, 2], (Kind::Float, Device::Cpu)), 1e-6);
+    let g = to_vec(&zero.backward(&Tensor::ones([1, 2], (Kind::Float, Device::Cpu))));
+    assert!(g.iter().all(|v| v.is_finite()), "{g:?}");
+}
+
+/// The critic loss and its hand-written gradient equal libtorch's Huber and MSE losses and their
+/// autograd gradients, with residuals on both sides of δ.
+#[test]
+fn critic_loss_and_gradient_match_libtorch() {
+    for loss in [crate::CriticLoss::Huber, crate::CriticLoss::Mse] {
+        let ddpg = Ddpg::new(
+            small(DdpgConfig {
+                critic_loss: loss,
+                huber_delta: 0.7,
+                ..Default::default()
+            }),
+            Device::Cpu,
+        )
+        .unwrap();
+        let q = Tensor::from_slice(&[0.1f32, -2.0, 3.0, 0.5, -0.2])
+            .view([5, 1])
+            .set_requires_grad(true);
+        let y = Tensor::from_slice(&[0.0f32, 0.0, 0.5, 0.4, 1.5]).view([5, 1]);
+        let reference = match loss {
+            crate::CriticLoss::Huber => q.huber_loss(&y, tch::Reduction::Mean, 0.7),
+            crate::CriticLoss::Mse => q.mse_loss(&y, tch::Reduction::Mean),
+        };
+        let want = Tensor::run_backward(&[&reference], &[&q], false, false);
+        let (value, grad) = ddpg.critic_loss(&q.detach(), &y);
+        assert!(
+            (value.double_value(&[]) - reference.double_value(&[])).abs() < 1e-6,
+            "{loss:?} value"
+        );
+        let (g, w) = (to_vec(&grad), to_vec(&want[0]));
+        for (a, b) in g.iter().zip(&w) {
+            assert!((a - b).abs() < 1e-6, "{loss:?}: {g:?} vs autograd {w:?}");
+        }
+    }
 }

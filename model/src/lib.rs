@@ -7,9 +7,11 @@
 //! - [`policy`]: [`Policy`], the actor alone for batched inference in actors.
 //! - `mlp`: the MLPs and the fused CPU optimiser step.
 //! - `st`: safetensors bytes, used for weight broadcasts and files alike.
+//! - [`alloc`]: glibc allocator thresholds for processes that run updates (page-fault churn).
 //! - [`device`]: `cpu` / `cuda` selection with a clear error when CUDA is absent.
 //! - [`error`]: the error type, [`ModelError`].
 
+pub mod alloc;
 pub mod bench;
 pub mod cae;
 pub mod ddpg;
@@ -19,6 +21,7 @@ mod mlp;
 pub mod policy;
 mod st;
 
+pub use alloc::tune_allocator_for_updates;
 pub use cae::{Cae, CaeConfig, LATENT};
 pub use ddpg::{
     Batch, Columns, CriticLoss, Ddpg, DdpgConfig, PhaseTimes, UpdateMetrics, WeightDecayMode,

@@ -134,23 +134,174 @@ impl Mlp {
     }
 
     pub fn forward(&self, x: &Tensor, precision: Precision) -> Tensor {
+        self.weights(precision).forward(x)
+    }
+
+    /// The weights for `precision`'s forwards and backwards, detached from autograd (f32 views
+    /// of the parameters, no copy; in bf16 also one bf16 copy of each hidden-to-hidden weight).
+    pub fn weights(&self, precision: Precision) -> Weights {
+        Weights {
+            layers: self
+                .layers
+                .iter()
+                .map(|(w, b)| {
+                    let w = w.detach();
+                    let (fan_in, fan_out) = (w.size()[0], w.size()[1]);
+                    let wide = fan_in >= MIN_BF16_SIDE && fan_out >= MIN_BF16_SIDE;
+                    let w16 =
+                        (precision == Precision::Bf16 && wide).then(|| w.to_kind(Kind::BFloat16));
+                    Layer {
+                        w,
+                        b: b.detach(),
+                        w16,
+                    }
+                })
+                .collect(),
+        }
+    }
+}
+
+/// In bf16, a layer's products run in bf16 when both its sides are at least this wide (the
+/// 400 × 300 layers: AMX does them ~3× faster than f32 here). The thin input and output layers
+/// (20–22 inputs, 1–2 outputs) stay f32: their products cost the same in both precisions and the
+/// casts around them would only add time (measured with `examples/op_probe.rs`).
+const MIN_BF16_SIDE: i64 = 64;
+
+/// `a · b`. A thin product (≤ 4 output columns) is computed as `(bᵀ · aᵀ)ᵀ`: MKL runs
+/// `[256, 300] · [300, 2]` in ~21 µs and its transposed form in ~6 µs here (`op_probe`). The
+/// result may be a transposed view.
+fn product(a: &Tensor, b: &Tensor) -> Tensor {
+    if b.size()[1] <= 4 {
+        b.tr().mm(&a.tr()).tr()
+    } else {
+        a.mm(b)
+    }
+}
+
+struct Layer {
+    /// `[in, out]`, f32.
+    w: Tensor,
+    /// `[out]`, f32.
+    b: Tensor,
+    /// bf16 copy of `w` when this layer's products run in bf16.
+    w16: Option<Tensor>,
+}
+
+/// An MLP's weights with forwards and a hand-written backward.
+///
+/// The learner's update differentiates through these instead of autograd: no graph is recorded,
+/// and only the products needed are computed (no critic weight gradients in the actor step, and
+/// only the action columns of the critic's first-layer input gradient). Activations, biases,
+/// ReLUs and everything at the boundary are f32; in bf16 the wide layers' products (forward,
+/// weight gradient, input gradient) run in bf16 with f32 master weights. Tests check every
+/// gradient against autograd.
+pub(crate) struct Weights {
+    layers: Vec<Layer>,
+}
+
+/// What the backward needs from a forward: each layer's input (f32; a hidden layer's input is
+/// the previous ReLU's output, hence also its mask), and its bf16 copy where the layer is bf16.
+pub(crate) struct Trace {
+    inputs: Vec<(Tensor, Option<Tensor>)>,
+}
+
+impl Weights {
+    /// The last layer's output (no activation), f32.
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        self.run(x, None)
+    }
+
+    /// [`Weights::forward`], keeping what the backward needs.
+    pub fn forward_traced(&self, x: &Tensor) -> (Tensor, Trace) {
+        let mut inputs = Vec::with_capacity(self.layers.len());
+        let out = self.run(x, Some(&mut inputs));
+        (out, Trace { inputs })
+    }
+
+    fn run(&self, x: &Tensor, mut trace: Option<&mut Vec<(Tensor, Option<Tensor>)>>) -> Tensor {
         let last = self.layers.len() - 1;
-        let mut h = match precision {
-            Precision::F32 => x.shallow_clone(),
-            Precision::Bf16 => x.to_kind(Kind::BFloat16),
-        };
-        for (i, (w, b)) in self.layers.iter().enumerate() {
-            h = match precision {
-                Precision::F32 => b.addmm(&h, w),
-                Precision::Bf16 => b
-                    .to_kind(Kind::BFloat16)
-                    .addmm(&h, &w.to_kind(Kind::BFloat16)),
+        let mut h = x.to_kind(Kind::Float);
+        for (i, layer) in self.layers.iter().enumerate() {
+            let (z, h16) = match &layer.w16 {
+                // bf16 · bf16 + f32 bias promotes to f32 in the same op.
+                Some(w16) => {
+                    let h16 = h.to_kind(Kind::BFloat16);
+                    (h16.mm(w16) + &layer.b, Some(h16))
+                }
+                None if layer.w.size()[1] <= 4 => (product(&h, &layer.w) + &layer.b, None),
+                None => (layer.b.addmm(&h, &layer.w), None),
             };
-            if i != last {
-                h = h.relu();
+            if let Some(t) = trace.as_deref_mut() {
+                t.push((h, h16));
+            }
+            h = if i == last { z } else { z.relu() };
+        }
+        h
+    }
+
+    /// Gradients of every weight and bias (`[dW0, db0, dW1, …]`, f32, the order of
+    /// [`Mlp::params`]) for the output gradient `d_out` (f32).
+    pub fn param_grads(&self, trace: &Trace, d_out: &Tensor) -> Vec<Tensor> {
+        let mut dz = d_out.shallow_clone();
+        let mut grads = Vec::with_capacity(2 * self.layers.len());
+        for i in (0..self.layers.len()).rev() {
+            grads.push(dz.sum_dim_intlist(&[0i64][..], false, Kind::Float));
+            let (dw, dx) = self.layer_back(i, trace, &dz, i > 0);
+            grads.push(dw.expect("weight gradient requested"));
+            if let Some(dx) = dx {
+                dz = trace.inputs[i].0.threshold_backward(&dx, 0.0);
             }
         }
-        h.to_kind(Kind::Float)
+        grads.reverse();
+        grads
+    }
+
+    /// Gradient of the input columns `start..start + len` (f32) for the output gradient `d_out`;
+    /// no weight gradient is computed.
+    pub fn input_grad(&self, trace: &Trace, d_out: &Tensor, start: i64, len: i64) -> Tensor {
+        let mut dz = d_out.shallow_clone();
+        for i in (1..self.layers.len()).rev() {
+            let dx = self.layer_back_input(i, &dz);
+            dz = trace.inputs[i].0.threshold_backward(&dx, 0.0);
+        }
+        let first = &self.layers[0];
+        product(&dz, &first.w.narrow(0, start, len).tr())
+    }
+
+    /// Layer `i`'s weight gradient and, when `want_dx`, the gradient of its input (before the
+    /// ReLU mask), from the gradient `dz` of its output.
+    fn layer_back(
+        &self,
+        i: usize,
+        trace: &Trace,
+        dz: &Tensor,
+        want_dx: bool,
+    ) -> (Option<Tensor>, Option<Tensor>) {
+        let layer = &self.layers[i];
+        match (&layer.w16, &trace.inputs[i].1) {
+            (Some(w16), Some(h16)) => {
+                let dz16 = dz.to_kind(Kind::BFloat16);
+                let dw = h16.tr().mm(&dz16).to_kind(Kind::Float);
+                let dx = want_dx.then(|| dz16.mm(&w16.tr()).to_kind(Kind::Float));
+                (Some(dw), dx)
+            }
+            _ => {
+                let dw = product(&trace.inputs[i].0.tr(), dz);
+                (Some(dw), want_dx.then(|| product(dz, &layer.w.tr())))
+            }
+        }
+    }
+
+    /// Layer `i`'s input gradient only (before the ReLU mask).
+    fn layer_back_input(&self, i: usize, dz: &Tensor) -> Tensor {
+        let layer = &self.layers[i];
+        match &layer.w16 {
+            Some(w16) => dz
+                .to_kind(Kind::BFloat16)
+                .mm(&w16.tr())
+                .to_kind(Kind::Float),
+            None => product(dz, &layer.w.tr()),
+        }
     }
 }
 
@@ -396,6 +547,64 @@ fn tensor_step(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Relative L2 error of `got` against `want`.
+    fn rel_err(got: &Tensor, want: &Tensor) -> f64 {
+        let d = (got.to_kind(Kind::Double) - want.to_kind(Kind::Double)).norm();
+        d.double_value(&[])
+            / want
+                .to_kind(Kind::Double)
+                .norm()
+                .double_value(&[])
+                .max(1e-30)
+    }
+
+    /// The autograd reference: the same network as tensor ops on the parameters.
+    fn autograd_forward(net: &Mlp, x: &Tensor) -> Tensor {
+        let last = net.layers.len() - 1;
+        let mut h = x.shallow_clone();
+        for (i, (w, b)) in net.layers.iter().enumerate() {
+            h = b.addmm(&h, w);
+            if i != last {
+                h = h.relu();
+            }
+        }
+        h
+    }
+
+    /// Hand-written weight and input gradients equal autograd's: to f32 rounding in f32, and to
+    /// bf16 rounding (~1%) in bf16, whose wide layer really runs in bf16. Two outputs exercise
+    /// the thin-product path, 70 × 66 the bf16 one.
+    #[test]
+    fn hand_written_gradients_match_autograd() {
+        let net = Mlp::new(&[6, 70, 66, 2], 0.3, 5, Device::Cpu);
+        let x = rand_tensor(&[9, 6], 1.0, 1).set_requires_grad(true);
+        let d_out = rand_tensor(&[9, 2], 1.0, 2);
+        let out = autograd_forward(&net, &x);
+        let mut inputs: Vec<&Tensor> = net.params();
+        inputs.push(&x);
+        let want = Tensor::run_backward(&[(&out * &d_out).sum(Kind::Float)], &inputs, false, false);
+        for (precision, tol) in [(Precision::F32, 1e-5), (Precision::Bf16, 3e-2)] {
+            let w = net.weights(precision);
+            let bf16_layers: Vec<bool> = w.layers.iter().map(|l| l.w16.is_some()).collect();
+            let expected = [false, precision == Precision::Bf16, false];
+            assert_eq!(bf16_layers, expected, "{precision:?}");
+            let _g = tch::no_grad_guard();
+            let (y, trace) = w.forward_traced(&x);
+            assert!(rel_err(&y, &out) < tol, "{precision:?} forward");
+            let grads = w.param_grads(&trace, &d_out);
+            assert_eq!(grads.len(), 6);
+            for (i, (g, r)) in grads.iter().zip(&want).enumerate() {
+                assert_eq!(g.size(), r.size(), "param {i} shape");
+                assert_eq!(g.kind(), Kind::Float);
+                let e = rel_err(g, r);
+                assert!(e < tol, "{precision:?} param {i}: relative error {e}");
+            }
+            let dx = w.input_grad(&trace, &d_out, 2, 3);
+            let e = rel_err(&dx, &want[6].narrow(1, 2, 3));
+            assert!(e < tol, "{precision:?} input columns: relative error {e}");
+        }
+    }
 
     fn rand_tensor(shape: &[i64], scale: f64, seed: i64) -> Tensor {
         tch::manual_seed(seed);

@@ -1,0 +1,225 @@
+//! Probe: cost of the learner's non-GEMM ops (bias add, ReLU, casts, masks, reductions) at batch
+//! 256, f32 and bf16, to see what a mixed-precision update spends outside matrix products.
+//! `op_probe [threads]`
+use std::time::Instant;
+use tch::{Device, Kind, Tensor};
+
+fn time(f: &dyn Fn()) -> f64 {
+    for _ in 0..50 {
+        f();
+    }
+    let mut v: Vec<f64> = (0..7)
+        .map(|_| {
+            let t = Instant::now();
+            for _ in 0..300 {
+                f();
+            }
+            t.elapsed().as_secs_f64() / 300.0
+        })
+        .collect();
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[3] * 1e6
+}
+
+fn main() {
+    let threads: i32 = std::env::args()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(2);
+    tch::set_num_threads(threads);
+    let _g = tch::no_grad_guard();
+    let x32 = Tensor::randn([256, 300], (Kind::Float, Device::Cpu));
+    let b32 = Tensor::randn([300], (Kind::Float, Device::Cpu));
+    for kind in [Kind::Float, Kind::BFloat16] {
+        let x = x32.to_kind(kind);
+        let b = b32.to_kind(kind);
+        let w = Tensor::randn([400, 300], (Kind::Float, Device::Cpu)).to_kind(kind);
+        let h = Tensor::randn([256, 400], (Kind::Float, Device::Cpu)).to_kind(kind);
+        println!("{kind:?} 256x300:");
+        println!(
+            "  add bias       {:7.1} us",
+            time(&|| {
+                let _ = &x + &b;
+            })
+        );
+        println!(
+            "  add_ bias      {:7.1} us",
+            time(&|| {
+                let mut y = x.copy();
+                let _ = y.g_add_(&b);
+            })
+        );
+        println!(
+            "  copy           {:7.1} us",
+            time(&|| {
+                let _ = x.copy();
+            })
+        );
+        println!(
+            "  relu           {:7.1} us",
+            time(&|| {
+                let _ = x.relu();
+            })
+        );
+        println!(
+            "  thresh_bwd     {:7.1} us",
+            time(&|| {
+                let _ = x.threshold_backward(&x, 0.0);
+            })
+        );
+        println!(
+            "  sum dim0 f32   {:7.1} us",
+            time(&|| {
+                let _ = x.sum_dim_intlist(&[0i64][..], false, Kind::Float);
+            })
+        );
+        println!(
+            "  to other kind  {:7.1} us",
+            time(&|| {
+                let _ = x.to_kind(if kind == Kind::Float {
+                    Kind::BFloat16
+                } else {
+                    Kind::Float
+                });
+            })
+        );
+        println!(
+            "  mm             {:7.1} us",
+            time(&|| {
+                let _ = h.mm(&w);
+            })
+        );
+        println!(
+            "  addmm          {:7.1} us",
+            time(&|| {
+                let _ = b.addmm(&h, &w);
+            })
+        );
+        println!(
+            "  mm W^T (dX)    {:7.1} us",
+            time(&|| {
+                let _ = x.mm(&w.tr());
+            })
+        );
+        println!(
+            "  X^T mm (dW)    {:7.1} us",
+            time(&|| {
+                let _ = h.tr().mm(&x);
+            })
+        );
+        let out = x.zeros_like();
+        println!(
+            "  addmm_out      {:7.1} us",
+            time(&|| {
+                let _ = b.addmm_out(&out, &h, &w);
+            })
+        );
+        println!(
+            "  w cast 400x300 {:7.1} us",
+            time(&|| {
+                let _ = w.to_kind(Kind::Float);
+            })
+        );
+    }
+    {
+        let bf = Kind::BFloat16;
+        let h = Tensor::randn([256, 400], (Kind::Float, Device::Cpu)).to_kind(bf);
+        let ones = Tensor::ones([256, 1], (bf, Device::Cpu));
+        let ha = Tensor::cat(&[&h, &ones], 1);
+        let wa = Tensor::randn([401, 300], (Kind::Float, Device::Cpu)).to_kind(bf);
+        let wa8 = Tensor::randn([408, 300], (Kind::Float, Device::Cpu)).to_kind(bf);
+        let ha8 = Tensor::cat(&[&h, &Tensor::ones([256, 8], (bf, Device::Cpu))], 1);
+        let dz = Tensor::randn([256, 300], (Kind::Float, Device::Cpu)).to_kind(bf);
+        println!(
+            "bf16 mm 256x401x300      {:7.1} us",
+            time(&|| {
+                let _ = ha.mm(&wa);
+            })
+        );
+        println!(
+            "bf16 mm 256x408x300      {:7.1} us",
+            time(&|| {
+                let _ = ha8.mm(&wa8);
+            })
+        );
+        println!(
+            "bf16 cat ones 256x400    {:7.1} us",
+            time(&|| {
+                let _ = Tensor::cat(&[&h, &ones], 1);
+            })
+        );
+        println!(
+            "bf16 dW aug 401x256x300  {:7.1} us",
+            time(&|| {
+                let _ = ha.tr().mm(&dz);
+            })
+        );
+        println!(
+            "bf16 relu_ in place      {:7.1} us",
+            time(&|| {
+                let mut y = h.shallow_clone();
+                let _ = y.relu_();
+            })
+        );
+        let h32 = h.to_kind(Kind::Float);
+        println!(
+            "f32 relu_ in place       {:7.1} us",
+            time(&|| {
+                let mut y = h32.shallow_clone();
+                let _ = y.relu_();
+            })
+        );
+        let w2 = Tensor::randn([300, 2], (Kind::Float, Device::Cpu));
+        let x32 = Tensor::randn([256, 300], (Kind::Float, Device::Cpu));
+        println!(
+            "f32 256x300x2 mm         {:7.1} us",
+            time(&|| {
+                let _ = x32.mm(&w2);
+            })
+        );
+        let w2t = w2.tr().contiguous();
+        println!(
+            "f32 (W^T x^T)^T          {:7.1} us",
+            time(&|| {
+                let _ = w2t.mm(&x32.tr());
+            })
+        );
+        println!(
+            "f32 matmul via mul-sum   {:7.1} us",
+            time(&|| {
+                let _ = (x32.unsqueeze(1) * w2t.unsqueeze(0)).sum_dim_intlist(
+                    &[2i64][..],
+                    false,
+                    Kind::Float,
+                );
+            })
+        );
+        let x16 = x32.to_kind(bf);
+        let w2b = w2.to_kind(bf);
+        println!(
+            "bf16 256x300x2 mm        {:7.1} us",
+            time(&|| {
+                let _ = x16.mm(&w2b);
+            })
+        );
+        println!(
+            "bf16->f32 then f32 mm N2 {:7.1} us",
+            time(&|| {
+                let _ = x16.to_kind(Kind::Float).mm(&w2);
+            })
+        );
+    }
+    let w32 = Tensor::randn([400, 300], (Kind::Float, Device::Cpu));
+    println!(
+        "f32->bf16 400x300 {:7.1} us",
+        time(&|| {
+            let _ = w32.to_kind(Kind::BFloat16);
+        })
+    );
+    println!(
+        "empty op (zeros [1])  {:7.1} us",
+        time(&|| {
+            let _ = Tensor::zeros([1], (Kind::Float, Device::Cpu));
+        })
+    );
+}
