@@ -160,10 +160,13 @@ pub struct CaeTrainArgs {
     /// Workspaces generated for training (5% of them are held out for validation).
     #[arg(long)]
     pub workspaces: Option<usize>,
+    /// Passes over the training workspaces (default 200, the report's).
     #[arg(long)]
     pub epochs: Option<usize>,
+    /// Workspaces per Adam step (default 32).
     #[arg(long)]
     pub batch: Option<usize>,
+    /// Adam learning rate (default 1e-3).
     #[arg(long)]
     pub lr: Option<f64>,
     /// β, the weight of the obstacle term of the binary cross-entropy (default 1024/(3·64)).
@@ -172,13 +175,14 @@ pub struct CaeTrainArgs {
     /// Comma-separated sources: train, easy, medium, hard, empty, rp.
     #[arg(long, value_delimiter = ',')]
     pub sources: Option<Vec<Source>>,
+    /// Seed of the generated workspaces and of the initial weights (default 0).
     #[arg(long)]
     pub seed: Option<u64>,
     /// Cosine learning-rate decay to lr × this by the last epoch (1 = constant).
     #[arg(long)]
     pub lr_final_fraction: Option<f64>,
     /// Decoder channels at 4x4, 8x8, 16x16, 32x32, comma-separated (mirror: 16,8,4,4).
-    #[arg(long, value_delimiter = ',', num_args = 4)]
+    #[arg(long, value_delimiter = ',', value_name = "C4,C8,C16,C32")]
     pub decoder_channels: Option<Vec<i64>>,
     /// Start from these weights (fine-tuning) instead of fresh ones.
     #[arg(long)]
