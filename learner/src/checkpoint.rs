@@ -3,7 +3,6 @@
 //! only then marked complete with a `DONE` file. A folder without `DONE` is skipped with a warning.
 
 use std::fs;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -47,15 +46,11 @@ fn step_dir_name(step: u64) -> String {
 }
 
 fn fsync_dir(path: &Path) -> Result<(), CheckpointError> {
-    fs::File::open(path)
-        .and_then(|f| f.sync_all())
-        .map_err(io("fsync", path))
+    durable::fsync_dir(path).map_err(io("fsync", path))
 }
 
 fn write_synced(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
-    let mut f = fs::File::create(path).map_err(io("create", path))?;
-    f.write_all(bytes).map_err(io("write", path))?;
-    f.sync_all().map_err(io("fsync", path))
+    durable::write_synced(path, bytes).map_err(io("write", path))
 }
 
 /// Writes one checkpoint of `ddpg` under `dir` and prunes all but the newest `keep` complete
@@ -80,9 +75,7 @@ pub fn write(
     fs::create_dir(&tmp).map_err(io("create", &tmp))?;
     let state = tmp.join(STATE_FILE);
     ddpg.save(&state)?;
-    fs::File::open(&state)
-        .and_then(|f| f.sync_all())
-        .map_err(io("fsync", &state))?;
+    durable::fsync_file(&state).map_err(io("fsync", &state))?;
     let meta_json = serde_json::to_vec_pretty(meta).map_err(|e| CheckpointError::Corrupt {
         path: tmp.join(META_FILE),
         message: e.to_string(),

@@ -155,9 +155,7 @@ fn column_widths(obs_dim: usize, act_dim: usize) -> [(usize, usize); 6] {
 }
 
 fn fsync_dir(path: &Path) -> Result<(), CheckpointError> {
-    File::open(path)
-        .and_then(|f| f.sync_all())
-        .map_err(io("fsyncing folder", path))
+    durable::fsync_dir(path).map_err(io("fsyncing folder", path))
 }
 
 fn now_ms() -> u64 {
@@ -406,9 +404,7 @@ impl Checkpointer {
 }
 
 fn write_synced(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
-    let mut f = File::create(path).map_err(io("creating", path))?;
-    f.write_all(bytes).map_err(io("writing", path))?;
-    f.sync_all().map_err(io("fsyncing", path))
+    durable::write_synced(path, bytes).map_err(io("writing", path))
 }
 
 /// A table as read back from a checkpoint.
