@@ -252,7 +252,7 @@ async fn killing_an_actor_loses_no_acknowledged_transitions() {
 #[test]
 fn shipped_configs_parse_and_validate() {
     let mut n = 0;
-    for dir in ["configs", "configs/paper"] {
+    for dir in ["configs", "configs/paper", "configs/evidence"] {
         for entry in std::fs::read_dir(repo(dir)).unwrap() {
             let p = entry.unwrap().path();
             if p.extension().is_some_and(|e| e == "toml") {
@@ -262,8 +262,8 @@ fn shipped_configs_parse_and_validate() {
         }
     }
     assert!(
-        n >= 10,
-        "expected the default and the nine paper configs, found {n}"
+        n >= 15,
+        "expected the two quick configs, the nine paper ones and the four evidence ones, found {n}"
     );
 }
 

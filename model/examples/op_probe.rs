@@ -209,6 +209,58 @@ fn main() {
             })
         );
     }
+    {
+        let bf = Kind::BFloat16;
+        let h16 = Tensor::randn([256, 400], (Kind::Float, Device::Cpu)).to_kind(bf);
+        let w16 = Tensor::randn([400, 300], (Kind::Float, Device::Cpu)).to_kind(bf);
+        let b32 = Tensor::randn([300], (Kind::Float, Device::Cpu));
+        let z16 = h16.mm(&w16);
+        println!(
+            "mixed add bf16+f32 bias  {:7.1} us",
+            time(&|| {
+                let _ = &z16 + &b32;
+            })
+        );
+        println!(
+            "cast then add_ bias      {:7.1} us",
+            time(&|| {
+                let mut z = z16.to_kind(Kind::Float);
+                let _ = z.g_add_(&b32);
+            })
+        );
+        println!(
+            "cast then add bias       {:7.1} us",
+            time(&|| {
+                let _ = z16.to_kind(Kind::Float) + &b32;
+            })
+        );
+        let z32 = z16.to_kind(Kind::Float);
+        println!(
+            "relu f32 256x300         {:7.1} us",
+            time(&|| {
+                let _ = z32.relu();
+            })
+        );
+        println!(
+            "relu_ f32 (copy incl)    {:7.1} us",
+            time(&|| {
+                let mut z = z32.copy();
+                let _ = z.relu_();
+            })
+        );
+        println!(
+            "copy f32 256x300         {:7.1} us",
+            time(&|| {
+                let _ = z32.copy();
+            })
+        );
+        println!(
+            "cast f32->bf16 256x400   {:7.1} us",
+            time(&|| {
+                let _ = h16.to_kind(Kind::Float).to_kind(bf);
+            })
+        );
+    }
     let w32 = Tensor::randn([400, 300], (Kind::Float, Device::Cpu));
     println!(
         "f32->bf16 400x300 {:7.1} us",

@@ -8,19 +8,23 @@
 //! - [`Ddpg`]: `update`, `act`, actor weight bytes, `save` / `load` of the whole state.
 //! - [`Policy`]: the actor alone, loaded from those bytes, for batched inference in actors.
 //!
-//! One update (`Ddpg::update`):
-//! 1. `y = r + γ·(1 − terminal)·Q'(s', μ'(s'))` without autograd. `terminal` is set for goal and
-//!    collision only; a time-out is not terminal, so it bootstraps.
-//! 2. Critic: Huber (or MSE) between `Q(s, a)` and `y`; gradients for the critic's parameters only.
-//! 3. Actor: `−mean Q(s, μ(s))` through the updated critic; gradients for the actor's parameters
-//!    only (`torch.autograd.grad` with the actor's inputs, so no critic parameter gradient is
-//!    computed).
+//! One update (`Ddpg::update`), differentiated by hand (`mlp::Weights`; no autograd graph, every
+//! gradient tested against autograd):
+//! 1. `y = r + γ·(1 − terminal)·Q'(s', μ'(s'))`. `terminal` is set for goal and collision only; a
+//!    time-out is not terminal, so it bootstraps.
+//! 2. Critic: Huber (or MSE) between `Q(s, a)` and `y`; gradients for the critic's parameters.
+//! 3. Actor: `−mean Q(s, μ(s))` through the updated critic: only `dQ/da` is propagated through
+//!    the critic (no critic parameter gradient, and only the action columns of its first layer),
+//!    then through the unit-length normalisation and the actor.
 //! 4. Per network: weight decay, clipping by global norm, Adam, soft target update
 //!    `θ' ← θ' + τ(θ − θ')` (see `mlp::optimizer_step`).
 //!
-//! **Weight decay** is, by default, the L2 penalty the authors meant to add (Keras `l2(λ)` on the
-//! kernels): `λ·Σ‖W‖²` in each network's loss, i.e. `2λW` in the gradient, before clipping, biases
-//! excluded. `weight_decay_mode = "decoupled"` gives AdamW's `W ← W·(1 − lr·λ)` instead.
+//! **Weight decay** is, by default, decoupled (AdamW's `W ← W·(1 − lr·λ)`, weights only), because
+//! the L2 penalty the authors meant (Keras `l2(λ)`: `2λW` in the gradient, before clipping) swamps
+//! the actor's small policy gradient under Adam; `weight_decay_mode = "l2"` gives it.
+//!
+//! **Precision**: `f32`, or `bf16` (the wide hidden layers' products in bf16 on f32 master
+//! weights; see [`Precision`]).
 
 use crate::error::{ModelError, Result, check_column};
 use crate::mlp::{Mlp, Precision, StepParams, optimizer_step};

@@ -8,8 +8,8 @@ fn small(cfg: DdpgConfig) -> DdpgConfig {
     DdpgConfig {
         obs_dim: 2,
         act_dim: 2,
-        // 64 wide, so that the bf16 variants really run their hidden product in bf16.
-        hidden: vec![64, 64],
+        // 128 wide, so that the bf16 variants really run their hidden product in bf16.
+        hidden: vec![128, 128],
         ..cfg
     }
 }

@@ -18,8 +18,9 @@ pub enum Precision {
     /// Everything in f32.
     #[default]
     F32,
-    /// Mixed precision: bf16 matrix products and activations, f32 master weights, f32 losses,
-    /// f32 optimiser state.
+    /// Mixed precision: the products of the wide layers (both sides ≥ 128, e.g. 400 × 300) in
+    /// bf16, forward and backward; everything else (thin input/output layers, activations,
+    /// losses, master weights, optimiser state) in f32.
     Bf16,
 }
 
@@ -162,10 +163,11 @@ impl Mlp {
 }
 
 /// In bf16, a layer's products run in bf16 when both its sides are at least this wide (the
-/// 400 × 300 layers: AMX does them ~3× faster than f32 here). The thin input and output layers
-/// (20–22 inputs, 1–2 outputs) stay f32: their products cost the same in both precisions and the
-/// casts around them would only add time (measured with `examples/op_probe.rs`).
-const MIN_BF16_SIDE: i64 = 64;
+/// 400 × 300 layers: AMX does them ~3× faster than f32 here). Thin layers (20–22 inputs, 1–2
+/// outputs) and small ones (the quick configs' 64 × 64) stay f32: their products cost about the
+/// same in both precisions, and the casts around them would only add time (measured with
+/// `examples/op_probe.rs`).
+const MIN_BF16_SIDE: i64 = 128;
 
 /// `a · b`. A thin product (≤ 4 output columns) is computed as `(bᵀ · aᵀ)ᵀ`: MKL runs
 /// `[256, 300] · [300, 2]` in ~21 µs and its transposed form in ~6 µs here (`op_probe`). The
@@ -390,7 +392,40 @@ unsafe fn as_mut_slice(t: &Tensor) -> &mut [f32] {
     unsafe { std::slice::from_raw_parts_mut(t.data_ptr() as *mut f32, t.numel()) }
 }
 
+/// The fused step, compiled twice: with AVX2 + FMA for CPUs that have them (picked at run time,
+/// so the binary stays portable), and for the baseline x86-64 target. Rust does not contract
+/// `a * b + c` into FMAs, so both compute the same IEEE operations and give identical results.
 fn fused_step(
+    params: &[&Tensor],
+    targets: &[&Tensor],
+    m: &[Tensor],
+    v: &[Tensor],
+    grads: &[Tensor],
+    hp: StepParams,
+) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has AVX2 and FMA (checked just above).
+        return unsafe { fused_step_avx2(params, targets, m, v, grads, hp) };
+    }
+    fused_step_body(params, targets, m, v, grads, hp)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn fused_step_avx2(
+    params: &[&Tensor],
+    targets: &[&Tensor],
+    m: &[Tensor],
+    v: &[Tensor],
+    grads: &[Tensor],
+    hp: StepParams,
+) -> f64 {
+    fused_step_body(params, targets, m, v, grads, hp)
+}
+
+#[inline(always)]
+fn fused_step_body(
     params: &[&Tensor],
     targets: &[&Tensor],
     m: &[Tensor],
@@ -559,12 +594,19 @@ mod tests {
                 .max(1e-30)
     }
 
-    /// The autograd reference: the same network as tensor ops on the parameters.
-    fn autograd_forward(net: &Mlp, x: &Tensor) -> Tensor {
+    /// The autograd reference: the same network as tensor ops on the parameters, with the wide
+    /// layers' products on bf16 casts of their input and weight in bf16 (the casts' own backward
+    /// rounds the gradients the same way the hand-written one does).
+    fn autograd_forward(net: &Mlp, x: &Tensor, precision: Precision) -> Tensor {
         let last = net.layers.len() - 1;
         let mut h = x.shallow_clone();
         for (i, (w, b)) in net.layers.iter().enumerate() {
-            h = b.addmm(&h, w);
+            let wide = w.size()[0] >= MIN_BF16_SIDE && w.size()[1] >= MIN_BF16_SIDE;
+            h = if precision == Precision::Bf16 && wide {
+                h.to_kind(Kind::BFloat16).mm(&w.to_kind(Kind::BFloat16)) + b
+            } else {
+                b.addmm(&h, w)
+            };
             if i != last {
                 h = h.relu();
             }
@@ -572,37 +614,51 @@ mod tests {
         h
     }
 
-    /// Hand-written weight and input gradients equal autograd's: to f32 rounding in f32, and to
-    /// bf16 rounding (~1%) in bf16, whose wide layer really runs in bf16. Two outputs exercise
-    /// the thin-product path, 70 × 66 the bf16 one.
+    /// Hand-written weight and input gradients equal autograd's on the same arithmetic, in f32
+    /// and in bf16 (whose wide layer really runs in bf16); and bf16 stays within bf16 rounding
+    /// of f32. Two outputs exercise the thin-product path, 130 × 140 the bf16 one.
     #[test]
     fn hand_written_gradients_match_autograd() {
-        let net = Mlp::new(&[6, 70, 66, 2], 0.3, 5, Device::Cpu);
+        let net = Mlp::new(&[6, 130, 140, 2], 0.3, 5, Device::Cpu);
         let x = rand_tensor(&[9, 6], 1.0, 1).set_requires_grad(true);
         let d_out = rand_tensor(&[9, 2], 1.0, 2);
-        let out = autograd_forward(&net, &x);
-        let mut inputs: Vec<&Tensor> = net.params();
-        inputs.push(&x);
-        let want = Tensor::run_backward(&[(&out * &d_out).sum(Kind::Float)], &inputs, false, false);
-        for (precision, tol) in [(Precision::F32, 1e-5), (Precision::Bf16, 3e-2)] {
+        let reference = |precision| {
+            let out = autograd_forward(&net, &x, precision);
+            let mut inputs: Vec<&Tensor> = net.params();
+            inputs.push(&x);
+            let loss = (&out * &d_out).sum(Kind::Float);
+            let grads = Tensor::run_backward(&[loss], &inputs, false, false);
+            (out.detach(), grads)
+        };
+        let (_, f32_grads) = reference(Precision::F32);
+        for precision in [Precision::F32, Precision::Bf16] {
+            let (out, want) = reference(precision);
             let w = net.weights(precision);
             let bf16_layers: Vec<bool> = w.layers.iter().map(|l| l.w16.is_some()).collect();
             let expected = [false, precision == Precision::Bf16, false];
             assert_eq!(bf16_layers, expected, "{precision:?}");
             let _g = tch::no_grad_guard();
             let (y, trace) = w.forward_traced(&x);
-            assert!(rel_err(&y, &out) < tol, "{precision:?} forward");
-            let grads = w.param_grads(&trace, &d_out);
-            assert_eq!(grads.len(), 6);
-            for (i, (g, r)) in grads.iter().zip(&want).enumerate() {
-                assert_eq!(g.size(), r.size(), "param {i} shape");
+            assert!(rel_err(&y, &out) < 1e-5, "{precision:?} forward");
+            let mut got = w.param_grads(&trace, &d_out);
+            assert_eq!(got.len(), 6);
+            got.push(w.input_grad(&trace, &d_out, 2, 3));
+            let want_x = want[6].narrow(1, 2, 3);
+            let wants: Vec<&Tensor> = want[..6].iter().chain([&want_x]).collect();
+            for (i, (g, r)) in got.iter().zip(wants).enumerate() {
+                assert_eq!(g.size(), r.size(), "gradient {i} shape");
                 assert_eq!(g.kind(), Kind::Float);
                 let e = rel_err(g, r);
-                assert!(e < tol, "{precision:?} param {i}: relative error {e}");
+                assert!(e < 1e-4, "{precision:?} gradient {i}: relative error {e}");
             }
-            let dx = w.input_grad(&trace, &d_out, 2, 3);
-            let e = rel_err(&dx, &want[6].narrow(1, 2, 3));
-            assert!(e < tol, "{precision:?} input columns: relative error {e}");
+            // bf16 against f32: within bf16 rounding (8 mantissa bits), not a different function.
+            for (i, (g, r)) in got.iter().zip(&f32_grads).take(6).enumerate() {
+                let e = rel_err(g, r);
+                assert!(
+                    e < 0.1,
+                    "{precision:?} gradient {i} vs f32: relative error {e}"
+                );
+            }
         }
     }
 

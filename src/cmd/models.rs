@@ -21,9 +21,10 @@ pub struct LearnerBenchArgs {
     /// libtorch intra-op threads (default: the number of CPU cores).
     #[arg(long)]
     pub threads: Option<i32>,
-    /// Matrix-product precision: f32, or bf16 (mixed: bf16 products, f32 master weights).
-    #[arg(long, default_value = "f32")]
-    pub precision: model::Precision,
+    /// Matrix-product precision: f32, or bf16 (mixed: the wide layers' products in bf16, f32
+    /// master weights). Default: the learner's default (`ddpg.precision`).
+    #[arg(long)]
+    pub precision: Option<model::Precision>,
     #[arg(long, default_value_t = 256)]
     pub batch: usize,
     /// Timed rounds; the figure is their median.
@@ -74,10 +75,12 @@ pub fn bench_learner_cmd(args: LearnerBenchArgs) -> anyhow::Result<()> {
         compare_unfused: !args.no_baseline,
         ..Default::default()
     };
-    cfg.ddpg.precision = args.precision;
+    if let Some(p) = args.precision {
+        cfg.ddpg.precision = p;
+    }
     tracing::info!(
         threads,
-        precision = args.precision.name(),
+        precision = cfg.ddpg.precision.name(),
         batch = args.batch,
         "benchmarking the learner"
     );
