@@ -102,6 +102,13 @@ pub async fn run(
         }
         None => (Ddpg::new(ddpg_cfg, device)?, 0),
     };
+    tracing::info!(
+        precision = ddpg.config().precision.name(),
+        hidden = ?ddpg.config().hidden,
+        device = %model::device_name(device),
+        intra_op_threads = tch::get_num_threads(),
+        "learner model ready"
+    );
     if ddpg.step() > 0 {
         // A resumed learner publishes at once, so actors don't fall back to random actions.
         state

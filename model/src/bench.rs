@@ -116,7 +116,7 @@ pub fn bench_learner(cfg: &LearnerBenchConfig) -> Result<LearnerBenchReport> {
         ms_per_update: 1e3 / ups,
         gflops: gflop * ups,
         gflop_per_update: gflop,
-        precision: d.precision.name(),
+        precision: ddpg.config().precision.name(),
         threads: tch::get_num_threads(),
         batch: cfg.batch,
         rounds: cfg.rounds,

@@ -13,8 +13,9 @@
 //! sigmoid. Loss: binary cross-entropy with the obstacle (positive) term weighted by β (default
 //! 1024 / (3·64) ≈ 5.33), computed on logits for stability.
 //!
-//! The shipped weights `assets/cae.safetensors` are regenerated with (one line; ~45 min of one
-//! core on a quiet machine, stage 1 took 42 min and stage 2 16 min here under load):
+//! The shipped weights `assets/cae.safetensors` are regenerated with `scripts/regenerate-cae`
+//! (~45 min of one core on a quiet machine, stage 1 took 42 min and stage 2 16 min here under
+//! load), which runs:
 //!
 //! ```text
 //! ./target/release/hwr cae train --workspaces 50000 --epochs 40 --threads 1 --out /tmp/cae-stage1.safetensors && ./target/release/hwr cae train --init /tmp/cae-stage1.safetensors --workspaces 50000 --seed 1 --epochs 10 --lr-final-fraction 0.02 --threads 1 --out assets/cae.safetensors
@@ -31,7 +32,11 @@
 //! accuracy 0.954, obstacle IoU 0.790 — short of the issue's goal (0.97 / 0.80); easy 0.988 /
 //! 0.897, hard 0.947 / 0.785, train 0.962 / 0.814, rp 0.966 / 0.657. The report's 96% is on its
 //! own (unstated) test mix. The limit is reconstruction sharpness: edges blur by about a cell and
-//! nearby rectangles merge (see `--render`); a longer schedule or a wider decoder is the next step.
+//! nearby rectangles merge (see `--render`). More training does not fix it: a third stage from the
+//! shipped weights on 100 000 further workspaces (seed 2, lr 3e-4 decaying) stayed at validation
+//! pixel accuracy 0.963 / IoU 0.79 on the mix over 3 epochs, with training loss 0.172 against
+//! validation 0.177 — no overfitting, a capacity plateau of the report's encoder (4-8-16 filters,
+//! 16 numbers), which the issue fixes; a wider decoder did not move IoU either (above).
 
 use crate::error::{ModelError, Result};
 use crate::st;

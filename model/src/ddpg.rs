@@ -110,7 +110,7 @@ impl Default for DdpgConfig {
             action_eps: 1e-6,
             out_init: 3e-3,
             seed: 0,
-            precision: Precision::F32,
+            precision: Precision::Auto,
         }
     }
 }
@@ -495,8 +495,11 @@ const STATE_FORMAT: &str = "hwr-ddpg-state-v1";
 pub(crate) const ACTOR_FORMAT: &str = "hwr-actor-v1";
 
 impl Ddpg {
-    pub fn new(cfg: DdpgConfig, device: Device) -> Result<Ddpg> {
+    /// A fresh learner. `cfg.precision = auto` is resolved here for `device`; [`Ddpg::config`]
+    /// gives the concrete value.
+    pub fn new(mut cfg: DdpgConfig, device: Device) -> Result<Ddpg> {
         cfg.validate()?;
+        cfg.precision = cfg.precision.resolve(device);
         let actor = Net::new(&cfg.actor_sizes(), cfg.out_init, cfg.seed, device);
         let critic = Net::new(
             &cfg.critic_sizes(),
@@ -564,12 +567,14 @@ impl Ddpg {
         })
     }
 
+    // Inference (`act`, `q_value`) runs in f32 on the master weights, whatever `precision` the
+    // updates use, so the learner acts exactly as a `Policy` made from its actor bytes does.
     fn actor_forward(&self, net: &Mlp, obs: &Tensor) -> Tensor {
-        unit_actions(&net.forward(obs, self.cfg.precision), self.cfg.action_eps)
+        unit_actions(&net.forward(obs, Precision::F32), self.cfg.action_eps)
     }
 
     fn critic_forward(&self, net: &Mlp, obs: &Tensor, action: &Tensor) -> Tensor {
-        net.forward(&Tensor::cat(&[obs, action], 1), self.cfg.precision)
+        net.forward(&Tensor::cat(&[obs, action], 1), Precision::F32)
     }
 
     /// The critic loss and its gradient with respect to q (mean over the batch).

@@ -739,3 +739,37 @@ fn critic_loss_and_gradient_match_libtorch() {
         }
     }
 }
+
+/// `auto` is resolved when the learner is built (bf16 exactly on a CPU with AMX-BF16), the
+/// resolved value is what the state records, and unknown names are errors.
+#[test]
+fn auto_precision_resolves_once_and_names_parse() {
+    use crate::Precision;
+    let want = if crate::cpu_has_amx_bf16() {
+        Precision::Bf16
+    } else {
+        Precision::F32
+    };
+    assert_eq!(Precision::Auto.resolve(Device::Cpu), want);
+    assert_eq!(Precision::F32.resolve(Device::Cpu), Precision::F32);
+    assert_eq!(Precision::Bf16.resolve(Device::Cpu), Precision::Bf16);
+    assert_eq!(DdpgConfig::default().precision, Precision::Auto);
+    let ddpg = Ddpg::new(small(DdpgConfig::default()), Device::Cpu).unwrap();
+    assert_eq!(ddpg.config().precision, want);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("state.safetensors");
+    ddpg.save(&path).unwrap();
+    assert_eq!(
+        Ddpg::load(&path, Device::Cpu).unwrap().config().precision,
+        want
+    );
+    for (s, p) in [
+        ("auto", Precision::Auto),
+        ("F32", Precision::F32),
+        ("bf16", Precision::Bf16),
+    ] {
+        assert_eq!(s.parse::<Precision>().unwrap(), p);
+    }
+    let err = "fp16".parse::<Precision>().unwrap_err();
+    assert!(err.contains("auto, f32 or bf16"), "{err}");
+}

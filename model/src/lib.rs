@@ -29,7 +29,7 @@ pub use ddpg::{
 };
 pub use device::{device_name, parse_device};
 pub use error::{ModelError, Result};
-pub use mlp::Precision;
+pub use mlp::{Precision, cpu_has_amx_bf16};
 pub use policy::Policy;
 pub use tch::Device;
 

@@ -15,8 +15,13 @@ use tch::{Device, Kind, Tensor};
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum Precision {
-    /// Everything in f32.
+    /// `bf16` where the hardware makes it pay (a CPU with AMX-BF16 units), `f32` elsewhere
+    /// (CUDA included, where it was not measured). Resolved once, when the learner is built
+    /// ([`Precision::resolve`]). The default: on this project's machine bf16 is 1.5× faster and
+    /// learned as well as f32 (`configs/evidence/`, ARCHITECTURE.md).
     #[default]
+    Auto,
+    /// Everything in f32.
     F32,
     /// Mixed precision: the products of the wide layers (both sides ≥ 128, e.g. 400 × 300) in
     /// bf16, forward and backward; everything else (thin input/output layers, activations,
@@ -27,19 +32,48 @@ pub enum Precision {
 impl Precision {
     pub fn name(self) -> &'static str {
         match self {
+            Precision::Auto => "auto",
             Precision::F32 => "f32",
             Precision::Bf16 => "bf16-mixed",
         }
     }
+
+    /// The concrete precision on `device`: `Auto` becomes `Bf16` on a CPU with AMX-BF16 and
+    /// `F32` elsewhere; `F32` and `Bf16` stay as they are.
+    pub fn resolve(self, device: Device) -> Precision {
+        match self {
+            Precision::Auto if device == Device::Cpu && cpu_has_amx_bf16() => Precision::Bf16,
+            Precision::Auto => Precision::F32,
+            p => p,
+        }
+    }
+}
+
+/// Whether this CPU has AMX-BF16 tiles (the `amx_bf16` flag of `/proc/cpuinfo`; false where that
+/// file does not exist).
+pub fn cpu_has_amx_bf16() -> bool {
+    static HAS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *HAS.get_or_init(|| {
+        std::fs::read_to_string("/proc/cpuinfo")
+            .map(|s| {
+                s.lines()
+                    .filter(|l| l.starts_with("flags"))
+                    .any(|l| l.split_whitespace().any(|f| f == "amx_bf16"))
+            })
+            .unwrap_or(false)
+    })
 }
 
 impl std::str::FromStr for Precision {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
         match s.to_ascii_lowercase().as_str() {
+            "auto" => Ok(Precision::Auto),
             "f32" | "fp32" => Ok(Precision::F32),
             "bf16" | "bf16-mixed" => Ok(Precision::Bf16),
-            other => Err(format!("unknown precision {other:?}: expected f32 or bf16")),
+            other => Err(format!(
+                "unknown precision {other:?}: expected auto, f32 or bf16"
+            )),
         }
     }
 }

@@ -16,6 +16,9 @@ struct Doctor {
     libtorch_threads: i32,
     cuda_available: bool,
     cuda_devices: i64,
+    /// Whether the CPU has AMX-BF16 units, and so what `precision = "auto"` means on the CPU.
+    cpu_amx_bf16: bool,
+    cpu_auto_precision: &'static str,
     /// A real tensor operation, `[[1,2],[3,4]] @ [[5,6],[7,8]]`, computed by libtorch.
     matmul_check: Vec<f32>,
 }
@@ -30,6 +33,10 @@ pub fn run(args: DoctorArgs) -> anyhow::Result<()> {
         libtorch_threads: tch::get_num_threads(),
         cuda_available: tch::Cuda::is_available(),
         cuda_devices: tch::Cuda::device_count(),
+        cpu_amx_bf16: model::cpu_has_amx_bf16(),
+        cpu_auto_precision: model::Precision::Auto
+            .resolve(model::Device::Cpu)
+            .name(),
         matmul_check,
     };
     if args.json {
@@ -40,6 +47,10 @@ pub fn run(args: DoctorArgs) -> anyhow::Result<()> {
         println!(
             "CUDA: {} ({} devices)",
             report.cuda_available, report.cuda_devices
+        );
+        println!(
+            "CPU AMX-BF16: {} (precision \"auto\" on the CPU: {})",
+            report.cpu_amx_bf16, report.cpu_auto_precision
         );
         println!(
             "matmul check: {:?} (expected [19, 22, 43, 50])",

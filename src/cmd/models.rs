@@ -21,8 +21,9 @@ pub struct LearnerBenchArgs {
     /// libtorch intra-op threads (default: the number of CPU cores).
     #[arg(long)]
     pub threads: Option<i32>,
-    /// Matrix-product precision: f32, or bf16 (mixed: the wide layers' products in bf16, f32
-    /// master weights). Default: the learner's default (`ddpg.precision`).
+    /// Matrix-product precision: auto (bf16 on a CPU with AMX-BF16, else f32), f32, or bf16
+    /// (mixed: the wide layers' products in bf16, f32 master weights). Default: the learner's
+    /// default, auto.
     #[arg(long)]
     pub precision: Option<model::Precision>,
     #[arg(long, default_value_t = 256)]
@@ -80,7 +81,7 @@ pub fn bench_learner_cmd(args: LearnerBenchArgs) -> anyhow::Result<()> {
     }
     tracing::info!(
         threads,
-        precision = cfg.ddpg.precision.name(),
+        precision = cfg.ddpg.precision.resolve(device).name(),
         batch = args.batch,
         "benchmarking the learner"
     );
