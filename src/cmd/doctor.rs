@@ -34,9 +34,7 @@ pub fn run(args: DoctorArgs) -> anyhow::Result<()> {
         cuda_available: tch::Cuda::is_available(),
         cuda_devices: tch::Cuda::device_count(),
         cpu_amx_bf16: model::cpu_has_amx_bf16(),
-        cpu_auto_precision: model::Precision::Auto
-            .resolve(model::Device::Cpu)
-            .name(),
+        cpu_auto_precision: model::Precision::Auto.resolve(model::Device::Cpu).name(),
         matmul_check,
     };
     if args.json {
