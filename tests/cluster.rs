@@ -182,10 +182,15 @@ fn log_has(path: &Path, needle: &str) -> bool {
     std::fs::read_to_string(path).is_ok_and(|t| t.contains(needle))
 }
 
+/// Updates of the tiny run.
+const TINY_UPDATES: u64 = 2_000;
+
 #[test]
 fn a_tiny_run_completes_with_a_summary_survives_an_actor_crash_and_leaves_no_process() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let cfg = config(dir.path(), "tiny", 300);
+    // Long enough that the run outlives actor-0's restart (1 s backoff plus a process start) on
+    // a fast learner: with 300 updates the run once ended during the backoff, unrestarted.
+    let cfg = config(dir.path(), "tiny", TINY_UPDATES);
     let run = dir.path().join("runs").join("tiny");
     let started = Instant::now();
     let mut child = cluster(&cfg)
@@ -240,7 +245,7 @@ fn a_tiny_run_completes_with_a_summary_survives_an_actor_crash_and_leaves_no_pro
     assert_eq!(levels[0]["episodes"], 20);
     assert!(summary["evaluation"]["final"].as_bool().unwrap_or(false));
     assert!(
-        summary["learner_step"].as_u64().unwrap_or(0) >= 300,
+        summary["learner_step"].as_u64().unwrap_or(0) >= TINY_UPDATES,
         "{summary}"
     );
     let cl = &summary["cluster"];
@@ -306,7 +311,7 @@ fn a_tiny_run_completes_with_a_summary_survives_an_actor_crash_and_leaves_no_pro
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let offline: serde_json::Value = serde_json::from_slice(&o.stdout).expect("one JSON object");
     assert_eq!(offline["result"]["episodes"], 10, "{offline}");
-    assert_eq!(offline["learner_step"], 300, "{offline}");
+    assert_eq!(offline["learner_step"], TINY_UPDATES, "{offline}");
     let lines = std::fs::read_to_string(&eps).expect("episodes file");
     assert_eq!(lines.lines().count(), 10);
     for l in lines.lines() {

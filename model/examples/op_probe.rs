@@ -261,6 +261,116 @@ fn main() {
             })
         );
     }
+    {
+        // Backward through a thin output layer: dX = dz · Wᵀ with 1 or 2 outputs.
+        let w1 = Tensor::randn([300, 1], (Kind::Float, Device::Cpu));
+        let w2 = Tensor::randn([300, 2], (Kind::Float, Device::Cpu));
+        let dz1 = Tensor::randn([256, 1], (Kind::Float, Device::Cpu));
+        let dz2 = Tensor::randn([256, 2], (Kind::Float, Device::Cpu));
+        println!(
+            "dX K=1 mm                {:7.1} us",
+            time(&|| {
+                let _ = dz1.mm(&w1.tr());
+            })
+        );
+        println!(
+            "dX K=1 broadcast mul     {:7.1} us",
+            time(&|| {
+                let _ = &dz1 * w1.tr();
+            })
+        );
+        println!(
+            "dX K=2 mm                {:7.1} us",
+            time(&|| {
+                let _ = dz2.mm(&w2.tr());
+            })
+        );
+        println!(
+            "dX K=2 (W dzT)T          {:7.1} us",
+            time(&|| {
+                let _ = w2.mm(&dz2.tr()).tr();
+            })
+        );
+        let x = Tensor::randn([256, 300], (Kind::Float, Device::Cpu));
+        println!(
+            "dW N=1 xT dz             {:7.1} us",
+            time(&|| {
+                let _ = x.tr().mm(&dz1);
+            })
+        );
+        println!(
+            "dW N=2 (dzT x)T          {:7.1} us",
+            time(&|| {
+                let _ = dz2.tr().mm(&x).tr();
+            })
+        );
+        let obs = Tensor::randn([256, 22], (Kind::Float, Device::Cpu));
+        let w0 = Tensor::randn([22, 400], (Kind::Float, Device::Cpu));
+        let b0 = Tensor::randn([400], (Kind::Float, Device::Cpu));
+        let obs1 = Tensor::cat(
+            &[&obs, &Tensor::ones([256, 1], (Kind::Float, Device::Cpu))],
+            1,
+        );
+        let w0b = Tensor::cat(&[&w0, &b0.view([1, 400])], 0);
+        println!(
+            "L0 addmm 256x22x400      {:7.1} us",
+            time(&|| {
+                let _ = b0.addmm(&obs, &w0);
+            })
+        );
+        println!(
+            "L0 mm folded 256x23x400  {:7.1} us",
+            time(&|| {
+                let _ = obs1.mm(&w0b);
+            })
+        );
+        println!(
+            "L0 cat ones 256x22       {:7.1} us",
+            time(&|| {
+                let _ = Tensor::cat(
+                    &[&obs, &Tensor::ones([256, 1], (Kind::Float, Device::Cpu))],
+                    1,
+                );
+            })
+        );
+        println!(
+            "L0 cat bias row          {:7.1} us",
+            time(&|| {
+                let _ = Tensor::cat(&[&w0, &b0.view([1, 400])], 0);
+            })
+        );
+        let dz0 = Tensor::randn([256, 400], (Kind::Float, Device::Cpu));
+        println!(
+            "L0 dW 22x256x400         {:7.1} us",
+            time(&|| {
+                let _ = obs.tr().mm(&dz0);
+            })
+        );
+        println!(
+            "L0 db sum                {:7.1} us",
+            time(&|| {
+                let _ = dz0.sum_dim_intlist(&[0i64][..], false, Kind::Float);
+            })
+        );
+        println!(
+            "huber (1 op)             {:7.1} us",
+            time(&|| {
+                let _ = dz1.huber_loss(&x.narrow(1, 0, 1), tch::Reduction::Mean, 1.0);
+            })
+        );
+        println!(
+            "norm dim1 [256,2]        {:7.1} us",
+            time(&|| {
+                let _ = dz2.norm_scalaropt_dim(2.0, &[1i64][..], true);
+            })
+        );
+        println!(
+            "tiny mul [256,2]         {:7.1} us",
+            time(&|| {
+                let _ = &dz2 * &dz2;
+            })
+        );
+    }
     let w32 = Tensor::randn([400, 300], (Kind::Float, Device::Cpu));
     println!(
         "f32->bf16 400x300 {:7.1} us",
