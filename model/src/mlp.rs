@@ -173,7 +173,8 @@ impl Mlp {
     }
 
     /// The weights for `precision`'s forwards and backwards, detached from autograd (f32 views
-    /// of the parameters, no copy; in bf16 also one bf16 copy of each hidden-to-hidden weight).
+    /// of the parameters; in bf16 also a bf16 copy of each wide weight; the narrow first layer
+    /// also as weight-and-bias rows).
     pub fn weights(&self, precision: Precision) -> Weights {
         Weights {
             layers: self
@@ -185,11 +186,10 @@ impl Mlp {
                     let wide = fan_in >= MIN_BF16_SIDE && fan_out >= MIN_BF16_SIDE;
                     let w16 =
                         (precision == Precision::Bf16 && wide).then(|| w.to_kind(Kind::BFloat16));
-                    Layer {
-                        w,
-                        b: b.detach(),
-                        w16,
-                    }
+                    let b = b.detach();
+                    let folded = (w16.is_none() && fan_in <= MAX_FOLDED_IN && fan_out > THIN)
+                        .then(|| Tensor::cat(&[&w, &b.view([1, fan_out])], 0));
+                    Layer { w, b, w16, folded }
                 })
                 .collect(),
         }
@@ -203,11 +203,20 @@ impl Mlp {
 /// `examples/op_probe.rs`).
 const MIN_BF16_SIDE: i64 = 128;
 
+/// A product with at most this many output columns is "thin" (see [`product`]).
+const THIN: i64 = 4;
+
+/// A narrow f32 layer (at most this many inputs: the 20–22 of the first layers) has its bias
+/// folded into its product as an extra weight row against a column of ones: MKL's `addmm` at
+/// `[256, 22] · [22, 400]` costs ~66 µs against ~29 µs for the plain product (`op_probe`), and
+/// the weight gradient then carries the bias gradient in its last row.
+const MAX_FOLDED_IN: i64 = 64;
+
 /// `a · b`. A thin product (≤ 4 output columns) is computed as `(bᵀ · aᵀ)ᵀ`: MKL runs
 /// `[256, 300] · [300, 2]` in ~21 µs and its transposed form in ~6 µs here (`op_probe`). The
 /// result may be a transposed view.
 fn product(a: &Tensor, b: &Tensor) -> Tensor {
-    if b.size()[1] <= 4 {
+    if b.size()[1] <= THIN {
         b.tr().mm(&a.tr()).tr()
     } else {
         a.mm(b)
@@ -221,6 +230,8 @@ struct Layer {
     b: Tensor,
     /// bf16 copy of `w` when this layer's products run in bf16.
     w16: Option<Tensor>,
+    /// `[in + 1, out]`: `w` with `b` as its last row, for a narrow f32 layer (`MAX_FOLDED_IN`).
+    folded: Option<Tensor>,
 }
 
 /// An MLP's weights with forwards and a hand-written backward.
@@ -236,7 +247,8 @@ pub(crate) struct Weights {
 }
 
 /// What the backward needs from a forward: each layer's input (f32; a hidden layer's input is
-/// the previous ReLU's output, hence also its mask), and its bf16 copy where the layer is bf16.
+/// the previous ReLU's output, hence also its mask), and, where the product consumed something
+/// else, that: the bf16 copy (bf16 layers) or the input with its column of ones (folded layers).
 pub(crate) struct Trace {
     inputs: Vec<(Tensor, Option<Tensor>)>,
 }
@@ -258,14 +270,21 @@ impl Weights {
         let last = self.layers.len() - 1;
         let mut h = x.to_kind(Kind::Float);
         for (i, layer) in self.layers.iter().enumerate() {
-            let (z, h16) = match &layer.w16 {
+            let (z, h16) = match (&layer.w16, &layer.folded) {
                 // bf16 · bf16 + f32 bias promotes to f32 in the same op.
-                Some(w16) => {
+                (Some(w16), _) => {
                     let h16 = h.to_kind(Kind::BFloat16);
                     (h16.mm(w16) + &layer.b, Some(h16))
                 }
-                None if layer.w.size()[1] <= 4 => (product(&h, &layer.w) + &layer.b, None),
-                None => (layer.b.addmm(&h, &layer.w), None),
+                (None, Some(folded)) => {
+                    let ones = Tensor::ones([h.size()[0], 1], (Kind::Float, h.device()));
+                    let h1 = Tensor::cat(&[&h, &ones], 1);
+                    (h1.mm(folded), Some(h1))
+                }
+                (None, None) if layer.w.size()[1] <= THIN => {
+                    (product(&h, &layer.w) + &layer.b, None)
+                }
+                (None, None) => (layer.b.addmm(&h, &layer.w), None),
             };
             if let Some(t) = trace.as_deref_mut() {
                 t.push((h, h16));
@@ -281,9 +300,19 @@ impl Weights {
         let mut dz = d_out.shallow_clone();
         let mut grads = Vec::with_capacity(2 * self.layers.len());
         for i in (0..self.layers.len()).rev() {
-            grads.push(dz.sum_dim_intlist(&[0i64][..], false, Kind::Float));
             let (dw, dx) = self.layer_back(i, trace, &dz, i > 0);
-            grads.push(dw.expect("weight gradient requested"));
+            match (&self.layers[i].folded, &trace.inputs[i].1) {
+                // The folded product's gradient: the weight rows, then the bias row.
+                (Some(_), Some(_)) => {
+                    let fan_in = self.layers[i].w.size()[0];
+                    grads.push(dw.narrow(0, fan_in, 1).view([-1]));
+                    grads.push(dw.narrow(0, 0, fan_in));
+                }
+                _ => {
+                    grads.push(dz.sum_dim_intlist(&[0i64][..], false, Kind::Float));
+                    grads.push(dw);
+                }
+            }
             if let Some(dx) = dx {
                 dz = trace.inputs[i].0.threshold_backward(&dx, 0.0);
             }
@@ -306,24 +335,26 @@ impl Weights {
 
     /// Layer `i`'s weight gradient and, when `want_dx`, the gradient of its input (before the
     /// ReLU mask), from the gradient `dz` of its output.
+    /// (For a folded layer the weight gradient has the bias gradient as its last row.)
     fn layer_back(
         &self,
         i: usize,
         trace: &Trace,
         dz: &Tensor,
         want_dx: bool,
-    ) -> (Option<Tensor>, Option<Tensor>) {
+    ) -> (Tensor, Option<Tensor>) {
         let layer = &self.layers[i];
         match (&layer.w16, &trace.inputs[i].1) {
             (Some(w16), Some(h16)) => {
                 let dz16 = dz.to_kind(Kind::BFloat16);
                 let dw = h16.tr().mm(&dz16).to_kind(Kind::Float);
                 let dx = want_dx.then(|| dz16.mm(&w16.tr()).to_kind(Kind::Float));
-                (Some(dw), dx)
+                (dw, dx)
             }
-            _ => {
-                let dw = product(&trace.inputs[i].0.tr(), dz);
-                (Some(dw), want_dx.then(|| product(dz, &layer.w.tr())))
+            (_, input) => {
+                let x = input.as_ref().unwrap_or(&trace.inputs[i].0);
+                let dw = product(&x.tr(), dz);
+                (dw, want_dx.then(|| product(dz, &layer.w.tr())))
             }
         }
     }
@@ -650,7 +681,8 @@ mod tests {
 
     /// Hand-written weight and input gradients equal autograd's on the same arithmetic, in f32
     /// and in bf16 (whose wide layer really runs in bf16); and bf16 stays within bf16 rounding
-    /// of f32. Two outputs exercise the thin-product path, 130 × 140 the bf16 one.
+    /// of f32. Two outputs exercise the thin-product path, 130 × 140 the bf16 one, 6 inputs the
+    /// folded-bias one.
     #[test]
     fn hand_written_gradients_match_autograd() {
         let net = Mlp::new(&[6, 130, 140, 2], 0.3, 5, Device::Cpu);
@@ -671,6 +703,12 @@ mod tests {
             let bf16_layers: Vec<bool> = w.layers.iter().map(|l| l.w16.is_some()).collect();
             let expected = [false, precision == Precision::Bf16, false];
             assert_eq!(bf16_layers, expected, "{precision:?}");
+            let folded: Vec<bool> = w.layers.iter().map(|l| l.folded.is_some()).collect();
+            assert_eq!(
+                folded,
+                [true, false, false],
+                "{precision:?}: the narrow first layer"
+            );
             let _g = tch::no_grad_guard();
             let (y, trace) = w.forward_traced(&x);
             assert!(rel_err(&y, &out) < 1e-5, "{precision:?} forward");
