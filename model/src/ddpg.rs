@@ -6,7 +6,7 @@
 //!   decay and time-out bootstrapping really act.
 //! - [`Batch`]: validated tensors, built from the plain f32 columns the replay server sends.
 //! - [`Ddpg`]: `update`, `act`, actor weight bytes, `save` / `load` of the whole state.
-//! - [`Policy`]: the actor alone, loaded from those bytes, for batched inference in actors.
+//! - [`crate::Policy`]: the actor alone, loaded from those bytes, for batched inference in actors.
 //!
 //! One update (`Ddpg::update`), differentiated by hand (`mlp::Weights`; no autograd graph, every
 //! gradient tested against autograd):

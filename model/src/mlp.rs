@@ -1,7 +1,13 @@
-//! Plain multi-layer perceptrons on raw tensors, plus the fused CPU optimiser step shared by the
-//! DDPG networks.
+//! Plain multi-layer perceptrons on raw tensors, their hand-written backward, and the fused CPU
+//! optimiser step shared by the DDPG networks.
 //!
-//! Weights are stored `[in, out]` so that a layer is one `addmm(b, x, W)`; their gradients then
+//! Layout:
+//! - [`Mlp`]: the parameters; [`Mlp::weights`] gives a [`Weights`] view for one use.
+//! - [`Weights`] + [`Trace`]: forward, `param_grads`, `input_grad` — what `Ddpg::update` runs
+//!   instead of autograd (thin products, folded first-layer bias, bf16 wide layers).
+//! - [`optimizer_step`]: clipping, Adam, decay and the soft target update, fused on the CPU.
+//!
+//! Weights are stored `[in, out]` so that a layer is one product `x · W`; their gradients then
 //! come back contiguous, which the fused optimiser needs. Initialisation draws from a seeded
 //! ChaCha stream in Rust, so it does not depend on libtorch's global generator.
 
@@ -240,8 +246,9 @@ struct Layer {
 /// and only the products needed are computed (no critic weight gradients in the actor step, and
 /// only the action columns of the critic's first-layer input gradient). Activations, biases,
 /// ReLUs and everything at the boundary are f32; in bf16 the wide layers' products (forward,
-/// weight gradient, input gradient) run in bf16 with f32 master weights. Tests check every
-/// gradient against autograd.
+/// weight gradient, input gradient) run in bf16 with f32 master weights. Thin products run
+/// transposed and the narrow first layer carries its bias as an extra weight row (both measured
+/// faster in MKL). Tests check every gradient against autograd.
 pub(crate) struct Weights {
     layers: Vec<Layer>,
 }
