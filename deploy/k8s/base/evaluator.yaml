@@ -1,23 +1,24 @@
-# The evaluator: an actor that neither explores nor inserts. It watches the learner's weights and
-# measures success on held-out workspaces whenever they advance.
-apiVersion: apps/v1
-kind: Deployment
+# The evaluator: an actor that neither explores nor inserts. It watches the learner's weights,
+# measures success on held-out workspaces whenever they advance, and exits 0 once it has
+# evaluated the learner's final weights. A Job, not a Deployment: a Deployment would restart it
+# after that clean exit and evaluate the final weights again, forever. A failure (say, the
+# learner not reachable yet) is retried.
+apiVersion: batch/v1
+kind: Job
 metadata:
   name: hwr-evaluator
   labels:
     app.kubernetes.io/name: hwr-evaluator
     app.kubernetes.io/component: evaluator
 spec:
-  replicas: 1
-  selector:
-    matchLabels:
-      app.kubernetes.io/name: hwr-evaluator
+  backoffLimit: 10
   template:
     metadata:
       labels:
         app.kubernetes.io/name: hwr-evaluator
         app.kubernetes.io/component: evaluator
     spec:
+      restartPolicy: OnFailure
       terminationGracePeriodSeconds: 20
       securityContext:
         runAsNonRoot: true
