@@ -567,14 +567,21 @@ impl Ddpg {
         })
     }
 
-    // Inference (`act`, `q_value`) runs in f32 on the master weights, whatever `precision` the
-    // updates use, so the learner acts exactly as a `Policy` made from its actor bytes does.
-    fn actor_forward(&self, net: &Mlp, obs: &Tensor) -> Tensor {
-        unit_actions(&net.forward(obs, Precision::F32), self.cfg.action_eps)
+    // Inference (`act`, `q_value`) passes f32: it runs on the master weights whatever
+    // `precision` the updates use, so the learner acts exactly as a `Policy` made from its actor
+    // bytes does.
+    fn actor_forward(&self, net: &Mlp, obs: &Tensor, precision: Precision) -> Tensor {
+        unit_actions(&net.forward(obs, precision), self.cfg.action_eps)
     }
 
-    fn critic_forward(&self, net: &Mlp, obs: &Tensor, action: &Tensor) -> Tensor {
-        net.forward(&Tensor::cat(&[obs, action], 1), Precision::F32)
+    fn critic_forward(
+        &self,
+        net: &Mlp,
+        obs: &Tensor,
+        action: &Tensor,
+        precision: Precision,
+    ) -> Tensor {
+        net.forward(&Tensor::cat(&[obs, action], 1), precision)
     }
 
     /// The critic loss and its gradient with respect to q (mean over the batch).
@@ -653,15 +660,8 @@ impl Ddpg {
         let _no_grad = tch::no_grad_guard();
         // 1. Targets.
         let y = {
-            let a2 = unit_actions(
-                &self.actor.target.weights(precision).forward(&b.next_obs),
-                self.cfg.action_eps,
-            );
-            let q2 = self
-                .critic
-                .target
-                .weights(precision)
-                .forward(&Tensor::cat(&[&b.next_obs, &a2], 1));
+            let a2 = self.actor_forward(&self.actor.target, &b.next_obs, precision);
+            let q2 = self.critic_forward(&self.critic.target, &b.next_obs, &a2, precision);
             &b.reward + (&b.not_done * q2) * self.cfg.gamma
         };
         lap(|p| &mut p.target_ms);
@@ -733,7 +733,7 @@ impl Ddpg {
     pub fn act(&self, obs: &Tensor) -> Result<Tensor> {
         let obs = check_obs_tensor(obs, self.cfg.obs_dim)?.f_to_device(self.device)?;
         Ok(tch::no_grad(|| {
-            self.actor_forward(&self.actor.online, &obs)
+            self.actor_forward(&self.actor.online, &obs, Precision::F32)
         }))
     }
 
@@ -752,7 +752,7 @@ impl Ddpg {
             });
         }
         Ok(tch::no_grad(|| {
-            self.critic_forward(&self.critic.online, &obs, &action)
+            self.critic_forward(&self.critic.online, &obs, &action, Precision::F32)
         }))
     }
 
