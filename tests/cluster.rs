@@ -182,6 +182,24 @@ fn log_has(path: &Path, needle: &str) -> bool {
     std::fs::read_to_string(path).is_ok_and(|t| t.contains(needle))
 }
 
+/// Waits until learning is under way (the learner has logged updates), recording the cluster's
+/// children in `seen`; fails if the cluster exits first or nothing is learned within 90 s.
+fn wait_until_learning(child: &mut Child, run: &Path, seen: &mut BTreeSet<u32>) {
+    let start = Instant::now();
+    while !log_has(&run.join("learner").join("metrics.jsonl"), "step") {
+        seen.extend(children_of(child.id()));
+        assert!(
+            child.try_wait().expect("try_wait").is_none(),
+            "cluster exited early"
+        );
+        assert!(
+            start.elapsed() < Duration::from_secs(90),
+            "learning never started"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
 /// Updates of the tiny run.
 const TINY_UPDATES: u64 = 2_000;
 
@@ -339,20 +357,7 @@ fn sigterm_mid_run_stops_every_child_and_exits_130() {
         .spawn()
         .expect("spawn");
     let mut seen = BTreeSet::new();
-    let start = Instant::now();
-    // Wait until learning is under way: the learner has logged updates.
-    while !log_has(&run.join("learner").join("metrics.jsonl"), "step") {
-        seen.extend(children_of(child.id()));
-        assert!(
-            child.try_wait().expect("try_wait").is_none(),
-            "cluster exited early"
-        );
-        assert!(
-            start.elapsed() < Duration::from_secs(90),
-            "learning never started"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    wait_until_learning(&mut child, &run, &mut seen);
     seen.extend(children_of(child.id()));
     assert!(seen.len() >= 5, "expected 5 children, saw {seen:?}");
     let t = Instant::now();
@@ -505,19 +510,7 @@ fn a_learner_crash_stops_the_run_naming_the_role_and_its_log() {
         .spawn()
         .expect("spawn");
     let mut seen = BTreeSet::new();
-    let start = Instant::now();
-    while !log_has(&run.join("learner").join("metrics.jsonl"), "step") {
-        seen.extend(children_of(child.id()));
-        assert!(
-            child.try_wait().expect("try_wait").is_none(),
-            "cluster exited early"
-        );
-        assert!(
-            start.elapsed() < Duration::from_secs(90),
-            "learning never started"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    wait_until_learning(&mut child, &run, &mut seen);
     let learner = children_of(child.id())
         .into_iter()
         .find(|&p| {

@@ -1,7 +1,7 @@
 //! Crash-safe file primitives shared by the learner's and the replay server's checkpoints.
 //!
 //! Both write a checkpoint the same way: files into a temporary folder, each fsynced
-//! ([`write_synced`], [`fsync_file`]); the folder fsynced ([`fsync_dir`]); renamed into place and
+//! ([`write_synced`], [`fsync`]); the folder fsynced ([`fsync`] again); renamed into place and
 //! its parent fsynced; then a `DONE` marker written and fsynced. A crash at any step leaves either
 //! the previous complete checkpoint or a folder without `DONE`, which restores skip. The steps
 //! stay in each caller (the replay server injects failures between them in its tests); the
@@ -18,13 +18,9 @@ pub fn write_synced(path: &Path, bytes: &[u8]) -> io::Result<()> {
     f.sync_all()
 }
 
-/// Fsyncs an existing file (one written by someone else, e.g. a library's `save`).
-pub fn fsync_file(path: &Path) -> io::Result<()> {
-    File::open(path)?.sync_all()
-}
-
-/// Fsyncs a folder, making the creation, removal or rename of its entries durable.
-pub fn fsync_dir(path: &Path) -> io::Result<()> {
+/// Fsyncs an existing file (one written by someone else, e.g. a library's `save`) or a folder
+/// (making the creation, removal or rename of its entries durable).
+pub fn fsync(path: &Path) -> io::Result<()> {
     File::open(path)?.sync_all()
 }
 
@@ -39,17 +35,10 @@ mod tests {
         write_synced(&p, b"first, longer").unwrap();
         write_synced(&p, b"second").unwrap();
         assert_eq!(std::fs::read(&p).unwrap(), b"second");
-        fsync_file(&p).unwrap();
-        fsync_dir(dir.path()).unwrap();
+        fsync(&p).unwrap();
+        fsync(dir.path()).unwrap();
         let missing = dir.path().join("nope");
-        assert_eq!(
-            fsync_file(&missing).unwrap_err().kind(),
-            io::ErrorKind::NotFound
-        );
-        assert_eq!(
-            fsync_dir(&missing).unwrap_err().kind(),
-            io::ErrorKind::NotFound
-        );
+        assert_eq!(fsync(&missing).unwrap_err().kind(), io::ErrorKind::NotFound);
         assert!(write_synced(&missing.join("x"), b"").is_err());
     }
 }

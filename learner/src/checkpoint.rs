@@ -45,8 +45,9 @@ fn step_dir_name(step: u64) -> String {
     format!("step-{step:020}")
 }
 
-fn fsync_dir(path: &Path) -> Result<(), CheckpointError> {
-    durable::fsync_dir(path).map_err(io("fsync", path))
+/// Fsyncs a file or a folder.
+fn fsync(path: &Path) -> Result<(), CheckpointError> {
+    durable::fsync(path).map_err(io("fsync", path))
 }
 
 fn write_synced(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
@@ -75,17 +76,17 @@ pub fn write(
     fs::create_dir(&tmp).map_err(io("create", &tmp))?;
     let state = tmp.join(STATE_FILE);
     ddpg.save(&state)?;
-    durable::fsync_file(&state).map_err(io("fsync", &state))?;
+    fsync(&state)?;
     let meta_json = serde_json::to_vec_pretty(meta).map_err(|e| CheckpointError::Corrupt {
         path: tmp.join(META_FILE),
         message: e.to_string(),
     })?;
     write_synced(&tmp.join(META_FILE), &meta_json)?;
-    fsync_dir(&tmp)?;
+    fsync(&tmp)?;
     fs::rename(&tmp, &done).map_err(io("rename", &tmp))?;
-    fsync_dir(dir)?;
+    fsync(dir)?;
     write_synced(&done.join(DONE_FILE), b"")?;
-    fsync_dir(&done)?;
+    fsync(&done)?;
     prune(dir, keep)?;
     Ok(done)
 }

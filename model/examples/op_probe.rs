@@ -1,6 +1,7 @@
-//! Probe: cost of the learner's non-GEMM ops (bias add, ReLU, casts, masks, reductions) at batch
-//! 256, f32 and bf16, to see what a mixed-precision update spends outside matrix products.
-//! `op_probe [threads]`
+//! Probe: what the learner's ops cost at batch 256, f32 and bf16 — the matrix products at the
+//! learner's shapes (addmm, mm + add, linear, mm), then the ops around them (bias add, ReLU,
+//! casts, masks, reductions, thin and folded products). Figures quoted in `model/src/mlp.rs`
+//! and the issue notes come from here. `op_probe [threads]` (microseconds, median of 7 rounds).
 use std::time::Instant;
 use tch::{Device, Kind, Tensor};
 
@@ -28,6 +29,47 @@ fn main() {
         .unwrap_or(2);
     tch::set_num_threads(threads);
     let _g = tch::no_grad_guard();
+    println!(
+        "mkl {} mkldnn {} openmp {} threads {}",
+        tch::utils::has_mkl(),
+        tch::utils::has_mkldnn(),
+        tch::utils::has_openmp(),
+        tch::get_num_threads()
+    );
+    for kind in [Kind::Float, Kind::BFloat16] {
+        for (m, k, n) in [
+            (256, 22, 400),
+            (256, 400, 300),
+            (256, 300, 1),
+            (256, 300, 2),
+        ] {
+            let a = Tensor::randn([m, k], (Kind::Float, Device::Cpu)).to_kind(kind);
+            let b = Tensor::randn([k, n], (Kind::Float, Device::Cpu)).to_kind(kind);
+            let bt = b.tr().contiguous();
+            let bias = Tensor::randn([n], (Kind::Float, Device::Cpu)).to_kind(kind);
+            let fl = 2.0 * (m * k * n) as f64;
+            let s1 = time(&|| {
+                let _ = bias.addmm(&a, &b);
+            });
+            let s2 = time(&|| {
+                let _ = a.mm(&b) + &bias;
+            });
+            let s3 = time(&|| {
+                let _ = a.linear(&bt, Some(&bias));
+            });
+            let s4 = time(&|| {
+                let _ = a.mm(&b);
+            });
+            println!(
+                "{kind:?} {m}x{k}x{n}: addmm {:.1} us | mm+add {:.1} us | linear(W[out,in]) {:.1} us | mm {:.1} us ({:.0} GFLOP/s)",
+                s1,
+                s2,
+                s3,
+                s4,
+                fl / s4 / 1e3
+            );
+        }
+    }
     let x32 = Tensor::randn([256, 300], (Kind::Float, Device::Cpu));
     let b32 = Tensor::randn([300], (Kind::Float, Device::Cpu));
     for kind in [Kind::Float, Kind::BFloat16] {
@@ -81,18 +123,6 @@ fn main() {
                 } else {
                     Kind::Float
                 });
-            })
-        );
-        println!(
-            "  mm             {:7.1} us",
-            time(&|| {
-                let _ = h.mm(&w);
-            })
-        );
-        println!(
-            "  addmm          {:7.1} us",
-            time(&|| {
-                let _ = b.addmm(&h, &w);
             })
         );
         println!(

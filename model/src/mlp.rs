@@ -307,21 +307,19 @@ impl Weights {
         let mut dz = d_out.shallow_clone();
         let mut grads = Vec::with_capacity(2 * self.layers.len());
         for i in (0..self.layers.len()).rev() {
-            let (dw, dx) = self.layer_back(i, trace, &dz, i > 0);
-            match (&self.layers[i].folded, &trace.inputs[i].1) {
+            let dzp = self.in_layer_precision(i, &dz);
+            let dw = self.weight_grad(i, trace, &dzp);
+            if self.layers[i].folded.is_some() {
                 // The folded product's gradient: the weight rows, then the bias row.
-                (Some(_), Some(_)) => {
-                    let fan_in = self.layers[i].w.size()[0];
-                    grads.push(dw.narrow(0, fan_in, 1).view([-1]));
-                    grads.push(dw.narrow(0, 0, fan_in));
-                }
-                _ => {
-                    grads.push(dz.sum_dim_intlist(&[0i64][..], false, Kind::Float));
-                    grads.push(dw);
-                }
+                let fan_in = self.layers[i].w.size()[0];
+                grads.push(dw.narrow(0, fan_in, 1).view([-1]));
+                grads.push(dw.narrow(0, 0, fan_in));
+            } else {
+                grads.push(dz.sum_dim_intlist(&[0i64][..], false, Kind::Float));
+                grads.push(dw);
             }
-            if let Some(dx) = dx {
-                dz = trace.inputs[i].0.threshold_backward(&dx, 0.0);
+            if i > 0 {
+                dz = self.back_through(i, trace, &dzp);
             }
         }
         grads.reverse();
@@ -333,49 +331,40 @@ impl Weights {
     pub fn input_grad(&self, trace: &Trace, d_out: &Tensor, start: i64, len: i64) -> Tensor {
         let mut dz = d_out.shallow_clone();
         for i in (1..self.layers.len()).rev() {
-            let dx = self.layer_back_input(i, &dz);
-            dz = trace.inputs[i].0.threshold_backward(&dx, 0.0);
+            dz = self.back_through(i, trace, &self.in_layer_precision(i, &dz));
         }
         let first = &self.layers[0];
         product(&dz, &first.w.narrow(0, start, len).tr())
     }
 
-    /// Layer `i`'s weight gradient and, when `want_dx`, the gradient of its input (before the
-    /// ReLU mask), from the gradient `dz` of its output.
-    /// (For a folded layer the weight gradient has the bias gradient as its last row.)
-    fn layer_back(
-        &self,
-        i: usize,
-        trace: &Trace,
-        dz: &Tensor,
-        want_dx: bool,
-    ) -> (Tensor, Option<Tensor>) {
-        let layer = &self.layers[i];
-        match (&layer.w16, &trace.inputs[i].1) {
-            (Some(w16), Some(h16)) => {
-                let dz16 = dz.to_kind(Kind::BFloat16);
-                let dw = h16.tr().mm(&dz16).to_kind(Kind::Float);
-                let dx = want_dx.then(|| dz16.mm(&w16.tr()).to_kind(Kind::Float));
-                (dw, dx)
-            }
-            (_, input) => {
-                let x = input.as_ref().unwrap_or(&trace.inputs[i].0);
-                let dw = product(&x.tr(), dz);
-                (dw, want_dx.then(|| product(dz, &layer.w.tr())))
-            }
+    /// `dz` in the precision layer `i`'s products run in (a bf16 copy for a bf16 layer).
+    fn in_layer_precision(&self, i: usize, dz: &Tensor) -> Tensor {
+        match self.layers[i].w16 {
+            Some(_) => dz.to_kind(Kind::BFloat16),
+            None => dz.shallow_clone(),
         }
     }
 
-    /// Layer `i`'s input gradient only (before the ReLU mask).
-    fn layer_back_input(&self, i: usize, dz: &Tensor) -> Tensor {
-        let layer = &self.layers[i];
-        match &layer.w16 {
-            Some(w16) => dz
-                .to_kind(Kind::BFloat16)
-                .mm(&w16.tr())
-                .to_kind(Kind::Float),
-            None => product(dz, &layer.w.tr()),
+    /// Layer `i`'s weight gradient (f32) from its output gradient `dzp` in the layer's precision,
+    /// against what its product consumed (for a folded layer the bias gradient is the last row).
+    fn weight_grad(&self, i: usize, trace: &Trace, dzp: &Tensor) -> Tensor {
+        let (input, consumed) = &trace.inputs[i];
+        let x = consumed.as_ref().unwrap_or(input);
+        match self.layers[i].w16 {
+            Some(_) => x.tr().mm(dzp).to_kind(Kind::Float),
+            None => product(&x.tr(), dzp),
         }
+    }
+
+    /// From layer `i`'s output gradient `dzp` (in the layer's precision) to the f32 gradient of
+    /// layer `i − 1`'s output, through `W_i` and the ReLU between them.
+    fn back_through(&self, i: usize, trace: &Trace, dzp: &Tensor) -> Tensor {
+        let layer = &self.layers[i];
+        let dx = match &layer.w16 {
+            Some(w16) => dzp.mm(&w16.tr()).to_kind(Kind::Float),
+            None => product(dzp, &layer.w.tr()),
+        };
+        trace.inputs[i].0.threshold_backward(&dx, 0.0)
     }
 }
 

@@ -155,7 +155,7 @@ fn column_widths(obs_dim: usize, act_dim: usize) -> [(usize, usize); 6] {
 }
 
 fn fsync_dir(path: &Path) -> Result<(), CheckpointError> {
-    durable::fsync_dir(path).map_err(io("fsyncing folder", path))
+    durable::fsync(path).map_err(io("fsyncing folder", path))
 }
 
 fn now_ms() -> u64 {
