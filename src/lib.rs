@@ -4,10 +4,15 @@
 //! # Layout
 //! - [`config`]: [`ExperimentConfig`], one TOML file per experiment; each section is the
 //!   settings struct of the crate that uses it.
+//! - [`campaign`]: campaign files (`campaigns/*.toml`), run status with ETAs, committed results
+//!   (`results/`) and the generated report (`docs/results.md`).
+//! - [`rundir`]: a run folder's checkpoints and what resuming a stopped run in it means.
 //! - [`system`]: [`system::train`], replay-server, learner, actors and evaluator as tasks of one
 //!   process, speaking gRPC over in-memory connections; the run folder and `summary.json`.
 
+pub mod campaign;
 pub mod config;
+pub mod rundir;
 pub mod system;
 
 pub use config::ExperimentConfig;

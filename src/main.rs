@@ -56,6 +56,8 @@ enum Command {
     Cluster(cmd::cluster::ClusterArgs),
     /// Train: replay-server, learner, actors and evaluator in one process (in-memory gRPC).
     Train(cmd::train::TrainArgs),
+    /// Campaigns of runs: `hwr campaign run|status FILE` (campaigns/*.toml).
+    Campaign(cmd::campaign::CampaignArgs),
     /// Learning curves (success vs learner updates) of one or more runs, as a PNG.
     Plot(cmd::plot::PlotArgs),
 }
@@ -79,6 +81,7 @@ fn main() -> std::process::ExitCode {
         Command::Cluster(args) => cmd::cluster::run(args),
         Command::Train(args) => cmd::train::run(args),
         Command::Plot(args) => cmd::plot::run(args),
+        Command::Campaign(args) => cmd::campaign::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -259,6 +259,16 @@ fn append_jsonl(path: &Path, v: &impl Serialize) -> Result<(), ActorError> {
 /// The file the evaluator appends each evaluation to (the learning curve).
 pub const CURVE_FILE: &str = "evaluations.jsonl";
 
+/// The learner step of the last readable evaluation in a curve file, if any. The evaluator of a
+/// resumed run continues its curve from there instead of starting it again.
+pub fn curve_last_step(path: &Path) -> Option<u64> {
+    let text = std::fs::read_to_string(path).ok()?;
+    text.lines()
+        .filter_map(|l| serde_json::from_str::<Evaluation>(l).ok())
+        .map(|e| e.learner_step)
+        .max()
+}
+
 /// The evaluator role: evaluates whenever the weights advance by `every_updates` learner
 /// updates (appending to `dir/evaluations.jsonl` and reporting to the learner), and once the
 /// learner reports `finished`, evaluates its final weights with `episodes` per level and
@@ -287,7 +297,7 @@ pub async fn run_evaluator(
     let (wtx, mut wrx) = watch::channel::<Option<WeightsUpdate>>(None);
     let watcher = tokio::spawn(watch_weights(learner.clone(), wtx, stop_rx));
     let mut status_client = learner;
-    let mut last_eval_step: Option<u64> = None;
+    let mut last_eval_step: Option<u64> = curve_last_step(&dir.join(CURVE_FILE));
     let mut tick = tokio::time::interval(Duration::from_millis(500));
     tokio::pin!(shutdown);
 

@@ -23,7 +23,12 @@
 //! runs/<name>/evaluation.txt     the final table (the evaluator)
 //! runs/<name>/summary.json       ClusterSummary (the evaluator's RunSummary, completed here)
 //! ```
-//! A previous run folder of the same name is moved to `<name>.previous` first.
+//! A previous run folder of the same name is moved to `<name>.previous` first, unless `--resume`:
+//! then the folder is kept, the learner continues from its newest complete checkpoint
+//! (`hwr learner --resume`), the replay server restores its newest complete checkpoint (which
+//! needs `[replay] checkpoint_dir`), the learning curve is cut back to the learner's step and the
+//! evaluator continues it, and the actors get fresh seeds derived from that step (see
+//! [`hwr::rundir`]). With no learner checkpoint yet, `--resume` starts the run afresh.
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -96,14 +101,31 @@ pub struct ClusterUpArgs {
     /// Restarts each actor gets over the run before its next crash fails the run.
     #[arg(long, value_name = "N", default_value_t = 5)]
     pub max_restarts: u32,
+    /// Continue a stopped run in its folder: the learner's and the replay server's newest
+    /// checkpoints, the same config (refused if it differs). Needs `[replay] checkpoint_dir`.
+    /// Without a learner checkpoint yet, the run starts afresh.
+    #[arg(long)]
+    pub resume: bool,
     /// Print the summary as one JSON object on stdout instead of the table.
     #[arg(long)]
     pub json: bool,
 }
 
+/// How a cluster run that did not fail ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ended {
+    /// The final evaluation is in `summary.json`.
+    Completed,
+    /// Stopped by Ctrl-C/SIGTERM; every role has exited. `code` is the exit status to use.
+    Stopped { code: i32 },
+}
+
 pub fn run(args: ClusterArgs) -> anyhow::Result<()> {
     match args.which {
-        ClusterCommand::Up(a) => up(a),
+        ClusterCommand::Up(a) => match up(a)? {
+            Ended::Completed => Ok(()),
+            Ended::Stopped { code } => std::process::exit(code),
+        },
     }
 }
 
@@ -174,7 +196,9 @@ fn fresh_run_dir(dir: &Path) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))
 }
 
-pub fn up(args: ClusterUpArgs) -> anyhow::Result<()> {
+/// Runs one experiment as a local cluster (what `hwr cluster up` does; `hwr campaign run` calls
+/// it for each run). A failed role is an error.
+pub fn up(args: ClusterUpArgs) -> anyhow::Result<Ended> {
     let mut cfg = ExperimentConfig::from_file(&args.config)?;
     if let Some(n) = args.actors {
         cfg.actors = n as usize;
@@ -197,7 +221,22 @@ pub fn up(args: ClusterUpArgs) -> anyhow::Result<()> {
     }
     let hwr = std::env::current_exe().context("finding the hwr executable")?;
     let run_dir = cfg.run_dir();
-    fresh_run_dir(&run_dir)?;
+    let resumed = if args.resume {
+        hwr::rundir::prepare_resume(&run_dir, &cfg)
+            .with_context(|| format!("--resume {}", run_dir.display()))?
+    } else {
+        None
+    };
+    match &resumed {
+        Some(r) => eprintln!(
+            "resuming {} at learner step {} ({}; {} later curve points dropped)",
+            run_dir.display(),
+            r.learner_step,
+            r.learner_checkpoint.display(),
+            r.curve_points_dropped
+        ),
+        None => fresh_run_dir(&run_dir)?,
+    }
     let cfg_path = run_dir.join("config.toml");
     std::fs::write(&cfg_path, cfg.to_toml())
         .with_context(|| format!("writing {}", cfg_path.display()))?;
@@ -219,11 +258,14 @@ pub fn up(args: ClusterUpArgs) -> anyhow::Result<()> {
             .args(["replay-server", "--config", &cfg_arg])
             .args(["--listen", &replay.to_string(), "--metrics-listen", &metrics.to_string()])
             .health_grpc(replay, "");
-        let learner_role = common(RoleSpec::critical("learner", &hwr))
+        let mut learner_role = common(RoleSpec::critical("learner", &hwr))
             .args(["learner", "--config", &cfg_arg, "--run-dir", &run_arg])
             .args(["--listen", &learner.to_string(), "--replay", &replay_url])
             .args(["--connect-timeout", "30s"])
             .health_grpc(learner, "");
+        if resumed.is_some() {
+            learner_role = learner_role.args(["--resume"]);
+        }
         let mut last = Vec::new();
         let eval_health = addr()?;
         last.push(
@@ -238,6 +280,7 @@ pub fn up(args: ClusterUpArgs) -> anyhow::Result<()> {
         for i in 0..cfg.actors {
             let health = addr()?;
             let summary = run_dir.join("actors").join(format!("actor-{i}.json"));
+            let seed = hwr::rundir::actor_seed(cfg.seed, i as u64, resumed.as_ref().map(|r| r.learner_step));
             last.push(
                 one_thread(common(RoleSpec::restartable(
                     format!("actor-{i}"),
@@ -246,6 +289,7 @@ pub fn up(args: ClusterUpArgs) -> anyhow::Result<()> {
                     args.max_restarts,
                 )))
                 .args(["actor", "--config", &cfg_arg, "--id", &i.to_string()])
+                .args(["--seed", &seed.to_string()])
                 .args(["--replay", &replay_url, "--learner", &learner_url])
                 .args(["--health-listen", &health.to_string(), "--connect-timeout", "30s"])
                 .args(["--summary-out", &summary.display().to_string()])
@@ -333,7 +377,7 @@ pub fn up(args: ClusterUpArgs) -> anyhow::Result<()> {
                 "stopped on request; every role has exited. Logs: {}",
                 run_dir.join("logs").display()
             );
-            std::process::exit(code);
+            return Ok(Ended::Stopped { code });
         }
         // The ending names the failed role and its log ("failed: learner … ; see …/learner.log").
         bail!("the run {}", outcome.ending);
@@ -349,7 +393,8 @@ pub fn up(args: ClusterUpArgs) -> anyhow::Result<()> {
     summary.cluster = Some(serde_json::to_value(&cluster)?);
     write_json(&summary_path, &summary)?;
     if args.json {
-        return crate::cmd::print_json(&summary);
+        crate::cmd::print_json(&summary)?;
+        return Ok(Ended::Completed);
     }
     println!(
         "final evaluation at learner step {} ({:.0} s, {} env steps, {:.0} env steps/s):",
@@ -357,7 +402,7 @@ pub fn up(args: ClusterUpArgs) -> anyhow::Result<()> {
     );
     print!("{}", summary.table);
     println!("summary: {}", summary_path.display());
-    Ok(())
+    Ok(Ended::Completed)
 }
 
 /// Actors and the evaluator run one libtorch thread each unless the user chose otherwise, so

@@ -1,6 +1,7 @@
 //! Subcommand implementations, one module per area. Each is thin: parse, call a library, print.
 
 pub mod bench;
+pub mod campaign;
 pub mod cluster;
 pub mod doctor;
 pub mod models;

@@ -38,10 +38,13 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
     Ok((p(w)?, p(h)?))
 }
 
-/// One run's curve per level: (learner step, success).
-struct Curve {
-    label: String,
-    points: Vec<(env::Level, u64, f64)>,
+/// One curve per level: (level, learner step, success fraction).
+pub struct Curve {
+    /// Legend text; `None` leaves the curve out of the legend (e.g. a further seed).
+    pub label: Option<String>,
+    /// `None`: the next colour of plotters' palette.
+    pub color: Option<RGBColor>,
+    pub points: Vec<(env::Level, u64, f64)>,
 }
 
 fn read_curve(dir: &Path) -> anyhow::Result<Curve> {
@@ -72,7 +75,11 @@ fn read_curve(dir: &Path) -> anyhow::Result<Curve> {
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| dir.display().to_string());
-    Ok(Curve { label, points })
+    Ok(Curve {
+        label: Some(label),
+        color: None,
+        points,
+    })
 }
 
 pub fn run(args: PlotArgs) -> anyhow::Result<()> {
@@ -96,11 +103,27 @@ pub fn run(args: PlotArgs) -> anyhow::Result<()> {
     {
         bail!("no run has evaluations on the requested level");
     }
-    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+    draw_curves(&args.out, args.size, &levels, &curves)?;
+    eprintln!("wrote {}", args.out.display());
+    Ok(())
+}
+
+/// Draws `curves` into a PNG at `out`, one panel of `size` per level (success % against
+/// learner updates). `hwr plot` and `hwr campaign report` (Fig. 6/7) draw with it.
+pub fn draw_curves(
+    out: &Path,
+    size: (u32, u32),
+    levels: &[env::Level],
+    curves: &[Curve],
+) -> anyhow::Result<()> {
+    if levels.is_empty() {
+        bail!("{}: no level to draw", out.display());
+    }
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    let (w, h) = args.size;
-    let root = png_root(&args.out, (w, h * levels.len() as u32))?;
+    let (w, h) = size;
+    let root = png_root(out, (w, h * levels.len() as u32))?;
     let panels = root.split_evenly((levels.len(), 1));
     let max_step = curves
         .iter()
@@ -108,8 +131,8 @@ pub fn run(args: PlotArgs) -> anyhow::Result<()> {
         .max()
         .unwrap_or(1)
         .max(1);
-    let err = |e: &dyn std::fmt::Display| anyhow!("drawing {}: {e}", args.out.display());
-    for (panel, level) in panels.iter().zip(&levels) {
+    let err = |e: &dyn std::fmt::Display| anyhow!("drawing {}: {e}", out.display());
+    for (panel, level) in panels.iter().zip(levels) {
         let mut chart = ChartBuilder::on(panel)
             .caption(
                 format!("success on {} test workspaces", level.name()),
@@ -128,7 +151,9 @@ pub fn run(args: PlotArgs) -> anyhow::Result<()> {
             .draw()
             .map_err(|e| err(&e))?;
         for (i, c) in curves.iter().enumerate() {
-            let color = Palette99::pick(i).to_rgba();
+            let color = c
+                .color
+                .map_or(Palette99::pick(i).to_rgba(), |c| c.to_rgba());
             let pts: Vec<(u64, f64)> = c
                 .points
                 .iter()
@@ -138,13 +163,14 @@ pub fn run(args: PlotArgs) -> anyhow::Result<()> {
             if pts.is_empty() {
                 continue;
             }
-            chart
+            let line = chart
                 .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
-                .map_err(|e| err(&e))?
-                .label(c.label.clone())
-                .legend(move |(x, y)| {
+                .map_err(|e| err(&e))?;
+            if let Some(label) = &c.label {
+                line.label(label.clone()).legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
                 });
+            }
             chart
                 .draw_series(pts.into_iter().map(|p| Circle::new(p, 3, color.filled())))
                 .map_err(|e| err(&e))?;
@@ -159,6 +185,5 @@ pub fn run(args: PlotArgs) -> anyhow::Result<()> {
             .map_err(|e| err(&e))?;
     }
     root.present().map_err(|e| err(&e))?;
-    eprintln!("wrote {}", args.out.display());
     Ok(())
 }

@@ -548,11 +548,17 @@ Offline (--checkpoint DIR --level L): loads a learner checkpoint (a step-* folde
 folder or a run folder: the newest complete checkpoint in it), runs --episodes deterministic
 episodes on the test buffer of level L and prints the table (or one JSON object with --json).
 Without --config it uses the config.toml of the run folder the checkpoint is in, if any.
+--policy FILE instead of --checkpoint evaluates a shipped policy (results/<campaign>/<run>/
+policy.safetensors), without a checkpoint folder; without --config it uses the config.toml
+beside the file (or above it), if any. The same config and eval.seed give the same episodes as
+the run's final evaluation.
 
 Examples:
   hwr evaluate --config configs/empty-sl.toml --learner https://learner:50052 --tls-ca ca.pem
   hwr evaluate --checkpoint runs/empty-sl --level medium --episodes 1000 --json \\
-    --episodes-out medium.jsonl")]
+    --episodes-out medium.jsonl
+  hwr evaluate --policy results/report/medium-rp/policy.safetensors --level hard \\
+    --episodes 1000 --episodes-out hard.jsonl")]
 pub struct EvaluateArgs {
     /// The experiment's TOML file [offline: default the checkpoint's run folder's config.toml].
     #[arg(long, value_name = "FILE.toml", env = "HWR_CONFIG_FILE")]
@@ -565,8 +571,8 @@ pub struct EvaluateArgs {
         long,
         value_name = "URL",
         env = "HWR_LEARNER",
-        conflicts_with = "checkpoint",
-        required_unless_present = "checkpoint"
+        conflicts_with_all = ["checkpoint", "policy"],
+        required_unless_present_any = ["checkpoint", "policy"]
     )]
     pub learner: Option<String>,
     /// Online: serve gRPC health alone, in plaintext, here (for Kubernetes probes).
@@ -586,8 +592,16 @@ pub struct EvaluateArgs {
     #[command(flatten)]
     pub connect: ConnectFlags,
     /// Offline: a learner checkpoint folder, a checkpoints/ folder or a run folder.
-    #[arg(long, value_name = "DIR", requires = "level")]
+    #[arg(
+        long,
+        value_name = "DIR",
+        requires = "level",
+        conflicts_with = "policy"
+    )]
     pub checkpoint: Option<PathBuf>,
+    /// Offline: a policy file (`model::Policy` bytes, e.g. results/<campaign>/<run>/policy.safetensors).
+    #[arg(long, value_name = "FILE", requires = "level")]
+    pub policy: Option<PathBuf>,
     /// Offline: the level whose test buffer is evaluated (empty, easy, medium, hard).
     #[arg(long)]
     pub level: Option<Level>,
@@ -619,7 +633,7 @@ pub struct RunSummary {
 }
 
 pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
-    if args.checkpoint.is_some() {
+    if args.checkpoint.is_some() || args.policy.is_some() {
         return offline(args);
     }
     let Some(config) = args.config.clone() else {
@@ -711,34 +725,51 @@ fn resolve_checkpoint(p: &Path) -> anyhow::Result<PathBuf> {
 
 #[derive(Serialize)]
 struct OfflineResult<'a> {
+    /// The checkpoint folder or the policy file evaluated.
     checkpoint: String,
     learner_step: u64,
     result: &'a actor::LevelResult,
     seconds: f64,
 }
 
+/// What an offline evaluation evaluates.
+enum Offline {
+    Checkpoint(PathBuf),
+    Policy(PathBuf),
+}
+
 fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
-    let Some(ckpt_arg) = args.checkpoint.as_deref() else {
-        bail!("--checkpoint is required offline");
-    };
     let Some(level) = args.level else {
-        bail!("--level is required with --checkpoint");
+        bail!("--level is required with --checkpoint or --policy");
     };
-    let ckpt = resolve_checkpoint(ckpt_arg)?;
+    let source = match (&args.checkpoint, &args.policy) {
+        (Some(c), None) => Offline::Checkpoint(resolve_checkpoint(c)?),
+        (None, Some(p)) => {
+            if !p.is_file() {
+                bail!("--policy {}: no such file", p.display());
+            }
+            Offline::Policy(p.clone())
+        }
+        _ => bail!("give one of --checkpoint DIR and --policy FILE"),
+    };
+    let origin = match &source {
+        Offline::Checkpoint(c) | Offline::Policy(c) => c.clone(),
+    };
     let cfg = match &args.config {
         Some(p) => ExperimentConfig::from_file(p)?,
-        None => match ckpt
+        None => match origin
             .ancestors()
+            .skip(1)
             .map(|a| a.join("config.toml"))
             .find(|c| c.is_file())
         {
             Some(c) => {
-                tracing::info!(config = %c.display(), "using the run folder's config");
+                tracing::info!(config = %c.display(), "using the config beside it");
                 ExperimentConfig::from_file(&c)?
             }
             None => {
                 tracing::warn!(
-                    "no --config and no config.toml above the checkpoint: using the defaults"
+                    "no --config and no config.toml beside or above it: using the defaults"
                 );
                 ExperimentConfig::default()
             }
@@ -760,13 +791,28 @@ fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
         );
     }
     let started = Instant::now();
-    let (meta, ddpg) = learner::checkpoint::load(&ckpt, model::Device::Cpu)
-        .with_context(|| format!("loading the checkpoint {}", ckpt.display()))?;
-    let policy = ddpg.policy(model::Device::Cpu)?;
+    let (policy, meta) = match &source {
+        Offline::Checkpoint(ckpt) => {
+            let (meta, ddpg) = learner::checkpoint::load(ckpt, model::Device::Cpu)
+                .with_context(|| format!("loading the checkpoint {}", ckpt.display()))?;
+            (ddpg.policy(model::Device::Cpu)?, meta)
+        }
+        Offline::Policy(p) => {
+            let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
+            let policy = model::Policy::from_bytes(&bytes, model::Device::Cpu)
+                .with_context(|| format!("--policy {}: not policy weights", p.display()))?;
+            let meta = learner::checkpoint::Meta {
+                learner_step: policy.step(),
+                weights_version: 0,
+            };
+            (policy, meta)
+        }
+    };
+    let ckpt = origin;
     let encoder = load_encoder(&cfg)?;
     let buffer = cfg.world.test_buffer(level);
     let latents = actor::Latents::for_buffer(encoder, &buffer)?;
-    tracing::info!(checkpoint = %ckpt.display(), step = meta.learner_step, %level, episodes, "evaluating");
+    tracing::info!(source = %ckpt.display(), step = meta.learner_step, %level, episodes, "evaluating");
     let (result, eps) = actor::evaluate_level(
         &policy,
         &buffer,
@@ -804,7 +850,12 @@ fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
         is_final: false,
     };
     println!(
-        "checkpoint {} (learner step {}), test buffer:",
+        "{} {} (learner step {}), test buffer:",
+        if args.policy.is_some() {
+            "policy"
+        } else {
+            "checkpoint"
+        },
         ckpt.display(),
         meta.learner_step
     );

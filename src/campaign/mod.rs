@@ -1,0 +1,528 @@
+//! Campaigns: a TOML file (`campaigns/*.toml`) listing runs, run one after another as local
+//! clusters by `hwr campaign run`, with their committed results and the generated report.
+//!
+//! # Layout
+//! - this module: [`CampaignFile`] (the file's schema), [`Campaign::load`] (runs expanded over
+//!   their seeds, each with its effective [`ExperimentConfig`]), [`runs_root`] (where run folders
+//!   live: `$HWR_RUNS`, else `~/.cache/hwr/runs`), the campaign lock.
+//! - [`status`]: what state each run is in (done, running, stopped, not started) with ETAs.
+//! - [`results`]: what `results/<campaign>/<run>/` holds and how it is exported from a run
+//!   folder (summary, curve, config, final policy weights; never checkpoints or logs).
+//! - [`report`]: `docs/results.md` from `results/`, with the report's published figures beside.
+//! - [`stats`]: mean and Student-t 95% interval over seeds.
+//!
+//! A campaign file:
+//! ```toml
+//! description = "why these runs"
+//! # applied to every run's config before the run's own `set` (deep merge of TOML tables)
+//! [set.learner]
+//! checkpoint_every = 20000
+//! [set.replay]
+//! checkpoint_every = "5m"
+//!
+//! [[runs]]
+//! name = "medium-ct"
+//! config = "configs/medium-ct-short.toml"   # relative to the working directory
+//! seeds = [0, 1, 2]                          # three runs: medium-ct-seed0, -seed1, -seed2
+//! total_updates = 200000
+//! set = { actor = { strategy = "ct" } }
+//! ```
+//! A run's config gets, in this order: the base file, the campaign's `set`, the run's `set`,
+//! `total_updates`, the seed (`seed` for the actors and `ddpg.seed` for the networks; the
+//! workspace buffers and the test episodes keep theirs, so seeds are evaluated alike), its name,
+//! `runs_dir = <runs root>/<campaign>`, and `replay.checkpoint_dir = <run folder>/replay` unless
+//! the file sets one.
+//!
+//! **Checkpoint intervals bound what a stop loses:** a campaign run needs a learner
+//! `checkpoint_every` and a replay `checkpoint_every`; [`Campaign::load`] refuses runs without.
+
+pub mod report;
+pub mod results;
+pub mod stats;
+pub mod status;
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::ExperimentConfig;
+
+/// The environment variable that overrides where run folders live.
+pub const RUNS_ENV: &str = "HWR_RUNS";
+
+/// Why a campaign was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum CampaignError {
+    #[error("reading {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: {message}")]
+    Invalid { path: PathBuf, message: String },
+    #[error("{path}, run {run:?}: {message}")]
+    Run {
+        path: PathBuf,
+        run: String,
+        message: String,
+    },
+    #[error("{op} {path}: {source}")]
+    Io {
+        op: &'static str,
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{0}")]
+    Other(String),
+}
+
+/// The schema of `campaigns/*.toml`.
+#[derive(Clone, Debug, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct CampaignFile {
+    /// The campaign's name [default: the file's stem]: its run folders are
+    /// `<runs root>/<name>/<run>` and its results `results/<name>/<run>`.
+    pub name: Option<String>,
+    /// What the campaign is for (shown in the report).
+    #[serde(default)]
+    pub description: String,
+    /// Set in every run's config before the run's own `set`.
+    #[serde(default)]
+    pub set: toml::Table,
+    pub runs: Vec<RunEntry>,
+}
+
+/// One entry of `[[runs]]`: one run, or one per seed.
+#[derive(Clone, Debug, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunEntry {
+    pub name: String,
+    /// The base experiment file, relative to the working directory.
+    pub config: PathBuf,
+    /// The run's seed (actors' `seed` and `ddpg.seed`).
+    pub seed: Option<u64>,
+    /// One run per seed, named `<name>-seed<s>`.
+    pub seeds: Option<Vec<u64>>,
+    /// Override `learner.total_updates`.
+    pub total_updates: Option<u64>,
+    /// Values set in this run's config (deep merge of TOML tables).
+    #[serde(default)]
+    pub set: toml::Table,
+}
+
+/// One run of a campaign, ready to start.
+#[derive(Clone, Debug)]
+pub struct PlannedRun {
+    pub name: String,
+    /// The base experiment file.
+    pub base_config: PathBuf,
+    pub seed: Option<u64>,
+    /// The entry's name (the same for every seed of an entry).
+    pub group: String,
+    /// The effective config (`runs_dir` and `name` already point at the run folder).
+    pub config: ExperimentConfig,
+}
+
+impl PlannedRun {
+    pub fn dir(&self) -> PathBuf {
+        self.config.run_dir()
+    }
+}
+
+/// A loaded campaign.
+#[derive(Clone, Debug)]
+pub struct Campaign {
+    pub name: String,
+    pub file: PathBuf,
+    pub description: String,
+    /// `<runs root>/<name>`.
+    pub dir: PathBuf,
+    pub runs: Vec<PlannedRun>,
+}
+
+/// Where run folders live: `$HWR_RUNS`, else `$XDG_CACHE_HOME/hwr/runs`, else
+/// `~/.cache/hwr/runs` — outside the checkout, which may be replaced while a campaign runs.
+pub fn runs_root() -> Result<PathBuf, CampaignError> {
+    if let Some(d) = std::env::var_os(RUNS_ENV).filter(|d| !d.is_empty()) {
+        return Ok(PathBuf::from(d));
+    }
+    if let Some(d) = std::env::var_os("XDG_CACHE_HOME").filter(|d| !d.is_empty()) {
+        return Ok(PathBuf::from(d).join("hwr").join("runs"));
+    }
+    match std::env::var_os("HOME").filter(|d| !d.is_empty()) {
+        Some(h) => Ok(PathBuf::from(h).join(".cache").join("hwr").join("runs")),
+        None => Err(CampaignError::Other(format!(
+            "neither ${RUNS_ENV} nor $HOME is set; set {RUNS_ENV} to the folder for run folders"
+        ))),
+    }
+}
+
+/// Merges `over` into `base`: tables merge key by key, everything else is replaced.
+pub fn deep_merge(base: &mut toml::Table, over: &toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => deep_merge(b, o),
+            _ => {
+                base.insert(k.clone(), v.clone());
+            }
+        }
+    }
+}
+
+fn valid_name(n: &str) -> bool {
+    !n.is_empty()
+        && !n.starts_with('.')
+        && n.chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+}
+
+impl Campaign {
+    /// Reads a campaign file, with run folders under `runs_root`.
+    pub fn load(path: &Path, runs_root: &Path) -> Result<Campaign, CampaignError> {
+        let text = std::fs::read_to_string(path).map_err(|source| CampaignError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml(&text, path, runs_root)
+    }
+
+    /// Parses campaign TOML; `path` names it in errors (and gives the default name).
+    pub fn from_toml(text: &str, path: &Path, runs_root: &Path) -> Result<Campaign, CampaignError> {
+        let invalid = |message: String| CampaignError::Invalid {
+            path: path.to_path_buf(),
+            message,
+        };
+        let file: CampaignFile = toml::from_str(text).map_err(|e| invalid(e.to_string()))?;
+        let name = match &file.name {
+            Some(n) => n.clone(),
+            None => path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+        };
+        if !valid_name(&name) {
+            return Err(invalid(format!(
+                "campaign name {name:?} must be non-empty and use only letters, digits, '-', '_' and '.'"
+            )));
+        }
+        if file.runs.is_empty() {
+            return Err(invalid("no [[runs]]".into()));
+        }
+        let dir = runs_root.join(&name);
+        let mut runs = Vec::new();
+        for entry in &file.runs {
+            let run_err = |message: String| CampaignError::Run {
+                path: path.to_path_buf(),
+                run: entry.name.clone(),
+                message,
+            };
+            let seeds: Vec<Option<u64>> = match (&entry.seed, &entry.seeds) {
+                (Some(_), Some(_)) => return Err(run_err("give seed or seeds, not both".into())),
+                (_, Some(s)) if s.is_empty() => return Err(run_err("seeds is empty".into())),
+                (_, Some(s)) => s.iter().map(|&s| Some(s)).collect(),
+                (s, None) => vec![*s],
+            };
+            let base_text = std::fs::read_to_string(&entry.config).map_err(|e| {
+                run_err(format!(
+                    "reading the config {}: {e}",
+                    entry.config.display()
+                ))
+            })?;
+            let base: toml::Table = toml::from_str(&base_text)
+                .map_err(|e| run_err(format!("{}: {e}", entry.config.display())))?;
+            for seed in seeds {
+                let run_name = match (&entry.seeds, seed) {
+                    (Some(_), Some(s)) => format!("{}-seed{s}", entry.name),
+                    _ => entry.name.clone(),
+                };
+                let run_err = |message: String| CampaignError::Run {
+                    path: path.to_path_buf(),
+                    run: run_name.clone(),
+                    message,
+                };
+                if !valid_name(&run_name) {
+                    return Err(run_err(
+                        "a run name must use only letters, digits, '-', '_' and '.'".into(),
+                    ));
+                }
+                if runs.iter().any(|r: &PlannedRun| r.name == run_name) {
+                    return Err(run_err("two runs have this name".into()));
+                }
+                let mut t = base.clone();
+                deep_merge(&mut t, &file.set);
+                deep_merge(&mut t, &entry.set);
+                // Where the run lives, set before parsing (the replay's checkpoint_every is
+                // validated against its checkpoint_dir).
+                let run_dir = dir.join(&run_name);
+                let path_value = |p: &Path| toml::Value::String(p.display().to_string());
+                t.insert("name".into(), toml::Value::String(run_name.clone()));
+                t.insert("runs_dir".into(), path_value(&dir));
+                let replay = t
+                    .entry("replay")
+                    .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+                if let toml::Value::Table(replay) = replay
+                    && !replay.contains_key("checkpoint_dir")
+                {
+                    replay.insert("checkpoint_dir".into(), path_value(&run_dir.join("replay")));
+                }
+                let text = toml::to_string(&t).map_err(|e| run_err(e.to_string()))?;
+                let mut cfg = ExperimentConfig::from_toml(&text, &entry.config)
+                    .map_err(|e| run_err(format!("the merged config: {e}")))?;
+                if let Some(n) = entry.total_updates {
+                    cfg.learner.total_updates = n;
+                }
+                if let Some(s) = seed {
+                    cfg.seed = s;
+                    cfg.ddpg.seed = s;
+                }
+                cfg.validate().map_err(run_err)?;
+                if cfg.learner.checkpoint_every == 0 || cfg.replay.checkpoint_every.is_none() {
+                    return Err(run_err(
+                        "a campaign run needs learner.checkpoint_every > 0 and replay.checkpoint_every \
+                         (e.g. set them in the campaign's [set]), so that a stop loses little"
+                            .into(),
+                    ));
+                }
+                runs.push(PlannedRun {
+                    name: run_name,
+                    base_config: entry.config.clone(),
+                    seed,
+                    group: entry.name.clone(),
+                    config: cfg,
+                });
+            }
+        }
+        Ok(Campaign {
+            name,
+            file: path.to_path_buf(),
+            description: file.description.trim().to_string(),
+            dir,
+            runs,
+        })
+    }
+
+    /// The run called `name`.
+    pub fn run(&self, name: &str) -> Option<&PlannedRun> {
+        self.runs.iter().find(|r| r.name == name)
+    }
+
+    /// The campaign's lock file (who is running it).
+    pub fn lock_path(&self) -> PathBuf {
+        self.dir.join("campaign.lock")
+    }
+
+    /// Per-run bookkeeping of the campaign (attempts and their wall time).
+    pub fn attempts_path(&self, run: &str) -> PathBuf {
+        self.dir.join(".attempts").join(format!("{run}.json"))
+    }
+}
+
+/// `campaign.lock`: the process running a campaign and its current run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Lock {
+    pub pid: u32,
+    pub run: Option<String>,
+}
+
+/// Whether process `pid` is alive (and not a zombie).
+pub fn process_alive(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(stat) => stat
+            .rsplit_once(')')
+            .and_then(|(_, rest)| rest.split_whitespace().next())
+            .is_some_and(|state| state != "Z" && state != "X"),
+        Err(_) => false,
+    }
+}
+
+/// The live holder of a campaign's lock, if any.
+pub fn lock_holder(c: &Campaign) -> Option<Lock> {
+    let bytes = std::fs::read(c.lock_path()).ok()?;
+    let lock: Lock = serde_json::from_slice(&bytes).ok()?;
+    process_alive(lock.pid).then_some(lock)
+}
+
+/// Writes a JSON file atomically (temporary file, rename).
+pub fn write_json_atomic(path: &Path, v: &impl Serialize) -> Result<(), CampaignError> {
+    let io = |op, source| CampaignError::Io {
+        op,
+        path: path.to_path_buf(),
+        source,
+    };
+    if let Some(p) = path.parent() {
+        std::fs::create_dir_all(p).map_err(|e| io("create", e))?;
+    }
+    let tmp = path.with_extension("json.tmp");
+    let text =
+        serde_json::to_string_pretty(v).map_err(|e| io("encode", std::io::Error::other(e)))?;
+    std::fs::write(&tmp, text + "\n").map_err(|e| io("write", e))?;
+    std::fs::rename(&tmp, path).map_err(|e| io("rename", e))
+}
+
+/// Takes the campaign's lock for this process. Refused while another live process holds it.
+pub fn take_lock(c: &Campaign, run: Option<&str>) -> Result<(), CampaignError> {
+    if let Some(l) = lock_holder(c)
+        && l.pid != std::process::id()
+    {
+        return Err(CampaignError::Other(format!(
+            "campaign {} is already being run by process {} ({})",
+            c.name,
+            l.pid,
+            c.lock_path().display()
+        )));
+    }
+    write_json_atomic(
+        &c.lock_path(),
+        &Lock {
+            pid: std::process::id(),
+            run: run.map(str::to_string),
+        },
+    )
+}
+
+/// Removes the lock if this process holds it.
+pub fn release_lock(c: &Campaign) {
+    if lock_holder(c).is_some_and(|l| l.pid == std::process::id()) {
+        let _ = std::fs::remove_file(c.lock_path());
+    }
+}
+
+/// The attempts at one run: each start of its cluster, with its wall time.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Attempts {
+    pub attempts: Vec<Attempt>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Attempt {
+    /// Seconds since the Unix epoch.
+    pub started_unix_s: u64,
+    /// Wall seconds so far (updated while it runs, final when it ended).
+    pub wall_s: f64,
+    pub resumed_from_step: Option<u64>,
+    /// How it ended ("completed", "stopped", "failed: …"); none while running or if killed.
+    pub ending: Option<String>,
+}
+
+impl Attempts {
+    pub fn read(path: &Path) -> Attempts {
+        std::fs::read(path)
+            .ok()
+            .and_then(|b| serde_json::from_slice(&b).ok())
+            .unwrap_or_default()
+    }
+
+    /// Wall seconds over every attempt.
+    pub fn wall_s(&self) -> f64 {
+        self.attempts.iter().map(|a| a.wall_s).sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    const BASE: &str =
+        "name = \"base\"\n[actor]\nstrategy = \"ct\"\n[learner]\ntotal_updates = 1000\n";
+    const SET: &str =
+        "[set.learner]\ncheckpoint_every = 100\n[set.replay]\ncheckpoint_every = \"1m\"\n";
+
+    #[test]
+    fn runs_expand_over_seeds_with_their_overrides() {
+        let dir = tempfile::tempdir().unwrap();
+        let base = write(dir.path(), "base.toml", BASE);
+        let text = format!(
+            "{SET}\n[[runs]]\nname = \"a\"\nconfig = \"{b}\"\nseeds = [0, 1]\ntotal_updates = 500\n\
+             set = {{ actor = {{ strategy = \"rp\" }} }}\n\n[[runs]]\nname = \"b\"\nconfig = \"{b}\"\nseed = 9\n",
+            b = base.display()
+        );
+        let c =
+            Campaign::from_toml(&text, Path::new("campaigns/q.toml"), Path::new("/runs")).unwrap();
+        assert_eq!(c.name, "q");
+        let names: Vec<&str> = c.runs.iter().map(|r| r.name.as_str()).collect();
+        assert_eq!(names, ["a-seed0", "a-seed1", "b"]);
+        let a1 = &c.runs[1].config;
+        assert_eq!(a1.actor.strategy.name(), "rp");
+        assert_eq!((a1.seed, a1.ddpg.seed), (1, 1));
+        assert_eq!(a1.learner.total_updates, 500);
+        assert_eq!(a1.learner.checkpoint_every, 100);
+        assert_eq!(c.runs[1].dir(), Path::new("/runs/q/a-seed1"));
+        assert_eq!(
+            a1.replay.checkpoint_dir.as_deref(),
+            Some(Path::new("/runs/q/a-seed1/replay"))
+        );
+        let b = &c.runs[2].config;
+        assert_eq!(b.actor.strategy.name(), "ct");
+        assert_eq!((b.seed, b.learner.total_updates), (9, 1000));
+    }
+
+    #[test]
+    fn bad_campaigns_are_refused_naming_what_is_wrong() {
+        let dir = tempfile::tempdir().unwrap();
+        let base = write(dir.path(), "base.toml", BASE);
+        let b = base.display();
+        let cases = [
+            (format!("{SET}"), "runs"),
+            (
+                format!("{SET}[[runs]]\nname = \"a\"\nconfig = \"nope.toml\""),
+                "nope.toml",
+            ),
+            (
+                format!("{SET}[[runs]]\nname = \"a\"\nconfig = \"{b}\"\nseed = 1\nseeds = [2]"),
+                "seed or seeds",
+            ),
+            (
+                format!(
+                    "{SET}[[runs]]\nname = \"a\"\nconfig = \"{b}\"\n[[runs]]\nname = \"a\"\nconfig = \"{b}\""
+                ),
+                "two runs",
+            ),
+            (
+                format!("{SET}[[runs]]\nname = \"a b\"\nconfig = \"{b}\""),
+                "run name",
+            ),
+            (
+                format!(
+                    "{SET}[[runs]]\nname = \"a\"\nconfig = \"{b}\"\nset = {{ actor = {{ strategy = \"bogus\" }} }}"
+                ),
+                "bogus",
+            ),
+            (
+                format!("[[runs]]\nname = \"a\"\nconfig = \"{b}\""),
+                "checkpoint_every",
+            ),
+            (
+                format!("{SET}[[runs]]\nname = \"a\"\nconfig = \"{b}\"\ntypo = 1"),
+                "typo",
+            ),
+        ];
+        for (text, needle) in cases {
+            let err = Campaign::from_toml(&text, Path::new("c.toml"), Path::new("/r"))
+                .expect_err(&text)
+                .to_string();
+            assert!(err.contains(needle), "{text:?} gave {err:?}");
+        }
+    }
+
+    #[test]
+    fn deep_merge_merges_tables_and_replaces_values() {
+        let mut a: toml::Table = toml::from_str("[x]\na = 1\nb = 2\n[y]\nc = 3").unwrap();
+        let b: toml::Table = toml::from_str("[x]\nb = 5\n[z]\nd = 4").unwrap();
+        deep_merge(&mut a, &b);
+        let want: toml::Table =
+            toml::from_str("[x]\na = 1\nb = 5\n[y]\nc = 3\n[z]\nd = 4").unwrap();
+        assert_eq!(a, want);
+    }
+
+    #[test]
+    fn a_dead_process_does_not_hold_the_lock() {
+        assert!(process_alive(std::process::id()));
+        assert!(!process_alive(u32::MAX - 1));
+    }
+}

@@ -1,0 +1,951 @@
+//! `docs/results.md`, generated from `results/` by `hwr campaign report`: never edited by hand.
+//!
+//! Layout: [`PAPER`] (the report's published Tables I–III, the reference figures), [`build`]
+//! (campaigns + their committed results → the markdown and the figures to draw), the sections it
+//! writes (runs and wall times; Fig. 6; Tables I–III beside the report's; the quick-settings
+//! table over seeds; Fig. 7; the discussion, every sentence of which is computed from the data).
+//!
+//! Which runs go where is read from each run's config: trained on `empty` → Fig. 6; trained on
+//! `medium` → Fig. 7 and the tables. A campaign whose strategies have one run each gives Tables
+//! I–III; one with several seeds per strategy gives the table of means with 95% t-intervals.
+//!
+//! Success figures say which straight-line test split them: the report's **box test** (the
+//! authors' clearance-box walk, the tables' "SL"/"No SL") and the **physical** one (the straight
+//! line under the collision rule); see `../shared/paper/NOTES.md`.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use env::Level;
+
+use super::results::{self, RunResult};
+use super::stats::{MeanCi, mean_ci};
+use super::status::human_duration;
+use super::{Campaign, CampaignError};
+
+/// One row of the report's Tables I–III, in percent.
+#[derive(Clone, Copy, Debug)]
+pub struct PaperRow {
+    /// The report's name of the method.
+    pub method: &'static str,
+    /// Ours (`actor.strategy`).
+    pub strategy: &'static str,
+    pub level: Level,
+    pub sl_feasible: f64,
+    pub total: f64,
+    pub sl: f64,
+    pub no_sl: f64,
+}
+
+const fn row(method: &'static str, strategy: &'static str, level: Level, v: [f64; 4]) -> PaperRow {
+    PaperRow {
+        method,
+        strategy,
+        level,
+        sl_feasible: v[0],
+        total: v[1],
+        sl: v[2],
+        no_sl: v[3],
+    }
+}
+
+/// The report's Tables I (easy), II (medium) and III (hard), agents trained on medium, 1000 test
+/// episodes per level; "SL" split by the box test. Copied from `hwr-report.txt`.
+pub const PAPER: [PaperRow; 15] = [
+    row(
+        "No relabeling",
+        "none",
+        Level::Easy,
+        [89.0, 88.0, 91.0, 62.0],
+    ),
+    row("CT-No-ZZ", "ct", Level::Easy, [90.0, 96.0, 99.0, 70.0]),
+    row(
+        "CT-ZZ",
+        "ct+zigzag-filter",
+        Level::Easy,
+        [87.0, 95.0, 99.0, 65.0],
+    ),
+    row("RP-No-ZZ", "rp", Level::Easy, [89.0, 94.0, 98.0, 61.0]),
+    row(
+        "RP-ZZ",
+        "rp+zigzag-filter",
+        Level::Easy,
+        [87.0, 90.0, 95.0, 60.0],
+    ),
+    row(
+        "No relabeling",
+        "none",
+        Level::Medium,
+        [55.0, 62.0, 91.0, 25.0],
+    ),
+    row("CT-No-ZZ", "ct", Level::Medium, [58.0, 64.0, 93.0, 23.0]),
+    row(
+        "CT-ZZ",
+        "ct+zigzag-filter",
+        Level::Medium,
+        [54.0, 63.0, 94.0, 27.0],
+    ),
+    row("RP-No-ZZ", "rp", Level::Medium, [59.0, 70.0, 97.0, 31.0]),
+    row(
+        "RP-ZZ",
+        "rp+zigzag-filter",
+        Level::Medium,
+        [59.0, 67.0, 93.0, 30.0],
+    ),
+    row(
+        "No relabeling",
+        "none",
+        Level::Hard,
+        [1.0, 31.0, 100.0, 30.0],
+    ),
+    row("CT-No-ZZ", "ct", Level::Hard, [1.0, 32.0, 75.0, 32.0]),
+    row(
+        "CT-ZZ",
+        "ct+zigzag-filter",
+        Level::Hard,
+        [1.0, 34.0, 100.0, 34.0],
+    ),
+    row("RP-No-ZZ", "rp", Level::Hard, [1.0, 40.0, 100.0, 40.0]),
+    row(
+        "RP-ZZ",
+        "rp+zigzag-filter",
+        Level::Hard,
+        [1.0, 38.0, 80.0, 38.0],
+    ),
+];
+
+/// The medium strategies in the report's row order.
+pub const MEDIUM_STRATEGIES: [&str; 5] =
+    ["none", "ct", "ct+zigzag-filter", "rp", "rp+zigzag-filter"];
+/// The empty-workspace strategies of Fig. 6.
+pub const EMPTY_STRATEGIES: [&str; 4] = ["none", "ct", "ct+zigzag-filter", "sl"];
+/// The test levels of Tables I–III.
+pub const TABLE_LEVELS: [Level; 3] = [Level::Easy, Level::Medium, Level::Hard];
+
+/// The report's colours (Fig. 6 and 7 captions): orange none, dark blue ct, red
+/// ct+zigzag-filter, light blue sl (Fig. 6) or rp (Fig. 7), pink rp+zigzag-filter.
+pub fn colour(strategy: &str) -> (u8, u8, u8) {
+    match strategy {
+        "none" => (255, 127, 14),
+        "ct" => (20, 40, 140),
+        "ct+zigzag-filter" => (214, 39, 40),
+        "sl" | "rp" => (90, 180, 235),
+        "rp+zigzag-filter" => (230, 110, 190),
+        _ => (110, 110, 110),
+    }
+}
+
+/// The report's name of one of our strategies.
+pub fn paper_method(strategy: &str) -> &'static str {
+    match strategy {
+        "sl" => "Straight line",
+        s => PAPER
+            .iter()
+            .find(|r| r.strategy == s)
+            .map_or("–", |r| r.method),
+    }
+}
+
+/// One curve of a figure.
+#[derive(Clone, Debug)]
+pub struct Series {
+    /// Legend text; `None` for further seeds of a strategy already in the legend.
+    pub label: Option<String>,
+    pub rgb: (u8, u8, u8),
+    /// (level, learner step, success fraction).
+    pub points: Vec<(Level, u64, f64)>,
+}
+
+/// A figure the report references, for the caller to draw (plotters lives in the binary).
+#[derive(Clone, Debug)]
+pub struct Figure {
+    /// Relative to the markdown file's folder.
+    pub file: PathBuf,
+    pub levels: Vec<Level>,
+    pub series: Vec<Series>,
+}
+
+/// The generated report.
+#[derive(Clone, Debug)]
+pub struct Report {
+    pub markdown: String,
+    pub figures: Vec<Figure>,
+}
+
+/// The straight-line split of one level result: (feasible fraction, success on SL episodes,
+/// success on the others).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Split {
+    pub feasible: f64,
+    pub sl: Option<f64>,
+    pub no_sl: Option<f64>,
+}
+
+/// The box-test split (the report's).
+pub fn box_split(l: &actor::LevelResult) -> Split {
+    Split {
+        feasible: l.sl_feasible,
+        sl: l.success_sl,
+        no_sl: l.success_no_sl,
+    }
+}
+
+/// The physical split (straight line under the collision rule), when the evaluation has it.
+pub fn physical_split(_l: &actor::LevelResult) -> Option<Split> {
+    None
+}
+
+/// A run's strategy and training level, from its config.
+fn kind(r: &RunResult) -> (&'static str, Level) {
+    (r.config.actor.strategy.name(), r.config.world.train_level)
+}
+
+fn level_of(r: &RunResult, level: Level) -> Option<&actor::LevelResult> {
+    r.evaluation.levels.iter().find(|l| l.level == level)
+}
+
+fn pct(v: Option<f64>) -> String {
+    v.map_or("–".into(), |v| format!("{:.1}", 100.0 * v))
+}
+
+fn pct0(v: f64) -> String {
+    format!("{v:.0}")
+}
+
+fn ci(m: Option<MeanCi>) -> String {
+    match m {
+        None => "–".into(),
+        Some(m) => match m.half_width {
+            Some(h) => format!("{:.1} ± {:.1}", 100.0 * m.mean, 100.0 * h),
+            None => format!("{:.1}", 100.0 * m.mean),
+        },
+    }
+}
+
+/// A campaign with what `results/` holds of it.
+pub struct Loaded<'a> {
+    pub campaign: &'a Campaign,
+    /// In the campaign's order; `None` for runs not in `results/` yet.
+    pub runs: Vec<(String, Option<RunResult>)>,
+}
+
+/// Reads the committed results of `campaigns` under `results_root`.
+pub fn load<'a>(
+    campaigns: &'a [Campaign],
+    results_root: &Path,
+) -> Result<Vec<Loaded<'a>>, CampaignError> {
+    campaigns
+        .iter()
+        .map(|c| {
+            let runs = c
+                .runs
+                .iter()
+                .map(|r| {
+                    let dir = results::run_results_dir(results_root, &c.name, &r.name);
+                    let res = if dir.join(results::SUMMARY).is_file() {
+                        Some(results::read(&dir)?)
+                    } else {
+                        None
+                    };
+                    Ok((r.name.clone(), res))
+                })
+                .collect::<Result<Vec<_>, CampaignError>>()?;
+            Ok(Loaded { campaign: c, runs })
+        })
+        .collect()
+}
+
+/// Builds the report. `command` is the command line that generates it (quoted in the file);
+/// `out_dir` is the markdown file's folder (figure paths are relative to it).
+pub fn build(loaded: &[Loaded], results_root: &Path, command: &str) -> Report {
+    let mut md = String::new();
+    let mut figures = Vec::new();
+    let _ = writeln!(md, "# Results\n");
+    let _ = writeln!(
+        md,
+        "<!-- Generated by `{command}` from {}/. Never edit by hand: change the code \
+         (src/campaign/report.rs) or the results and regenerate. -->\n",
+        results_root.display()
+    );
+    let _ = writeln!(
+        md,
+        "Generated by `{command}` from the committed results in `{root}/` (one folder per run: \
+         `summary.json`, `evaluations.jsonl`, `config.toml`, `policy.safetensors`). Success rates \
+         are percentages of the final evaluation's test episodes. \"SL\" / \"No SL\" split the \
+         episodes by whether a straight line solves them: **box** is the report's clearance-box \
+         test (its tables' split), **physical** the straight line under the collision rule \
+         (`../shared/paper/NOTES.md`). Any shipped policy re-evaluates with \
+         `hwr evaluate --policy {root}/<campaign>/<run>/policy.safetensors --level L --episodes N` \
+         (the same test seed as the table).\n",
+        root = results_root.display()
+    );
+    for l in loaded {
+        campaign_section(&mut md, &mut figures, l, command);
+    }
+    discussion(&mut md, loaded);
+    Report {
+        markdown: md,
+        figures,
+    }
+}
+
+fn campaign_section(md: &mut String, figures: &mut Vec<Figure>, l: &Loaded, command: &str) {
+    let c = l.campaign;
+    let _ = writeln!(md, "## Campaign `{}` ({})\n", c.name, c.file.display());
+    if !c.description.is_empty() {
+        let _ = writeln!(md, "{}\n", c.description);
+    }
+    // Runs and their wall times.
+    let _ = writeln!(
+        md,
+        "| run | base config | strategy | trained on | seed | updates | wall time | attempts |"
+    );
+    let _ = writeln!(md, "| --- | --- | --- | --- | --- | --- | --- | --- |");
+    for (name, r) in &l.runs {
+        let planned = c.run(name);
+        match r {
+            Some(r) => {
+                let (s, lv) = kind(r);
+                let _ = writeln!(
+                    md,
+                    "| {name} | `{}` | {s} | {} | {} | {} | {} | {} |",
+                    r.campaign.base_config.display(),
+                    lv.name(),
+                    r.campaign.seed.map_or("–".into(), |s| s.to_string()),
+                    r.learner_step,
+                    human_duration(r.campaign.wall_s),
+                    r.campaign.attempts
+                );
+            }
+            None => {
+                let _ = writeln!(
+                    md,
+                    "| {name} | `{}` | {} | {} | {} | not in results yet | – | – |",
+                    planned.map_or("?".into(), |p| p.base_config.display().to_string()),
+                    planned.map_or("?", |p| p.config.actor.strategy.name()),
+                    planned.map_or("?", |p| p.config.world.train_level.name()),
+                    planned
+                        .and_then(|p| p.seed)
+                        .map_or("–".into(), |s| s.to_string()),
+                );
+            }
+        }
+    }
+    let _ = writeln!(md);
+    let done: Vec<&RunResult> = l.runs.iter().filter_map(|(_, r)| r.as_ref()).collect();
+    let empty: Vec<&RunResult> = done
+        .iter()
+        .copied()
+        .filter(|r| kind(r).1 == Level::Empty)
+        .collect();
+    let medium: Vec<&RunResult> = done
+        .iter()
+        .copied()
+        .filter(|r| kind(r).1 == Level::Medium)
+        .collect();
+    if !empty.is_empty() {
+        fig6(md, figures, c, &empty, command);
+    }
+    if !medium.is_empty() {
+        let seeded = MEDIUM_STRATEGIES
+            .iter()
+            .any(|s| medium.iter().filter(|r| kind(r).0 == *s).count() > 1);
+        if seeded {
+            seeds_table(md, &medium);
+        } else {
+            tables(md, &medium);
+        }
+        fig7(md, figures, c, &medium, command);
+    }
+}
+
+/// Curves of `runs`, one colour per strategy, the legend naming each strategy once.
+fn series(runs: &[&RunResult], order: &[&str]) -> Vec<Series> {
+    let mut out = Vec::new();
+    for s in order {
+        let mut first = true;
+        for r in runs.iter().filter(|r| kind(r).0 == *s) {
+            let n = runs.iter().filter(|r| kind(r).0 == *s).count();
+            out.push(Series {
+                label: first.then(|| {
+                    if n > 1 {
+                        format!("{s} ({n} seeds)")
+                    } else {
+                        s.to_string()
+                    }
+                }),
+                rgb: colour(s),
+                points: r
+                    .curve
+                    .iter()
+                    .flat_map(|e| {
+                        e.levels
+                            .iter()
+                            .map(move |l| (l.level, e.learner_step, l.success))
+                    })
+                    .collect(),
+            });
+            first = false;
+        }
+    }
+    out
+}
+
+fn fig6(
+    md: &mut String,
+    figures: &mut Vec<Figure>,
+    c: &Campaign,
+    runs: &[&RunResult],
+    command: &str,
+) {
+    let file = PathBuf::from("figures").join(format!("{}-fig6.png", c.name));
+    figures.push(Figure {
+        file: file.clone(),
+        levels: vec![Level::Empty],
+        series: series(runs, &EMPTY_STRATEGIES),
+    });
+    let _ = writeln!(md, "### Fig. 6: sanity check in the empty workspace\n");
+    let _ = writeln!(md, "![Fig. 6, campaign {}]({})\n", c.name, file.display());
+    let _ = writeln!(
+        md,
+        "*Success on the empty test workspaces against learner updates (curve episodes per \
+         point as in each config's `eval.curve_episodes`). Orange: no relabeling (`none`), dark \
+         blue: cutting trajectory (`ct`), red: cutting trajectory with the zig-zag filter \
+         (`ct+zigzag-filter`), light blue: straight line (`sl`), the report's colours. The \
+         report's Fig. 6 shows the same four strategies; its data are not published, and its \
+         text says only that straight-line relabeling was expected to reach 100% very fast.* \
+         Made by `{command}`.\n"
+    );
+    let _ = writeln!(md, "| strategy | success on empty (final) | episodes |");
+    let _ = writeln!(md, "| --- | --- | --- |");
+    for s in EMPTY_STRATEGIES {
+        for r in runs.iter().filter(|r| kind(r).0 == s) {
+            if let Some(l) = level_of(r, Level::Empty) {
+                let _ = writeln!(
+                    md,
+                    "| {} | {} | {} |",
+                    r.name,
+                    pct(Some(l.success)),
+                    l.episodes
+                );
+            }
+        }
+    }
+    let _ = writeln!(md);
+}
+
+fn fig7(
+    md: &mut String,
+    figures: &mut Vec<Figure>,
+    c: &Campaign,
+    runs: &[&RunResult],
+    command: &str,
+) {
+    let file = PathBuf::from("figures").join(format!("{}-fig7.png", c.name));
+    let mut levels: Vec<Level> = runs
+        .iter()
+        .flat_map(|r| {
+            r.curve
+                .iter()
+                .flat_map(|e| e.levels.iter().map(|l| l.level))
+        })
+        .collect();
+    levels.sort_by_key(|l| TABLE_LEVELS.iter().position(|t| t == l).unwrap_or(9));
+    levels.dedup();
+    figures.push(Figure {
+        file: file.clone(),
+        levels,
+        series: series(runs, &MEDIUM_STRATEGIES),
+    });
+    let _ = writeln!(md, "### Fig. 7: training in medium workspaces\n");
+    let _ = writeln!(md, "![Fig. 7, campaign {}]({})\n", c.name, file.display());
+    let _ = writeln!(
+        md,
+        "*Success on the test workspaces of each level against learner updates. Orange: no \
+         relabeling (`none`), dark blue: cutting trajectory (`ct`), red: cutting trajectory with \
+         the zig-zag filter (`ct+zigzag-filter`), light blue: random passage (`rp`), pink: random \
+         passage with the zig-zag filter (`rp+zigzag-filter`), the report's colours; seeds of one \
+         strategy share its colour. The report's Fig. 7 shows the same five strategies on \
+         medium; its data are not published; its conclusion says that with relabeling the agent \
+         learns much faster than without.* Made by `{command}`.\n"
+    );
+}
+
+fn tables(md: &mut String, runs: &[&RunResult]) {
+    let numerals = ["I", "II", "III"];
+    let has_physical = runs
+        .iter()
+        .flat_map(|r| r.evaluation.levels.iter())
+        .any(|l| physical_split(l).is_some());
+    for (i, level) in TABLE_LEVELS.iter().enumerate() {
+        let _ = writeln!(
+            md,
+            "### Table {}: test accuracy on {} level workspaces\n",
+            numerals[i],
+            level.name()
+        );
+        let _ = write!(
+            md,
+            "| relabeling method | SL feasibility: report | ours (box) | total: report | ours | \
+             SL: report | ours (box) | No SL: report | ours (box) |"
+        );
+        if has_physical {
+            let _ = write!(
+                md,
+                " SL feasibility (physical) | SL (physical) | No SL (physical) |"
+            );
+        }
+        let _ = writeln!(md, " episodes |");
+        let cols = if has_physical { 13 } else { 10 };
+        let _ = writeln!(md, "|{}", " --- |".repeat(cols));
+        for s in MEDIUM_STRATEGIES {
+            let Some(p) = PAPER.iter().find(|p| p.strategy == s && p.level == *level) else {
+                continue;
+            };
+            let ours = runs
+                .iter()
+                .find(|r| kind(r).0 == s)
+                .and_then(|r| level_of(r, *level));
+            let b = ours.map(box_split);
+            let _ = write!(
+                md,
+                "| {} (`{s}`) | {} | {} | {} | {} | {} | {} | {} | {} |",
+                p.method,
+                pct0(p.sl_feasible),
+                pct(b.map(|b| b.feasible)),
+                pct0(p.total),
+                pct(ours.map(|l| l.success)),
+                pct0(p.sl),
+                pct(b.and_then(|b| b.sl)),
+                pct0(p.no_sl),
+                pct(b.and_then(|b| b.no_sl)),
+            );
+            if has_physical {
+                let ph = ours.and_then(physical_split);
+                let _ = write!(
+                    md,
+                    " {} | {} | {} |",
+                    pct(ph.map(|p| p.feasible)),
+                    pct(ph.and_then(|p| p.sl)),
+                    pct(ph.and_then(|p| p.no_sl))
+                );
+            }
+            let _ = writeln!(
+                md,
+                " {} |",
+                ours.map_or("–".into(), |l| l.episodes.to_string())
+            );
+        }
+        let _ = writeln!(md);
+    }
+}
+
+/// Mean ± interval over the seeds of each strategy, per level.
+fn seeds_table(md: &mut String, runs: &[&RunResult]) {
+    let has_physical = runs
+        .iter()
+        .flat_map(|r| r.evaluation.levels.iter())
+        .any(|l| physical_split(l).is_some());
+    let _ = writeln!(
+        md,
+        "### Over seeds: mean ± 95% interval (Student t, n − 1 degrees of freedom)\n"
+    );
+    let _ = write!(
+        md,
+        "| level | strategy | seeds | total | SL (box) | No SL (box) | report's total | report's No SL |"
+    );
+    if has_physical {
+        let _ = write!(md, " SL (physical) | No SL (physical) |");
+    }
+    let _ = writeln!(md);
+    let _ = writeln!(
+        md,
+        "|{}",
+        " --- |".repeat(if has_physical { 10 } else { 8 })
+    );
+    for level in TABLE_LEVELS {
+        for s in MEDIUM_STRATEGIES {
+            let ls: Vec<&actor::LevelResult> = runs
+                .iter()
+                .filter(|r| kind(r).0 == s)
+                .filter_map(|r| level_of(r, level))
+                .collect();
+            if ls.is_empty() {
+                continue;
+            }
+            let m = |f: &dyn Fn(&actor::LevelResult) -> Option<f64>| {
+                mean_ci(&ls.iter().filter_map(|l| f(l)).collect::<Vec<_>>())
+            };
+            let p = PAPER.iter().find(|p| p.strategy == s && p.level == level);
+            let _ = write!(
+                md,
+                "| {} | {s} | {} | {} | {} | {} | {} | {} |",
+                level.name(),
+                ls.len(),
+                ci(m(&|l| Some(l.success))),
+                ci(m(&|l| box_split(l).sl)),
+                ci(m(&|l| box_split(l).no_sl)),
+                p.map_or("–".into(), |p| pct0(p.total)),
+                p.map_or("–".into(), |p| pct0(p.no_sl)),
+            );
+            if has_physical {
+                let _ = write!(
+                    md,
+                    " {} | {} |",
+                    ci(m(&|l| physical_split(l).and_then(|p| p.sl))),
+                    ci(m(&|l| physical_split(l).and_then(|p| p.no_sl)))
+                );
+            }
+            let _ = writeln!(md);
+        }
+    }
+    let _ = writeln!(md);
+}
+
+/// Mean total success of `strategy` on `level` over the runs that have it.
+fn mean_total(runs: &[&RunResult], strategy: &str, level: Level) -> Option<MeanCi> {
+    mean_ci(
+        &runs
+            .iter()
+            .filter(|r| kind(r).0 == strategy)
+            .filter_map(|r| level_of(r, level))
+            .map(|l| l.success)
+            .collect::<Vec<_>>(),
+    )
+}
+
+fn mean_of(
+    runs: &[&RunResult],
+    strategy: &str,
+    level: Level,
+    f: impl Fn(&actor::LevelResult) -> Option<f64>,
+) -> Option<f64> {
+    mean_ci(
+        &runs
+            .iter()
+            .filter(|r| kind(r).0 == strategy)
+            .filter_map(|r| level_of(r, level))
+            .filter_map(f)
+            .collect::<Vec<_>>(),
+    )
+    .map(|m| m.mean)
+}
+
+/// The first learner step at which a curve's success on `level` reaches `target`.
+fn steps_to(r: &RunResult, level: Level, target: f64) -> Option<u64> {
+    r.curve
+        .iter()
+        .filter(|e| !e.is_final)
+        .find(|e| level_of_eval(e, level).is_some_and(|s| s >= target))
+        .map(|e| e.learner_step)
+}
+
+fn level_of_eval(e: &actor::Evaluation, level: Level) -> Option<f64> {
+    e.levels
+        .iter()
+        .find(|l| l.level == level)
+        .map(|l| l.success)
+}
+
+/// Success that fell from its peak: (peak, final, step of the peak), when the final value is
+/// more than 20 points below the curve's peak.
+fn collapse(r: &RunResult, level: Level) -> Option<(f64, f64, u64)> {
+    let pts: Vec<(u64, f64)> = r
+        .curve
+        .iter()
+        .filter(|e| !e.is_final)
+        .filter_map(|e| level_of_eval(e, level).map(|s| (e.learner_step, s)))
+        .collect();
+    let (peak_step, peak) = pts
+        .iter()
+        .copied()
+        .fold(None, |m: Option<(u64, f64)>, p| match m {
+            Some(m) if m.1 >= p.1 => Some(m),
+            _ => Some(p),
+        })?;
+    let last = level_of(r, level).map(|l| l.success)?;
+    (peak - last > 0.2).then_some((peak, last, peak_step))
+}
+
+/// Which of the report's claims hold here, computed from the data.
+fn discussion(md: &mut String, loaded: &[Loaded]) {
+    let _ = writeln!(md, "## Discussion (computed from the results above)\n");
+    let mut any = false;
+    for l in loaded {
+        let runs: Vec<&RunResult> = l.runs.iter().filter_map(|(_, r)| r.as_ref()).collect();
+        let medium: Vec<&RunResult> = runs
+            .iter()
+            .copied()
+            .filter(|r| kind(r).1 == Level::Medium)
+            .collect();
+        let empty: Vec<&RunResult> = runs
+            .iter()
+            .copied()
+            .filter(|r| kind(r).1 == Level::Empty)
+            .collect();
+        if medium.is_empty() && empty.is_empty() {
+            continue;
+        }
+        any = true;
+        let _ = writeln!(md, "### Campaign `{}`\n", l.campaign.name);
+        let missing = l.runs.iter().filter(|(_, r)| r.is_none()).count();
+        if missing > 0 {
+            let _ = writeln!(
+                md,
+                "- {missing} of {} runs are not in the results yet; what follows uses the others.",
+                l.runs.len()
+            );
+        }
+        if !empty.is_empty() {
+            for s in EMPTY_STRATEGIES {
+                if let Some(m) = mean_total(&empty, s, Level::Empty) {
+                    let _ = writeln!(
+                        md,
+                        "- Empty workspace, `{s}`: {:.1}% final success{}.",
+                        100.0 * m.mean,
+                        if s == "sl" {
+                            if m.mean >= 0.99 {
+                                " — the report's expectation (straight-line relabeling reaches 100%) holds"
+                            } else {
+                                " — the report expected 100%; not reached here"
+                            }
+                        } else {
+                            ""
+                        }
+                    );
+                }
+            }
+        }
+        if !medium.is_empty() {
+            medium_claims(md, &medium);
+        }
+        // Collapse (e.g. with the report's gamma 0.99), on any level.
+        let mut collapsed = Vec::new();
+        for r in &runs {
+            for lv in r.evaluation.levels.iter().map(|l| l.level) {
+                if let Some((peak, last, at)) = collapse(r, lv) {
+                    collapsed.push(format!(
+                        "`{}` on {} (peak {:.1}% at step {at}, final {:.1}%, gamma {})",
+                        r.name,
+                        lv.name(),
+                        100.0 * peak,
+                        100.0 * last,
+                        r.config.ddpg.gamma
+                    ));
+                }
+            }
+        }
+        if collapsed.is_empty() {
+            let gammas: Vec<String> = {
+                let mut g: Vec<String> = runs
+                    .iter()
+                    .map(|r| r.config.ddpg.gamma.to_string())
+                    .collect();
+                g.sort();
+                g.dedup();
+                g
+            };
+            let _ = writeln!(
+                md,
+                "- No run's success fell more than 20 points below its curve's peak (gamma {}).",
+                gammas.join(", ")
+            );
+        } else {
+            let _ = writeln!(
+                md,
+                "- Success fell more than 20 points below its peak (a collapse) in: {}.",
+                collapsed.join("; ")
+            );
+        }
+        let total: f64 = runs.iter().map(|r| r.campaign.wall_s).sum();
+        let _ = writeln!(
+            md,
+            "- Wall time: {} over {} runs (each run's is in the runs table).\n",
+            human_duration(total),
+            runs.len()
+        );
+    }
+    if !any {
+        let _ = writeln!(md, "No results yet.\n");
+    }
+}
+
+fn medium_claims(md: &mut String, runs: &[&RunResult]) {
+    let seeded = MEDIUM_STRATEGIES
+        .iter()
+        .any(|s| runs.iter().filter(|r| kind(r).0 == *s).count() > 1);
+    let mean = |s: &str, lv: Level| mean_total(runs, s, lv);
+    let relabel = ["ct", "ct+zigzag-filter", "rp", "rp+zigzag-filter"];
+    // 1. Relabeling beats none (the report: "about 10%").
+    for lv in TABLE_LEVELS {
+        let Some(none) = mean("none", lv) else {
+            continue;
+        };
+        let diffs: Vec<(String, f64)> = relabel
+            .iter()
+            .filter_map(|s| mean(s, lv).map(|m| (s.to_string(), 100.0 * (m.mean - none.mean))))
+            .collect();
+        if diffs.is_empty() {
+            continue;
+        }
+        let better = diffs.iter().filter(|d| d.1 > 0.0).count();
+        let _ = writeln!(
+            md,
+            "- {}: relabeling vs none (the report: relabeling helps, about 10 points): {} of {} \
+             relabeling strategies beat none ({}).",
+            lv.name(),
+            better,
+            diffs.len(),
+            diffs
+                .iter()
+                .map(|(s, d)| format!("{s} {d:+.1}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    // 2. Random passage beats cutting trajectory (the report's best rows are RP).
+    for lv in TABLE_LEVELS {
+        if let (Some(rp), Some(ct)) = (mean("rp", lv), mean("ct", lv)) {
+            let overlap = match (rp.half_width, ct.half_width) {
+                (Some(a), Some(b)) => {
+                    if (rp.mean - ct.mean).abs() > a + b {
+                        " (intervals disjoint)"
+                    } else {
+                        " (intervals overlap)"
+                    }
+                }
+                _ => "",
+            };
+            let _ = writeln!(
+                md,
+                "- {}: rp vs ct (the report: rp {} vs ct {}): ours {:.1} vs {:.1}{overlap} — {}.",
+                lv.name(),
+                pct0(
+                    PAPER
+                        .iter()
+                        .find(|p| p.strategy == "rp" && p.level == lv)
+                        .map_or(0.0, |p| p.total)
+                ),
+                pct0(
+                    PAPER
+                        .iter()
+                        .find(|p| p.strategy == "ct" && p.level == lv)
+                        .map_or(0.0, |p| p.total)
+                ),
+                100.0 * rp.mean,
+                100.0 * ct.mean,
+                if rp.mean > ct.mean {
+                    "holds"
+                } else {
+                    "does not hold"
+                }
+            );
+        }
+    }
+    // 3. Learning speed: updates to reach none's final medium success.
+    if let Some(none_final) = mean("none", Level::Medium) {
+        let mut parts = Vec::new();
+        for s in MEDIUM_STRATEGIES {
+            let steps: Vec<f64> = runs
+                .iter()
+                .filter(|r| kind(r).0 == s)
+                .filter_map(|r| steps_to(r, Level::Medium, none_final.mean))
+                .map(|s| s as f64)
+                .collect();
+            let n = runs.iter().filter(|r| kind(r).0 == s).count();
+            if n == 0 {
+                continue;
+            }
+            parts.push(match mean_ci(&steps) {
+                Some(m) if steps.len() == n => format!("{s} {:.0}", m.mean),
+                Some(m) => format!("{s} {:.0} ({} of {n} runs got there)", m.mean, steps.len()),
+                None => format!("{s} never"),
+            });
+        }
+        let _ = writeln!(
+            md,
+            "- Learning speed (the report: much faster with relabeling): learner updates until the \
+             medium curve first reaches no-relabeling's final {:.1}%{}: {}.",
+            100.0 * none_final.mean,
+            if seeded { " (mean over seeds)" } else { "" },
+            parts.join(", ")
+        );
+    }
+    // 4. The issue's goals: our best beats the report's best column on every level.
+    let goals = [
+        (Level::Easy, 96.0, "total"),
+        (Level::Medium, 70.0, "total"),
+        (Level::Hard, 40.0, "total"),
+        (Level::Medium, 31.0, "No SL (box)"),
+    ];
+    for (lv, target, what) in goals {
+        let best = MEDIUM_STRATEGIES
+            .iter()
+            .filter_map(|s| {
+                let v = if what == "total" {
+                    mean(s, lv).map(|m| m.mean)
+                } else {
+                    mean_of(runs, s, lv, |l| box_split(l).no_sl)
+                };
+                v.map(|v| (*s, v))
+            })
+            .fold(None, |b: Option<(&str, f64)>, x| match b {
+                Some(b) if b.1 >= x.1 => Some(b),
+                _ => Some(x),
+            });
+        if let Some((s, v)) = best {
+            let _ = writeln!(
+                md,
+                "- Goal: our best on {} {what} beats the report's best ({target:.0}%): ours {:.1}% \
+                 (`{s}`) — {}.",
+                lv.name(),
+                100.0 * v,
+                if 100.0 * v > target { "met" } else { "not met" }
+            );
+        }
+    }
+    // 5. The zig-zag filter.
+    for (base, zz) in [("ct", "ct+zigzag-filter"), ("rp", "rp+zigzag-filter")] {
+        let diffs: Vec<String> = TABLE_LEVELS
+            .iter()
+            .filter_map(|&lv| {
+                Some(format!(
+                    "{} {:+.1}",
+                    lv.name(),
+                    100.0 * (mean(zz, lv)?.mean - mean(base, lv)?.mean)
+                ))
+            })
+            .collect();
+        if !diffs.is_empty() {
+            let _ = writeln!(
+                md,
+                "- Zig-zag filter, {zz} minus {base} (points of total success): {}.",
+                diffs.join(", ")
+            );
+        }
+    }
+    // 6. What the box test hides on hard (NOTES.md: about half of hard "No SL" is a straight line).
+    let hard_phys: Vec<f64> = runs
+        .iter()
+        .filter_map(|r| level_of(r, Level::Hard))
+        .filter_map(|l| physical_split(l).map(|p| p.feasible))
+        .collect();
+    if let (Some(b), Some(p)) = (
+        mean_ci(
+            &runs
+                .iter()
+                .filter_map(|r| level_of(r, Level::Hard))
+                .map(|l| box_split(l).feasible)
+                .collect::<Vec<_>>(),
+        ),
+        mean_ci(&hard_phys),
+    ) {
+        let _ = writeln!(
+            md,
+            "- Hard test episodes a straight line solves: {:.1}% by the report's box test, {:.1}% \
+             physically, so the box test's \"No SL\" column on hard holds many straight-line episodes.",
+            100.0 * b.mean,
+            100.0 * p.mean
+        );
+    }
+}

@@ -1,0 +1,175 @@
+//! `results/<campaign>/<run>/`: what is committed of a finished run, small and checkable.
+//!
+//! ```text
+//! summary.json        the run's summary.json (final evaluation, cluster section) plus a
+//!                     `campaign` section: wall time over every attempt, attempts, seed, base config
+//! evaluations.jsonl   the learning curve, as the evaluator wrote it
+//! config.toml         the effective config the run used (the machine-local runs_dir and
+//!                     replay.checkpoint_dir are replaced by portable ones, as its header says)
+//! policy.safetensors  the final actor weights (`model::Policy` bytes, from the final learner
+//!                     checkpoint): `hwr evaluate --policy` re-evaluates them
+//! ```
+//! Never checkpoints or logs.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::{Attempts, Campaign, CampaignError, PlannedRun};
+use crate::ExperimentConfig;
+
+pub const SUMMARY: &str = "summary.json";
+pub const CURVE: &str = "evaluations.jsonl";
+pub const CONFIG: &str = "config.toml";
+pub const POLICY: &str = "policy.safetensors";
+
+/// The `campaign` section of a committed `summary.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CampaignSection {
+    pub campaign: String,
+    pub run: String,
+    /// The entry's name (shared by the seeds of one entry).
+    pub group: String,
+    pub base_config: PathBuf,
+    pub seed: Option<u64>,
+    /// Wall seconds over every attempt (start-up, training, evaluations).
+    pub wall_s: f64,
+    pub attempts: usize,
+}
+
+/// What the report reads of a committed run.
+#[derive(Clone, Debug)]
+pub struct RunResult {
+    pub name: String,
+    pub dir: PathBuf,
+    pub learner_step: u64,
+    pub evaluation: actor::Evaluation,
+    pub campaign: CampaignSection,
+    pub config: ExperimentConfig,
+    pub curve: Vec<actor::Evaluation>,
+}
+
+fn io<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> CampaignError + 'a {
+    move |source| CampaignError::Io {
+        op,
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// The folder of a run's results.
+pub fn run_results_dir(results: &Path, campaign: &str, run: &str) -> PathBuf {
+    results.join(campaign).join(run)
+}
+
+/// Copies a finished run into `results/<campaign>/<run>/` (replacing what was there).
+pub fn export(c: &Campaign, run: &PlannedRun, results: &Path) -> Result<PathBuf, CampaignError> {
+    let src = run.dir();
+    let out = run_results_dir(results, &c.name, &run.name);
+    let summary_path = src.join("summary.json");
+    let bytes = std::fs::read(&summary_path).map_err(io("read", &summary_path))?;
+    let mut summary: serde_json::Value = serde_json::from_slice(&bytes)
+        .map_err(|e| CampaignError::Other(format!("{}: {e}", summary_path.display())))?;
+    let step = summary["learner_step"].as_u64().ok_or_else(|| {
+        CampaignError::Other(format!("{}: no learner_step", summary_path.display()))
+    })?;
+    // The final policy: the learner's final checkpoint is at the final evaluation's step.
+    let (ckpt_step, ckpt) = crate::rundir::learner_checkpoint(&src)
+        .map_err(|e| CampaignError::Other(e.to_string()))?
+        .ok_or_else(|| CampaignError::Other(format!("{}: no learner checkpoint", src.display())))?;
+    if ckpt_step != step {
+        return Err(CampaignError::Other(format!(
+            "{}: the newest learner checkpoint is at step {ckpt_step}, the final evaluation at {step}",
+            src.display()
+        )));
+    }
+    let (_, ddpg) = learner::checkpoint::load(&ckpt, model::Device::Cpu)
+        .map_err(|e| CampaignError::Other(e.to_string()))?;
+    let policy = ddpg
+        .actor_bytes()
+        .map_err(|e| CampaignError::Other(format!("the final actor weights: {e}")))?;
+
+    let attempts = Attempts::read(&c.attempts_path(&run.name));
+    let section = CampaignSection {
+        campaign: c.name.clone(),
+        run: run.name.clone(),
+        group: run.group.clone(),
+        base_config: run.base_config.clone(),
+        seed: run.seed,
+        wall_s: attempts.wall_s(),
+        attempts: attempts.attempts.len(),
+    };
+    summary["campaign"] =
+        serde_json::to_value(&section).map_err(|e| CampaignError::Other(e.to_string()))?;
+
+    let tmp = out.with_extension("tmp");
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(io("remove", &tmp))?;
+    }
+    std::fs::create_dir_all(&tmp).map_err(io("create", &tmp))?;
+    super::write_json_atomic(&tmp.join(SUMMARY), &summary)?;
+    let curve = src.join(actor::evaluate::CURVE_FILE);
+    std::fs::copy(&curve, tmp.join(CURVE)).map_err(io("copy", &curve))?;
+    std::fs::write(tmp.join(CONFIG), portable_config(c, run))
+        .map_err(io("write", &tmp.join(CONFIG)))?;
+    std::fs::write(tmp.join(POLICY), policy).map_err(io("write", &tmp.join(POLICY)))?;
+    if out.exists() {
+        std::fs::remove_dir_all(&out).map_err(io("remove", &out))?;
+    }
+    std::fs::rename(&tmp, &out).map_err(io("rename", &tmp))?;
+    Ok(out)
+}
+
+/// The run's config with its machine-local folders made portable, and a header saying so.
+pub fn portable_config(c: &Campaign, run: &PlannedRun) -> String {
+    let mut cfg = run.config.clone();
+    let local_runs = cfg.runs_dir.display().to_string();
+    cfg.runs_dir = PathBuf::from("runs");
+    cfg.replay.checkpoint_dir = Some(PathBuf::from(format!("runs/{}/replay", cfg.name)));
+    format!(
+        "# The effective config of run {run} of campaign {camp} ({file}), as `hwr campaign run` ran\n\
+         # it: {base} with the campaign's settings applied. Only two values differ from the run:\n\
+         # runs_dir was {local_runs} and replay.checkpoint_dir <runs_dir>/{run}/replay.\n{toml}",
+        run = run.name,
+        camp = c.name,
+        file = c.file.display(),
+        base = run.base_config.display(),
+        toml = cfg.to_toml()
+    )
+}
+
+/// Reads one committed run.
+pub fn read(dir: &Path) -> Result<RunResult, CampaignError> {
+    let bad = |what: &str, e: &dyn std::fmt::Display| {
+        CampaignError::Other(format!("{}: {what}: {e}", dir.display()))
+    };
+    #[derive(Deserialize)]
+    struct Summary {
+        learner_step: u64,
+        evaluation: actor::Evaluation,
+        campaign: CampaignSection,
+    }
+    let p = dir.join(SUMMARY);
+    let s: Summary = serde_json::from_slice(&std::fs::read(&p).map_err(io("read", &p))?)
+        .map_err(|e| bad(SUMMARY, &e))?;
+    let config = ExperimentConfig::from_file(&dir.join(CONFIG)).map_err(|e| bad(CONFIG, &e))?;
+    let p = dir.join(CURVE);
+    let text = std::fs::read_to_string(&p).map_err(io("read", &p))?;
+    let curve = text
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .enumerate()
+        .map(|(i, l)| {
+            serde_json::from_str(l).map_err(|e| bad(&format!("{CURVE} line {}", i + 1), &e))
+        })
+        .collect::<Result<Vec<actor::Evaluation>, _>>()?;
+    Ok(RunResult {
+        name: s.campaign.run.clone(),
+        dir: dir.to_path_buf(),
+        learner_step: s.learner_step,
+        evaluation: s.evaluation,
+        campaign: s.campaign,
+        config,
+        curve,
+    })
+}

@@ -1,0 +1,283 @@
+//! The state of every run of a campaign, read from its run folders: done (a final evaluation in
+//! `summary.json`), running (the campaign's lock names it and its process is alive), stopped (a
+//! run folder, not done, not running), not started. With progress, measured rate and an ETA.
+//!
+//! Rates: a run with learner metrics uses the mean `updates_per_s` of its last few metric lines
+//! (the learner's own rate); a run without takes the wall-clock rate (learner steps per wall
+//! second, start-up and evaluations included) of the campaign's finished runs with the same
+//! network shape, else of all finished runs, else none (ETA unknown).
+
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use super::{Attempts, Campaign, PlannedRun, lock_holder};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunState {
+    Done,
+    Running,
+    Stopped,
+    NotStarted,
+}
+
+impl RunState {
+    pub fn name(self) -> &'static str {
+        match self {
+            RunState::Done => "done",
+            RunState::Running => "running",
+            RunState::Stopped => "stopped",
+            RunState::NotStarted => "not started",
+        }
+    }
+}
+
+/// One run's status.
+#[derive(Clone, Debug, Serialize)]
+pub struct RunStatus {
+    pub name: String,
+    pub state: RunState,
+    pub dir: PathBuf,
+    pub learner_step: u64,
+    pub total_updates: u64,
+    /// Updates per second: the learner's own (metrics) or an estimate from similar finished runs.
+    pub updates_per_s: Option<f64>,
+    /// Where the rate came from: "this run", "finished runs like it", "finished runs".
+    pub rate_source: Option<String>,
+    /// Seconds until this run is done; 0 when done.
+    pub eta_s: Option<f64>,
+    /// Wall seconds over every attempt so far.
+    pub wall_s: f64,
+    pub attempts: usize,
+    /// How the last attempt ended, if it did.
+    pub last_ending: Option<String>,
+    /// The newest complete learner checkpoint's step (where a resume starts).
+    pub checkpoint_step: Option<u64>,
+}
+
+/// The whole campaign's status.
+#[derive(Clone, Debug, Serialize)]
+pub struct CampaignStatus {
+    pub campaign: String,
+    pub dir: PathBuf,
+    /// The process running the campaign, if one is.
+    pub runner_pid: Option<u32>,
+    pub runs: Vec<RunStatus>,
+    pub done: usize,
+    /// Seconds until every run is done (sum of the runs' ETAs); none if any is unknown.
+    pub eta_s: Option<f64>,
+}
+
+/// The final evaluation's learner step if `dir` holds a finished run (`summary.json` with a
+/// final evaluation).
+pub fn finished_step(dir: &Path) -> Option<u64> {
+    let bytes = std::fs::read(dir.join("summary.json")).ok()?;
+    let v: serde_json::Value = serde_json::from_slice(&bytes).ok()?;
+    v["evaluation"]["final"]
+        .as_bool()
+        .filter(|f| *f)
+        .and_then(|_| v["learner_step"].as_u64())
+}
+
+/// The learner's step and recent rate from its `metrics.jsonl` (update lines).
+fn learner_progress(dir: &Path) -> (Option<u64>, Option<f64>) {
+    let Ok(text) = std::fs::read_to_string(dir.join("learner").join("metrics.jsonl")) else {
+        return (None, None);
+    };
+    let updates: Vec<(u64, f64)> = text
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["kind"] == "update")
+        .filter_map(|v| Some((v["step"].as_u64()?, v["updates_per_s"].as_f64()?)))
+        .collect();
+    let step = updates.iter().map(|u| u.0).max();
+    let tail = &updates[updates.len().saturating_sub(5)..];
+    let rate = (!tail.is_empty())
+        .then(|| tail.iter().map(|u| u.1).sum::<f64>() / tail.len() as f64)
+        .filter(|r| r.is_finite() && *r > 0.0);
+    (step, rate)
+}
+
+/// Reads the status of every run.
+pub fn status(c: &Campaign) -> CampaignStatus {
+    let holder = lock_holder(c);
+    let mut runs: Vec<RunStatus> = c
+        .runs
+        .iter()
+        .map(|r| one(c, r, holder.as_ref().and_then(|l| l.run.as_deref())))
+        .collect();
+    // Wall-clock rates of finished runs, for runs that have none of their own.
+    let finished: Vec<(&PlannedRun, f64)> = c
+        .runs
+        .iter()
+        .zip(&runs)
+        .filter(|(_, s)| s.state == RunState::Done && s.wall_s > 0.0)
+        .map(|(r, s)| (r, s.learner_step as f64 / s.wall_s))
+        .collect();
+    let mean = |v: Vec<f64>| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+    for (r, s) in c.runs.iter().zip(runs.iter_mut()) {
+        if s.state == RunState::Done {
+            s.eta_s = Some(0.0);
+            continue;
+        }
+        if s.updates_per_s.is_none() {
+            let like = mean(
+                finished
+                    .iter()
+                    .filter(|(f, _)| f.config.ddpg.hidden == r.config.ddpg.hidden)
+                    .map(|f| f.1)
+                    .collect(),
+            );
+            let (rate, src) = match like {
+                Some(v) => (Some(v), "finished runs like it"),
+                None => (
+                    mean(finished.iter().map(|f| f.1).collect()),
+                    "finished runs",
+                ),
+            };
+            s.updates_per_s = rate;
+            s.rate_source = rate.map(|_| src.to_string());
+        }
+        let start = match s.state {
+            // A stopped run resumes at its checkpoint, not where it was stopped.
+            RunState::Stopped => s.checkpoint_step.unwrap_or(0),
+            _ => s.learner_step,
+        };
+        s.eta_s = s
+            .updates_per_s
+            .map(|v| s.total_updates.saturating_sub(start) as f64 / v);
+    }
+    let eta_s = runs.iter().map(|r| r.eta_s).sum::<Option<f64>>();
+    CampaignStatus {
+        campaign: c.name.clone(),
+        dir: c.dir.clone(),
+        runner_pid: holder.map(|l| l.pid),
+        done: runs.iter().filter(|r| r.state == RunState::Done).count(),
+        runs: std::mem::take(&mut runs),
+        eta_s,
+    }
+}
+
+fn one(c: &Campaign, r: &PlannedRun, running: Option<&str>) -> RunStatus {
+    let dir = r.dir();
+    let attempts = Attempts::read(&c.attempts_path(&r.name));
+    let (step, rate) = learner_progress(&dir);
+    let done = finished_step(&dir);
+    let state = if done.is_some() {
+        RunState::Done
+    } else if running == Some(r.name.as_str()) {
+        RunState::Running
+    } else if dir.join("config.toml").is_file() {
+        RunState::Stopped
+    } else {
+        RunState::NotStarted
+    };
+    let checkpoint_step = crate::rundir::learner_checkpoint(&dir)
+        .ok()
+        .flatten()
+        .map(|c| c.0);
+    RunStatus {
+        name: r.name.clone(),
+        state,
+        learner_step: done.or(step).unwrap_or(0),
+        total_updates: r.config.learner.total_updates,
+        rate_source: rate.map(|_| "this run".to_string()),
+        updates_per_s: rate,
+        eta_s: None,
+        wall_s: attempts.wall_s(),
+        attempts: attempts.attempts.len(),
+        last_ending: attempts.attempts.last().and_then(|a| a.ending.clone()),
+        checkpoint_step,
+        dir,
+    }
+}
+
+/// Seconds as "1h 02m", "3m 20s", "12s".
+pub fn human_duration(s: f64) -> String {
+    if !s.is_finite() || s < 0.0 {
+        return "?".into();
+    }
+    let s = s.round() as u64;
+    match s {
+        0..60 => format!("{s}s"),
+        60..3600 => format!("{}m {:02}s", s / 60, s % 60),
+        _ => format!("{}h {:02}m", s / 3600, (s % 3600) / 60),
+    }
+}
+
+impl CampaignStatus {
+    /// The status as a table.
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "campaign {} ({}): {}/{} done{}\n",
+            self.campaign,
+            self.dir.display(),
+            self.done,
+            self.runs.len(),
+            match self.runner_pid {
+                Some(p) => format!(", being run by process {p}"),
+                None => String::new(),
+            }
+        );
+        s += &format!(
+            "{:<28} {:<12} {:>19} {:>10} {:>10} {:>10}  {}\n",
+            "run", "state", "updates", "updates/s", "wall", "ETA", "note"
+        );
+        for r in &self.runs {
+            let note = match (&r.state, &r.last_ending, r.checkpoint_step) {
+                (RunState::Stopped, e, Some(c)) => format!(
+                    "resumes at step {c}{}",
+                    e.as_deref()
+                        .map(|e| format!("; last attempt {e}"))
+                        .unwrap_or_default()
+                ),
+                (RunState::Stopped, e, None) => format!(
+                    "no checkpoint yet: restarts{}",
+                    e.as_deref()
+                        .map(|e| format!("; last attempt {e}"))
+                        .unwrap_or_default()
+                ),
+                _ => r
+                    .rate_source
+                    .as_deref()
+                    .filter(|s| *s != "this run")
+                    .map(|s| format!("rate from {s}"))
+                    .unwrap_or_default(),
+            };
+            s += &format!(
+                "{:<28} {:<12} {:>19} {:>10} {:>10} {:>10}  {}\n",
+                r.name,
+                r.state.name(),
+                format!("{}/{}", r.learner_step, r.total_updates),
+                r.updates_per_s.map_or("–".into(), |v| format!("{v:.1}")),
+                if r.wall_s > 0.0 {
+                    human_duration(r.wall_s)
+                } else {
+                    "–".into()
+                },
+                r.eta_s.map_or("?".into(), human_duration),
+                note
+            );
+        }
+        s += &format!(
+            "campaign ETA: {}\n",
+            self.eta_s
+                .map_or("unknown (no measured rate yet)".into(), human_duration)
+        );
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn durations_read_well() {
+        assert_eq!(human_duration(12.2), "12s");
+        assert_eq!(human_duration(200.0), "3m 20s");
+        assert_eq!(human_duration(3720.0), "1h 02m");
+        assert_eq!(human_duration(f64::NAN), "?");
+    }
+}

@@ -1,0 +1,393 @@
+//! `hwr campaign run|status|report FILE`: the runs of a campaign file, one after another as
+//! local clusters (the same code path as `hwr cluster up`), resumed where they stopped; their
+//! status with ETAs; and `docs/results.md` from the committed results. The logic lives in
+//! [`hwr::campaign`]; this module parses flags, drives the clusters and draws the figures.
+//!
+//! Layout: [`CampaignArgs`] → [`run`] (each run: skip if done, resume if stopped, else start;
+//! bookkeeping of attempts and wall time with a heartbeat; export to `results/` when done),
+//! [`status`], [`report`] (markdown from `hwr::campaign::report`, figures via `cmd::plot`).
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::{Context, bail};
+use clap::{Args, Subcommand};
+use hwr::campaign::{self, Attempt, Attempts, Campaign, status::RunState};
+use replay_server::config::parse_duration;
+
+use crate::cmd::cluster::{self, ClusterUpArgs, Ended};
+
+/// `hwr campaign …`
+#[derive(Args, Debug)]
+pub struct CampaignArgs {
+    #[command(subcommand)]
+    pub which: CampaignCommand,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum CampaignCommand {
+    /// Run every run of a campaign file one after another; skip finished runs, resume stopped ones.
+    Run(RunArgs),
+    /// Which runs are done, running, stopped or not started, with ETAs.
+    Status(StatusArgs),
+    /// Generate docs/results.md (tables and figures) from the campaigns' committed results.
+    Report(ReportArgs),
+}
+
+/// Flags of `hwr campaign run`.
+#[derive(Args, Debug)]
+#[command(after_long_help = "\
+Runs the campaign's runs one after another, each as a local cluster (`hwr cluster up`): a run
+that is done (summary.json with its final evaluation) is skipped; a stopped one is resumed from
+its newest learner checkpoint and the replay server's newest checkpoint (`hwr cluster up
+--resume`); others start fresh. Each finished run is exported to results/<campaign>/<run>/.
+
+Run folders live in $HWR_RUNS/<campaign>/<run> (default ~/.cache/hwr/runs), outside the
+checkout. Run it from the checkout's root (config paths are relative to it).
+
+Ctrl-C/SIGTERM stops the current run's cluster gracefully (final checkpoints) and the campaign;
+run the same command again to continue. Exit status: 0 every run done, 1 a run failed (or bad
+input), 130 stopped on request.
+
+Example:
+  hwr campaign run campaigns/report.toml
+  hwr campaign status campaigns/report.toml")]
+pub struct RunArgs {
+    /// The campaign file (campaigns/*.toml).
+    pub file: PathBuf,
+    /// Where results/<campaign>/<run>/ is written.
+    #[arg(long, value_name = "DIR", default_value = "results")]
+    pub results: PathBuf,
+    /// Only these runs (repeat), in the file's order.
+    #[arg(long = "only", value_name = "RUN")]
+    pub only: Vec<String>,
+    /// Actor processes per run [default: each config's `actors`].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..=256))]
+    pub actors: Option<u16>,
+    /// How long a role has after SIGTERM before SIGKILL.
+    #[arg(long, value_name = "DURATION", default_value = "30s", value_parser = parse_duration)]
+    pub grace: Duration,
+    /// How long a role may take to report healthy at start-up (a replay restore takes a while).
+    #[arg(long, value_name = "DURATION", default_value = "300s", value_parser = parse_duration)]
+    pub health_timeout: Duration,
+}
+
+/// Flags of `hwr campaign status`.
+#[derive(Args, Debug)]
+pub struct StatusArgs {
+    /// The campaign file (campaigns/*.toml).
+    pub file: PathBuf,
+    /// Print one JSON object on stdout instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Flags of `hwr campaign report`.
+#[derive(Args, Debug)]
+#[command(after_long_help = "\
+Reads results/<campaign>/<run>/ of every campaign file given and writes the report: the runs and
+their wall times, Fig. 6 and Fig. 7 as PNGs (in <folder of --out>/figures/), Tables I-III with our
+figures beside the report's, the table over seeds (mean and 95% t-interval) for campaigns with
+several seeds per strategy, and a discussion computed from the data. Runs without results are
+listed as missing. The file is generated: never edit it by hand.
+
+Example:
+  hwr campaign report campaigns/report.toml campaigns/quick.toml")]
+pub struct ReportArgs {
+    /// The campaign files (campaigns/*.toml), in the order of their sections.
+    #[arg(required = true)]
+    pub files: Vec<PathBuf>,
+    /// Where the results are.
+    #[arg(long, value_name = "DIR", default_value = "results")]
+    pub results: PathBuf,
+    /// The markdown file to write; the figures go into <its folder>/figures/.
+    #[arg(long, value_name = "FILE.md", default_value = "docs/results.md")]
+    pub out: PathBuf,
+}
+
+pub fn run(args: CampaignArgs) -> anyhow::Result<()> {
+    match args.which {
+        CampaignCommand::Run(a) => run_campaign(a),
+        CampaignCommand::Status(a) => status(a),
+        CampaignCommand::Report(a) => report(a),
+    }
+}
+
+fn load(file: &Path) -> anyhow::Result<Campaign> {
+    let root = campaign::runs_root()?;
+    Ok(Campaign::load(file, &root)?)
+}
+
+fn now_unix() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs())
+}
+
+/// Keeps the current attempt's wall time up to date in the attempts file (every 15 s), so a
+/// killed campaign still accounts for the time it ran.
+struct Heartbeat {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Heartbeat {
+    fn start(path: PathBuf, mut attempts: Attempts, started: Instant) -> Heartbeat {
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let thread = std::thread::spawn(move || {
+            let mut last = Instant::now();
+            while !flag.load(Ordering::SeqCst) {
+                std::thread::sleep(Duration::from_millis(200));
+                if last.elapsed() >= Duration::from_secs(15) {
+                    last = Instant::now();
+                    if let Some(a) = attempts.attempts.last_mut() {
+                        a.wall_s = started.elapsed().as_secs_f64();
+                    }
+                    if let Err(e) = campaign::write_json_atomic(&path, &attempts) {
+                        tracing::warn!(error = %e, "could not record the attempt's wall time");
+                    }
+                }
+            }
+        });
+        Heartbeat {
+            stop,
+            thread: Some(thread),
+        }
+    }
+}
+
+impl Drop for Heartbeat {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// A flag that turns true on SIGTERM/Ctrl-C. Its listener lives on its own thread for the rest
+/// of the process, so a signal between two runs is not lost (each cluster also listens for the
+/// same signals while it runs, and stops its roles).
+fn stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
+    let flag = Arc::new(AtomicBool::new(false));
+    let f = flag.clone();
+    let (tx, rx) = std::sync::mpsc::channel::<Result<(), String>>();
+    std::thread::spawn(move || {
+        let rt = match tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+        {
+            Ok(rt) => rt,
+            Err(e) => {
+                let _ = tx.send(Err(e.to_string()));
+                return;
+            }
+        };
+        rt.block_on(async move {
+            match deploy::termination_signal() {
+                Ok(signal) => {
+                    let _ = tx.send(Ok(()));
+                    signal.await;
+                    f.store(true, Ordering::SeqCst);
+                }
+                Err(e) => {
+                    let _ = tx.send(Err(e.to_string()));
+                }
+            }
+        });
+    });
+    match rx.recv() {
+        Ok(Ok(())) => Ok(flag),
+        Ok(Err(e)) => bail!("installing signal handlers: {e}"),
+        Err(_) => bail!("installing signal handlers: the listener thread ended"),
+    }
+}
+
+fn run_campaign(args: RunArgs) -> anyhow::Result<()> {
+    let c = load(&args.file)?;
+    for o in &args.only {
+        if c.run(o).is_none() {
+            bail!(
+                "--only {o}: no such run in {} (runs: {})",
+                args.file.display(),
+                c.runs
+                    .iter()
+                    .map(|r| r.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
+    }
+    for r in &c.runs {
+        if !r.config.cae.weights.is_file() {
+            bail!(
+                "run {}: the CAE weights {} ([cae] weights) do not exist; run from the checkout's root",
+                r.name,
+                r.config.cae.weights.display()
+            );
+        }
+    }
+    std::fs::create_dir_all(&c.dir).with_context(|| format!("creating {}", c.dir.display()))?;
+    campaign::take_lock(&c, None)?;
+    let result = run_all(&c, &args);
+    campaign::release_lock(&c);
+    match result? {
+        Ended::Completed => {
+            eprintln!("campaign {}: every run is done", c.name);
+            Ok(())
+        }
+        Ended::Stopped { code } => {
+            eprintln!(
+                "campaign {} stopped; run `hwr campaign run {}` again to continue",
+                c.name,
+                args.file.display()
+            );
+            std::process::exit(code)
+        }
+    }
+}
+
+fn run_all(c: &Campaign, args: &RunArgs) -> anyhow::Result<Ended> {
+    let stop = stop_flag()?;
+    let configs = c.dir.join(".configs");
+    std::fs::create_dir_all(&configs).with_context(|| format!("creating {}", configs.display()))?;
+    for run in &c.runs {
+        if !args.only.is_empty() && !args.only.contains(&run.name) {
+            continue;
+        }
+        if stop.load(Ordering::SeqCst) {
+            return Ok(Ended::Stopped { code: 130 });
+        }
+        let dir = run.dir();
+        let results_dir = campaign::results::run_results_dir(&args.results, &c.name, &run.name);
+        if campaign::status::finished_step(&dir).is_some() {
+            if !results_dir.join(campaign::results::SUMMARY).is_file() {
+                let out = campaign::results::export(c, run, &args.results)?;
+                eprintln!("run {} was done; exported to {}", run.name, out.display());
+            } else {
+                eprintln!("run {}: done", run.name);
+            }
+            continue;
+        }
+        let checkpoint = hwr::rundir::learner_checkpoint(&dir)?;
+        let attempts_path = c.attempts_path(&run.name);
+        let mut attempts = match checkpoint {
+            Some(_) => Attempts::read(&attempts_path),
+            None => Attempts::default(),
+        };
+        attempts.attempts.push(Attempt {
+            started_unix_s: now_unix(),
+            wall_s: 0.0,
+            resumed_from_step: checkpoint.as_ref().map(|c| c.0),
+            ending: None,
+        });
+        campaign::write_json_atomic(&attempts_path, &attempts)?;
+        campaign::take_lock(c, Some(&run.name))?;
+        let cfg_path = configs.join(format!("{}.toml", run.name));
+        std::fs::write(&cfg_path, run.config.to_toml())
+            .with_context(|| format!("writing {}", cfg_path.display()))?;
+        match &checkpoint {
+            Some((step, _)) => eprintln!("run {}: resuming at learner step {step}", run.name),
+            None => eprintln!("run {}: starting", run.name),
+        }
+        let started = Instant::now();
+        let heartbeat = Heartbeat::start(attempts_path.clone(), attempts.clone(), started);
+        let ended = cluster::up(ClusterUpArgs {
+            config: cfg_path,
+            actors: args.actors,
+            runs_dir: None,
+            name: None,
+            grace: args.grace,
+            health_timeout: args.health_timeout,
+            max_restarts: 5,
+            resume: checkpoint.is_some(),
+            json: false,
+        });
+        drop(heartbeat);
+        if let Some(a) = attempts.attempts.last_mut() {
+            a.wall_s = started.elapsed().as_secs_f64();
+            a.ending = Some(match &ended {
+                Ok(Ended::Completed) => "completed".into(),
+                Ok(Ended::Stopped { .. }) => "stopped".into(),
+                Err(e) => format!("failed: {e:#}"),
+            });
+        }
+        campaign::write_json_atomic(&attempts_path, &attempts)?;
+        campaign::take_lock(c, None)?;
+        match ended.with_context(|| format!("run {} of campaign {}", run.name, c.name))? {
+            Ended::Completed => {
+                let out = campaign::results::export(c, run, &args.results)?;
+                eprintln!(
+                    "run {} done in {}; results in {}",
+                    run.name,
+                    campaign::status::human_duration(attempts.wall_s()),
+                    out.display()
+                );
+            }
+            stopped @ Ended::Stopped { .. } => return Ok(stopped),
+        }
+    }
+    Ok(Ended::Completed)
+}
+
+fn status(args: StatusArgs) -> anyhow::Result<()> {
+    let c = load(&args.file)?;
+    let s = campaign::status::status(&c);
+    if args.json {
+        return crate::cmd::print_json(&s);
+    }
+    print!("{}", s.table());
+    if s.runs.iter().any(|r| r.state == RunState::Stopped) && s.runner_pid.is_none() {
+        println!("continue with: hwr campaign run {}", args.file.display());
+    }
+    Ok(())
+}
+
+fn report(args: ReportArgs) -> anyhow::Result<()> {
+    let campaigns = args
+        .files
+        .iter()
+        .map(|f| load(f))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let loaded = campaign::report::load(&campaigns, &args.results)?;
+    let mut command = String::from("hwr campaign report");
+    for f in &args.files {
+        command += &format!(" {}", f.display());
+    }
+    if args.results != Path::new("results") {
+        command += &format!(" --results {}", args.results.display());
+    }
+    if args.out != Path::new("docs/results.md") {
+        command += &format!(" --out {}", args.out.display());
+    }
+    let report = campaign::report::build(&loaded, &args.results, &command);
+    let out_dir = args
+        .out
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
+    for fig in &report.figures {
+        let curves: Vec<crate::cmd::plot::Curve> = fig
+            .series
+            .iter()
+            .map(|s| crate::cmd::plot::Curve {
+                label: s.label.clone(),
+                color: Some(plotters::style::RGBColor(s.rgb.0, s.rgb.1, s.rgb.2)),
+                points: s.points.clone(),
+            })
+            .collect();
+        let path = out_dir.join(&fig.file);
+        crate::cmd::plot::draw_curves(&path, (900, 420), &fig.levels, &curves)?;
+        eprintln!("wrote {}", path.display());
+    }
+    let tmp = args.out.with_extension("md.tmp");
+    std::fs::write(&tmp, &report.markdown).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, &args.out)
+        .with_context(|| format!("renaming {} to {}", tmp.display(), args.out.display()))?;
+    eprintln!("wrote {}", args.out.display());
+    Ok(())
+}

@@ -1,0 +1,345 @@
+//! `hwr campaign` end to end as real processes: a two-run campaign of tiny networks is started,
+//! stopped in the middle of its first run (SIGTERM: graceful, final checkpoints) and of its second
+//! (SIGKILL of the campaign process: the periodic checkpoints), resumed each time, and finished;
+//! `hwr campaign status` says what state each run is in; the results hold what they should; the
+//! shipped policy re-evaluates to its committed row with `hwr evaluate --policy`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const HWR: &str = env!("CARGO_BIN_EXE_hwr");
+
+/// Updates of each run: enough for the stop to land in the middle.
+const UPDATES: u64 = 3_000;
+/// The learner's checkpoint interval.
+const CKPT_EVERY: u64 = 500;
+
+fn cae(dir: &Path) -> PathBuf {
+    let out = dir.join("cae.safetensors");
+    let o = Command::new(HWR)
+        .args(["cae", "train", "--workspaces", "64", "--epochs", "1"])
+        .args(["--batch", "32", "--threads", "1", "--out"])
+        .arg(&out)
+        .output()
+        .expect("run hwr cae train");
+    assert!(
+        o.status.success(),
+        "hwr cae train failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    out
+}
+
+fn write_campaign(dir: &Path) -> PathBuf {
+    let base = dir.join("tiny.toml");
+    std::fs::write(
+        &base,
+        format!(
+            r#"
+name = "tiny"
+actors = 1
+
+[cae]
+weights = "{cae}"
+
+[world]
+train_level = "empty"
+buffer_size = 8
+
+[ddpg]
+hidden = [16, 16]
+
+[learner]
+batch_size = 32
+publish_every = 50
+metrics_every = 50
+threads = 1
+
+[actor]
+envs = 4
+flush_transitions = 64
+
+[eval]
+episodes = 20
+curve_episodes = 10
+levels = ["empty"]
+every_updates = 250
+parallel_envs = 20
+
+[[replay.tables]]
+name = "transitions"
+obs_dim = 20
+act_dim = 2
+capacity = 20000
+rate_limiter = {{ samples_per_insert = 32.0, min_size_to_sample = 500 }}
+"#,
+            cae = cae(dir).display()
+        ),
+    )
+    .expect("write base config");
+    let file = dir.join("twoseeds.toml");
+    std::fs::write(
+        &file,
+        format!(
+            r#"
+description = "two seeds of a tiny run"
+
+[set.learner]
+checkpoint_every = {CKPT_EVERY}
+[set.replay]
+checkpoint_every = "1s"
+
+[[runs]]
+name = "sl"
+config = "{base}"
+seeds = [1, 2]
+total_updates = {UPDATES}
+set = {{ actor = {{ strategy = "sl" }} }}
+"#,
+            base = base.display()
+        ),
+    )
+    .expect("write campaign");
+    file
+}
+
+struct Env {
+    dir: tempfile::TempDir,
+    file: PathBuf,
+}
+
+impl Env {
+    fn runs(&self) -> PathBuf {
+        self.dir.path().join("runs")
+    }
+    fn results(&self) -> PathBuf {
+        self.dir.path().join("results")
+    }
+    fn run_dir(&self, run: &str) -> PathBuf {
+        self.runs().join("twoseeds").join(run)
+    }
+    fn cmd(&self, args: &[&str]) -> Command {
+        let mut c = Command::new(HWR);
+        c.args(args)
+            .env("HWR_RUNS", self.runs())
+            .current_dir(self.dir.path());
+        c
+    }
+    fn start(&self) -> Child {
+        self.cmd(&["campaign", "run"])
+            .arg(&self.file)
+            .arg("--results")
+            .arg(self.results())
+            .args(["--grace", "10s"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn hwr campaign run")
+    }
+    fn status(&self) -> serde_json::Value {
+        let o = self
+            .cmd(&["campaign", "status", "--json"])
+            .arg(&self.file)
+            .output()
+            .expect("hwr campaign status");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice(&o.stdout).expect("one JSON object")
+    }
+}
+
+fn states(s: &serde_json::Value) -> Vec<String> {
+    s["runs"]
+        .as_array()
+        .expect("runs")
+        .iter()
+        .map(|r| r["state"].as_str().unwrap_or("?").to_string())
+        .collect()
+}
+
+/// The newest learner checkpoint step in a run folder.
+fn checkpoint_step(run: &Path) -> Option<u64> {
+    std::fs::read_dir(run.join("learner").join("checkpoints"))
+        .ok()?
+        .flatten()
+        .filter(|e| e.path().join("DONE").is_file())
+        .filter_map(|e| e.file_name().to_str()?.strip_prefix("step-")?.parse().ok())
+        .max()
+}
+
+fn replay_checkpointed(run: &Path) -> bool {
+    std::fs::read_dir(run.join("replay"))
+        .map(|d| d.flatten().any(|e| e.path().join("DONE").is_file()))
+        .unwrap_or(false)
+}
+
+/// Waits until `run` has a learner checkpoint (and a replay one) but is far from done.
+fn wait_mid_run(child: &mut Child, run: &Path) {
+    let start = Instant::now();
+    loop {
+        assert!(
+            child.try_wait().expect("try_wait").is_none(),
+            "the campaign ended before the stop"
+        );
+        if checkpoint_step(run).is_some_and(|s| s >= CKPT_EVERY) && replay_checkpointed(run) {
+            return;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(90),
+            "no checkpoint in {}",
+            run.display()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn finish(child: Child, limit: Duration) -> (Option<i32>, String) {
+    let start = Instant::now();
+    let mut child = child;
+    loop {
+        if let Some(s) = child.try_wait().expect("try_wait") {
+            let o = child.wait_with_output().expect("output");
+            return (s.code(), String::from_utf8_lossy(&o.stderr).into_owned());
+        }
+        if start.elapsed() > limit {
+            let _ = child.kill();
+            panic!("the campaign did not end within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn curve_steps(run: &Path) -> Vec<u64> {
+    std::fs::read_to_string(run.join("evaluations.jsonl"))
+        .expect("evaluations.jsonl")
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).expect("JSON")["learner_step"]
+                .as_u64()
+                .expect("learner_step")
+        })
+        .collect()
+}
+
+fn pct(v: &serde_json::Value) -> String {
+    format!("{:.1}", 100.0 * v.as_f64().expect("a fraction"))
+}
+
+#[test]
+fn a_campaign_runs_stops_resumes_and_reports() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = write_campaign(dir.path());
+    let env = Env { dir, file };
+    let (r1, r2) = (env.run_dir("sl-seed1"), env.run_dir("sl-seed2"));
+    let all_not_started = env.status();
+    assert_eq!(states(&all_not_started), ["not_started", "not_started"]);
+
+    // 1. Start; SIGTERM the campaign in the middle of its first run: graceful stop, exit 130.
+    let mut c = env.start();
+    wait_mid_run(&mut c, &r1);
+    assert!(
+        Command::new("kill")
+            .args(["-TERM", &c.id().to_string()])
+            .status()
+            .expect("kill")
+            .success()
+    );
+    let (code, stderr) = finish(c, Duration::from_secs(60));
+    assert_eq!(code, Some(130), "stopped on request:\n{stderr}");
+    let s = env.status();
+    assert_eq!(states(&s), ["stopped", "not_started"], "{s}");
+    let stopped_at = s["runs"][0]["checkpoint_step"]
+        .as_u64()
+        .expect("a checkpoint");
+    assert!(
+        stopped_at >= CKPT_EVERY && stopped_at < UPDATES,
+        "stopped in the middle: {s}"
+    );
+    assert_eq!(s["runs"][0]["attempts"], 1, "{s}");
+
+    // 2. Run again: the first run resumes; SIGKILL the campaign in the middle of the second.
+    let mut c = env.start();
+    wait_mid_run(&mut c, &r2);
+    assert!(
+        Command::new("kill")
+            .args(["-KILL", &c.id().to_string()])
+            .status()
+            .expect("kill")
+            .success()
+    );
+    let _ = finish(c, Duration::from_secs(30));
+    // The killed campaign's clusters die with it (PR_SET_PDEATHSIG); give them a moment.
+    std::thread::sleep(Duration::from_millis(500));
+    let s = env.status();
+    assert_eq!(states(&s), ["done", "stopped"], "{s}");
+    let learner_log = std::fs::read_to_string(r1.join("logs").join("learner.log")).expect("log");
+    assert!(
+        learner_log.contains("resuming learner"),
+        "the first run's learner resumed:\n{learner_log}"
+    );
+
+    // 3. Run again: the second run resumes from its periodic checkpoints, and every run is done.
+    let (code, stderr) = finish(env.start(), Duration::from_secs(120));
+    assert_eq!(code, Some(0), "{stderr}");
+    let s = env.status();
+    assert_eq!(states(&s), ["done", "done"], "{s}");
+    assert_eq!(s["eta_s"], 0.0, "{s}");
+    assert_eq!(s["runs"][0]["attempts"], 2, "{s}");
+    assert_eq!(s["runs"][1]["attempts"], 2, "{s}");
+
+    for (name, run) in [("sl-seed1", &r1), ("sl-seed2", &r2)] {
+        // The curve continues through the resume: steps strictly increase, the last is final.
+        let steps = curve_steps(run);
+        assert!(
+            steps.windows(2).all(|w| w[0] < w[1]),
+            "{name}: the curve restarted or repeated: {steps:?}"
+        );
+        assert_eq!(steps.last(), Some(&UPDATES), "{name}: {steps:?}");
+        // Results: summary, curve, config, policy; never checkpoints or logs.
+        let res = env.results().join("twoseeds").join(name);
+        let mut files: Vec<String> = std::fs::read_dir(&res)
+            .expect("results folder")
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .collect();
+        files.sort();
+        assert_eq!(
+            files,
+            [
+                "config.toml",
+                "evaluations.jsonl",
+                "policy.safetensors",
+                "summary.json"
+            ]
+        );
+        let summary: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(res.join("summary.json")).expect("summary"))
+                .expect("JSON");
+        assert_eq!(summary["learner_step"], UPDATES);
+        assert_eq!(summary["campaign"]["attempts"], 2, "{summary}");
+        assert!(summary["campaign"]["wall_s"].as_f64().unwrap_or(0.0) > 0.0);
+        let config = std::fs::read_to_string(res.join("config.toml")).expect("config");
+        assert!(
+            !config.contains(&env.runs().display().to_string()) || config.starts_with('#'),
+            "the config is portable"
+        );
+
+        // The shipped policy re-evaluates to its committed row.
+        let o = env
+            .cmd(&["evaluate", "--policy"])
+            .arg(res.join("policy.safetensors"))
+            .args(["--level", "empty", "--episodes", "20", "--json"])
+            .output()
+            .expect("hwr evaluate --policy");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let again: serde_json::Value = serde_json::from_slice(&o.stdout).expect("one JSON object");
+        let committed = &summary["evaluation"]["levels"][0];
+        assert_eq!(again["learner_step"], UPDATES, "{again}");
+        assert_eq!(
+            again["result"]["success"], committed["success"],
+            "{name}: re-evaluated {again} vs committed {committed}"
+        );
+        assert_eq!(again["result"]["outcomes"], committed["outcomes"]);
+        let _ = pct;
+    }
+}
