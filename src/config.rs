@@ -203,6 +203,18 @@ mod tests {
             ("[actor]\nsigma = -1.0", "sigma"),
             ("[actor]\nstrategy = \"bogus\"", "strategy"),
             ("[world]\ntrain_level = \"impossible\"", "impossible"),
+            (
+                "[world]\neasy_test_goal_cap = 0.5",
+                "world.easy_test_goal_cap",
+            ),
+            (
+                "[world]\neasy_test_goal_cap = -3.0",
+                "world.easy_test_goal_cap",
+            ),
+            (
+                "[world]\neasy_test_goal_cap = inf",
+                "world.easy_test_goal_cap",
+            ),
             ("[ddpg]\nobs_dim = 7", "obs_dim"),
             ("typo_key = 1", "typo_key"),
         ];

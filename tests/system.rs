@@ -280,11 +280,11 @@ async fn medium_ct_beats_the_untrained_policy() {
         .unwrap()
         .policy(cpu)
         .unwrap();
-    let buffer = cfg.world.test_buffer(env::Level::Medium);
-    let latents = actor::Latents::for_buffer(enc.clone(), &buffer).unwrap();
+    let test = cfg.world.test_level(env::Level::Medium);
+    let latents = actor::Latents::for_buffer(enc.clone(), test.bases()).unwrap();
     let (before, _) = actor::evaluate_level(
         &untrained,
-        &buffer,
+        &test,
         &latents,
         cfg.eval.episodes,
         cfg.eval.parallel_envs,

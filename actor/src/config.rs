@@ -14,6 +14,10 @@ pub struct WorldConfig {
     /// Seed of the workspace buffers. The test buffer of every level comes from the same seed,
     /// from seeds distinct from the training buffer's.
     pub buffer_seed: u64,
+    /// Easy test episodes draw the goal within ± this many cells of the start on each axis, as
+    /// the report's evaluation did; 0 turns the cap off. Other levels and training episodes are
+    /// never capped.
+    pub easy_test_goal_cap: f64,
 }
 
 impl Default for WorldConfig {
@@ -22,6 +26,7 @@ impl Default for WorldConfig {
             train_level: Level::Medium,
             buffer_size: 100,
             buffer_seed: 0,
+            easy_test_goal_cap: env::EASY_GOAL_CAP,
         }
     }
 }
@@ -31,6 +36,12 @@ impl WorldConfig {
         if self.buffer_size == 0 {
             return Err("world.buffer_size must be at least 1".into());
         }
+        let cap = self.easy_test_goal_cap;
+        if !(cap.is_finite() && (cap == 0.0 || cap >= 1.0)) {
+            return Err(format!(
+                "world.easy_test_goal_cap must be 0 (no cap) or at least 1 cell, got {cap}"
+            ));
+        }
         Ok(())
     }
 
@@ -39,9 +50,12 @@ impl WorldConfig {
         env::WorkspaceBuffer::train_test(self.train_level, self.buffer_size, self.buffer_seed).0
     }
 
-    /// The test buffer of `level` (unseen workspaces).
-    pub fn test_buffer(&self, level: Level) -> env::WorkspaceBuffer {
-        env::WorkspaceBuffer::train_test(level, self.buffer_size, self.buffer_seed).1
+    /// The test episodes of `level`: bases unseen by the training buffer, drawn as the report's
+    /// evaluation drew them (easy: the goal cap; hard: a new passage per episode).
+    pub fn test_level(&self, level: Level) -> env::TestLevel {
+        let cap = (level == Level::Easy && self.easy_test_goal_cap > 0.0)
+            .then_some(self.easy_test_goal_cap);
+        env::TestLevel::held_out(level, self.buffer_size, self.buffer_seed, cap)
     }
 }
 

@@ -1,5 +1,7 @@
-//! Evaluation: the deterministic policy on the test buffers (unseen workspaces), the report's
-//! Tables I–III columns per level, and the evaluator role that follows training.
+//! Evaluation: the deterministic policy on the test episodes (unseen workspaces, drawn as the
+//! report's evaluation drew them, [`env::TestLevel`]), the report's Tables I–III columns per
+//! level with the SL columns split by both straight-line tests ([`SlSplit`]: the report's box
+//! test and the physical one), and the evaluator role that follows training.
 
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -7,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
-use env::{Env, Episode, Level, Recorder, WorkspaceBuffer};
+use env::{Env, Episode, Level, Recorder, TestEpisode, TestLevel};
 use model::Policy;
 use proto::learner::v1 as wire;
 use proto::learner::v1::learner_client::LearnerClient;
@@ -20,21 +22,32 @@ use transport::AuthChannel;
 use crate::config::{EvalConfig, WorldConfig};
 use crate::latent::{Latents, SharedEncoder};
 use crate::weights::{WeightsUpdate, watch_weights};
-use crate::{ACT_DIM, ActorError, OBS_DIM};
+use crate::{ACT_DIM, ActorError, LATENT_DIM, OBS_DIM};
 
-/// One row of the report's Tables I–III. Fractions in [0, 1].
+/// Success split by one straight-line test. Fractions in [0, 1].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SlSplit {
+    /// Episodes the test calls straight-line feasible.
+    pub feasible_episodes: usize,
+    /// feasible_episodes / episodes.
+    pub feasible: f64,
+    /// Success on the feasible episodes; None when there are none.
+    pub success_sl: Option<f64>,
+    /// Success on the other episodes; None when there are none.
+    pub success_no_sl: Option<f64>,
+}
+
+/// One row of the report's Tables I–III, with the SL columns for both straight-line tests.
+/// Fractions in [0, 1].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LevelResult {
     pub level: Level,
     pub episodes: usize,
-    /// Episodes a straight line solves.
-    pub sl_episodes: usize,
-    pub sl_feasible: f64,
     pub success: f64,
-    /// Success on the SL-feasible episodes; `None` when there are none.
-    pub success_sl: Option<f64>,
-    /// Success on the other episodes; `None` when there are none.
-    pub success_no_sl: Option<f64>,
+    /// The report's clearance-box walk ([`env::sl_box`]).
+    pub sl_box: SlSplit,
+    /// The straight policy under the world's collision rule ([`env::sl_physical`]).
+    pub sl_physical: SlSplit,
     /// Mean steps per episode.
     pub mean_length: f64,
     /// Episodes by outcome name.
@@ -51,17 +64,71 @@ pub struct Evaluation {
     pub is_final: bool,
 }
 
+/// One evaluated episode with both straight-line verdicts: a line of `hwr evaluate
+/// --episodes-out` (the episode JSONL schema plus `sl_box` and `sl_physical`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvaluatedEpisode {
+    #[serde(flatten)]
+    pub episode: Episode,
+    /// The report's clearance-box walk calls the start–goal line feasible.
+    pub sl_box: bool,
+    /// The straight policy reaches the goal under the collision rule.
+    pub sl_physical: bool,
+}
+
+impl EvaluatedEpisode {
+    /// Runs both straight-line tests on the episode's grid, start and goal.
+    pub fn new(episode: Episode) -> EvaluatedEpisode {
+        let (g, s, t) = (&episode.grid, episode.start, episode.goal);
+        EvaluatedEpisode {
+            sl_box: env::sl_box(g, s, t),
+            sl_physical: env::sl_physical(g, s, t),
+            episode,
+        }
+    }
+}
+
+impl SlSplit {
+    /// The split of `episodes` (success, feasible) pairs.
+    pub fn of(episodes: impl Iterator<Item = (bool, bool)>) -> SlSplit {
+        let (mut n, mut sl, mut ok_sl, mut ok_no_sl) = (0usize, 0usize, 0usize, 0usize);
+        for (success, feasible) in episodes {
+            n += 1;
+            sl += feasible as usize;
+            ok_sl += (success && feasible) as usize;
+            ok_no_sl += (success && !feasible) as usize;
+        }
+        SlSplit {
+            feasible_episodes: sl,
+            feasible: frac(sl, n).unwrap_or(0.0),
+            success_sl: frac(ok_sl, sl),
+            success_no_sl: frac(ok_no_sl, n - sl),
+        }
+    }
+
+    pub fn to_wire(&self) -> wire::SlSplit {
+        wire::SlSplit {
+            feasible_episodes: self.feasible_episodes as u32,
+            feasible: self.feasible,
+            success_sl: self.success_sl,
+            success_no_sl: self.success_no_sl,
+        }
+    }
+}
+
+fn frac(a: usize, b: usize) -> Option<f64> {
+    (b > 0).then(|| a as f64 / b as f64)
+}
+
 impl LevelResult {
     pub fn to_wire(&self) -> wire::LevelResult {
         wire::LevelResult {
             level: self.level.name().to_string(),
             episodes: self.episodes as u32,
-            sl_feasible: self.sl_feasible,
             success: self.success,
-            success_sl: self.success_sl.unwrap_or(0.0),
-            success_no_sl: self.success_no_sl.unwrap_or(0.0),
             mean_length: self.mean_length,
-            sl_episodes: self.sl_episodes as u32,
+            sl_box: Some(self.sl_box.to_wire()),
+            sl_physical: Some(self.sl_physical.to_wire()),
         }
     }
 }
@@ -76,22 +143,42 @@ impl Evaluation {
         }
     }
 
-    /// The report's table, one row per level, percentages.
+    /// The report's table, one row per level, percentages: total success, then the SL columns
+    /// split by the report's box test, then split by the physical test (ours).
     pub fn table(&self) -> String {
         let pct = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{:.1}%", 100.0 * v));
+        let split = |t: &SlSplit| {
+            format!(
+                "{:>12} {:>7} {:>7}",
+                pct(Some(t.feasible)),
+                pct(t.success_sl),
+                pct(t.success_no_sl)
+            )
+        };
         let mut s = format!(
-            "{:<8} {:>8} {:>12} {:>9} {:>9} {:>9} {:>11}\n",
-            "level", "episodes", "SL feasible", "total", "SL", "no SL", "mean steps"
+            "{:<26} {:<28} {:<28}\n{:<8} {:>8} {:>8} {:>12} {:>7} {:>7} {:>12} {:>7} {:>7} {:>11}\n",
+            "",
+            "  report's box test",
+            "  physical test (ours)",
+            "level",
+            "episodes",
+            "total",
+            "SL feasible",
+            "SL",
+            "no SL",
+            "SL feasible",
+            "SL",
+            "no SL",
+            "mean steps"
         );
         for l in &self.levels {
             s += &format!(
-                "{:<8} {:>8} {:>12} {:>9} {:>9} {:>9} {:>11.1}\n",
+                "{:<8} {:>8} {:>8} {} {} {:>11.1}\n",
                 l.level.name(),
                 l.episodes,
-                pct(Some(l.sl_feasible)),
                 pct(Some(l.success)),
-                pct(l.success_sl),
-                pct(l.success_no_sl),
+                split(&l.sl_box),
+                split(&l.sl_physical),
                 l.mean_length
             );
         }
@@ -99,48 +186,41 @@ impl Evaluation {
     }
 }
 
-/// The starts and goals an evaluation of `level` uses: the same for every evaluation with the
-/// same seed, so learning curves compare like with like.
-fn eval_envs(
-    buffer: &WorkspaceBuffer,
-    episodes: usize,
-    seed: u64,
-) -> Result<Vec<(Env, usize)>, ActorError> {
-    let salt = buffer
-        .level
-        .name()
-        .bytes()
-        .fold(0u64, |h, b| h.wrapping_mul(31).wrapping_add(b as u64));
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ salt);
-    (0..episodes)
-        .map(|_| {
-            let (i, w) = buffer.sample(&mut rng);
-            Ok((Env::in_workspace(w, &mut rng)?, i))
-        })
-        .collect()
-}
-
-/// Runs `episodes` deterministic episodes of `policy` on `buffer`, `parallel` at a time with one
-/// batched forward per step. Returns the table row and the episodes.
+/// Runs `episodes` deterministic episodes of `policy` on the test episodes of `test`
+/// ([`TestLevel::episodes`] with `seed`: the same episodes every time), `parallel` at a time
+/// with one batched forward per step. `latents` are those of `test`'s bases; an episode whose
+/// grid differs from its base's (a hard episode's passage) is encoded here. Returns the table
+/// row and the episodes with their straight-line verdicts.
 pub fn evaluate_level(
     policy: &Policy,
-    buffer: &WorkspaceBuffer,
+    test: &TestLevel,
     latents: &Latents,
     episodes: usize,
     parallel: usize,
     seed: u64,
-) -> Result<(LevelResult, Vec<Episode>), ActorError> {
+) -> Result<(LevelResult, Vec<EvaluatedEpisode>), ActorError> {
     if episodes == 0 || parallel == 0 {
         return Err(ActorError::Config(
             "episodes and parallel must be at least 1".into(),
         ));
     }
-    let all = eval_envs(buffer, episodes, seed)?;
+    let all = test.episodes(episodes, seed)?;
+    let bases = &test.bases().workspaces;
+    let own: Vec<usize> = (0..all.len())
+        .filter(|&i| all[i].grid != bases[all[i].index].grid)
+        .collect();
+    let encoded = latents.encode(&own.iter().map(|&i| all[i].grid).collect::<Vec<_>>())?;
+    let mut lat: Vec<&[f32; LATENT_DIM]> = all.iter().map(|e| latents.of(e.index)).collect();
+    for (k, &i) in own.iter().enumerate() {
+        lat[i] = &encoded[k];
+    }
     let mut done: Vec<Episode> = Vec::with_capacity(episodes);
     let mut obs = vec![0f32; parallel * OBS_DIM];
-    for chunk in all.chunks(parallel) {
-        let mut envs: Vec<Env> = chunk.iter().map(|(e, _)| e.clone()).collect();
-        let ws: Vec<usize> = chunk.iter().map(|(_, i)| *i).collect();
+    for (chunk, lat) in all.chunks(parallel).zip(lat.chunks(parallel)) {
+        let mut envs: Vec<Env> = chunk
+            .iter()
+            .map(TestEpisode::env)
+            .collect::<Result<_, env::EnvError>>()?;
         let mut recs: Vec<Option<Recorder>> = envs.iter().map(|e| Some(Recorder::new(e))).collect();
         let mut finished: Vec<Option<Episode>> = vec![None; envs.len()];
         loop {
@@ -151,7 +231,7 @@ pub fn evaluate_level(
             for (row, &i) in active.iter().enumerate() {
                 let o = &mut obs[row * OBS_DIM..(row + 1) * OBS_DIM];
                 o[..4].copy_from_slice(&envs[i].obs_prefix());
-                o[4..].copy_from_slice(latents.of(ws[i]));
+                o[4..].copy_from_slice(lat[i]);
             }
             let act = policy.act(&obs[..active.len() * OBS_DIM])?;
             for (row, &i) in active.iter().enumerate() {
@@ -171,42 +251,40 @@ pub fn evaluate_level(
         }
         done.extend(finished.into_iter().flatten());
     }
-    Ok((summarise(buffer.level, &done), done))
+    let done: Vec<EvaluatedEpisode> = done.into_iter().map(EvaluatedEpisode::new).collect();
+    Ok((summarise(test.level(), &done), done))
 }
 
-/// The table row of a set of episodes.
-pub fn summarise(level: Level, episodes: &[Episode]) -> LevelResult {
+/// The table row of a set of evaluated episodes.
+pub fn summarise(level: Level, episodes: &[EvaluatedEpisode]) -> LevelResult {
     let n = episodes.len();
-    let mut sl = 0usize;
-    let (mut ok, mut ok_sl, mut ok_no_sl, mut steps) = (0usize, 0usize, 0usize, 0usize);
+    let mut steps = 0usize;
+    let mut ok = 0usize;
     let mut outcomes = BTreeMap::new();
-    for ep in episodes {
-        let feasible = env::sl_feasible(&ep.grid, ep.start, ep.goal);
-        let success = ep.is_success();
-        sl += feasible as usize;
-        ok += success as usize;
-        ok_sl += (success && feasible) as usize;
-        ok_no_sl += (success && !feasible) as usize;
-        steps += ep.len();
-        *outcomes.entry(ep.outcome.name().to_string()).or_default() += 1;
+    for e in episodes {
+        ok += e.episode.is_success() as usize;
+        steps += e.episode.len();
+        *outcomes
+            .entry(e.episode.outcome.name().to_string())
+            .or_default() += 1;
     }
-    let frac = |a: usize, b: usize| (b > 0).then(|| a as f64 / b as f64);
+    let split = |test: fn(&EvaluatedEpisode) -> bool| {
+        SlSplit::of(episodes.iter().map(|e| (e.episode.is_success(), test(e))))
+    };
     LevelResult {
         level,
         episodes: n,
-        sl_episodes: sl,
-        sl_feasible: frac(sl, n).unwrap_or(0.0),
         success: frac(ok, n).unwrap_or(0.0),
-        success_sl: frac(ok_sl, sl),
-        success_no_sl: frac(ok_no_sl, n - sl),
+        sl_box: split(|e| e.sl_box),
+        sl_physical: split(|e| e.sl_physical),
         mean_length: frac(steps, n).unwrap_or(0.0),
         outcomes,
     }
 }
 
-/// The test buffers of the evaluated levels with their latents.
+/// The test levels evaluated, with the latents of their bases.
 pub struct TestSet {
-    pub levels: Vec<(WorkspaceBuffer, Latents)>,
+    pub levels: Vec<(TestLevel, Latents)>,
 }
 
 impl TestSet {
@@ -218,9 +296,9 @@ impl TestSet {
         let levels = levels
             .iter()
             .map(|&l| {
-                let b = world.test_buffer(l);
-                let lat = Latents::for_buffer(cae.clone(), &b)?;
-                Ok((b, lat))
+                let t = world.test_level(l);
+                let lat = Latents::for_buffer(cae.clone(), t.bases())?;
+                Ok((t, lat))
             })
             .collect::<Result<Vec<_>, ActorError>>()?;
         Ok(TestSet { levels })
@@ -236,7 +314,7 @@ impl TestSet {
     ) -> Result<Vec<LevelResult>, ActorError> {
         self.levels
             .iter()
-            .map(|(b, l)| evaluate_level(policy, b, l, episodes, parallel, seed).map(|r| r.0))
+            .map(|(t, l)| evaluate_level(policy, t, l, episodes, parallel, seed).map(|r| r.0))
             .collect()
     }
 }

@@ -1,15 +1,16 @@
 //! Recorded episodes (the public JSONL schema, see `docs/episode-jsonl.md`), running a policy,
-//! and straight-line (SL) feasibility.
+//! and the two straight-line (SL) tests: [`sl_box`] (the report's clearance-box walk) and
+//! [`sl_physical`] (the straight policy under the world's collision rule).
 
 use std::str::FromStr;
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::grid::Grid;
+use crate::grid::{Grid, Rect, SIZE};
 use crate::level::Level;
 use crate::relabel::Strategy;
-use crate::world::{Env, EnvError, Outcome, Step, scale_position};
+use crate::world::{Env, EnvError, Outcome, RADIUS, Step, reached, scale_position};
 
 /// One episode: where it ran, what the robot did, and how it ended. Serialises to one line of
 /// the episode JSONL schema.
@@ -314,9 +315,10 @@ pub fn straight_line_episode(
     run_episode(&mut env, straight_action)
 }
 
-/// SL feasibility: the straight policy a = g − p reaches the goal without collision within 50
-/// steps. `false` too when the start is in collision or the goal is already reached there.
-pub fn sl_feasible(grid: &Grid, start: [f64; 2], goal: [f64; 2]) -> bool {
+/// Physical straight-line feasibility (ours): the straight policy a = g − p reaches the goal
+/// without collision within 50 steps, under the world's collision rule. `false` too when the
+/// start is in collision or the goal is already reached there.
+pub fn sl_physical(grid: &Grid, start: [f64; 2], goal: [f64; 2]) -> bool {
     let Ok(mut env) = Env::new(*grid, Level::Empty, 0, start, goal) else {
         return false;
     };
@@ -331,6 +333,59 @@ pub fn sl_feasible(grid: &Grid, start: [f64; 2], goal: [f64; 2]) -> bool {
     }
 }
 
+/// Half-width of the report's clearance box, in cells: the window is 7×7.
+pub const SL_BOX_HALF: i32 = 3;
+
+/// The report's straight-line test (the clearance-box walk of the authors' evaluation code).
+///
+/// With u the unit vector from `start` toward `goal`, it tests the points p_k = start + k·u,
+/// k = 0, 1, 2, …, while ‖goal − p_k‖ > 1 (so nothing is tested when the start is within 1 of
+/// the goal). A point's cell is (⌊x⌋, ⌊y⌋). The line fails when an obstacle cell lies within
+/// [`SL_BOX_HALF`] cells of that cell in x and in y, the window clipped to the grid. This asks
+/// for about 3.5 cells of clearance where a collision needs only 1.5, and it ignores the walls.
+///
+/// The authors' code never looked at the grid's last row and column; this test does (see
+/// `docs/levels.md` for what that changes: nothing measurable). Non-finite points fail.
+pub fn sl_box(grid: &Grid, start: [f64; 2], goal: [f64; 2]) -> bool {
+    box_walk(grid, start, goal, SIZE as i32 - 1)
+}
+
+/// The box walk with the window clipped to cells `0..=last` on each axis. `last` = 30 is the
+/// authors' window, which never reached the last row and column (measured in `level`'s tests).
+pub(crate) fn box_walk(grid: &Grid, start: [f64; 2], goal: [f64; 2], last: i32) -> bool {
+    if !(start.iter().chain(&goal).all(|v| v.is_finite())) {
+        return false;
+    }
+    let (dx, dy) = (goal[0] - start[0], goal[1] - start[1]);
+    let len = dx.hypot(dy);
+    if len <= RADIUS {
+        return true;
+    }
+    let u = [dx / len, dy / len];
+    let mut k = 0.0;
+    loop {
+        let p = [start[0] + k * u[0], start[1] + k * u[1]];
+        if reached(p, goal) {
+            return true;
+        }
+        let (cx, cy) = (p[0].floor() as i32, p[1].floor() as i32);
+        let (x0, x1) = ((cx - SL_BOX_HALF).max(0), (cx + SL_BOX_HALF).min(last));
+        let (y0, y1) = ((cy - SL_BOX_HALF).max(0), (cy + SL_BOX_HALF).min(last));
+        if x0 <= x1
+            && y0 <= y1
+            && grid.rect_has_obstacle(Rect {
+                x: x0,
+                y: y0,
+                w: x1 - x0 + 1,
+                h: y1 - y0 + 1,
+            })
+        {
+            return false;
+        }
+        k += 1.0;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -340,9 +395,9 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     #[test]
-    fn sl_feasibility_follows_the_straight_line() {
+    fn sl_physical_follows_the_straight_line() {
         let g = Grid::empty();
-        assert!(sl_feasible(&g, [5.0, 5.0], [26.0, 26.0]));
+        assert!(sl_physical(&g, [5.0, 5.0], [26.0, 26.0]));
         let mut wall = Grid::empty();
         wall.fill_rect(Rect {
             x: 15,
@@ -350,7 +405,7 @@ mod tests {
             w: 1,
             h: 32,
         });
-        assert!(!sl_feasible(&wall, [5.0, 5.0], [26.0, 26.0]));
+        assert!(!sl_physical(&wall, [5.0, 5.0], [26.0, 26.0]));
         // A gap the straight line passes through: cells 12..=18 free in column 15, line at y = 15.
         let mut gap = wall;
         gap.clear_rect(Rect {
@@ -359,10 +414,128 @@ mod tests {
             w: 1,
             h: 7,
         });
-        assert!(sl_feasible(&gap, [5.0, 15.0], [26.0, 15.0]));
-        assert!(!sl_feasible(&gap, [5.0, 5.0], [26.0, 10.0]));
+        assert!(sl_physical(&gap, [5.0, 15.0], [26.0, 15.0]));
+        assert!(!sl_physical(&gap, [5.0, 5.0], [26.0, 10.0]));
         // Over 50 steps is a time-out: impossible in a 32×32 grid, longest diagonal ≈ 35.
-        assert!(sl_feasible(&g, [3.0, 3.0], [28.0, 28.0]));
+        assert!(sl_physical(&g, [3.0, 3.0], [28.0, 28.0]));
+    }
+
+    /// A horizontal walk from (5.5, 10.5) to (25.5, 10.5) tests the points x = 5.5 + k while
+    /// 20 − k > 1: cells x = 5..=23 in row 10 (the point at 24.5 is within 1 of the goal).
+    const WALK: ([f64; 2], [f64; 2]) = ([5.5, 10.5], [25.5, 10.5]);
+
+    fn with_cells(cells: &[(usize, usize)]) -> Grid {
+        let mut g = Grid::empty();
+        for &(x, y) in cells {
+            g.set(x, y, true);
+        }
+        g
+    }
+
+    #[test]
+    fn sl_box_passes_and_fails_where_it_should() {
+        let (s, g) = WALK;
+        assert!(sl_box(&Grid::empty(), s, g));
+        assert!(sl_box(&Grid::empty(), [3.0, 28.0], [28.0, 3.0]));
+        // On the line.
+        assert!(!sl_box(&with_cells(&[(15, 10)]), s, g));
+        // A wall across the line with a 7-cell gap (rows 12..=18) at column 15: the walk along
+        // row 15 sees rows 12..=18 there, all free. A 6-cell gap (12..=17) leaves row 18 in the
+        // window: the box test fails where the collision rule lets the line through.
+        let mut wall = Grid::empty();
+        wall.fill_rect(Rect {
+            x: 15,
+            y: 0,
+            w: 1,
+            h: 32,
+        });
+        let mut gap7 = wall;
+        gap7.clear_rect(Rect {
+            x: 15,
+            y: 12,
+            w: 1,
+            h: 7,
+        });
+        let mut gap6 = wall;
+        gap6.clear_rect(Rect {
+            x: 15,
+            y: 12,
+            w: 1,
+            h: 6,
+        });
+        let (s15, g15) = ([5.5, 15.5], [25.5, 15.5]);
+        assert!(sl_box(&gap7, s15, g15));
+        assert!(!sl_box(&gap6, s15, g15));
+        assert!(sl_physical(&gap6, s15, g15));
+        assert!(!sl_box(&wall, s15, g15));
+        // The point's cell is (⌊x⌋, ⌊y⌋): from x = 5.9 the first cell is 5, whose window
+        // reaches column 2 (the nearest cell, 6, would stop at 3).
+        assert!(!sl_box(&with_cells(&[(2, 10)]), [5.9, 10.5], [25.5, 10.5]));
+        assert!(sl_box(&with_cells(&[(1, 10)]), [5.9, 10.5], [25.5, 10.5]));
+        // The direction does not matter for a symmetric scene.
+        assert!(!sl_box(&with_cells(&[(15, 10)]), g, s));
+    }
+
+    #[test]
+    fn sl_box_window_is_three_cells_each_way() {
+        let (s, g) = WALK;
+        // Across the walk: row 10 ± 3 fails, ± 4 passes.
+        for (y, blocks) in [(13, true), (14, false), (7, true), (6, false)] {
+            assert_eq!(!sl_box(&with_cells(&[(15, y)]), s, g), blocks, "row {y}");
+        }
+        // Behind the start (first cell 5): column 2 is 3 away, column 1 is 4 away.
+        assert!(!sl_box(&with_cells(&[(2, 10)]), s, g));
+        assert!(sl_box(&with_cells(&[(1, 10)]), s, g));
+        // Beyond the last tested cell (23): column 26 is 3 away, 27 is 4 away. Testing the
+        // point within 1 of the goal (cell 24) would have caught column 27.
+        assert!(!sl_box(&with_cells(&[(26, 10)]), s, g));
+        assert!(sl_box(&with_cells(&[(27, 10)]), s, g));
+        // Diagonally 3 in both axes is inside the window.
+        assert!(!sl_box(&with_cells(&[(26, 13)]), s, g));
+        assert!(sl_box(&with_cells(&[(26, 14)]), s, g));
+    }
+
+    #[test]
+    fn sl_box_window_is_clipped_at_the_border() {
+        // Along row 0 (y = 0.4): the window's rows −3..−1 are outside the grid and ignored, so
+        // the walls do not count. Under the collision rule the start is already in the wall (1.4
+        // from row −1).
+        let (s, g) = ([5.5, 0.4], [25.5, 0.4]);
+        assert!(sl_box(&Grid::empty(), s, g));
+        assert!(!sl_physical(&Grid::empty(), s, g));
+        assert!(!sl_box(&with_cells(&[(15, 3)]), s, g));
+        assert!(sl_box(&with_cells(&[(15, 4)]), s, g));
+        // Along row 30: the window reaches row 31, the grid's last. The authors' window stopped
+        // at 30 and missed it; so does the column case.
+        let (s, g) = ([5.5, 30.5], [25.5, 30.5]);
+        let last_row = with_cells(&[(15, 31)]);
+        assert!(!sl_box(&last_row, s, g));
+        assert!(box_walk(&last_row, s, g, 30));
+        let last_col = with_cells(&[(31, 15)]);
+        let (s, g) = ([30.5, 5.5], [30.5, 25.5]);
+        assert!(!sl_box(&last_col, s, g));
+        assert!(box_walk(&last_col, s, g, 30));
+        // Near the corner both axes clip.
+        assert!(sl_box(&Grid::empty(), [0.5, 0.5], [0.5, 10.5]));
+        assert!(!sl_box(&with_cells(&[(0, 0)]), [0.5, 0.5], [0.5, 10.5]));
+    }
+
+    #[test]
+    fn sl_box_tests_nothing_when_the_start_is_within_one_of_the_goal() {
+        // Every cell an obstacle: no point is tested, so the line passes.
+        let mut full = Grid::empty();
+        full.fill_rect(Rect {
+            x: 0,
+            y: 0,
+            w: 32,
+            h: 32,
+        });
+        assert!(sl_box(&full, [10.0, 10.0], [10.5, 10.5]));
+        assert!(sl_box(&full, [10.0, 10.0], [11.0, 10.0]));
+        // Just over 1: the start itself is tested.
+        assert!(!sl_box(&full, [10.0, 10.0], [11.01, 10.0]));
+        // Non-finite positions fail.
+        assert!(!sl_box(&Grid::empty(), [f64::NAN, 1.0], [10.0, 10.0]));
     }
 
     #[test]

@@ -1,34 +1,30 @@
-//! Workspace levels, their generators, and the train/test buffers.
+//! Workspace levels, their generators, the train/test buffers, and the test episodes as the
+//! report's evaluation drew them.
 //!
 //! - `empty`: no obstacles.
 //! - `train`: 4–5 rectangles, may overlap. `medium`: as train, but a rectangle that would overlap
 //!   an earlier one is drawn again. `easy`: 2–3 rectangles, may overlap.
-//! - `hard`: comes with its own start and goal. Two rectangles stand either side of the
-//!   start–goal line at a random point along it, each offset from the line by half its diagonal
-//!   plus 1.5, so they form a narrow passage; then 3–4 more as in train (5–6 in all).
+//! - `hard`: a base of 3–4 rectangles that never overlap (medium's rule), a start and goal drawn
+//!   on it by the common rule, then the passage for them ([`passage`]): two rectangles of one
+//!   shared size, one each side of the start–goal line at a uniform fraction of the way along
+//!   it, centres half the diagonal + 1 from the line (5–6 rectangles in all). If the 7×7 block
+//!   around start or goal is then blocked, its inner 5×5 is cleared. A hard [`Workspace`] is one
+//!   such episode's workspace, with its start and goal fixed.
 //!
 //! Width and height are ~ N(8, 1), cut (truncated) to whole cells, at least 1. A rectangle's
 //! origin (its top-left cell) is uniform over the grid, and it is clipped at the grid edge.
 //! Every workspace has at least two start/goal positions (a free 7×7 block inside the grid
 //! around the nearest cell) more than one cell apart, else it is drawn again.
 //!
-//! # Calibration against the report (SL-feasible fraction)
-//! `hwr workspaces stats --level L --count 100 --episodes 1000 --seed S` (S = 0, 1, 2) gives easy
-//! 0.896 / 0.868 / 0.867 (report 87–90%: matches), medium 0.740 / 0.751 / 0.742 (report 55–59%)
-//! and hard 0.761 / 0.797 / 0.737 (report 1%). What we found, measuring variants of the
-//! generator over 4000 draws (not kept in the code):
-//! - medium: no variant of the rectangle rule moves it far: sides rounded instead of truncated
-//!   0.79, sd 2 instead of 1 0.76. Dropping the 7×7 free block around start and goal (any
-//!   collision-free position instead) gives medium 0.59, in the report's range, but then easy
-//!   falls to 0.77, out of its range. No one rule we tried fits both; we keep the stated one
-//!   (7×7 block), which fits easy.
-//! - hard: with each passage rectangle *centred* half its diagonal + 1.5 from the line (the
-//!   stated rule), the line clears both passage rectangles (the passage alone: 2000 of 2000
-//!   straight lines feasible), so SL feasibility is set by the 3–4 other rectangles (≈ 0.76). Anchoring a passage rectangle's top-left
-//!   cell at the offset point instead makes one of the pair reach across the line and gives 0.17.
-//!   A 1% SL rate needs the passage itself to block the straight line almost always, which the
-//!   stated offset rule rules out; the authors' generator must differ in a way NOTES.md does not
-//!   record. We keep the stated rule.
+//! Test episodes ([`TestLevel`]): a buffer of base workspaces and a rule per level. `easy`
+//! draws the goal within ±15 of the start on each axis ([`EASY_GOAL_CAP`]); `hard` adds a new
+//! passage to a base workspace for every episode ([`hard_episode`]), so 1000 hard test episodes
+//! see 1000 passages; the other levels draw start and goal by the common rule. The episodes are
+//! a pure function of the bases, the cap and the evaluation seed ([`TestLevel::episodes`]).
+//! `docs/levels.md` lists every rule and where it comes from.
+//!
+//! # Calibration against the report (SL-feasible fraction of the test episodes)
+//! (figures filled in below once measured)
 
 use std::fmt;
 use std::str::FromStr;
@@ -38,20 +34,22 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
-use crate::grid::{Grid, Rect, SIZE};
-use crate::world::{EnvError, reached};
+use crate::grid::{Grid, Rect, SIZE, nearest_cell};
+use crate::world::{Env, EnvError, reached};
 
 /// Half-width of the free block a start or goal needs around its nearest cell (7×7).
 pub const START_BLOCK_HALF: i32 = 3;
+/// Half-width of the block cleared around a hard episode's start or goal when the passage
+/// blocks its 7×7 block (5×5).
+pub const HARD_CLEAR_HALF: i32 = 2;
 /// Mean and standard deviation of a level rectangle's width and height, in cells.
 pub const RECT_SIDE_MEAN: f64 = 8.0;
 pub const RECT_SIDE_SD: f64 = 1.0;
-/// A hard workspace's start and goal are at least this far apart, so a passage fits between.
-pub const HARD_MIN_START_GOAL: f64 = 10.0;
-/// Where along the start–goal line the hard passage stands (fraction of the way).
-pub const HARD_PASSAGE_ALONG: std::ops::Range<f64> = 0.3..0.7;
-/// Extra distance, beyond half the diagonal, between a passage rectangle's centre and the line.
-pub const HARD_PASSAGE_OFFSET: f64 = 1.5;
+/// Distance, beyond half the diagonal, between a passage rectangle's centre and the line.
+pub const HARD_PASSAGE_OFFSET: f64 = 1.0;
+/// Easy test episodes draw the goal within ± this of the start on each axis (the report's
+/// evaluation; a `[world]` setting).
+pub const EASY_GOAL_CAP: f64 = 15.0;
 
 /// A workspace difficulty level. Names are lowercase: `empty`, `train`, `medium`, `easy`, `hard`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -84,28 +82,55 @@ impl Level {
     }
 
     /// Generates this level's workspace from `seed`. The same seed always gives the same
-    /// workspace.
+    /// workspace. A hard workspace is [`Level::generate_base`]`(seed)` plus one passage, for a
+    /// start and goal drawn on it, which become its fixed start and goal.
     pub fn generate(self, seed: u64) -> Workspace {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         loop {
-            let (grid, rects, fixed) = match self {
-                Level::Empty => (Grid::empty(), Vec::new(), None),
-                Level::Train => rectangles(&mut rng, 4, 5),
-                Level::Easy => rectangles(&mut rng, 2, 3),
-                Level::Medium => match medium(&mut rng) {
-                    Some((g, r)) => (g, r, None),
+            let base = self.draw_base(seed, &mut rng);
+            if self != Level::Hard {
+                return base;
+            }
+            // Fails only if no start and goal is found in 10 000 draws; then draw again.
+            if let Ok(ws) = hard_episode(&base, &mut rng) {
+                return ws;
+            }
+        }
+    }
+
+    /// The workspace test episodes of this level are drawn on: [`Level::generate`] for every
+    /// level but `hard`, whose base has its 3–4 rectangles and no passage (no fixed start and
+    /// goal).
+    pub fn generate_base(self, seed: u64) -> Workspace {
+        self.draw_base(seed, &mut ChaCha8Rng::seed_from_u64(seed))
+    }
+
+    fn draw_base(self, seed: u64, rng: &mut ChaCha8Rng) -> Workspace {
+        loop {
+            let (grid, rects) = match self {
+                Level::Empty => (Grid::empty(), Vec::new()),
+                Level::Train => rectangles(rng, 4, 5),
+                Level::Easy => rectangles(rng, 2, 3),
+                Level::Medium => match non_overlapping(rng, 4, 5) {
+                    Some(r) => r,
                     None => continue,
                 },
-                Level::Hard => match hard(&mut rng) {
-                    Some((g, r, sg)) => (g, r, Some(sg)),
+                Level::Hard => match non_overlapping(rng, 3, 4) {
+                    Some(r) => r,
                     None => continue,
                 },
             };
-            let ws = Workspace::new(self, seed, grid, rects, fixed);
+            let ws = Workspace::new(self, seed, grid, rects, None);
             if ws.has_start_goal() {
                 return ws;
             }
         }
+    }
+
+    /// The goal cap of this level's test episodes by default: [`EASY_GOAL_CAP`] for `easy`,
+    /// none for the others.
+    pub fn default_goal_cap(self) -> Option<f64> {
+        (self == Level::Easy).then_some(EASY_GOAL_CAP)
     }
 }
 
@@ -147,24 +172,25 @@ fn random_rect<R: Rng + ?Sized>(rng: &mut R) -> Rect {
     }
 }
 
-fn rectangles<R: Rng + ?Sized>(
-    rng: &mut R,
-    min: usize,
-    max: usize,
-) -> (Grid, Vec<Rect>, Option<StartGoal>) {
+fn rectangles<R: Rng + ?Sized>(rng: &mut R, min: usize, max: usize) -> (Grid, Vec<Rect>) {
     let n = rng.random_range(min..=max);
     let mut grid = Grid::empty();
     let rects: Vec<Rect> = (0..n).map(|_| random_rect(rng)).collect();
     for &r in &rects {
         grid.fill_rect(r);
     }
-    (grid, rects, None)
+    (grid, rects)
 }
 
-/// Medium: 4–5 rectangles, none sharing a cell with an earlier one. A rectangle that would is
-/// drawn again (up to 1000 times, then the whole workspace is drawn again).
-fn medium<R: Rng + ?Sized>(rng: &mut R) -> Option<(Grid, Vec<Rect>)> {
-    let n = rng.random_range(4..=5);
+/// `min`–`max` rectangles, none sharing a cell with an earlier one (medium, and hard's base).
+/// A rectangle that would is drawn again (up to 1000 times, then the whole workspace is drawn
+/// again).
+fn non_overlapping<R: Rng + ?Sized>(
+    rng: &mut R,
+    min: usize,
+    max: usize,
+) -> Option<(Grid, Vec<Rect>)> {
+    let n = rng.random_range(min..=max);
     let mut grid = Grid::empty();
     let mut rects = Vec::with_capacity(n);
     for _ in 0..n {
@@ -185,54 +211,59 @@ fn medium<R: Rng + ?Sized>(rng: &mut R) -> Option<(Grid, Vec<Rect>)> {
     Some((grid, rects))
 }
 
-/// A uniformly drawn position in a cell whose 7×7 block is inside the empty grid.
-fn position_in_empty<R: Rng + ?Sized>(rng: &mut R) -> [f64; 2] {
-    let lo = START_BLOCK_HALF;
-    let hi = SIZE as i32 - 1 - START_BLOCK_HALF;
-    [
-        rng.random_range(lo..=hi) as f64 + rng.random_range(-0.5..0.5),
-        rng.random_range(lo..=hi) as f64 + rng.random_range(-0.5..0.5),
-    ]
-}
-
-/// Hard: start and goal first, then the two passage rectangles, then 3–4 random ones. `None`
-/// when start or goal ended up without a free 7×7 block (the caller draws again).
-fn hard<R: Rng + ?Sized>(rng: &mut R) -> Option<(Grid, Vec<Rect>, StartGoal)> {
-    let (start, goal) = loop {
-        let s = position_in_empty(rng);
-        let g = position_in_empty(rng);
-        if (s[0] - g[0]).hypot(s[1] - g[1]) >= HARD_MIN_START_GOAL {
-            break (s, g);
-        }
-    };
+/// The hard passage for `start` and `goal` (which must be more than 1 apart): two rectangles of
+/// one shared size (each side ~ N(8, 1), truncated), centred at a uniform fraction t ∈ [0, 1) of
+/// the way along the start–goal line, one on each side, their centres half the diagonal + 1
+/// from the line. A centre is placed on the nearest cell grid (cells x..x+w−1 are centred on
+/// x + (w−1)/2); the rectangles are clipped to the grid when drawn.
+pub fn passage<R: Rng + ?Sized>(rng: &mut R, start: [f64; 2], goal: [f64; 2]) -> [Rect; 2] {
+    let w = rect_side(rng, RECT_SIDE_MEAN, RECT_SIDE_SD);
+    let h = rect_side(rng, RECT_SIDE_MEAN, RECT_SIDE_SD);
+    let t: f64 = rng.random_range(0.0..1.0);
     let (dx, dy) = (goal[0] - start[0], goal[1] - start[1]);
     let len = dx.hypot(dy);
     let normal = [-dy / len, dx / len];
-    let t = rng.random_range(HARD_PASSAGE_ALONG);
     let mid = [start[0] + t * dx, start[1] + t * dy];
-    let mut rects = Vec::with_capacity(6);
-    for side in [1.0, -1.0] {
-        let w = rect_side(rng, RECT_SIDE_MEAN, RECT_SIDE_SD);
-        let h = rect_side(rng, RECT_SIDE_MEAN, RECT_SIDE_SD);
-        let offset = (w as f64).hypot(h as f64) / 2.0 + HARD_PASSAGE_OFFSET;
+    let offset = (w as f64).hypot(h as f64) / 2.0 + HARD_PASSAGE_OFFSET;
+    [1.0, -1.0].map(|side| {
         let cx = mid[0] + side * offset * normal[0];
         let cy = mid[1] + side * offset * normal[1];
-        // Cell centres x..x+w-1 are centred on x + (w-1)/2.
-        let x = (cx - (w - 1) as f64 / 2.0).round() as i32;
-        let y = (cy - (h - 1) as f64 / 2.0).round() as i32;
-        rects.push(Rect { x, y, w, h });
-    }
-    let others = rng.random_range(3..=4);
-    for _ in 0..others {
-        rects.push(random_rect(rng));
-    }
-    let mut grid = Grid::empty();
-    for &r in &rects {
+        Rect {
+            x: (cx - (w - 1) as f64 / 2.0).round() as i32,
+            y: (cy - (h - 1) as f64 / 2.0).round() as i32,
+            w,
+            h,
+        }
+    })
+}
+
+/// One hard episode on `base`: a start and goal drawn by the common rule
+/// ([`Workspace::sample_start_goal`]), then the [`passage`] for them. Where the passage blocks
+/// the 7×7 block around the start or the goal, the inner 5×5 is cleared, so neither starts in
+/// collision. The result keeps the base's level and seed, lists the base's rectangles then the
+/// passage pair, and has the start and goal fixed.
+pub fn hard_episode<R: Rng + ?Sized>(base: &Workspace, rng: &mut R) -> Result<Workspace, EnvError> {
+    let sg = base.sample_start_goal(rng)?;
+    let pair = passage(rng, sg.start, sg.goal);
+    let mut grid = base.grid;
+    for r in pair {
         grid.fill_rect(r);
     }
-    let ok =
-        grid.block_is_free(start, START_BLOCK_HALF) && grid.block_is_free(goal, START_BLOCK_HALF);
-    ok.then_some((grid, rects, StartGoal { start, goal }))
+    for p in [sg.start, sg.goal] {
+        if !grid.block_is_free(p, START_BLOCK_HALF) {
+            let (cx, cy) = nearest_cell(p);
+            let k = HARD_CLEAR_HALF;
+            grid.clear_rect(Rect {
+                x: cx - k,
+                y: cy - k,
+                w: 2 * k + 1,
+                h: 2 * k + 1,
+            });
+        }
+    }
+    let mut rects = base.rects.clone();
+    rects.extend(pair);
+    Ok(Workspace::new(base.level, base.seed, grid, rects, Some(sg)))
 }
 
 /// A start and a goal position.
@@ -306,6 +337,15 @@ impl Workspace {
         })
     }
 
+    /// A position uniform over the start cells' squares (cell ± 0.5). Needs a start cell.
+    fn draw_position<R: Rng + ?Sized>(&self, rng: &mut R) -> [f64; 2] {
+        let c = self.start_cells[rng.random_range(0..self.start_cells.len())] as usize;
+        [
+            (c % SIZE) as f64 + rng.random_range(-0.5..0.5),
+            (c / SIZE) as f64 + rng.random_range(-0.5..0.5),
+        ]
+    }
+
     /// The fixed start and goal, or a fresh pair: each uniform over the start cells' squares
     /// (cell ± 0.5), redrawn while the goal would be reached at the start.
     pub fn sample_start_goal<R: Rng + ?Sized>(&self, rng: &mut R) -> Result<StartGoal, EnvError> {
@@ -315,18 +355,39 @@ impl Workspace {
         if self.start_cells.is_empty() {
             return Err(EnvError::NoStartGoal);
         }
-        let draw = |rng: &mut R| {
-            let c = self.start_cells[rng.random_range(0..self.start_cells.len())] as usize;
-            [
-                (c % SIZE) as f64 + rng.random_range(-0.5..0.5),
-                (c / SIZE) as f64 + rng.random_range(-0.5..0.5),
-            ]
-        };
         for _ in 0..10_000 {
-            let start = draw(rng);
-            let goal = draw(rng);
+            let start = self.draw_position(rng);
+            let goal = self.draw_position(rng);
             if !reached(start, goal) {
                 return Ok(StartGoal { start, goal });
+            }
+        }
+        Err(EnvError::NoStartGoal)
+    }
+
+    /// Like [`Workspace::sample_start_goal`], with the goal within ± `cap` of the start on each
+    /// axis (the report's easy test episodes): the start first, then the goal redrawn until it
+    /// lies within the cap and is not reached at the start (a start with no such goal in 1000
+    /// draws is drawn again). So the goal is uniform over the allowed positions within the cap.
+    pub fn sample_start_goal_capped<R: Rng + ?Sized>(
+        &self,
+        rng: &mut R,
+        cap: f64,
+    ) -> Result<StartGoal, EnvError> {
+        if let Some(sg) = self.fixed {
+            return Ok(sg);
+        }
+        if self.start_cells.is_empty() {
+            return Err(EnvError::NoStartGoal);
+        }
+        for _ in 0..100 {
+            let start = self.draw_position(rng);
+            for _ in 0..1000 {
+                let goal = self.draw_position(rng);
+                let within = (goal[0] - start[0]).abs() <= cap && (goal[1] - start[1]).abs() <= cap;
+                if within && !reached(start, goal) {
+                    return Ok(StartGoal { start, goal });
+                }
             }
         }
         Err(EnvError::NoStartGoal)
@@ -391,6 +452,119 @@ impl WorkspaceBuffer {
     }
 }
 
+/// One test episode: the workspace it runs in, its start and its goal.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TestEpisode {
+    /// Index of its base workspace in the [`TestLevel`]'s buffer.
+    pub index: usize,
+    pub level: Level,
+    /// Its base workspace's seed ([`Level::generate_base`]).
+    pub seed: u64,
+    /// The grid it runs in: its base's, or for `hard` the base plus this episode's passage.
+    pub grid: Grid,
+    /// The rectangles drawn: the base's, for `hard` then the passage pair.
+    pub rects: Vec<Rect>,
+    pub start: [f64; 2],
+    pub goal: [f64; 2],
+}
+
+impl TestEpisode {
+    /// The episode's environment, at its start.
+    pub fn env(&self) -> Result<Env, EnvError> {
+        Env::new(self.grid, self.level, self.seed, self.start, self.goal)
+    }
+}
+
+/// A level's test episodes as the report's evaluation drew them: a buffer of base workspaces
+/// ([`Level::generate_base`]) and the level's rule for one episode on them (see the module
+/// header). Build it with [`TestLevel::generate`] or [`TestLevel::held_out`].
+#[derive(Clone, Debug)]
+pub struct TestLevel {
+    bases: WorkspaceBuffer,
+    goal_cap: Option<f64>,
+}
+
+impl TestLevel {
+    fn from_seeds(level: Level, seeds: &[u64], goal_cap: Option<f64>) -> TestLevel {
+        TestLevel {
+            bases: WorkspaceBuffer {
+                level,
+                workspaces: seeds.iter().map(|&s| level.generate_base(s)).collect(),
+            },
+            goal_cap,
+        }
+    }
+
+    /// `count` bases from the workspace seeds [`WorkspaceBuffer::generate`] uses for `seed`
+    /// (`hwr workspaces stats`). `goal_cap`: the goal within ± this of the start on each axis
+    /// (see [`Level::default_goal_cap`]); `None` for none.
+    pub fn generate(level: Level, count: usize, seed: u64, goal_cap: Option<f64>) -> TestLevel {
+        TestLevel::from_seeds(level, &workspace_seeds(seed, count), goal_cap)
+    }
+
+    /// `count` bases from the seeds of [`WorkspaceBuffer::train_test`]'s test buffer: unseen by
+    /// the training buffer of the same `seed` (the evaluator).
+    pub fn held_out(level: Level, count: usize, seed: u64, goal_cap: Option<f64>) -> TestLevel {
+        TestLevel::from_seeds(level, &workspace_seeds(seed, 2 * count)[count..], goal_cap)
+    }
+
+    pub fn level(&self) -> Level {
+        self.bases.level
+    }
+
+    /// The base workspaces (for `hard` without their passages).
+    pub fn bases(&self) -> &WorkspaceBuffer {
+        &self.bases
+    }
+
+    pub fn goal_cap(&self) -> Option<f64> {
+        self.goal_cap
+    }
+
+    /// Draws one test episode: a base uniformly, then start and goal (and for `hard` the
+    /// passage).
+    pub fn draw<R: Rng + ?Sized>(&self, rng: &mut R) -> Result<TestEpisode, EnvError> {
+        if self.bases.is_empty() {
+            return Err(EnvError::EmptyBuffer);
+        }
+        let (index, base) = self.bases.sample(rng);
+        let (grid, rects, sg) = if self.level() == Level::Hard {
+            let ws = hard_episode(base, rng)?;
+            let sg = ws.fixed.ok_or(EnvError::NoStartGoal)?;
+            (ws.grid, ws.rects, sg)
+        } else {
+            let sg = match self.goal_cap {
+                Some(cap) => base.sample_start_goal_capped(rng, cap)?,
+                None => base.sample_start_goal(rng)?,
+            };
+            (base.grid, base.rects.clone(), sg)
+        };
+        Ok(TestEpisode {
+            index,
+            level: base.level,
+            seed: base.seed,
+            grid,
+            rects,
+            start: sg.start,
+            goal: sg.goal,
+        })
+    }
+
+    /// The first `n` test episodes of evaluation seed `seed`, drawn from one ChaCha8 stream
+    /// seeded by `seed` and the level's name. A pure function of the bases, the cap, `n` and
+    /// `seed`: every evaluation with the same seed sees the same episodes, and a shorter list is
+    /// a prefix of a longer one.
+    pub fn episodes(&self, n: usize, seed: u64) -> Result<Vec<TestEpisode>, EnvError> {
+        let salt = self
+            .level()
+            .name()
+            .bytes()
+            .fold(0u64, |h, b| h.wrapping_mul(31).wrapping_add(b as u64));
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ salt);
+        (0..n).map(|_| self.draw(&mut rng)).collect()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -436,14 +610,33 @@ mod tests {
                 for r in &ws.rects {
                     assert!(r.w >= 1 && r.h >= 1);
                     g.fill_rect(*r);
-                    if l != Level::Hard {
-                        assert!((0..32).contains(&r.x) && (0..32).contains(&r.y));
-                        sides.extend([r.w, r.h]);
+                }
+                let base = if l == Level::Hard {
+                    // The passage pair comes last; where it blocked a start's or goal's 7×7
+                    // block, the inner 5×5 was cleared.
+                    let sg = ws.fixed.expect("hard has a fixed start and goal");
+                    for p in [sg.start, sg.goal] {
+                        if !g.block_is_free(p, START_BLOCK_HALF) {
+                            let (cx, cy) = nearest_cell(p);
+                            g.clear_rect(Rect {
+                                x: cx - 2,
+                                y: cy - 2,
+                                w: 5,
+                                h: 5,
+                            });
+                        }
                     }
+                    &ws.rects[..ws.rects.len() - 2]
+                } else {
+                    &ws.rects[..]
+                };
+                for r in base {
+                    assert!((0..32).contains(&r.x) && (0..32).contains(&r.y));
+                    sides.extend([r.w, r.h]);
                 }
                 assert_eq!(
                     g, ws.grid,
-                    "the grid is exactly the union of its rectangles"
+                    "the grid is exactly the union of its rectangles (hard: minus the cleared blocks)"
                 );
             }
         }
@@ -479,31 +672,202 @@ mod tests {
         assert!(train_overlaps > 10);
     }
 
+    /// Checks one hard episode's workspace: its base, its passage pair and its start and goal.
+    fn check_hard(ws: &Workspace, base: &Workspace) {
+        let sg = ws.fixed.expect("a hard episode has a fixed start and goal");
+        let n = ws.rects.len();
+        assert_eq!(
+            &ws.rects[..n - 2],
+            &base.rects[..],
+            "the base's rectangles come first"
+        );
+        assert!((3..=4).contains(&base.rects.len()));
+        // The base never overlaps: medium's rule.
+        let mut g = Grid::empty();
+        for r in &base.rects {
+            assert!(!g.rect_has_obstacle(*r));
+            g.fill_rect(*r);
+        }
+        assert_eq!(g, base.grid);
+        assert!(base.grid.block_is_free(sg.start, 3) && base.grid.block_is_free(sg.goal, 3));
+        // Neither starts in collision: the 7×7 block is free, or its inner 5×5 is.
+        for p in [sg.start, sg.goal] {
+            assert!(
+                ws.grid.block_is_free(p, 3) || ws.grid.block_is_free(p, 2),
+                "{p:?}"
+            );
+            assert_eq!(ws.grid.contact(p), None);
+        }
+        assert!(Env::new(ws.grid, ws.level, ws.seed, sg.start, sg.goal).is_ok());
+        // The pair: one shared size, centres on opposite sides, each half the diagonal + 1 from
+        // the line (give or take the rounding to whole cells), at a fraction in [0, 1] along it.
+        let (a, b) = (ws.rects[n - 2], ws.rects[n - 1]);
+        assert_eq!((a.w, a.h), (b.w, b.h));
+        let (dx, dy) = (sg.goal[0] - sg.start[0], sg.goal[1] - sg.start[1]);
+        let len = dx.hypot(dy);
+        let place = |r: &Rect| {
+            let cx = r.x as f64 + (r.w - 1) as f64 / 2.0 - sg.start[0];
+            let cy = r.y as f64 + (r.h - 1) as f64 / 2.0 - sg.start[1];
+            let cross = (dx * cy - dy * cx) / len;
+            let along = (dx * cx + dy * cy) / len;
+            let want = (r.w as f64).hypot(r.h as f64) / 2.0 + HARD_PASSAGE_OFFSET;
+            assert!((cross.abs() - want).abs() <= 0.75, "{cross} vs {want}");
+            assert!((-0.75..=len + 0.75).contains(&along), "{along} of {len}");
+            cross.signum()
+        };
+        assert_eq!(place(&a), -place(&b));
+    }
+
     #[test]
-    fn hard_has_its_start_goal_and_a_passage_across_the_line() {
+    fn hard_is_a_base_plus_the_passage_for_its_start_and_goal() {
         for seed in 0..300 {
             let ws = Level::Hard.generate(seed);
-            let sg = ws.fixed.expect("hard has a fixed start and goal");
-            assert!(ws.grid.block_is_free(sg.start, 3) && ws.grid.block_is_free(sg.goal, 3));
-            let (dx, dy) = (sg.goal[0] - sg.start[0], sg.goal[1] - sg.start[1]);
-            assert!(dx.hypot(dy) >= HARD_MIN_START_GOAL);
-            // The first two rectangles' centres lie on opposite sides of the line, each at least
-            // half its diagonal + 1.5 away, give or take the rounding to whole cells.
-            let side = |r: &Rect| {
-                let cx = r.x as f64 + (r.w - 1) as f64 / 2.0 - sg.start[0];
-                let cy = r.y as f64 + (r.h - 1) as f64 / 2.0 - sg.start[1];
-                let cross = (dx * cy - dy * cx) / dx.hypot(dy);
-                let want = (r.w as f64).hypot(r.h as f64) / 2.0 + HARD_PASSAGE_OFFSET;
-                assert!(
-                    (cross.abs() - want).abs() <= 0.75,
-                    "seed {seed}: {cross} vs {want}"
-                );
-                cross.signum()
-            };
-            assert_eq!(side(&ws.rects[0]), -side(&ws.rects[1]));
+            let base = Level::Hard.generate_base(seed);
+            assert_eq!(
+                (base.fixed, base.level, base.seed),
+                (None, Level::Hard, seed)
+            );
+            check_hard(&ws, &base);
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            assert_eq!(ws.sample_start_goal(&mut rng).unwrap(), sg);
+            assert_eq!(ws.sample_start_goal(&mut rng).unwrap(), ws.fixed.unwrap());
         }
+        // Other levels: the base is the workspace.
+        for l in [Level::Empty, Level::Train, Level::Medium, Level::Easy] {
+            for seed in 0..20 {
+                assert_eq!(l.generate(seed), l.generate_base(seed));
+            }
+        }
+    }
+
+    #[test]
+    fn hard_test_episodes_see_a_passage_each() {
+        let test = TestLevel::held_out(Level::Hard, 100, 3, None);
+        let eps = test.episodes(1000, 7).unwrap();
+        let mut grids = std::collections::HashSet::new();
+        let mut cleared = 0;
+        for ep in &eps {
+            let base = &test.bases().workspaces[ep.index];
+            assert_eq!(base.fixed, None);
+            let ws = Workspace::new(
+                ep.level,
+                ep.seed,
+                ep.grid,
+                ep.rects.clone(),
+                Some(StartGoal {
+                    start: ep.start,
+                    goal: ep.goal,
+                }),
+            );
+            check_hard(&ws, base);
+            assert!(ep.env().is_ok());
+            cleared += !ep.grid.block_is_free(ep.start, 3) as usize;
+            grids.insert(ep.grid);
+        }
+        assert!(grids.len() >= 990, "{} distinct grids", grids.len());
+        // Not vacuous: the clearing happens.
+        assert!(cleared > 20, "{cleared} starts cleared");
+    }
+
+    #[test]
+    fn easy_test_goals_lie_within_the_cap() {
+        let capped = TestLevel::held_out(Level::Easy, 100, 1, Level::Easy.default_goal_cap());
+        let free = TestLevel::held_out(Level::Easy, 100, 1, None);
+        assert_eq!(capped.goal_cap(), Some(EASY_GOAL_CAP));
+        let beyond = |eps: &[TestEpisode]| {
+            eps.iter()
+                .filter(|e| {
+                    (e.goal[0] - e.start[0]).abs() > 15.0 || (e.goal[1] - e.start[1]).abs() > 15.0
+                })
+                .count()
+        };
+        let eps = capped.episodes(2000, 4).unwrap();
+        assert_eq!(beyond(&eps), 0);
+        for e in &eps {
+            let ws = &capped.bases().workspaces[e.index];
+            assert!(ws.grid.block_is_free(e.start, 3) && ws.grid.block_is_free(e.goal, 3));
+            assert!(!reached(e.start, e.goal));
+        }
+        assert!(beyond(&free.episodes(2000, 4).unwrap()) > 200);
+        // A cap no goal fits gives an error, not a hang.
+        let tight = TestLevel::held_out(Level::Easy, 5, 1, Some(0.5));
+        assert_eq!(tight.episodes(1, 0), Err(EnvError::NoStartGoal));
+        // Medium and hard draw no cap by default.
+        assert_eq!(Level::Medium.default_goal_cap(), None);
+        assert_eq!(Level::Hard.default_goal_cap(), None);
+    }
+
+    #[test]
+    fn test_episodes_are_a_function_of_the_evaluation_seed() {
+        for l in [Level::Easy, Level::Medium, Level::Hard] {
+            let a = TestLevel::held_out(l, 100, 0, l.default_goal_cap());
+            let b = TestLevel::held_out(l, 100, 0, l.default_goal_cap());
+            let ea = a.episodes(1000, 12_345).unwrap();
+            assert_eq!(ea, b.episodes(1000, 12_345).unwrap(), "{l}");
+            assert_eq!(
+                &ea[..200],
+                &a.episodes(200, 12_345).unwrap()[..],
+                "{l}: a prefix"
+            );
+            assert_ne!(ea, a.episodes(1000, 12_346).unwrap(), "{l}");
+            // Held out: no base is a training workspace.
+            let train = WorkspaceBuffer::train_test(l, 100, 0).0;
+            assert!(
+                a.bases()
+                    .workspaces
+                    .iter()
+                    .all(|w| train.workspaces.iter().all(|t| t.seed != w.seed))
+            );
+        }
+    }
+
+    /// The SL-feasible fractions of `hwr workspaces stats --level L --count 100 --episodes 1000
+    /// --seed S`: the report's box test, ours (physical), and the box test with the authors'
+    /// window (no last row and column).
+    fn sl_fractions(level: Level, seed: u64, cap: Option<f64>) -> (f64, f64, f64) {
+        let eps = TestLevel::generate(level, 100, seed, cap)
+            .episodes(1000, seed)
+            .unwrap();
+        let frac = |f: &dyn Fn(&TestEpisode) -> bool| {
+            eps.iter().filter(|e| f(e)).count() as f64 / eps.len() as f64
+        };
+        (
+            frac(&|e| crate::sl_box(&e.grid, e.start, e.goal)),
+            frac(&|e| crate::sl_physical(&e.grid, e.start, e.goal)),
+            frac(&|e| crate::episode::box_walk(&e.grid, e.start, e.goal, SIZE as i32 - 2)),
+        )
+    }
+
+    /// The calibration against the report's Tables I–III "SL feasible" column (box test):
+    /// 87–90% easy, 55–59% medium, 1% hard. Seeds 0–2, and 11 (picked before measuring).
+    #[test]
+    fn calibration_box_test_matches_the_report() {
+        let bands = [
+            (Level::Easy, 0.84, 0.91),
+            (Level::Medium, 0.53, 0.63),
+            (Level::Hard, 0.0, 0.03),
+        ];
+        let mut failures = Vec::new();
+        for (level, lo, hi) in bands {
+            for seed in [0, 1, 2, 11] {
+                let (b, p, authors) = sl_fractions(level, seed, level.default_goal_cap());
+                println!(
+                    "{level:<6} seed {seed:>2}: sl_box {b:.3} (band {lo}–{hi}), sl_physical {p:.3}, \
+                     box without last row/column {authors:.3}"
+                );
+                if !(lo..=hi).contains(&b) {
+                    failures.push(format!(
+                        "{level} seed {seed}: sl_box {b:.3} not in [{lo}, {hi}]"
+                    ));
+                }
+            }
+        }
+        for seed in [0, 1, 2] {
+            let (b, p, _) = sl_fractions(Level::Easy, seed, None);
+            println!(
+                "easy   seed {seed:>2} without the goal cap: sl_box {b:.3}, sl_physical {p:.3}"
+            );
+        }
+        assert!(failures.is_empty(), "{failures:#?}");
     }
 
     #[test]

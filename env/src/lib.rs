@@ -9,13 +9,18 @@
 //!   than 1.5 to a blocked cell centre; cells outside the grid are walls) and [`Grid::clearance`].
 //! - [`level`]: [`Level`] (`empty`, `train`, `medium`, `easy`, `hard`; `FromStr`/`Display`/serde),
 //!   [`Level::generate`]`(seed) -> `[`Workspace`] (grid, rectangles, the fixed start/goal of
-//!   `hard`), and [`WorkspaceBuffer`] (`generate`, `train_test` from distinct seeds, `sample`).
+//!   `hard`), [`Level::generate_base`] (hard without its passage), [`WorkspaceBuffer`]
+//!   (`generate`, `train_test` from distinct seeds, `sample`), and the test episodes as the
+//!   report's evaluation drew them: [`TestLevel`] (`generate`, `held_out`, `draw`,
+//!   `episodes(n, seed)`) giving [`TestEpisode`]s (easy: goal within ±15; hard: a new passage
+//!   per episode, [`level::hard_episode`]).
 //! - [`world`]: [`Env`] (`new`, `in_workspace`, `reset(buffer, rng)`, `step(a) ->
 //!   Result<`[`Step`]`, `[`EnvError`]`>`, `position`, `goal`, `obs_prefix() -> [f32; 4]`),
 //!   [`Outcome`] (`goal`, `collision`, `wall`, `timeout`), the reward and size constants.
 //! - [`episode`]: [`Episode`] (the public JSONL schema, `validate`, `transitions`), [`Recorder`]
-//!   (for callers that step the env themselves), [`run_episode`]`(env, policy)`, [`Policy`],
-//!   [`sl_feasible`]`(grid, start, goal)`.
+//!   (for callers that step the env themselves), [`run_episode`]`(env, policy)`, [`Policy`], and
+//!   the two straight-line tests `(grid, start, goal) -> bool`: [`sl_box`] (the report's
+//!   clearance-box walk) and [`sl_physical`] (the straight policy under the collision rule).
 //! - [`relabel`]: [`Strategy`] (`none`, `ct`, `ct+zigzag-filter`, `rp`, `rp+zigzag-filter`, `sl`),
 //!   [`relabel()`]`(episode, strategy, rng) -> Result<Episode, `[`Skip`]`>`.
 //!
@@ -30,10 +35,13 @@ pub mod relabel;
 pub mod world;
 
 pub use episode::{
-    Episode, EpisodeError, Policy, Recorder, Transition, random_action, run_episode, sl_feasible,
-    straight_action, straight_line_episode,
+    Episode, EpisodeError, Policy, Recorder, Transition, random_action, run_episode, sl_box,
+    sl_physical, straight_action, straight_line_episode,
 };
 pub use grid::{Contact, Grid, GridError, Rect};
-pub use level::{Level, StartGoal, UnknownLevel, Workspace, WorkspaceBuffer};
+pub use level::{
+    EASY_GOAL_CAP, Level, StartGoal, TestEpisode, TestLevel, UnknownLevel, Workspace,
+    WorkspaceBuffer,
+};
 pub use relabel::{Method, Skip, Strategy, UnknownStrategy, relabel};
 pub use world::{Env, EnvError, Outcome, Step};

@@ -204,7 +204,7 @@ fn relabeled_episodes_keep_every_invariant() {
                     }
                     Method::Sl => {
                         assert_eq!((r.start, r.goal, r.grid), (ep.start, ep.goal, ep.grid));
-                        assert!(env::sl_feasible(&ep.grid, ep.start, ep.goal));
+                        assert!(env::sl_physical(&ep.grid, ep.start, ep.goal));
                     }
                     Method::None => unreachable!(),
                 }

@@ -135,12 +135,29 @@ fn check_evaluation(e: &Evaluation) -> Result<(), Status> {
                 "evaluation level has an empty name",
             ));
         }
-        for (name, v) in [
-            ("sl_feasible", l.sl_feasible),
-            ("success", l.success),
-            ("success_sl", l.success_sl),
-            ("success_no_sl", l.success_no_sl),
-        ] {
+        let mut fractions = vec![("success".to_string(), l.success)];
+        for (test, split) in [("sl_box", &l.sl_box), ("sl_physical", &l.sl_physical)] {
+            let Some(split) = split else {
+                return Err(Status::invalid_argument(format!(
+                    "level {}: {test} is missing",
+                    l.level
+                )));
+            };
+            if split.feasible_episodes > l.episodes {
+                return Err(Status::invalid_argument(format!(
+                    "level {}: {test}.feasible_episodes = {} exceeds its {} episodes",
+                    l.level, split.feasible_episodes, l.episodes
+                )));
+            }
+            fractions.push((format!("{test}.feasible"), split.feasible));
+            fractions.extend(split.success_sl.map(|v| (format!("{test}.success_sl"), v)));
+            fractions.extend(
+                split
+                    .success_no_sl
+                    .map(|v| (format!("{test}.success_no_sl"), v)),
+            );
+        }
+        for (name, v) in fractions {
             if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
                 return Err(Status::invalid_argument(format!(
                     "level {}: {name} = {v} is not a fraction in [0, 1]",

@@ -1,5 +1,6 @@
 //! `hwr plot`: learning curves (success rate against learner updates) from run folders, like the
-//! report's Fig. 6/7. Several runs on one plot compare strategies.
+//! report's Fig. 6/7. Several runs on one plot compare strategies. `--no-sl` adds, dashed, the
+//! success on the episodes the report's box test calls straight-line infeasible.
 
 use std::path::{Path, PathBuf};
 
@@ -20,6 +21,10 @@ pub struct PlotArgs {
     /// Which test level's success to plot; default: every level in the runs, one panel each.
     #[arg(long)]
     pub level: Option<env::Level>,
+    /// Also draw, dashed in the run's colour, the success on the episodes that no straight line
+    /// solves by the report's clearance-box test (its "No SL" column, sl_box.success_no_sl).
+    #[arg(long)]
+    pub no_sl: bool,
     /// Picture size in pixels, WIDTHxHEIGHT.
     #[arg(long, default_value = "900x520", value_parser = parse_size)]
     pub size: (u32, u32),
@@ -38,10 +43,19 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
     Ok((p(w)?, p(h)?))
 }
 
-/// One run's curve per level: (learner step, success).
+/// One evaluation of one level: learner step, total success, and success on the episodes the
+/// box test calls infeasible (when there are any).
+struct Point {
+    level: env::Level,
+    step: u64,
+    success: f64,
+    no_sl: Option<f64>,
+}
+
+/// One run's curve per level.
 struct Curve {
     label: String,
-    points: Vec<(env::Level, u64, f64)>,
+    points: Vec<Point>,
 }
 
 fn read_curve(dir: &Path) -> anyhow::Result<Curve> {
@@ -62,7 +76,12 @@ fn read_curve(dir: &Path) -> anyhow::Result<Curve> {
         let e: actor::Evaluation = serde_json::from_str(line)
             .with_context(|| format!("{} line {}: not an evaluation", path.display(), i + 1))?;
         for l in &e.levels {
-            points.push((l.level, e.learner_step, l.success));
+            points.push(Point {
+                level: l.level,
+                step: e.learner_step,
+                success: l.success,
+                no_sl: l.sl_box.success_no_sl,
+            });
         }
     }
     if points.is_empty() {
@@ -85,15 +104,16 @@ pub fn run(args: PlotArgs) -> anyhow::Result<()> {
         Some(l) => vec![l],
         None => curves
             .iter()
-            .flat_map(|c| c.points.iter().map(|p| p.0))
+            .flat_map(|c| c.points.iter().map(|p| p.level))
             .collect(),
     };
     levels.sort_by_key(|l| l.name());
     levels.dedup();
-    if levels
-        .iter()
-        .all(|l| !curves.iter().any(|c| c.points.iter().any(|p| p.0 == *l)))
-    {
+    if levels.iter().all(|l| {
+        !curves
+            .iter()
+            .any(|c| c.points.iter().any(|p| p.level == *l))
+    }) {
         bail!("no run has evaluations on the requested level");
     }
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -104,7 +124,7 @@ pub fn run(args: PlotArgs) -> anyhow::Result<()> {
     let panels = root.split_evenly((levels.len(), 1));
     let max_step = curves
         .iter()
-        .flat_map(|c| c.points.iter().map(|p| p.1))
+        .flat_map(|c| c.points.iter().map(|p| p.step))
         .max()
         .unwrap_or(1)
         .max(1);
@@ -129,25 +149,49 @@ pub fn run(args: PlotArgs) -> anyhow::Result<()> {
             .map_err(|e| err(&e))?;
         for (i, c) in curves.iter().enumerate() {
             let color = Palette99::pick(i).to_rgba();
-            let pts: Vec<(u64, f64)> = c
-                .points
-                .iter()
-                .filter(|p| p.0 == *level)
-                .map(|p| (p.1, 100.0 * p.2))
-                .collect();
+            let mine = || c.points.iter().filter(|p| p.level == *level);
+            let pts: Vec<(u64, f64)> = mine().map(|p| (p.step, 100.0 * p.success)).collect();
             if pts.is_empty() {
                 continue;
             }
+            let no_sl: Vec<(u64, f64)> = mine()
+                .filter_map(|p| p.no_sl.map(|v| (p.step, 100.0 * v)))
+                .collect();
             chart
                 .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
                 .map_err(|e| err(&e))?
-                .label(c.label.clone())
+                .label(if args.no_sl {
+                    format!("{}: total", c.label)
+                } else {
+                    c.label.clone()
+                })
                 .legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
                 });
             chart
                 .draw_series(pts.into_iter().map(|p| Circle::new(p, 3, color.filled())))
                 .map_err(|e| err(&e))?;
+            if args.no_sl && !no_sl.is_empty() {
+                chart
+                    .draw_series(DashedLineSeries::new(
+                        no_sl.clone(),
+                        6,
+                        4,
+                        color.stroke_width(2),
+                    ))
+                    .map_err(|e| err(&e))?
+                    .label(format!("{}: no SL (box test)", c.label))
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 7, y)], color.stroke_width(2))
+                    });
+                chart
+                    .draw_series(
+                        no_sl
+                            .into_iter()
+                            .map(|p| Cross::new(p, 3, color.stroke_width(1))),
+                    )
+                    .map_err(|e| err(&e))?;
+            }
         }
         chart
             .configure_series_labels()

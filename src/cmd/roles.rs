@@ -546,8 +546,13 @@ the table and exits 0 — which ends a `hwr cluster up` run.
 
 Offline (--checkpoint DIR --level L): loads a learner checkpoint (a step-* folder, a checkpoints/
 folder or a run folder: the newest complete checkpoint in it), runs --episodes deterministic
-episodes on the test buffer of level L and prints the table (or one JSON object with --json).
+test episodes of level L (the same ones the run's evaluator used: eval.seed, world settings) and
+prints the table (or one JSON object with --json).
 Without --config it uses the config.toml of the run folder the checkpoint is in, if any.
+
+The table and JSON split success by two straight-line tests: the report's clearance-box walk
+(sl_box: the report's SL and No SL columns) and the straight policy under the collision rule
+(sl_physical, ours). docs/levels.md describes the test episodes.
 
 Examples:
   hwr evaluate --config configs/empty-sl.toml --learner https://learner:50052 --tls-ca ca.pem
@@ -588,13 +593,14 @@ pub struct EvaluateArgs {
     /// Offline: a learner checkpoint folder, a checkpoints/ folder or a run folder.
     #[arg(long, value_name = "DIR", requires = "level")]
     pub checkpoint: Option<PathBuf>,
-    /// Offline: the level whose test buffer is evaluated (empty, easy, medium, hard).
+    /// Offline: the level whose test episodes are evaluated (empty, easy, medium, hard).
     #[arg(long)]
     pub level: Option<Level>,
     /// Offline: episodes [default: eval.episodes from the config].
     #[arg(long, value_name = "N")]
     pub episodes: Option<usize>,
-    /// Offline: write the evaluated episodes here (episode JSONL, docs/episode-jsonl.md).
+    /// Offline: write the evaluated episodes here (episode JSONL with the per-episode booleans
+    /// sl_box and sl_physical, docs/episode-jsonl.md).
     #[arg(long, value_name = "FILE.jsonl")]
     pub episodes_out: Option<PathBuf>,
     /// Offline: print one JSON object on stdout instead of the table.
@@ -764,12 +770,12 @@ fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
         .with_context(|| format!("loading the checkpoint {}", ckpt.display()))?;
     let policy = ddpg.policy(model::Device::Cpu)?;
     let encoder = load_encoder(&cfg)?;
-    let buffer = cfg.world.test_buffer(level);
-    let latents = actor::Latents::for_buffer(encoder, &buffer)?;
+    let test = cfg.world.test_level(level);
+    let latents = actor::Latents::for_buffer(encoder, test.bases())?;
     tracing::info!(checkpoint = %ckpt.display(), step = meta.learner_step, %level, episodes, "evaluating");
     let (result, eps) = actor::evaluate_level(
         &policy,
-        &buffer,
+        &test,
         &latents,
         episodes,
         cfg.eval.parallel_envs,
@@ -804,7 +810,7 @@ fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
         is_final: false,
     };
     println!(
-        "checkpoint {} (learner step {}), test buffer:",
+        "checkpoint {} (learner step {}), test episodes:",
         ckpt.display(),
         meta.learner_step
     );

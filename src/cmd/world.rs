@@ -3,7 +3,8 @@
 //!
 //! Seeding: one `--seed S` gives everything. The workspace buffer's seeds derive from S
 //! ([`WorkspaceBuffer::generate`]); the episodes draw from ChaCha8(S) on stream 1, relabeling
-//! from ChaCha8(S) on stream 2.
+//! from ChaCha8(S) on stream 2. `hwr workspaces stats` draws test episodes as the evaluator
+//! does ([`env::TestLevel::episodes`] with evaluation seed S) on the bases of the same seeds.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -81,11 +82,14 @@ pub struct WorkspacesArgs {
 
 #[derive(Subcommand)]
 pub enum WorkspacesCommand {
-    /// Straight-line (SL) feasibility, obstacle count and free-cell fraction of a level.
+    /// Straight-line (SL) feasibility, obstacle count and free-cell fraction of a level's test
+    /// episodes.
     ///
-    /// Generates a buffer of COUNT workspaces from SEED, then draws EPISODES episodes from it
-    /// (workspace, then start and goal; hard workspaces bring their own) and checks whether the
-    /// straight policy a = g − p reaches the goal without collision within 50 steps.
+    /// Generates COUNT base workspaces from SEED, then draws EPISODES test episodes on them as
+    /// the evaluator does (easy: the goal within ±15 of the start on each axis; hard: a new
+    /// passage for every episode's start and goal; docs/levels.md) and runs both straight-line
+    /// tests on each: the report's clearance-box walk (sl_box, its "SL feasible" column) and
+    /// the straight policy a = g − p under the collision rule within 50 steps (sl_physical).
     Stats(StatsArgs),
 }
 
@@ -94,18 +98,31 @@ pub struct StatsArgs {
     /// Workspace level: empty, train, medium, easy or hard.
     #[arg(long)]
     pub level: Level,
-    /// Workspaces in the buffer.
+    /// Base workspaces in the buffer.
     #[arg(long, default_value = "100", value_parser = positive)]
     pub count: usize,
-    /// Episodes (start/goal draws) to test for SL feasibility.
+    /// Test episodes (start/goal draws) to test for SL feasibility.
     #[arg(long, default_value = "1000", value_parser = positive)]
     pub episodes: usize,
     /// Seed of the buffer and the draws.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// The goal within ± CELLS of the start on each axis; 0 for no cap [default: 15 for easy
+    /// (the report's evaluation, world.easy_test_goal_cap), none for the other levels].
+    #[arg(long, value_name = "CELLS", value_parser = goal_cap)]
+    pub goal_cap: Option<f64>,
     /// Print one JSON object on stdout instead of text.
     #[arg(long)]
     pub json: bool,
+}
+
+/// A goal cap: 0 (none) or a finite number of cells, at least 1.
+fn goal_cap(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && (v == 0.0 || v >= 1.0) => Ok(v),
+        Ok(v) => Err(format!("must be 0 (no cap) or at least 1 cell, got {v}")),
+        Err(e) => Err(e.to_string()),
+    }
 }
 
 #[derive(Serialize)]
@@ -114,10 +131,15 @@ struct Stats {
     count: usize,
     episodes: usize,
     seed: u64,
-    sl_feasible_fraction: f64,
-    /// Rectangles drawn per workspace.
+    /// The goal cap the episodes were drawn with (cells per axis); null for none.
+    goal_cap: Option<f64>,
+    /// Fraction of episodes the report's clearance-box walk calls feasible.
+    sl_box_feasible: f64,
+    /// Fraction of episodes the straight policy solves under the collision rule.
+    sl_physical_feasible: f64,
+    /// Rectangles drawn per episode's workspace (hard: the base's and the passage pair).
     mean_obstacles: f64,
-    /// 4-connected obstacle regions per workspace (overlapping rectangles merge).
+    /// 4-connected obstacle regions per episode's workspace (overlapping rectangles merge).
     mean_obstacle_components: f64,
     mean_free_fraction: f64,
     mean_start_goal_distance: f64,
@@ -130,52 +152,53 @@ pub fn workspaces(args: WorkspacesArgs) -> anyhow::Result<()> {
 }
 
 fn stats(args: StatsArgs) -> anyhow::Result<()> {
-    let buffer = WorkspaceBuffer::generate(args.level, args.count, args.seed);
-    let mut rng = stream(args.seed, 1);
-    let mut feasible = 0usize;
-    let mut dist = 0.0;
-    for _ in 0..args.episodes {
-        let (_, ws) = buffer.sample(&mut rng);
-        let sg = ws.sample_start_goal(&mut rng)?;
-        feasible += env::sl_feasible(&ws.grid, sg.start, sg.goal) as usize;
-        dist += (sg.goal[0] - sg.start[0]).hypot(sg.goal[1] - sg.start[1]);
-    }
-    let n = buffer.len() as f64;
-    let ws = &buffer.workspaces;
+    let cap = match args.goal_cap {
+        Some(c) => (c > 0.0).then_some(c),
+        None => args.level.default_goal_cap(),
+    };
+    let test = env::TestLevel::generate(args.level, args.count, args.seed, cap);
+    let eps = test.episodes(args.episodes, args.seed)?;
+    let n = eps.len() as f64;
+    let mean = |f: &dyn Fn(&env::TestEpisode) -> f64| eps.iter().map(f).sum::<f64>() / n;
     let s = Stats {
         level: args.level,
         count: args.count,
         episodes: args.episodes,
         seed: args.seed,
-        sl_feasible_fraction: feasible as f64 / args.episodes as f64,
-        mean_obstacles: ws.iter().map(|w| w.rects.len() as f64).sum::<f64>() / n,
-        mean_obstacle_components: ws
-            .iter()
-            .map(|w| w.grid.obstacle_components() as f64)
-            .sum::<f64>()
-            / n,
-        mean_free_fraction: ws.iter().map(|w| w.grid.free_fraction()).sum::<f64>() / n,
-        mean_start_goal_distance: dist / args.episodes as f64,
+        goal_cap: cap,
+        sl_box_feasible: mean(&|e| env::sl_box(&e.grid, e.start, e.goal) as u8 as f64),
+        sl_physical_feasible: mean(&|e| env::sl_physical(&e.grid, e.start, e.goal) as u8 as f64),
+        mean_obstacles: mean(&|e| e.rects.len() as f64),
+        mean_obstacle_components: mean(&|e| e.grid.obstacle_components() as f64),
+        mean_free_fraction: mean(&|e| e.grid.free_fraction()),
+        mean_start_goal_distance: mean(&|e| (e.goal[0] - e.start[0]).hypot(e.goal[1] - e.start[1])),
     };
     if args.json {
         return crate::cmd::print_json(&s);
     }
     let report = match args.level {
         Level::Easy => " (report: 87–90%)",
-        Level::Medium => " (report: 54–59%)",
+        Level::Medium => " (report: 55–59%)",
         Level::Hard => " (report: 1%)",
         _ => "",
     };
+    let cap = s.goal_cap.map_or("no goal cap".to_string(), |c| {
+        format!("goal within ±{c} of the start")
+    });
     println!(
-        "level {}: {} workspaces, {} episodes, seed {}",
+        "level {}: {} base workspaces, {} test episodes ({cap}), seed {}",
         s.level, s.count, s.episodes, s.seed
     );
     println!(
-        "SL-feasible: {:.1}%{report}",
-        100.0 * s.sl_feasible_fraction
+        "SL-feasible, the report's box test: {:.1}%{report}",
+        100.0 * s.sl_box_feasible
     );
     println!(
-        "obstacles per workspace: {:.2} rectangles, {:.2} connected regions",
+        "SL-feasible, physical (straight policy, collision rule): {:.1}%",
+        100.0 * s.sl_physical_feasible
+    );
+    println!(
+        "obstacles per episode: {:.2} rectangles, {:.2} connected regions",
         s.mean_obstacles, s.mean_obstacle_components
     );
     println!("free cells: {:.1}%", 100.0 * s.mean_free_fraction);
