@@ -288,10 +288,13 @@ fn a_campaign_runs_stops_resumes_and_reports() {
     assert_eq!(s["runs"][1]["attempts"], 2, "{s}");
 
     for (name, run) in [("sl-seed1", &r1), ("sl-seed2", &r2)] {
-        // The curve continues through the resume: steps strictly increase, the last is final.
+        // The curve continues through the resume: steps increase (the final evaluation may
+        // repeat the last periodic one's step), the last is the final one.
         let steps = curve_steps(run);
         assert!(
-            steps.windows(2).all(|w| w[0] < w[1]),
+            steps
+                .windows(2)
+                .all(|w| w[0] < w[1] || (w[0] == w[1] && w[1] == UPDATES)),
             "{name}: the curve restarted or repeated: {steps:?}"
         );
         assert_eq!(steps.last(), Some(&UPDATES), "{name}: {steps:?}");
@@ -340,6 +343,61 @@ fn a_campaign_runs_stops_resumes_and_reports() {
             "{name}: re-evaluated {again} vs committed {committed}"
         );
         assert_eq!(again["result"]["outcomes"], committed["outcomes"]);
-        let _ = pct;
     }
+
+    // 4. The report: its tables hold the runs' JSON figures, and its figure is drawn.
+    let out = env.dir.path().join("docs").join("results.md");
+    let o = env
+        .cmd(&["campaign", "report"])
+        .arg(&env.file)
+        .arg("--results")
+        .arg(env.results())
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("hwr campaign report");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let md = std::fs::read_to_string(&out).expect("results.md");
+    assert!(
+        md.contains("never edit") || md.contains("Never edit"),
+        "{md}"
+    );
+    let mut successes = Vec::new();
+    for name in ["sl-seed1", "sl-seed2"] {
+        let summary: serde_json::Value = serde_json::from_slice(
+            &std::fs::read(
+                env.results()
+                    .join("twoseeds")
+                    .join(name)
+                    .join("summary.json"),
+            )
+            .expect("summary"),
+        )
+        .expect("JSON");
+        let l = &summary["evaluation"]["levels"][0];
+        successes.push(l["success"].as_f64().expect("success"));
+        let row = format!("| {name} | {} | {} |", pct(&l["success"]), l["episodes"]);
+        assert!(md.contains(&row), "the report lacks {row:?}:\n{md}");
+        let wall = summary["campaign"]["wall_s"].as_f64().expect("wall_s");
+        assert!(wall > 0.0);
+        assert!(
+            md.contains(&format!("| {name} | `")),
+            "runs table row of {name}"
+        );
+    }
+    let mean = 100.0 * (successes[0] + successes[1]) / 2.0;
+    let line = format!("- Empty workspace, `sl`: {mean:.1}% final success");
+    assert!(md.contains(&line), "the report lacks {line:?}:\n{md}");
+    let fig = env
+        .dir
+        .path()
+        .join("docs")
+        .join("figures")
+        .join("twoseeds-fig6.png");
+    assert!(
+        std::fs::metadata(&fig).is_ok_and(|m| m.len() > 1000),
+        "{} drawn",
+        fig.display()
+    );
+    assert!(md.contains("figures/twoseeds-fig6.png"), "{md}");
 }

@@ -152,8 +152,8 @@ pub struct Series {
     /// Legend text; `None` for further seeds of a strategy already in the legend.
     pub label: Option<String>,
     pub rgb: (u8, u8, u8),
-    /// (level, learner step, success fraction).
-    pub points: Vec<(Level, u64, f64)>,
+    /// (level, learner step, success fraction, box-test No-SL success).
+    pub points: Vec<(Level, u64, f64, Option<f64>)>,
 }
 
 /// A figure the report references, for the caller to draw (plotters lives in the binary).
@@ -181,18 +181,24 @@ pub struct Split {
     pub no_sl: Option<f64>,
 }
 
-/// The box-test split (the report's).
-pub fn box_split(l: &actor::LevelResult) -> Split {
-    Split {
-        feasible: l.sl_feasible,
-        sl: l.success_sl,
-        no_sl: l.success_no_sl,
+impl From<&actor::evaluate::SlSplit> for Split {
+    fn from(s: &actor::evaluate::SlSplit) -> Split {
+        Split {
+            feasible: s.feasible,
+            sl: s.success_sl,
+            no_sl: s.success_no_sl,
+        }
     }
 }
 
-/// The physical split (straight line under the collision rule), when the evaluation has it.
-pub fn physical_split(_l: &actor::LevelResult) -> Option<Split> {
-    None
+/// The box-test split (the report's).
+pub fn box_split(l: &actor::LevelResult) -> Split {
+    Split::from(&l.sl_box)
+}
+
+/// The physical split (the straight line under the collision rule).
+pub fn physical_split(l: &actor::LevelResult) -> Option<Split> {
+    Some(Split::from(&l.sl_physical))
 }
 
 /// A run's strategy and training level, from its config.
@@ -379,9 +385,9 @@ fn series(runs: &[&RunResult], order: &[&str]) -> Vec<Series> {
                     .curve
                     .iter()
                     .flat_map(|e| {
-                        e.levels
-                            .iter()
-                            .map(move |l| (l.level, e.learner_step, l.success))
+                        e.levels.iter().map(move |l| {
+                            (l.level, e.learner_step, l.success, l.sl_box.success_no_sl)
+                        })
                     })
                     .collect(),
             });
@@ -946,6 +952,119 @@ fn medium_claims(md: &mut String, runs: &[&RunResult]) {
              physically, so the box test's \"No SL\" column on hard holds many straight-line episodes.",
             100.0 * b.mean,
             100.0 * p.mean
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ExperimentConfig;
+    use crate::campaign::results::CampaignSection;
+
+    fn split(feasible: f64, sl: f64, no_sl: f64) -> actor::evaluate::SlSplit {
+        actor::evaluate::SlSplit {
+            feasible_episodes: (1000.0 * feasible) as usize,
+            feasible,
+            success_sl: Some(sl),
+            success_no_sl: Some(no_sl),
+        }
+    }
+
+    fn run(strategy: &str, seed: u64, success: f64) -> RunResult {
+        let mut config = ExperimentConfig::default();
+        config.world.train_level = Level::Medium;
+        config.actor.strategy = strategy.parse().unwrap();
+        let levels: Vec<actor::LevelResult> = TABLE_LEVELS
+            .iter()
+            .enumerate()
+            .map(|(i, &level)| actor::LevelResult {
+                level,
+                episodes: 1000,
+                success: success - 0.1 * i as f64,
+                sl_box: split(0.5, 0.9, 0.123 + 0.01 * i as f64),
+                sl_physical: split(0.75, 0.8, 0.25),
+                mean_length: 20.0,
+                outcomes: Default::default(),
+            })
+            .collect();
+        let evaluation = actor::Evaluation {
+            learner_step: 1000,
+            weights_version: 5,
+            levels,
+            is_final: true,
+        };
+        RunResult {
+            name: format!("{strategy}-seed{seed}"),
+            dir: PathBuf::from("r"),
+            learner_step: 1000,
+            curve: vec![evaluation.clone()],
+            evaluation,
+            campaign: CampaignSection {
+                campaign: "c".into(),
+                run: format!("{strategy}-seed{seed}"),
+                group: strategy.into(),
+                base_config: PathBuf::from("configs/x.toml"),
+                seed: Some(seed),
+                wall_s: 60.0,
+                attempts: 1,
+            },
+            config,
+        }
+    }
+
+    fn campaign(name: &str) -> Campaign {
+        Campaign {
+            name: name.into(),
+            file: PathBuf::from(format!("campaigns/{name}.toml")),
+            description: String::new(),
+            dir: PathBuf::from("/r"),
+            runs: vec![],
+        }
+    }
+
+    #[test]
+    fn tables_put_our_json_beside_the_reports_figures() {
+        let c = campaign("one");
+        let runs: Vec<(String, Option<RunResult>)> = MEDIUM_STRATEGIES
+            .iter()
+            .enumerate()
+            .map(|(i, s)| (s.to_string(), Some(run(s, 0, 0.5 + 0.05 * i as f64))))
+            .collect();
+        let loaded = [Loaded { campaign: &c, runs }];
+        let r = build(&loaded, Path::new("results"), "hwr campaign report x");
+        // Table II (medium), rp: the report's 59/70/97/31, ours box 50.0, total 65.0 (0.5 + 3 *
+        // 0.05 - 0.1 on medium), SL 90.0, No SL 13.3; physical 75.0 / 80.0 / 25.0.
+        let row = "| RP-No-ZZ (`rp`) | 59 | 50.0 | 70 | 55.0 | 97 | 90.0 | 31 | 13.3 | 75.0 | 80.0 | 25.0 | 1000 |";
+        assert!(r.markdown.contains(row), "{}", r.markdown);
+        assert!(r.markdown.contains("### Table III: test accuracy on hard"));
+        assert_eq!(r.figures.len(), 1, "Fig. 7");
+        assert_eq!(r.figures[0].series.len(), 5);
+        assert_eq!(r.figures[0].series[0].rgb, colour("none"));
+        assert!(r.markdown.contains("Goal: our best on easy total"));
+    }
+
+    #[test]
+    fn seeds_get_a_mean_and_a_t_interval() {
+        let c = campaign("quick");
+        let runs: Vec<(String, Option<RunResult>)> = [0.5, 0.6, 0.7]
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| (format!("ct-seed{i}"), Some(run("ct", i as u64, v))))
+            .chain(std::iter::once(("none-seed0".to_string(), None)))
+            .collect();
+        let loaded = [Loaded { campaign: &c, runs }];
+        let r = build(&loaded, Path::new("results"), "cmd");
+        // easy: 60.0 ± 4.303 * 0.1 / sqrt(3) = 24.8; No SL (box) is the same on every seed.
+        let row = "| easy | ct | 3 | 60.0 ± 24.8 | 90.0 ± 0.0 | 12.3 ± 0.0 | 96 | 70 | 80.0 ± 0.0 | 25.0 ± 0.0 |";
+        assert!(r.markdown.contains(row), "{}", r.markdown);
+        assert!(
+            r.markdown.contains("| none-seed0 |"),
+            "missing runs are listed"
+        );
+        assert!(
+            r.markdown
+                .contains("1 of 4 runs are not in the results yet")
         );
     }
 }

@@ -377,11 +377,20 @@ fn report(args: ReportArgs) -> anyhow::Result<()> {
             .map(|s| crate::cmd::plot::Curve {
                 label: s.label.clone(),
                 color: Some(plotters::style::RGBColor(s.rgb.0, s.rgb.1, s.rgb.2)),
-                points: s.points.clone(),
+                points: s
+                    .points
+                    .iter()
+                    .map(|&(level, step, success, no_sl)| crate::cmd::plot::Point {
+                        level,
+                        step,
+                        success,
+                        no_sl,
+                    })
+                    .collect(),
             })
             .collect();
         let path = out_dir.join(&fig.file);
-        crate::cmd::plot::draw_curves(&path, (900, 420), &fig.levels, &curves)?;
+        crate::cmd::plot::draw_curves(&path, (900, 420), &fig.levels, &curves, false)?;
         eprintln!("wrote {}", path.display());
     }
     let tmp = args.out.with_extension("md.tmp");
