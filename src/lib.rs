@@ -6,8 +6,16 @@
 //!   settings struct of the crate that uses it.
 //! - [`system`]: [`system::train`], replay-server, learner, actors and evaluator as tasks of one
 //!   process, speaking gRPC over in-memory connections; the run folder and `summary.json`.
+//! - [`tuning`]: what each role uses (threads, OpenMP environment, precision), for the cluster,
+//!   `hwr doctor` and the benches.
+//! - [`bench_system`]: `hwr bench system`'s window after the warm-up and CPU shares from `/proc`.
+//! - [`peer`]: the stable-baselines3 peer of the learner and system benches, run in a Python
+//!   that has it.
 
+pub mod bench_system;
 pub mod config;
+pub mod peer;
 pub mod system;
+pub mod tuning;
 
 pub use config::ExperimentConfig;

@@ -37,7 +37,7 @@ enum Command {
     Relabel(cmd::world::RelabelArgs),
     /// Draw a workspace, or an episode from a JSONL file (original and relabeled side by side).
     Render(cmd::world::RenderArgs),
-    /// Measurements: `hwr bench env`, `hwr bench relabel`, `hwr bench learner`.
+    /// Measurements: `hwr bench env|relabel|learner|replay|system`.
     Bench(cmd::bench::BenchArgs),
     /// The convolutional autoencoder: `hwr cae train`, `hwr cae eval`.
     Cae(cmd::models::CaeArgs),

@@ -51,6 +51,8 @@ pub enum SystemError {
     Task(&'static str, String),
     #[error("interrupted (Ctrl-C); the learner wrote a final checkpoint under {0}")]
     Interrupted(PathBuf),
+    #[error("stopped by the caller before the final evaluation")]
+    Stopped,
 }
 
 /// Options of one in-process run.
@@ -60,6 +62,25 @@ pub struct TrainOptions {
     pub resume: bool,
     /// Draw a progress bar (only when stdout is a terminal).
     pub progress: bool,
+    /// Stop the run when this turns true (every task stops in order; the result is
+    /// [`SystemError::Stopped`]).
+    pub stop: Option<watch::Receiver<bool>>,
+    /// Filled with handles on the running system once it is up, for a caller that watches it
+    /// (`hwr bench system --in-process`).
+    pub handles: Option<std::sync::Arc<std::sync::OnceLock<SystemHandles>>>,
+}
+
+/// Handles on a running in-process system.
+#[derive(Clone)]
+pub struct SystemHandles {
+    pub learner: LearnerState,
+    pub replay: std::sync::Arc<ReplayServer>,
+}
+
+impl std::fmt::Debug for SystemHandles {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SystemHandles").finish_non_exhaustive()
+    }
 }
 
 /// The replay table's counters at the end of a run.
@@ -150,6 +171,12 @@ pub async fn train(
         })
     };
     let state = LearnerState::new();
+    if let Some(h) = &opts.handles {
+        let _ = h.set(SystemHandles {
+            learner: state.clone(),
+            replay: replay.clone(),
+        });
+    }
     let (learner_listener, learner_connector) = transport::in_memory();
     let learner_server_task = {
         let (routes, stop) = (learner::routes(state.clone()), servers_rx.clone());
@@ -262,7 +289,17 @@ pub async fn train(
         cfg.learner.total_updates,
     ));
 
-    // Wait for the final evaluation, a failure, or Ctrl-C.
+    // Wait for the final evaluation, a failure, Ctrl-C or the caller's stop.
+    let mut caller_stop = opts.stop.clone();
+    let stopped_by_caller = async move {
+        match &mut caller_stop {
+            Some(rx) => {
+                let _ = rx.wait_for(|v| *v).await;
+            }
+            None => std::future::pending::<()>().await,
+        }
+    };
+    tokio::pin!(stopped_by_caller);
     let mut learner_summary: Option<LearnerSummary> = None;
     let outcome: Result<Evaluation, SystemError> = loop {
         tokio::select! {
@@ -282,6 +319,7 @@ pub async fn train(
             },
             Some(e) = fail_rx.recv() => break Err(e),
             _ = tokio::signal::ctrl_c() => break Err(SystemError::Interrupted(run_dir.join("learner").join("checkpoints"))),
+            _ = &mut stopped_by_caller => break Err(SystemError::Stopped),
         }
     };
 

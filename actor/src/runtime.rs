@@ -144,6 +144,10 @@ pub async fn run_actor(
     })
 }
 
+/// The core thread's name (`/proc/…/comm`), by which `hwr bench system --in-process` tells the
+/// actors' CPU time from the rest of the process.
+pub const CORE_THREAD_NAME: &str = "hwr-actor";
+
 fn core_loop(
     cfg: ActorConfig,
     mut core: ActorCore,
@@ -152,6 +156,7 @@ fn core_loop(
     stop: watch::Receiver<bool>,
     progress: watch::Sender<ActorProgress>,
 ) -> Result<(ActorStats, u64), ActorError> {
+    let _name = model::os::ThreadName::set(CORE_THREAD_NAME);
     let mut policy: Option<Policy> = None;
     let mut version = 0;
     let mut out = empty_batch(cfg.flush_transitions * 2);

@@ -1,6 +1,86 @@
 //! The learner's settings.
 
-use serde::{Deserialize, Serialize};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+/// How many libtorch intra-op threads the learner's updates use.
+///
+/// `Auto` resolves to what is fastest in the whole system (measured with `hwr bench system`,
+/// ARCHITECTURE.md "Defaults and their evidence"): **1 on the CPU**. With more, every one of an
+/// update's ~120 small operations forks and joins an OpenMP team; on this 2-vCPU machine that cost
+/// the whole system a factor of about 2.5 (74–85 vs 194–219 updates/s in the cluster), because the
+/// second vCPU is a hyperthread of the first and is also wanted by the actors and the replay
+/// server. On CUDA, libtorch's default (the kernels run on the GPU; host threads only launch).
+///
+/// In TOML: `threads = "auto"` or `threads = N` (N ≥ 1); `threads = 0` is read as `"auto"` (what
+/// 0 meant before: "not set").
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Threads {
+    #[default]
+    Auto,
+    Fixed(u16),
+}
+
+impl Threads {
+    /// The thread count for the learner on `device`: `Fixed(n)` is `n`; `Auto` is 1 on the CPU
+    /// and `None` (leave libtorch's default) elsewhere.
+    pub fn resolve(self, device: tch::Device) -> Option<i32> {
+        match self {
+            Threads::Fixed(n) => Some(n as i32),
+            Threads::Auto if device == tch::Device::Cpu => Some(1),
+            Threads::Auto => None,
+        }
+    }
+}
+
+impl std::fmt::Display for Threads {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Threads::Auto => f.write_str("auto"),
+            Threads::Fixed(n) => write!(f, "{n}"),
+        }
+    }
+}
+
+impl std::str::FromStr for Threads {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.trim() {
+            "auto" | "0" => Ok(Threads::Auto),
+            n => match n.parse::<u16>() {
+                Ok(n) => Ok(Threads::Fixed(n)),
+                Err(_) => Err(format!(
+                    "threads must be \"auto\" or a count from 1 to {}, got {n:?}",
+                    u16::MAX
+                )),
+            },
+        }
+    }
+}
+
+impl Serialize for Threads {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Threads::Auto => s.serialize_str("auto"),
+            Threads::Fixed(n) => s.serialize_u16(*n),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Threads {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Count(i64),
+            Name(String),
+        }
+        let parsed = match Raw::deserialize(d)? {
+            Raw::Count(n) => n.to_string().parse(),
+            Raw::Name(s) => s.parse(),
+        };
+        parsed.map_err(serde::de::Error::custom)
+    }
+}
 
 /// Learner settings. `Default` follows the report: batch 256, 800 000 updates.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -26,8 +106,9 @@ pub struct LearnerConfig {
     pub keep_checkpoints: usize,
     /// `cpu` or `cuda` / `cuda:N`.
     pub device: String,
-    /// libtorch intra-op threads; 0 = libtorch's default.
-    pub threads: i32,
+    /// libtorch intra-op threads of the update: `"auto"` (the default) or a count. See
+    /// [`Threads`].
+    pub threads: Threads,
 }
 
 impl Default for LearnerConfig {
@@ -43,7 +124,7 @@ impl Default for LearnerConfig {
             checkpoint_every: 50_000,
             keep_checkpoints: 2,
             device: "cpu".into(),
-            threads: 0,
+            threads: Threads::Auto,
         }
     }
 }
@@ -78,12 +159,42 @@ impl LearnerConfig {
         if self.keep_checkpoints == 0 {
             return Err("learner.keep_checkpoints must be at least 1".into());
         }
-        if self.threads < 0 {
-            return Err(format!(
-                "learner.threads must be >= 0, got {}",
-                self.threads
-            ));
+        if self.threads == Threads::Fixed(0) {
+            return Err("learner.threads must be \"auto\" or at least 1".into());
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, Deserialize, Serialize, PartialEq)]
+    struct T {
+        threads: Threads,
+    }
+
+    #[test]
+    fn threads_read_auto_counts_and_refuse_the_rest() {
+        let read = |s: &str| toml::from_str::<T>(s).map(|t| t.threads);
+        assert_eq!(read("threads = \"auto\"").unwrap(), Threads::Auto);
+        assert_eq!(read("threads = 0").unwrap(), Threads::Auto);
+        assert_eq!(read("threads = 3").unwrap(), Threads::Fixed(3));
+        for bad in [
+            "threads = -1",
+            "threads = \"many\"",
+            "threads = 70000",
+            "threads = 1.5",
+        ] {
+            assert!(read(bad).is_err(), "{bad} was accepted");
+        }
+        for t in [Threads::Auto, Threads::Fixed(2)] {
+            let text = toml::to_string(&T { threads: t }).unwrap();
+            assert_eq!(read(&text).unwrap(), t, "{text}");
+        }
+        assert_eq!(Threads::Auto.resolve(tch::Device::Cpu), Some(1));
+        assert_eq!(Threads::Auto.resolve(tch::Device::Cuda(0)), None);
+        assert_eq!(Threads::Fixed(2).resolve(tch::Device::Cpu), Some(2));
     }
 }

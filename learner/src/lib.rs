@@ -23,7 +23,7 @@ pub mod hub;
 pub mod service;
 pub mod train;
 
-pub use config::LearnerConfig;
+pub use config::{LearnerConfig, Threads};
 pub use hub::WeightsHub;
 pub use service::{LearnerService, LearnerState, routes};
 pub use train::{LearnerError, LearnerSummary, run};

@@ -75,8 +75,8 @@ pub async fn run(
         .validate()
         .map_err(|e| LearnerError::Config(e.to_string()))?;
     let device = model::parse_device(&cfg.device)?;
-    if cfg.threads > 0 {
-        tch::set_num_threads(cfg.threads);
+    if let Some(n) = cfg.threads.resolve(device) {
+        tch::set_num_threads(n);
     }
     model::tune_allocator_for_updates();
     fs::create_dir_all(&opts.dir).map_err(|source| LearnerError::Io {
@@ -300,6 +300,10 @@ impl MetricsFile {
     }
 }
 
+/// The update thread's name (`/proc/…/comm`), by which `hwr bench system --in-process` tells the
+/// learner's CPU time from the rest of the process.
+pub const UPDATE_THREAD_NAME: &str = "hwr-learner";
+
 fn update_loop(
     cfg: LearnerConfig,
     mut ddpg: Ddpg,
@@ -308,6 +312,7 @@ fn update_loop(
     dir: &Path,
     stop: &AtomicBool,
 ) -> Result<LearnerSummary, LearnerError> {
+    let _name = model::os::ThreadName::set(UPDATE_THREAD_NAME);
     let ckpt_dir = dir.join("checkpoints");
     let mut metrics = MetricsFile::open(dir)?;
     let (obs_dim, act_dim) = (ddpg.config().obs_dim, ddpg.config().act_dim);

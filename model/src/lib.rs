@@ -8,6 +8,7 @@
 //! - `mlp`: the MLPs and the fused CPU optimiser step.
 //! - `st`: safetensors bytes, used for weight broadcasts and files alike.
 //! - [`alloc`]: glibc allocator thresholds for processes that run updates (page-fault churn).
+//! - [`os`]: thread names, so one process's roles can be told apart in `/proc` and profiles.
 //! - [`device`]: `cpu` / `cuda` selection with a clear error when CUDA is absent.
 //! - [`error`]: the error type, [`ModelError`].
 
@@ -18,6 +19,7 @@ pub mod ddpg;
 pub mod device;
 pub mod error;
 mod mlp;
+pub mod os;
 pub mod policy;
 mod st;
 

@@ -16,14 +16,20 @@ pub enum BenchCommand {
     Env(crate::cmd::world::BenchEnvArgs),
     /// Relabeled episodes per second per strategy on one thread, over a pool of failed episodes.
     Relabel(crate::cmd::world::BenchRelabelArgs),
-    /// DDPG updates per second at batch 256, obs 20, action 2, 400-300 nets, on synthetic
-    /// batches, with a per-phase profile. `--json` prints {"updates_per_s": …, "gflops": …,
-    /// "precision": …, "peer_updates_per_s": …, …}.
+    /// DDPG updates per second (default: batch 256, obs 20, action 2, 400-300 nets; or a
+    /// config's with --config) on synthetic batches, with a per-phase profile, beside the
+    /// stable-baselines3 peer where a Python has it. `--json` prints {"updates_per_s": …, "gflops": …, "precision": …,
+    /// "peer_updates_per_s": …, …}.
     Learner(crate::cmd::models::LearnerBenchArgs),
     /// Replay server throughput over loopback TCP: concurrent episode-sized insert streams, then
     /// streamed sampling of batches of 256, and RSS at 1M stored transitions. `--json` prints
     /// {"insert_per_s": …, "sample_per_s": …, "rss_mb_at_1m": …} beside Reverb's figures.
     Replay(crate::cmd::replay::BenchReplayArgs),
+    /// The whole system as a user runs it (local cluster, or in process with --in-process) for
+    /// a fixed window after the warm-up: updates/s, env steps/s, the time 800k updates take,
+    /// each role's CPU share, the learner bench and the stable-baselines3 peer in the same run.
+    /// `--json` prints {"updates_per_s": …, "system_vs_learner_bench": …, "cpu": […], …}.
+    System(crate::cmd::sysbench::BenchSystemArgs),
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
@@ -32,5 +38,6 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         BenchCommand::Relabel(a) => crate::cmd::world::bench_relabel(a),
         BenchCommand::Replay(a) => crate::cmd::replay::bench(a),
         BenchCommand::Learner(a) => crate::cmd::models::bench_learner_cmd(a),
+        BenchCommand::System(a) => crate::cmd::sysbench::run(a),
     }
 }

@@ -107,6 +107,14 @@ pub fn run(args: ClusterArgs) -> anyhow::Result<()> {
     }
 }
 
+/// A cluster run watched and stopped by its caller (`hwr bench system`): `seen` is kept current
+/// (learner status, replay tables, role pids, about once a second) and the run stops, with every
+/// role, when `stop` turns true; [`up_observed`] then returns `Ok` without a summary.
+pub(crate) struct Observer {
+    pub stop: tokio::sync::watch::Receiver<bool>,
+    pub seen: Arc<Mutex<Seen>>,
+}
+
 /// One role in `summary.json`.
 #[derive(Debug, Serialize)]
 pub struct RoleSummary {
@@ -139,10 +147,12 @@ pub struct ClusterSummary {
 
 /// What the progress task saw last.
 #[derive(Default)]
-struct Seen {
-    status: Option<LearnerStatus>,
-    tables: Vec<TableInfo>,
-    all_healthy_at: Option<Instant>,
+pub(crate) struct Seen {
+    pub status: Option<LearnerStatus>,
+    pub tables: Vec<TableInfo>,
+    pub all_healthy_at: Option<Instant>,
+    /// Each role's current process id (from the supervisor).
+    pub pids: Vec<(String, u32)>,
 }
 
 fn random_token() -> String {
@@ -175,6 +185,10 @@ fn fresh_run_dir(dir: &Path) -> anyhow::Result<()> {
 }
 
 pub fn up(args: ClusterUpArgs) -> anyhow::Result<()> {
+    up_observed(args, None)
+}
+
+pub(crate) fn up_observed(args: ClusterUpArgs, observer: Option<Observer>) -> anyhow::Result<()> {
     let mut cfg = ExperimentConfig::from_file(&args.config)?;
     if let Some(n) = args.actors {
         cfg.actors = n as usize;
@@ -219,7 +233,8 @@ pub fn up(args: ClusterUpArgs) -> anyhow::Result<()> {
             .args(["replay-server", "--config", &cfg_arg])
             .args(["--listen", &replay.to_string(), "--metrics-listen", &metrics.to_string()])
             .health_grpc(replay, "");
-        let learner_role = common(RoleSpec::critical("learner", &hwr))
+        let learner_env = hwr::tuning::learner(&cfg).env;
+        let learner_role = with_env(common(RoleSpec::critical("learner", &hwr)), &learner_env)
             .args(["learner", "--config", &cfg_arg, "--run-dir", &run_arg])
             .args(["--listen", &learner.to_string(), "--replay", &replay_url])
             .args(["--connect-timeout", "30s"])
@@ -261,7 +276,10 @@ pub fn up(args: ClusterUpArgs) -> anyhow::Result<()> {
                 .health_timeout(args.health_timeout),
         )?;
         let snapshots = supervisor.subscribe();
-        let seen = Arc::new(Mutex::new(Seen::default()));
+        let (seen, mut stop) = match observer {
+            Some(o) => (o.seen, Some(o.stop)),
+            None => (Arc::new(Mutex::new(Seen::default())), None),
+        };
         let progress = tokio::spawn(progress_loop(
             std::io::stdout().is_terminal() && !args.json,
             replay_url.clone(),
@@ -278,12 +296,31 @@ pub fn up(args: ClusterUpArgs) -> anyhow::Result<()> {
             cfg.actors,
             log_dir.display()
         );
-        let shutdown = deploy::termination_signal().context("installing signal handlers")?;
+        let signal = deploy::termination_signal().context("installing signal handlers")?;
+        let observed_stop = stop.is_some();
+        let shutdown = async move {
+            match &mut stop {
+                Some(stop) => tokio::select! {
+                    _ = signal => {}
+                    _ = stop.wait_for(|s| *s) => {}
+                },
+                None => {
+                    signal.await;
+                }
+            }
+        };
         let outcome = supervisor.launch(stages, shutdown).await;
+        if observed_stop && matches!(outcome.ending, Ending::ShutdownRequested) {
+            return anyhow::Ok((outcome, None));
+        }
         progress.abort();
         let _ = progress.await;
-        anyhow::Ok((outcome, seen))
+        anyhow::Ok((outcome, Some(seen)))
     })?;
+    let Some(seen) = seen else {
+        // Stopped by the observer: every role has exited; no summary.
+        return Ok(());
+    };
     let wall_s = started.elapsed().as_secs_f64();
     let seen = seen.lock().unwrap_or_else(|e| e.into_inner());
 
@@ -361,13 +398,21 @@ pub fn up(args: ClusterUpArgs) -> anyhow::Result<()> {
 }
 
 /// Actors and the evaluator run one libtorch thread each unless the user chose otherwise, so
-/// that N processes don't oversubscribe the cores.
+/// that N processes don't oversubscribe the cores (`hwr::tuning`).
 fn one_thread(spec: RoleSpec) -> RoleSpec {
-    if std::env::var_os("OMP_NUM_THREADS").is_some() {
-        spec
-    } else {
-        spec.env("OMP_NUM_THREADS", "1")
-    }
+    with_env(spec, &hwr::tuning::inference("actor").env)
+}
+
+/// A role's environment from its `hwr::tuning` plan.
+fn with_env(spec: RoleSpec, env: &[(String, String)]) -> RoleSpec {
+    env.iter().fold(spec, |spec, (k, v)| spec.env(k, v))
+}
+
+fn role_pids(s: &deploy::Snapshot) -> Vec<(String, u32)> {
+    s.roles
+        .iter()
+        .filter_map(|r| Some((r.name.clone(), r.pid?)))
+        .collect()
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -411,9 +456,11 @@ async fn progress_loop(
             return;
         }
     }
-    seen.lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .all_healthy_at = Some(Instant::now());
+    {
+        let mut s = seen.lock().unwrap_or_else(|e| e.into_inner());
+        s.all_healthy_at = Some(Instant::now());
+        s.pids = role_pids(&snapshots.borrow());
+    }
     tracing::info!("every role is healthy");
 
     let sec = transport::ClientSecurity {
@@ -469,6 +516,7 @@ async fn progress_loop(
         if let Some(t) = tables {
             s.tables = t;
         }
+        s.pids = role_pids(&snapshots.borrow());
         let Some(st) = s.status.clone() else { continue };
         drop(s);
         let line = progress_line(

@@ -7,6 +7,7 @@ pub mod models;
 pub mod plot;
 pub mod replay;
 pub mod roles;
+pub mod sysbench;
 pub mod train;
 pub mod world;
 

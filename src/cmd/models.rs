@@ -8,26 +8,33 @@ use serde::Serialize;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 
-/// The peer figure of issue 4: stable-baselines3's DDPG (PyTorch, 400-300 nets, batch 256, 2
-/// threads), measured on this kind of machine by the issue's author. It is a reference, not
-/// something this binary measures; the in-process baseline below is measured in the same run.
-const SB3_UPDATES_PER_S: f64 = 127.0;
-
 #[derive(Args)]
+#[command(after_long_help = "\
+By default the learner's own settings: the report's networks (400-300) and batch (256) from the
+defaults, or the networks, precision and batch of --config FILE; the threads the learner would
+use (learner.threads, auto = 1 on the CPU).
+
+Beside it, in the same run, the stable-baselines3 peer (DDPG.train with the same networks and
+batch on a filled buffer), if the Python named by --peer-python, $HWR_SB3_PYTHON or python3 has
+stable-baselines3; otherwise it says so. The peer runs with torch's default threads.")]
 pub struct LearnerBenchArgs {
     /// Print one JSON object on stdout instead of text.
     #[arg(long)]
     pub json: bool,
-    /// libtorch intra-op threads (default: the number of CPU cores).
+    /// Take the networks, precision, batch and threads from this experiment's TOML file.
+    #[arg(long, value_name = "FILE.toml")]
+    pub config: Option<PathBuf>,
+    /// libtorch intra-op threads [default: what the learner uses, see above].
     #[arg(long)]
     pub threads: Option<i32>,
     /// Matrix-product precision: auto (bf16 on a CPU with AMX-BF16, else f32), f32, or bf16
-    /// (mixed: the wide layers' products in bf16, f32 master weights). Default: the learner's
-    /// default, auto.
+    /// (mixed: the wide layers' products in bf16, f32 master weights) [default: the config's,
+    /// else auto].
     #[arg(long)]
     pub precision: Option<model::Precision>,
-    #[arg(long, default_value_t = 256)]
-    pub batch: usize,
+    /// Batch size [default: the config's learner.batch_size, else 256].
+    #[arg(long)]
+    pub batch: Option<usize>,
     /// Timed rounds; the figure is their median.
     #[arg(long, default_value_t = 7)]
     pub rounds: usize,
@@ -39,66 +46,100 @@ pub struct LearnerBenchArgs {
     /// Skip the in-process baseline (same model, unfused tensor-op optimiser).
     #[arg(long)]
     pub no_baseline: bool,
+    /// Skip the stable-baselines3 peer.
+    #[arg(long)]
+    pub no_peer: bool,
+    /// The Python to run the peer with [default: $HWR_SB3_PYTHON, else python3].
+    #[arg(long, value_name = "PATH")]
+    pub peer_python: Option<PathBuf>,
+    /// How long the peer measures.
+    #[arg(long, value_name = "DURATION", default_value = "20s", value_parser = replay_server::config::parse_duration)]
+    pub peer_duration: std::time::Duration,
 }
 
 #[derive(Serialize)]
 struct LearnerBenchOut {
     #[serde(flatten)]
     ours: model::bench::LearnerBenchReport,
-    peer: &'static str,
-    peer_updates_per_s: f64,
-    speedup_vs_peer: f64,
+    hidden: Vec<usize>,
+    /// The stable-baselines3 peer measured in this run (absent with --no-peer).
+    peer: Option<hwr::peer::PeerReport>,
+    peer_updates_per_s: Option<f64>,
+    speedup_vs_peer: Option<f64>,
     load_average_1m: Option<f64>,
 }
 
-fn load_average() -> Option<f64> {
-    std::fs::read_to_string("/proc/loadavg")
-        .ok()?
-        .split_whitespace()
-        .next()?
-        .parse()
-        .ok()
-}
-
 pub fn bench_learner_cmd(args: LearnerBenchArgs) -> anyhow::Result<()> {
-    let threads = args.threads.unwrap_or_else(|| {
-        std::thread::available_parallelism()
-            .map(|n| n.get() as i32)
-            .unwrap_or(1)
-    });
-    tch::set_num_threads(threads);
+    let exp = match &args.config {
+        Some(path) => hwr::ExperimentConfig::from_file(path)?,
+        None => hwr::ExperimentConfig::default(),
+    };
     let device = model::parse_device(&args.device)?;
+    let threads = args
+        .threads
+        .or_else(|| exp.learner.threads.resolve(device))
+        .unwrap_or_else(|| {
+            std::thread::available_parallelism()
+                .map(|n| n.get() as i32)
+                .unwrap_or(1)
+        });
+    if threads < 1 {
+        anyhow::bail!("--threads must be at least 1, got {threads}");
+    }
+    tch::set_num_threads(threads);
     let mut cfg = LearnerBenchConfig {
-        batch: args.batch,
+        ddpg: exp.ddpg.clone(),
+        batch: args.batch.unwrap_or(exp.learner.batch_size),
         rounds: args.rounds.max(1),
         updates_per_round: args.updates_per_round.max(1),
         device,
         compare_unfused: !args.no_baseline,
         ..Default::default()
     };
+    if cfg.batch == 0 {
+        anyhow::bail!("--batch must be at least 1");
+    }
     if let Some(p) = args.precision {
         cfg.ddpg.precision = p;
     }
     tracing::info!(
         threads,
         precision = cfg.ddpg.precision.resolve(device).name(),
-        batch = args.batch,
+        batch = cfg.batch,
+        hidden = ?cfg.ddpg.hidden,
         "benchmarking the learner"
     );
     let ours = bench_learner(&cfg).context("learner benchmark")?;
+    let peer = (!args.no_peer).then(|| {
+        hwr::peer::run(
+            &hwr::peer::python(args.peer_python.as_deref()),
+            &hwr::peer::PeerSpec {
+                mode: hwr::peer::PeerMode::Learner,
+                seconds: args.peer_duration.as_secs_f64(),
+                threads: None,
+                batch: cfg.batch,
+                hidden: cfg.ddpg.hidden.clone(),
+                obs_dim: cfg.ddpg.obs_dim,
+                act_dim: cfg.ddpg.act_dim,
+                learning_starts: 0,
+            },
+        )
+    });
+    let peer_updates_per_s = peer.as_ref().and_then(|p| p.updates_per_s);
     let out = LearnerBenchOut {
-        speedup_vs_peer: ours.updates_per_s / SB3_UPDATES_PER_S,
+        speedup_vs_peer: peer_updates_per_s.map(|p| ours.updates_per_s / p),
         ours,
-        peer: "stable-baselines3 DDPG, PyTorch, batch 256, 2 threads (issue 4's measurement)",
-        peer_updates_per_s: SB3_UPDATES_PER_S,
-        load_average_1m: load_average(),
+        hidden: cfg.ddpg.hidden.clone(),
+        peer,
+        peer_updates_per_s,
+        load_average_1m: hwr::bench_system::load_average().map(|l| l[0]),
     };
     if args.json {
         return crate::cmd::print_json(&out);
     }
     let o = &out.ours;
     println!(
-        "learner: {:.0} updates/s (median of {} rounds, {:.0}–{:.0}), {:.2} ms/update, {:.0} GFLOP/s, {} on {} with {} threads, batch {}",
+        "learner: {:.0} updates/s (median of {} rounds, {:.0}–{:.0}), {:.2} ms/update, {:.0} GFLOP/s, {} on {} with {} threads, batch {}, nets {:?}",
         o.updates_per_s,
         o.rounds,
         o.updates_per_s_min,
@@ -108,12 +149,15 @@ pub fn bench_learner_cmd(args: LearnerBenchArgs) -> anyhow::Result<()> {
         o.precision,
         o.device,
         o.threads,
-        o.batch
+        o.batch,
+        out.hidden
     );
-    println!(
-        "peer:    {:.0} updates/s ({}); ours is {:.2}x",
-        out.peer_updates_per_s, out.peer, out.speedup_vs_peer
-    );
+    if let Some(p) = &out.peer {
+        match out.speedup_vs_peer {
+            Some(x) => println!("peer:    {}; ours is {x:.2}x", p.describe()),
+            None => println!("peer:    {}", p.describe()),
+        }
+    }
     if let Some(u) = o.unfused_updates_per_s {
         println!("baseline in this run (same model, tensor-op optimiser): {u:.0} updates/s");
     }

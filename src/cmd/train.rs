@@ -57,6 +57,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         TrainOptions {
             resume: args.resume,
             progress: !args.json,
+            ..Default::default()
         },
     ))?;
     if args.json {

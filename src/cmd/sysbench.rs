@@ -1,0 +1,508 @@
+//! `hwr bench system`: the whole system as a user runs it — the local cluster's processes, or
+//! `hwr train`'s in-process system — for a fixed window after the warm-up. In the same run: the
+//! learner bench with the learner's own settings (as a separate process with the learner role's
+//! environment), and the stable-baselines3 peer where a Python has it. The window's arithmetic
+//! lives in `hwr::bench_system`; this file starts, watches and stops the system.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use clap::Args;
+use hwr::ExperimentConfig;
+use hwr::bench_system::{
+    MachineCpu, Sample, Window, WindowSpec, load_average, measure, process_cpu_s, threads_cpu_s,
+};
+use hwr::peer::{PeerMode, PeerReport, PeerSpec};
+use hwr::tuning::RolePlan;
+use replay_server::config::parse_duration;
+use serde::Serialize;
+use tokio::sync::watch;
+
+use crate::cmd::cluster::{ClusterUpArgs, Observer, Seen, up_observed};
+
+/// Flags of `hwr bench system`.
+#[derive(Args, Debug)]
+#[command(after_long_help = "\
+Runs the experiment as `hwr cluster up` does (separate processes, the default) or as `hwr train`
+does (--in-process), waits for the warm-up to end (the replay table holds min_size_to_sample
+transitions and the learner is updating, so the rate limiter is in force), lets it settle, then
+counts learner updates and real env steps over --duration. The rate limiter, batch and networks
+are the config's: nothing is changed to look faster. Then, in the same run and one after the
+other (never beside the system):
+  - `hwr bench learner` with the learner's precision, threads and environment, on the config's
+    networks and batch, as its own process; the ratio system / learner bench;
+  - the stable-baselines3 peer end to end (DDPG.learn with the same networks and batch, one update
+    per env step, on a cheap 20-dimensional environment), if the Python named by --peer-python,
+    $HWR_SB3_PYTHON or python3 has stable-baselines3; otherwise it says so.
+CPU shares are in cores (1.0 = one CPU all the time), from /proc: per process in the cluster, per
+thread group in process (hwr-learner, hwr-actor, tokio workers, the rest). The run folder goes to
+a temporary folder that is removed afterwards, unless --runs-dir is given.
+
+Example:
+  hwr bench system --config configs/paper/medium-rp.toml --duration 120s --json")]
+pub struct BenchSystemArgs {
+    /// The experiment's TOML file.
+    #[arg(
+        long,
+        short,
+        value_name = "FILE.toml",
+        default_value = "configs/paper/medium-rp.toml"
+    )]
+    pub config: PathBuf,
+    /// Measure `hwr train`'s in-process system instead of the local cluster.
+    #[arg(long)]
+    pub in_process: bool,
+    /// Length of the measured window.
+    #[arg(long, value_name = "DURATION", default_value = "120s", value_parser = parse_duration)]
+    pub duration: Duration,
+    /// Time between the end of the warm-up and the window.
+    #[arg(long, value_name = "DURATION", default_value = "10s", value_parser = parse_duration)]
+    pub settle: Duration,
+    /// Give up if the warm-up has not ended after this long.
+    #[arg(long, value_name = "DURATION", default_value = "900s", value_parser = parse_duration)]
+    pub max_warmup: Duration,
+    /// Actors [default: the config's].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..=256))]
+    pub actors: Option<u16>,
+    /// Keep the run folder under this folder [default: a temporary folder, removed afterwards].
+    #[arg(long, value_name = "DIR")]
+    pub runs_dir: Option<PathBuf>,
+    /// Rounds of 200 updates of the learner bench (its figure is their median).
+    #[arg(long, default_value_t = 7)]
+    pub learner_rounds: usize,
+    /// Skip the learner bench.
+    #[arg(long)]
+    pub no_learner_bench: bool,
+    /// Skip the stable-baselines3 peer.
+    #[arg(long)]
+    pub no_peer: bool,
+    /// The Python to run the peer with [default: $HWR_SB3_PYTHON, else python3].
+    #[arg(long, value_name = "PATH")]
+    pub peer_python: Option<PathBuf>,
+    /// How long the peer measures after its warm-up.
+    #[arg(long, value_name = "DURATION", default_value = "60s", value_parser = parse_duration)]
+    pub peer_duration: Duration,
+    /// Print one JSON object on stdout instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The learner bench's figure, run beside the system in the same invocation.
+#[derive(Debug, Serialize)]
+struct LearnerBenchFigure {
+    updates_per_s: f64,
+    updates_per_s_min: f64,
+    updates_per_s_max: f64,
+    threads: i64,
+    precision: String,
+    batch: i64,
+    /// The environment it ran with (the learner role's).
+    env: Vec<(String, String)>,
+}
+
+#[derive(Debug, Serialize)]
+struct SystemBenchOut {
+    /// "cluster" or "in-process".
+    mode: &'static str,
+    config: PathBuf,
+    name: String,
+    actors: usize,
+    hidden: Vec<usize>,
+    batch: usize,
+    samples_per_insert: f64,
+    min_size_to_sample: u64,
+    /// What the learner ran with.
+    learner: RolePlan,
+    #[serde(flatten)]
+    window: Window,
+    minutes_for_800k_updates: f64,
+    /// The config's learner.total_updates at this rate.
+    minutes_for_config_updates: f64,
+    learner_bench: Option<LearnerBenchFigure>,
+    /// System updates/s over the learner bench's.
+    system_vs_learner_bench: Option<f64>,
+    /// stable-baselines3 end to end (absent with --no-peer).
+    peer: Option<PeerReport>,
+    speedup_vs_peer: Option<f64>,
+    load_average_before: Option<[f64; 3]>,
+    load_average_after_window: Option<[f64; 3]>,
+    cores: usize,
+}
+
+/// What the CLI's per-role grouping calls the roles.
+fn role_group(name: &str) -> String {
+    if name.starts_with("actor-") {
+        "actors".into()
+    } else {
+        name.into()
+    }
+}
+
+pub fn run(args: BenchSystemArgs) -> anyhow::Result<()> {
+    let mut cfg = ExperimentConfig::from_file(&args.config)?;
+    if let Some(n) = args.actors {
+        cfg.actors = n as usize;
+    }
+    let temp_runs = args.runs_dir.is_none();
+    cfg.runs_dir = args.runs_dir.clone().unwrap_or_else(|| {
+        std::env::temp_dir().join(format!("hwr-bench-system-{}", std::process::id()))
+    });
+    cfg.name = format!("{}-bench-system", cfg.name);
+    cfg.validate()
+        .map_err(|m| anyhow::anyhow!("{}: {m}", args.config.display()))?;
+    if args.duration.is_zero() {
+        bail!("--duration must be positive");
+    }
+    let table = cfg
+        .replay
+        .tables
+        .iter()
+        .find(|t| t.name == cfg.learner.table)
+        .context("the learner's table")?
+        .clone();
+    let spec = WindowSpec {
+        min_size_to_sample: table.rate_limiter.min_size_to_sample,
+        settle: args.settle,
+        duration: args.duration,
+        poll: Duration::from_millis(500),
+        max_wait: args.max_warmup,
+    };
+    let plan = hwr::tuning::learner(&cfg);
+    let load_before = load_average();
+    eprintln!(
+        "bench system: {} ({}), {} actors, learner {} threads {}; warm-up to {} transitions, then {:.0} s",
+        args.config.display(),
+        if args.in_process {
+            "in process"
+        } else {
+            "cluster"
+        },
+        cfg.actors,
+        plan.precision.unwrap_or("?"),
+        plan.threads
+            .map_or("default".to_string(), |t| t.to_string()),
+        spec.min_size_to_sample,
+        spec.duration.as_secs_f64()
+    );
+    let measured = if args.in_process {
+        in_process(&cfg, &spec)
+    } else {
+        cluster(&args, &cfg, &spec)
+    };
+    let load_after = load_average();
+    if temp_runs {
+        let _ = std::fs::remove_dir_all(&cfg.runs_dir);
+    }
+    let window = measured?;
+    eprintln!(
+        "system: {:.1} updates/s, {:.1} env steps/s over {:.0} s; now the learner bench and the peer",
+        window.updates_per_s, window.env_steps_per_s, window.seconds
+    );
+
+    let learner_bench = if args.no_learner_bench {
+        None
+    } else {
+        Some(learner_bench(&args, &plan)?)
+    };
+    let peer = (!args.no_peer).then(|| {
+        hwr::peer::run(
+            &hwr::peer::python(args.peer_python.as_deref()),
+            &PeerSpec {
+                mode: PeerMode::System,
+                seconds: args.peer_duration.as_secs_f64(),
+                threads: None,
+                batch: cfg.learner.batch_size,
+                hidden: cfg.ddpg.hidden.clone(),
+                obs_dim: cfg.ddpg.obs_dim,
+                act_dim: cfg.ddpg.act_dim,
+                learning_starts: spec.min_size_to_sample,
+            },
+        )
+    });
+    let ups = window.updates_per_s.max(1e-9);
+    let out = SystemBenchOut {
+        mode: if args.in_process {
+            "in-process"
+        } else {
+            "cluster"
+        },
+        config: args.config.clone(),
+        name: cfg.name.clone(),
+        actors: cfg.actors,
+        hidden: cfg.ddpg.hidden.clone(),
+        batch: cfg.learner.batch_size,
+        samples_per_insert: table.rate_limiter.samples_per_insert,
+        min_size_to_sample: spec.min_size_to_sample,
+        learner: plan,
+        minutes_for_800k_updates: 800_000.0 / ups / 60.0,
+        minutes_for_config_updates: cfg.learner.total_updates as f64 / ups / 60.0,
+        system_vs_learner_bench: learner_bench
+            .as_ref()
+            .map(|l| window.updates_per_s / l.updates_per_s.max(1e-9)),
+        learner_bench,
+        speedup_vs_peer: peer
+            .as_ref()
+            .and_then(|p| p.updates_per_s)
+            .map(|p| window.updates_per_s / p.max(1e-9)),
+        peer,
+        window,
+        load_average_before: load_before,
+        load_average_after_window: load_after,
+        cores: std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(0),
+    };
+    if args.json {
+        return crate::cmd::print_json(&out);
+    }
+    print_text(&out);
+    Ok(())
+}
+
+fn print_text(o: &SystemBenchOut) {
+    let w = &o.window;
+    println!(
+        "system ({}): {:.1} updates/s, {:.1} env steps/s ({:.3} updates per env step) over {:.0} s after a {:.0} s warm-up; {} actors, nets {:?}, batch {}",
+        o.mode,
+        w.updates_per_s,
+        w.env_steps_per_s,
+        w.updates_per_env_step,
+        w.seconds,
+        w.warmup_s,
+        o.actors,
+        o.hidden,
+        o.batch
+    );
+    println!(
+        "800k updates would take {:.0} min ({:.1} h); this config's {} updates {:.0} min",
+        o.minutes_for_800k_updates,
+        o.minutes_for_800k_updates / 60.0,
+        (o.minutes_for_config_updates * 60.0 * w.updates_per_s).round(),
+        o.minutes_for_config_updates
+    );
+    match (&o.learner_bench, o.system_vs_learner_bench) {
+        (Some(l), Some(r)) => println!(
+            "learner bench, same run: {:.1} updates/s ({:.0}–{:.0}; {} on {} threads); system / learner bench = {r:.2}",
+            l.updates_per_s, l.updates_per_s_min, l.updates_per_s_max, l.precision, l.threads
+        ),
+        _ => println!("learner bench: skipped"),
+    }
+    match (&o.peer, o.speedup_vs_peer) {
+        (Some(p), Some(x)) => println!("peer, end to end: {}; ours is {x:.2}x", p.describe()),
+        (Some(p), None) => println!("peer, end to end: {}", p.describe()),
+        (None, _) => println!("peer: skipped"),
+    }
+    let cpu: Vec<String> = w
+        .cpu
+        .iter()
+        .map(|r| format!("{} {:.2}", r.role, r.cores))
+        .collect();
+    println!("CPU (cores): {}", cpu.join(", "));
+    if let Some(m) = w.machine_busy_cores {
+        let per: Vec<String> = w
+            .per_cpu_busy
+            .iter()
+            .map(|b| format!("{:.0}%", b * 100.0))
+            .collect();
+        println!(
+            "machine: {m:.2} of {} cores busy (per CPU {}), {:.2} of them outside this system",
+            o.cores,
+            per.join(" "),
+            w.other_busy_cores.unwrap_or(0.0)
+        );
+    }
+    if let (Some(a), Some(b)) = (o.load_average_before, o.load_average_after_window) {
+        println!(
+            "load average (1/5/15 min): {:.2} {:.2} {:.2} before, {:.2} {:.2} {:.2} after the window",
+            a[0], a[1], a[2], b[0], b[1], b[2]
+        );
+    }
+}
+
+/// The local cluster, supervised by this process, watched through the cluster's own polls.
+fn cluster(
+    args: &BenchSystemArgs,
+    cfg: &ExperimentConfig,
+    spec: &WindowSpec,
+) -> anyhow::Result<Window> {
+    // The cluster reads the config file itself; give it the bench's effective config.
+    std::fs::create_dir_all(&cfg.runs_dir)
+        .with_context(|| format!("creating {}", cfg.runs_dir.display()))?;
+    let cfg_path = cfg.runs_dir.join(format!("{}.toml", cfg.name));
+    std::fs::write(&cfg_path, cfg.to_toml())
+        .with_context(|| format!("writing {}", cfg_path.display()))?;
+    let up = ClusterUpArgs {
+        config: cfg_path,
+        actors: args.actors,
+        runs_dir: None,
+        name: None,
+        grace: Duration::from_secs(10),
+        health_timeout: Duration::from_secs(120),
+        max_restarts: 5,
+        json: true,
+    };
+    let (stop_tx, stop) = watch::channel(false);
+    let seen = Arc::new(Mutex::new(Seen::default()));
+    let observer = Observer {
+        stop,
+        seen: seen.clone(),
+    };
+    let runner = std::thread::spawn(move || up_observed(up, Some(observer)));
+    let table = cfg.learner.table.clone();
+    let me = std::process::id();
+    let result = measure(spec, || {
+        if runner.is_finished() {
+            return Err("the cluster ended before the measurement did (see its logs)".into());
+        }
+        let s = seen.lock().unwrap_or_else(|e| e.into_inner());
+        let (Some(status), false) = (&s.status, s.tables.is_empty()) else {
+            return Ok(None);
+        };
+        let mut cpu_s: BTreeMap<String, f64> = BTreeMap::new();
+        for (role, pid) in &s.pids {
+            if let Some(t) = process_cpu_s(*pid) {
+                *cpu_s.entry(role_group(role)).or_insert(0.0) += t;
+            }
+        }
+        if let Some(t) = process_cpu_s(me) {
+            cpu_s.insert("supervisor+bench".into(), t);
+        }
+        Ok(Some(table_sample(
+            status.learner_step,
+            &s.tables,
+            &table,
+            cpu_s,
+        )))
+    });
+    let _ = stop_tx.send(true);
+    match runner.join() {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) if result.is_err() => return Err(e.context("the cluster failed")),
+        Ok(Err(e)) => {
+            tracing::warn!(error = %e, "the cluster ended with an error after the measurement")
+        }
+        Err(_) => bail!("the cluster thread panicked"),
+    }
+    Ok(result?)
+}
+
+fn table_sample(
+    learner_step: u64,
+    tables: &[proto::replay::v1::TableInfo],
+    table: &str,
+    cpu_s: BTreeMap<String, f64>,
+) -> Sample {
+    Sample {
+        learner_step,
+        inserted_real: tables.iter().map(|t| t.inserted_real).sum(),
+        sampled: tables.iter().map(|t| t.sampled).sum(),
+        table_size: tables
+            .iter()
+            .find(|t| t.name == table)
+            .map_or(0, |t| t.size),
+        cpu_s,
+        machine: MachineCpu::read(),
+    }
+}
+
+/// `hwr train`'s system in this process; CPU per thread group.
+fn in_process(cfg: &ExperimentConfig, spec: &WindowSpec) -> anyhow::Result<Window> {
+    let encoder = crate::cmd::roles::load_encoder(cfg)?;
+    let (stop_tx, stop) = watch::channel(false);
+    let handles = Arc::new(OnceLock::new());
+    let opts = hwr::system::TrainOptions {
+        stop: Some(stop),
+        handles: Some(handles.clone()),
+        ..Default::default()
+    };
+    let rt = crate::cmd::roles::runtime()?;
+    let run_cfg = cfg.clone();
+    let runner = rt.spawn(async move { hwr::system::train(&run_cfg, encoder, opts).await });
+    let table = cfg.learner.table.clone();
+    let me = std::process::id();
+    let result = measure(spec, || {
+        if runner.is_finished() {
+            return Err("the in-process system ended before the measurement did".into());
+        }
+        let Some(h) = handles.get() else {
+            return Ok(None);
+        };
+        let mut cpu_s: BTreeMap<String, f64> = BTreeMap::new();
+        for (name, t) in threads_cpu_s(me) {
+            let group = match name.as_str() {
+                learner::train::UPDATE_THREAD_NAME => "learner (update thread)",
+                actor::runtime::CORE_THREAD_NAME => "actors (env threads)",
+                n if n.starts_with("tokio-runtime") => "tokio workers (replay, gRPC, evaluator)",
+                _ => "other threads",
+            };
+            *cpu_s.entry(group.into()).or_insert(0.0) += t;
+        }
+        let tables = h.replay.info();
+        Ok(Some(table_sample(
+            h.learner.progress().learner_step,
+            &tables,
+            &table,
+            cpu_s,
+        )))
+    });
+    let _ = stop_tx.send(true);
+    match rt.block_on(runner) {
+        Ok(Ok(_)) | Ok(Err(hwr::system::SystemError::Stopped)) => {}
+        Ok(Err(e)) if result.is_err() => {
+            return Err(anyhow::Error::new(e).context("the system failed"));
+        }
+        Ok(Err(e)) => {
+            tracing::warn!(error = %e, "the system ended with an error after the measurement")
+        }
+        Err(e) => bail!("the system task failed: {e}"),
+    }
+    Ok(result?)
+}
+
+/// `hwr bench learner` as a child process with the learner role's environment, on the config's
+/// networks, batch, precision and threads.
+fn learner_bench(args: &BenchSystemArgs, plan: &RolePlan) -> anyhow::Result<LearnerBenchFigure> {
+    let hwr = std::env::current_exe().context("finding the hwr executable")?;
+    let mut cmd = std::process::Command::new(hwr);
+    cmd.args(["bench", "learner", "--json", "--no-baseline", "--no-peer"])
+        .arg("--config")
+        .arg(&args.config)
+        .args(["--rounds", &args.learner_rounds.max(1).to_string()])
+        .envs(plan.env.iter().map(|(k, v)| (k.as_str(), v.as_str())));
+    if let Some(t) = plan.threads {
+        cmd.args(["--threads", &t.to_string()]);
+    }
+    let out = cmd.output().context("running hwr bench learner")?;
+    if !out.status.success() {
+        bail!(
+            "hwr bench learner failed ({}): {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let v: serde_json::Value =
+        serde_json::from_slice(&out.stdout).context("reading hwr bench learner's JSON")?;
+    let num = |k: &str| v.get(k).and_then(serde_json::Value::as_f64);
+    Ok(LearnerBenchFigure {
+        updates_per_s: num("updates_per_s").context("learner bench: updates_per_s")?,
+        updates_per_s_min: num("updates_per_s_min").unwrap_or(f64::NAN),
+        updates_per_s_max: num("updates_per_s_max").unwrap_or(f64::NAN),
+        threads: v
+            .get("threads")
+            .and_then(serde_json::Value::as_i64)
+            .unwrap_or(0),
+        precision: v
+            .get("precision")
+            .and_then(serde_json::Value::as_str)
+            .unwrap_or("?")
+            .to_string(),
+        batch: v
+            .get("batch")
+            .and_then(serde_json::Value::as_i64)
+            .unwrap_or(0),
+        env: plan.env.clone(),
+    })
+}
