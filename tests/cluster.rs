@@ -534,3 +534,72 @@ fn a_learner_crash_stops_the_run_naming_the_role_and_its_log() {
     eprintln!("{last}");
     assert_all_gone(&seen);
 }
+
+/// `hwr bench system` on the tiny config, as a cluster and in process: it measures a window
+/// after the warm-up (updates and env steps happened, CPU per role, the learner bench beside it)
+/// and leaves no process behind; bad input fails fast. Nothing here asserts on speed.
+#[test]
+fn bench_system_measures_a_window_in_both_modes() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cfg = config(dir.path(), "bench", 1_000_000);
+    for mode in [None, Some("--in-process")] {
+        let mut cmd = Command::new(HWR);
+        cmd.args(["bench", "system", "--config"])
+            .arg(&cfg)
+            .args(["--duration", "2s", "--settle", "0s", "--max-warmup", "120s"])
+            .args(["--learner-rounds", "1", "--no-peer", "--json"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        cmd.args(mode);
+        let child = cmd.spawn().expect("spawn hwr bench system");
+        let pid = child.id();
+        let mut seen = BTreeSet::new();
+        let mut child = child;
+        let status = wait_recording(&mut child, &mut seen, Duration::from_secs(240));
+        let (out, err) = output_of(child);
+        assert!(status.success(), "{mode:?}: {err}");
+        let v: serde_json::Value = serde_json::from_str(&out).expect("one JSON object");
+        let num = |k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} in {out}"));
+        assert!(num("updates") > 0.0 && num("env_steps") > 0.0, "{out}");
+        assert!(num("seconds") >= 2.0, "{out}");
+        assert!(num("system_vs_learner_bench") > 0.0, "{out}");
+        assert!(
+            v["learner_bench"]["updates_per_s"].as_f64().is_some(),
+            "{out}"
+        );
+        assert_eq!(v["learner"]["threads"], 1, "auto is one thread: {out}");
+        let roles: Vec<&str> = v["cpu"]
+            .as_array()
+            .expect("cpu")
+            .iter()
+            .filter_map(|r| r["role"].as_str())
+            .collect();
+        assert!(roles.iter().any(|r| r.starts_with("learner")), "{roles:?}");
+        assert!(roles.iter().any(|r| r.starts_with("actors")), "{roles:?}");
+        assert!(
+            v.get("peer").is_some_and(|p| p.is_null()),
+            "--no-peer: {out}"
+        );
+        assert_all_gone(&seen);
+        eprintln!("{mode:?}: pid {pid}, {} updates", num("updates"));
+    }
+    let (code, err) = run_quick(
+        &[
+            "bench",
+            "system",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--duration",
+            "0s",
+        ],
+        Duration::from_secs(20),
+    );
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("--duration"), "{err}");
+    let (code, err) = run_quick(
+        &["bench", "system", "--config", "/nonexistent/x.toml"],
+        Duration::from_secs(20),
+    );
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("/nonexistent/x.toml"), "{err}");
+}

@@ -16,7 +16,7 @@ use (learner.threads, auto = 1 on the CPU).
 
 Beside it, in the same run, the stable-baselines3 peer (DDPG.train with the same networks and
 batch on a filled buffer), if the Python named by --peer-python, $HWR_SB3_PYTHON or python3 has
-stable-baselines3; otherwise it says so. The peer runs with torch's default threads.")]
+stable-baselines3; otherwise it says so. The peer runs with the same number of torch threads.")]
 pub struct LearnerBenchArgs {
     /// Print one JSON object on stdout instead of text.
     #[arg(long)]
@@ -116,7 +116,7 @@ pub fn bench_learner_cmd(args: LearnerBenchArgs) -> anyhow::Result<()> {
             &hwr::peer::PeerSpec {
                 mode: hwr::peer::PeerMode::Learner,
                 seconds: args.peer_duration.as_secs_f64(),
-                threads: None,
+                threads: Some(threads),
                 batch: cfg.batch,
                 hidden: cfg.ddpg.hidden.clone(),
                 obs_dim: cfg.ddpg.obs_dim,

@@ -34,9 +34,10 @@ are the config's: nothing is changed to look faster. Then, in the same run and o
 other (never beside the system):
   - `hwr bench learner` with the learner's precision, threads and environment, on the config's
     networks and batch, as its own process; the ratio system / learner bench;
-  - the stable-baselines3 peer end to end (DDPG.learn with the same networks and batch, one update
-    per env step, on a cheap 20-dimensional environment), if the Python named by --peer-python,
-    $HWR_SB3_PYTHON or python3 has stable-baselines3; otherwise it says so.
+  - the stable-baselines3 peer end to end (DDPG.learn with the same networks, batch and torch
+    threads as our learner, one update per env step, on a cheap 20-dimensional environment), if
+    the Python named by --peer-python, $HWR_SB3_PYTHON or python3 has stable-baselines3;
+    otherwise it says so.
 CPU shares are in cores (1.0 = one CPU all the time), from /proc: per process in the cluster, per
 thread group in process (hwr-learner, hwr-actor, tokio workers, the rest). The run folder goes to
 a temporary folder that is removed afterwards, unless --runs-dir is given.
@@ -171,6 +172,7 @@ pub fn run(args: BenchSystemArgs) -> anyhow::Result<()> {
         max_wait: args.max_warmup,
     };
     let plan = hwr::tuning::learner(&cfg);
+    let out_plan = plan.clone();
     let load_before = load_average();
     eprintln!(
         "bench system: {} ({}), {} actors, learner {} threads {}; warm-up to {} transitions, then {:.0} s",
@@ -208,12 +210,15 @@ pub fn run(args: BenchSystemArgs) -> anyhow::Result<()> {
         Some(learner_bench(&args, &plan)?)
     };
     let peer = (!args.no_peer).then(|| {
+        let plan = &out_plan;
         hwr::peer::run(
             &hwr::peer::python(args.peer_python.as_deref()),
             &PeerSpec {
                 mode: PeerMode::System,
                 seconds: args.peer_duration.as_secs_f64(),
-                threads: None,
+                // The same threads as our learner: side by side, not each at its own best guess
+                // (torch's default of one per CPU collapses under load: 1.5 updates/s at load 10).
+                threads: plan.threads,
                 batch: cfg.learner.batch_size,
                 hidden: cfg.ddpg.hidden.clone(),
                 obs_dim: cfg.ddpg.obs_dim,
