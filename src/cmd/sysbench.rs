@@ -123,6 +123,9 @@ struct SystemBenchOut {
     /// The config's learner.total_updates at this rate.
     minutes_for_config_updates: f64,
     learner_bench: Option<LearnerBenchFigure>,
+    /// Why there is no learner bench figure, if it failed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    learner_bench_error: Option<String>,
     /// System updates/s over the learner bench's.
     system_vs_learner_bench: Option<f64>,
     /// stable-baselines3 end to end (absent with --no-peer).
@@ -204,10 +207,17 @@ pub fn run(args: BenchSystemArgs) -> anyhow::Result<()> {
         window.updates_per_s, window.env_steps_per_s, window.seconds
     );
 
-    let learner_bench = if args.no_learner_bench {
-        None
+    // A failed learner bench does not discard the system's window: it is reported instead.
+    let (learner_bench, learner_bench_error) = if args.no_learner_bench {
+        (None, None)
     } else {
-        Some(learner_bench(&args, &plan)?)
+        match learner_bench(&args, &plan) {
+            Ok(l) => (Some(l), None),
+            Err(e) => {
+                tracing::warn!(error = %format!("{e:#}"), "the learner bench failed");
+                (None, Some(format!("{e:#}")))
+            }
+        }
     };
     let peer = (!args.no_peer).then(|| {
         let plan = &out_plan;
@@ -248,6 +258,7 @@ pub fn run(args: BenchSystemArgs) -> anyhow::Result<()> {
             .as_ref()
             .map(|l| window.updates_per_s / l.updates_per_s.max(1e-9)),
         learner_bench,
+        learner_bench_error,
         speedup_vs_peer: peer
             .as_ref()
             .and_then(|p| p.updates_per_s)
@@ -293,7 +304,10 @@ fn print_text(o: &SystemBenchOut) {
             "learner bench, same run: {:.1} updates/s ({:.0}–{:.0}; {} on {} threads); system / learner bench = {r:.2}",
             l.updates_per_s, l.updates_per_s_min, l.updates_per_s_max, l.precision, l.threads
         ),
-        _ => println!("learner bench: skipped"),
+        _ => match &o.learner_bench_error {
+            Some(e) => println!("learner bench: failed: {e}"),
+            None => println!("learner bench: skipped"),
+        },
     }
     match (&o.peer, o.speedup_vs_peer) {
         (Some(p), Some(x)) => println!("peer, end to end: {}; ours is {x:.2}x", p.describe()),
