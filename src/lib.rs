@@ -9,10 +9,18 @@
 //! - [`rundir`]: a run folder's checkpoints and what resuming a stopped run in it means.
 //! - [`system`]: [`system::train`], replay-server, learner, actors and evaluator as tasks of one
 //!   process, speaking gRPC over in-memory connections; the run folder and `summary.json`.
+//! - [`tuning`]: what each role uses (threads, OpenMP environment, precision), for the cluster,
+//!   `hwr doctor` and the benches.
+//! - [`bench_system`]: `hwr bench system`'s window after the warm-up and CPU shares from `/proc`.
+//! - [`peer`]: the stable-baselines3 peer of the learner and system benches, run in a Python
+//!   that has it.
 
+pub mod bench_system;
 pub mod campaign;
 pub mod config;
+pub mod peer;
 pub mod rundir;
 pub mod system;
+pub mod tuning;
 
 pub use config::ExperimentConfig;
