@@ -4,13 +4,15 @@
 use std::path::Path;
 use std::time::Duration;
 
+mod common;
+
 use actor::{ActorConfig, WorldConfig};
+use common::{channel, in_memory_replay, silent_learner};
 use hwr::ExperimentConfig;
 use hwr::system::{TrainOptions, train};
 use proto::learner::v1::learner_client::LearnerClient;
-use replay_server::{RateLimiterConfig, ReplayClient, ReplayConfig, ReplayServer, TableConfig};
+use replay_server::{RateLimiterConfig, ReplayClient, ReplayConfig, TableConfig};
 use tokio::sync::watch;
-use transport::{ClientSecurity, ConnectOptions, Listen, ServerSecurity, Target};
 
 fn repo(path: &str) -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(path)
@@ -108,42 +110,6 @@ async fn empty_workspace_with_sl_reaches_95_percent() {
     );
 }
 
-async fn in_memory_replay(
-    cfg: ReplayConfig,
-) -> (
-    std::sync::Arc<ReplayServer>,
-    transport::InMemoryConnector,
-    watch::Sender<bool>,
-) {
-    let server = std::sync::Arc::new(ReplayServer::new(cfg).await.unwrap());
-    let (listener, connector) = transport::in_memory();
-    let (stop_tx, mut stop_rx) = watch::channel(false);
-    let routes = server.routes();
-    tokio::spawn(async move {
-        let stop = async move {
-            let _ = stop_rx.wait_for(|v| *v).await;
-        };
-        transport::serve(
-            routes,
-            Listen::InMemory(listener),
-            &ServerSecurity::insecure(),
-            stop,
-        )
-        .await
-    });
-    (server, connector, stop_tx)
-}
-
-async fn channel(c: &transport::InMemoryConnector) -> transport::AuthChannel {
-    transport::connect(
-        Target::InMemory(c.clone()),
-        &ClientSecurity::insecure(),
-        ConnectOptions::default(),
-    )
-    .await
-    .unwrap()
-}
-
 /// Killing an actor task mid-stream loses none of the transitions the replay server
 /// acknowledged to it: the table holds at least everything both actors were told was stored.
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
@@ -160,18 +126,7 @@ async fn killing_an_actor_loses_no_acknowledged_transitions() {
     })
     .await;
     // A learner service that never publishes: the actors act randomly, as in warm-up.
-    let state = learner::LearnerState::new();
-    let (ll, lc) = transport::in_memory();
-    let routes = learner::routes(state.clone());
-    tokio::spawn(async move {
-        transport::serve(
-            routes,
-            Listen::InMemory(ll),
-            &ServerSecurity::insecure(),
-            std::future::pending(),
-        )
-        .await
-    });
+    let lc = silent_learner();
 
     let world = WorldConfig {
         train_level: env::Level::Medium,

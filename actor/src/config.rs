@@ -68,6 +68,29 @@ pub struct ActorConfig {
     pub insert_timeout_ms: u64,
     /// Stop after this many real environment steps; 0 = run until stopped.
     pub max_env_steps: u64,
+    /// Ablation: the latent that relabeled transitions carry. `relabeled` (the report's and the
+    /// default): the CAE latent of the relabeled workspace (shifted by `ct`/`rp` after a wall
+    /// hit, new for every `rp` episode). `original`: the latent of the workspace the episode was
+    /// played in, as if only the goal (and start) had moved.
+    pub relabeled_latent: RelabeledLatent,
+    /// Ablation: `rp` clears a `rp_clear × rp_clear` square (odd, 5..=31) around every path
+    /// position; 7 is the report's. 5 is the narrowest that keeps the path collision-free.
+    pub rp_clear: u32,
+    /// Ablation: each relabeled episode is stored with this probability (0 < p <= 1; 1 = every
+    /// relabeled episode, the report's). With p < 1 one extra draw per relabeled episode comes
+    /// from the actor's rng.
+    pub relabel_probability: f64,
+}
+
+/// Which latent a relabeled transition carries (see [`ActorConfig::relabeled_latent`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RelabeledLatent {
+    /// The CAE latent of the relabeled workspace.
+    #[default]
+    Relabeled,
+    /// The latent of the original episode's workspace.
+    Original,
 }
 
 impl Default for ActorConfig {
@@ -82,6 +105,9 @@ impl Default for ActorConfig {
             insert_window: 4,
             insert_timeout_ms: 10_000,
             max_env_steps: 0,
+            relabeled_latent: RelabeledLatent::Relabeled,
+            rp_clear: 2 * env::relabel::RP_CLEAR_HALF as u32 + 1,
+            relabel_probability: 1.0,
         }
     }
 }
@@ -115,12 +141,30 @@ impl ActorConfig {
         if self.insert_timeout_ms == 0 {
             return Err("actor.insert_timeout_ms must be at least 1".into());
         }
+        let min_clear = 2 * env::relabel::RP_CLEAR_HALF_MIN as u32 + 1;
+        if self.rp_clear % 2 == 0 || !(min_clear..=env::grid::SIZE as u32).contains(&self.rp_clear)
+        {
+            return Err(format!(
+                "actor.rp_clear must be odd and in {min_clear}..={} (a square centred on a cell; \
+                 below {min_clear} the path itself collides), got {}",
+                env::grid::SIZE,
+                self.rp_clear
+            ));
+        }
+        if !(self.relabel_probability > 0.0 && self.relabel_probability <= 1.0) {
+            return Err(format!(
+                "actor.relabel_probability must be in (0, 1], got {}",
+                self.relabel_probability
+            ));
+        }
         Ok(())
     }
 
-    /// The strategy with the configured zig-zag threshold.
+    /// The strategy with the configured zig-zag threshold and `rp` corridor.
     pub fn strategy(&self) -> Strategy {
-        self.strategy.with_zigzag_threshold(self.zigzag_threshold)
+        self.strategy
+            .with_zigzag_threshold(self.zigzag_threshold)
+            .with_rp_clear_half((self.rp_clear / 2) as i32)
     }
 }
 

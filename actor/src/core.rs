@@ -7,13 +7,29 @@ use std::collections::{BTreeMap, HashMap};
 use env::{Env, Episode, Recorder, Strategy, WorkspaceBuffer};
 use model::Policy;
 use proto::replay::TransitionBatch;
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde::Serialize;
 
+use crate::config::{ActorConfig, RelabeledLatent};
 use crate::latent::Latents;
 use crate::{ACT_DIM, ActorError, LATENT_DIM, OBS_DIM};
+
+/// The counter in [`ActorStats::skipped`] of relabeled episodes dropped by
+/// `actor.relabel_probability`.
+pub const SKIP_PROBABILITY: &str = "probability";
+
+/// What the actor did with one finished episode, sent to [`ActorCore::log_episodes`]'s channel
+/// after its transitions were appended: for tests that check what reaches the replay server.
+#[derive(Clone, Debug)]
+pub struct EpisodeRecord {
+    pub original: Episode,
+    /// Buffer index of the workspace it was played in.
+    pub workspace: usize,
+    /// The relabeled copy whose transitions were appended, if any.
+    pub relabeled: Option<Episode>,
+}
 
 /// Counters of one actor.
 #[derive(Clone, Debug, Default, Serialize)]
@@ -46,6 +62,9 @@ pub struct ActorCore {
     obs: Vec<f32>,
     /// Finished episodes not yet turned into transitions, with their buffer index.
     finished: Vec<(Episode, usize)>,
+    relabeled_latent: RelabeledLatent,
+    relabel_probability: f64,
+    log: Option<std::sync::mpsc::Sender<EpisodeRecord>>,
     pub stats: ActorStats,
 }
 
@@ -89,8 +108,32 @@ impl ActorCore {
             recs,
             obs: vec![0.0; envs * OBS_DIM],
             finished: Vec::new(),
+            relabeled_latent: RelabeledLatent::Relabeled,
+            relabel_probability: 1.0,
+            log: None,
             stats: ActorStats::default(),
         })
+    }
+
+    /// The core `cfg` describes (environments, noise, strategy and the relabeling ablations),
+    /// after `cfg.validate()`.
+    pub fn from_config(
+        cfg: &ActorConfig,
+        buffer: WorkspaceBuffer,
+        latents: Latents,
+        seed: u64,
+    ) -> Result<ActorCore, ActorError> {
+        cfg.validate().map_err(ActorError::Config)?;
+        let mut core = ActorCore::new(cfg.envs, cfg.sigma, cfg.strategy(), buffer, latents, seed)?;
+        core.relabeled_latent = cfg.relabeled_latent;
+        core.relabel_probability = cfg.relabel_probability;
+        Ok(core)
+    }
+
+    /// Sends an [`EpisodeRecord`] of every finished episode to `tx` from now on. A closed
+    /// receiver just stops the records.
+    pub fn log_episodes(&mut self, tx: std::sync::mpsc::Sender<EpisodeRecord>) {
+        self.log = Some(tx);
     }
 
     pub fn envs(&self) -> usize {
@@ -157,8 +200,9 @@ impl ActorCore {
     /// batched forward.
     pub fn drain(&mut self, out: &mut TransitionBatch) -> Result<(), ActorError> {
         let finished = std::mem::take(&mut self.finished);
-        let mut relabeled: Vec<Episode> = Vec::new();
-        for (ep, wi) in &finished {
+        // Relabeled copies with the index (into `finished`) of their original.
+        let mut relabeled: Vec<(Episode, usize)> = Vec::new();
+        for (k, (ep, wi)) in finished.iter().enumerate() {
             self.stats.episodes += 1;
             *self
                 .stats
@@ -174,9 +218,19 @@ impl ActorCore {
                 continue;
             }
             match env::relabel(ep, &self.strategy, &mut self.rng) {
+                Ok(_)
+                    if self.relabel_probability < 1.0
+                        && self.rng.random::<f64>() >= self.relabel_probability =>
+                {
+                    *self
+                        .stats
+                        .skipped
+                        .entry(SKIP_PROBABILITY.to_string())
+                        .or_default() += 1
+                }
                 Ok(r) => {
                     self.stats.relabeled += 1;
-                    relabeled.push(r);
+                    relabeled.push((r, k));
                 }
                 Err(skip) => {
                     *self
@@ -188,27 +242,48 @@ impl ActorCore {
             }
         }
         // A relabeled episode keeps its original's latent when its grid is unchanged (time-outs
-        // and obstacle cuts of `ct`); shifted and random-passage workspaces need a new one.
+        // and obstacle cuts of `ct`); shifted and random-passage workspaces need a new one
+        // (unless the `original` ablation keeps the original's latent for all).
         let originals: HashMap<env::Grid, [f32; LATENT_DIM]> = finished
             .iter()
             .map(|(ep, wi)| (ep.grid, *self.latents.of(*wi)))
             .collect();
+        let keep_original = self.relabeled_latent == RelabeledLatent::Original;
         let new_grids: Vec<env::Grid> = relabeled
             .iter()
-            .filter(|r| !originals.contains_key(&r.grid))
-            .map(|r| r.grid)
+            .filter(|(r, _)| !keep_original && !originals.contains_key(&r.grid))
+            .map(|(r, _)| r.grid)
             .collect();
         let encoded = self.latents.encode(&new_grids)?;
         let mut fresh = encoded.iter();
-        for r in &relabeled {
-            let latent = match originals.get(&r.grid) {
-                Some(l) => *l,
-                None => *fresh
-                    .next()
-                    .ok_or_else(|| ActorError::Config("encoder returned too few latents".into()))?,
+        for (r, k) in &relabeled {
+            let latent = if keep_original {
+                *self.latents.of(finished[*k].1)
+            } else {
+                match originals.get(&r.grid) {
+                    Some(l) => *l,
+                    None => *fresh.next().ok_or_else(|| {
+                        ActorError::Config("encoder returned too few latents".into())
+                    })?,
+                }
             };
             push_episode(out, r, &latent, true);
             self.stats.hindsight_transitions += r.len() as u64;
+        }
+        if let Some(tx) = &self.log {
+            let mut relabeled = relabeled.into_iter().peekable();
+            for (k, (ep, wi)) in finished.into_iter().enumerate() {
+                let copy = relabeled.next_if(|(_, j)| *j == k).map(|(r, _)| r);
+                let record = EpisodeRecord {
+                    original: ep,
+                    workspace: wi,
+                    relabeled: copy,
+                };
+                if tx.send(record).is_err() {
+                    self.log = None;
+                    break;
+                }
+            }
         }
         Ok(())
     }

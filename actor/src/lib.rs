@@ -26,11 +26,11 @@ pub mod latent;
 pub mod runtime;
 pub mod weights;
 
-pub use config::{ActorConfig, EvalConfig, WorldConfig};
-pub use core::{ActorCore, ActorStats};
+pub use config::{ActorConfig, EvalConfig, RelabeledLatent, WorldConfig};
+pub use core::{ActorCore, ActorStats, EpisodeRecord};
 pub use evaluate::{Evaluation, LevelResult, evaluate_level, run_evaluator};
 pub use latent::{Encoder, Latents, SharedEncoder, load_encoder};
-pub use runtime::{ActorSummary, run_actor};
+pub use runtime::{ActorSummary, run_actor, run_actor_core};
 pub use weights::{WeightsUpdate, watch_weights};
 
 /// Observation size: scaled position (2) + scaled goal (2) + CAE latent.

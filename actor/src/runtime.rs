@@ -63,7 +63,22 @@ pub async fn run_actor(
     world.validate().map_err(ActorError::Config)?;
     let buffer = world.train_buffer();
     let latents = Latents::for_buffer(cae, &buffer)?;
-    let core = ActorCore::new(cfg.envs, cfg.sigma, cfg.strategy(), buffer, latents, seed)?;
+    let core = ActorCore::from_config(&cfg, buffer, latents, seed)?;
+    run_actor_core(cfg, id, core, replay, learner, progress, shutdown).await
+}
+
+/// [`run_actor`] with a core built by the caller (tests use it to log the episodes behind the
+/// transitions they read back from the replay server).
+pub async fn run_actor_core(
+    cfg: ActorConfig,
+    id: u64,
+    core: ActorCore,
+    replay: ReplayClient,
+    learner: LearnerClient<AuthChannel>,
+    progress: Option<watch::Sender<ActorProgress>>,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> Result<ActorSummary, ActorError> {
+    cfg.validate().map_err(ActorError::Config)?;
     let progress = progress.unwrap_or_else(|| watch::channel(ActorProgress::default()).0);
 
     let (stop_tx, stop_rx) = watch::channel(false);

@@ -23,7 +23,9 @@
 //! 4. `rp` only, new workspace: 5 rectangles with sides ~ N(8, 2) (whole cells, at least 1) centred
 //!    uniformly in the path's bounding box grown by 4 cells; then the 7×7 block around every
 //!    path position's nearest cell is cleared (and the goal's 5×5), which leaves a corridor along
-//!    the path, narrow where the path is straight and wider at its bends.
+//!    the path, narrow where the path is straight and wider at its bends. The block's half-width
+//!    is [`Strategy::rp_clear_half`] (default [`RP_CLEAR_HALF`] = 3, the report's 7×7;
+//!    [`Strategy::with_rp_clear_half`] sets another, for ablations).
 
 use std::f64::consts::FRAC_PI_2;
 use std::fmt;
@@ -57,6 +59,9 @@ pub const RP_SIDE_MEAN: f64 = 8.0;
 pub const RP_SIDE_SD: f64 = 2.0;
 pub const RP_MARGIN: f64 = 4.0;
 pub const RP_CLEAR_HALF: i32 = 3;
+/// The narrowest block that keeps every path position collision-free: the cells within the
+/// collision distance (1.5) of a position lie within 2 cells of its nearest cell (5×5).
+pub const RP_CLEAR_HALF_MIN: i32 = 2;
 /// Default zig-zag threshold: mean angle between successive actions, in radians.
 pub const DEFAULT_ZIGZAG_THRESHOLD: f64 = FRAC_PI_2;
 
@@ -82,6 +87,8 @@ pub struct Strategy {
     pub zigzag_threshold: f64,
     /// Random retries for the new goal after the first candidate (`ct`, `rp`).
     pub goal_retries: usize,
+    /// `rp`: half-width of the block cleared around every path position (3 = the report's 7×7).
+    pub rp_clear_half: i32,
 }
 
 impl Strategy {
@@ -91,6 +98,17 @@ impl Strategy {
             zigzag_filter,
             zigzag_threshold: DEFAULT_ZIGZAG_THRESHOLD,
             goal_retries: GOAL_RETRIES,
+            rp_clear_half: RP_CLEAR_HALF,
+        }
+    }
+
+    /// `rp` with a `2·half + 1` square cleared around every path position instead of 7×7.
+    /// Below [`RP_CLEAR_HALF_MIN`] the path itself would collide; callers validate the value
+    /// (the actor's config refuses it), and [`relabel`] clamps it up to the minimum.
+    pub fn with_rp_clear_half(self, half: i32) -> Strategy {
+        Strategy {
+            rp_clear_half: half,
+            ..self
         }
     }
 
@@ -287,7 +305,12 @@ pub fn relabel<R: Rng + ?Sized>(
     .ok_or(Skip::NoGoalFitted)?;
     // 4. New workspace.
     let grid = match strategy.method {
-        Method::Rp => random_passage(&positions, goal, rng),
+        Method::Rp => random_passage(
+            &positions,
+            goal,
+            strategy.rp_clear_half.max(RP_CLEAR_HALF_MIN),
+            rng,
+        ),
         _ => base,
     };
     build(ep, grid, start, goal, actions, strategy)
@@ -438,8 +461,14 @@ pub fn goal_is_clear(grid: &Grid, g: [f64; 2]) -> bool {
         })
 }
 
-/// The random-passage workspace around `positions`.
-fn random_passage<R: Rng + ?Sized>(positions: &[[f64; 2]], goal: [f64; 2], rng: &mut R) -> Grid {
+/// The random-passage workspace around `positions`, with the `2·clear_half + 1` square around
+/// every position's nearest cell cleared.
+fn random_passage<R: Rng + ?Sized>(
+    positions: &[[f64; 2]],
+    goal: [f64; 2],
+    clear_half: i32,
+    rng: &mut R,
+) -> Grid {
     let (mut x0, mut y0, mut x1, mut y1) = (
         f64::INFINITY,
         f64::INFINITY,
@@ -462,12 +491,12 @@ fn random_passage<R: Rng + ?Sized>(positions: &[[f64; 2]], goal: [f64; 2], rng: 
         let y = (cy - (h - 1) as f64 / 2.0).round() as i32;
         grid.fill_rect(Rect { x, y, w, h });
     }
-    let side = 2 * RP_CLEAR_HALF + 1;
+    let side = 2 * clear_half + 1;
     for &p in positions {
         let (cx, cy) = nearest_cell(p);
         grid.clear_rect(Rect {
-            x: cx - RP_CLEAR_HALF,
-            y: cy - RP_CLEAR_HALF,
+            x: cx - clear_half,
+            y: cy - clear_half,
             w: side,
             h: side,
         });
@@ -800,5 +829,63 @@ mod tests {
             }
         }
         assert!(with_obstacles > 150, "{with_obstacles}");
+    }
+
+    #[test]
+    fn a_narrower_passage_clears_5x5_and_leaves_obstacles_closer() {
+        let ep = run(Grid::empty(), [4.0, 16.0], [28.0, 28.0], &[[1.0, 0.0]; 50]);
+        let rp: Strategy = "rp".parse().unwrap();
+        assert_eq!(rp.rp_clear_half, RP_CLEAR_HALF);
+        let narrow = rp.with_rp_clear_half(2);
+        let block = |p: [f64; 2], half: i32| {
+            let (cx, cy) = nearest_cell(p);
+            Rect {
+                x: cx - half,
+                y: cy - half,
+                w: 2 * half + 1,
+                h: 2 * half + 1,
+            }
+        };
+        let (mut closer, mut narrower_mean) = (0, 0.0);
+        for seed in 0..200 {
+            let wide = relabel(&ep, &rp, &mut ChaCha8Rng::seed_from_u64(seed)).unwrap();
+            // The default is the explicit 7×7.
+            let same = relabel(
+                &ep,
+                &rp.with_rp_clear_half(3),
+                &mut ChaCha8Rng::seed_from_u64(seed),
+            )
+            .unwrap();
+            assert_eq!(wide, same);
+            let r = relabel(&ep, &narrow, &mut ChaCha8Rng::seed_from_u64(seed)).unwrap();
+            r.validate().unwrap();
+            // Same path and goal, same rectangles; only the cleared block differs.
+            assert_eq!(
+                (r.positions.clone(), r.goal),
+                (wide.positions.clone(), wide.goal)
+            );
+            assert!(r.grid.obstacle_cells() >= wide.grid.obstacle_cells());
+            for &p in &r.positions {
+                assert!(!r.grid.rect_has_obstacle(block(p, 2)));
+            }
+            if r.positions
+                .iter()
+                .any(|&p| r.grid.rect_has_obstacle(block(p, 3)))
+            {
+                closer += 1;
+            }
+            narrower_mean += path_clearance(&r).0 - path_clearance(&wide).0;
+        }
+        assert!(closer > 100, "{closer}");
+        assert!(narrower_mean < 0.0);
+        // Below 5×5 the knob is clamped: the path must stay collision-free.
+        let tight = relabel(
+            &ep,
+            &rp.with_rp_clear_half(0),
+            &mut ChaCha8Rng::seed_from_u64(1),
+        )
+        .unwrap();
+        let five = relabel(&ep, &narrow, &mut ChaCha8Rng::seed_from_u64(1)).unwrap();
+        assert_eq!(tight.grid, five.grid);
     }
 }
