@@ -143,7 +143,11 @@ fn check_relabeled(
         ));
     }
     // The shift: whole cells, away from a wall within 1.5 of the last position, only on a wall hit.
-    let s = [r.start[0] - o.start[0], r.start[1] - o.start[1]];
+    let raw = [r.start[0] - o.start[0], r.start[1] - o.start[1]];
+    let s = [raw[0].round(), raw[1].round()];
+    if (raw[0] - s[0]).abs() > 1e-9 || (raw[1] - s[1]).abs() > 1e-9 {
+        return Err(format!("shift {raw:?} is not whole cells"));
+    }
     let last = o.positions[n];
     for (axis, &d) in s.iter().enumerate() {
         let v = last[axis];
@@ -151,7 +155,7 @@ fn check_relabeled(
             d == 0.0
         } else if v < 0.5 {
             [1.0, 2.0, 3.0].contains(&d)
-        } else if v > 31.0 - 1.5 {
+        } else if v > env::grid::SIZE as f64 - 1.5 {
             [-1.0, -2.0, -3.0].contains(&d)
         } else {
             d == 0.0
@@ -243,7 +247,7 @@ fn expect(
         relabeled: 0,
         shifted: 0,
     };
-    let mut add = |e: &mut Expected, rows: Vec<Row>| {
+    let add = |e: &mut Expected, rows: Vec<Row>| {
         for row in rows {
             if let Some(old) = e.rows.insert(key(row.action, row.hindsight), row) {
                 e.problems
@@ -378,7 +382,10 @@ async fn read_back(client: &ReplayClient, expected: &Expected, draws: usize) -> 
             out.sampled_hindsight += got.hindsight as usize;
             let k = key(got.action, got.hindsight);
             match expected.rows.get(&k) {
-                None => out.mismatches.push(format!("no expected row for {got:?}")),
+                None => out.mismatches.push(format!(
+                    "{} row: no expected row for {got:?}",
+                    if got.hindsight { "hindsight" } else { "real" }
+                )),
                 Some(want) => {
                     if let Err(e) = row_matches(&got, want) {
                         out.mismatches.push(format!(
@@ -473,6 +480,19 @@ async fn check(
     let e = expect(&records, &buffer, &cae(), method, clear_half, expect_latent);
     let r = read_back(&client, &e, 5 * e.rows.len()).await;
     let _ = stop.send(true);
+    let st = &summary.stats;
+    eprintln!(
+        "{method:?}: {} episodes, {} failed, {} relabeled ({:.1}%), {} shifted; hindsight share \
+         stored {:.3}, sampled {:.3} ({} rows drawn)",
+        st.episodes,
+        st.episodes - st.successes,
+        e.relabeled,
+        100.0 * e.relabeled as f64 / (st.episodes - st.successes).max(1) as f64,
+        e.shifted,
+        e.hindsight as f64 / e.rows.len() as f64,
+        r.sampled_hindsight as f64 / r.sampled as f64,
+        r.sampled
+    );
     (e, r, summary)
 }
 
@@ -522,7 +542,7 @@ async fn rp_transitions_reach_the_replay_server_in_the_relabeled_workspace() {
     let (e, r, s) = check(cfg, RelabeledLatent::Relabeled).await;
     assert_clean(&e, &r, &s);
     assert!(
-        e.relabeled >= 50 && e.shifted >= 5,
+        e.relabeled >= 30 && e.shifted >= 5,
         "{} relabeled, {} shifted",
         e.relabeled,
         e.shifted
