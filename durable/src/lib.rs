@@ -6,6 +6,10 @@
 //! the previous complete checkpoint or a folder without `DONE`, which restores skip. The steps
 //! stay in each caller (the replay server injects failures between them in its tests); the
 //! primitives live here once.
+//!
+//! The replay server's write-ahead log appends instead: [`create_synced`] makes a new segment's
+//! name durable, [`append_synced`] makes appended bytes durable (group commit calls it once for
+//! many records), [`truncate_synced`] cuts a torn tail.
 
 use std::fs::File;
 use std::io::{self, Write};
@@ -24,6 +28,33 @@ pub fn fsync(path: &Path) -> io::Result<()> {
     File::open(path)?.sync_all()
 }
 
+/// Creates `path` (failing if it exists) and fsyncs its parent folder, so the new, empty file
+/// survives a crash. Returns it opened for appending.
+pub fn create_synced(path: &Path) -> io::Result<File> {
+    let f = std::fs::OpenOptions::new()
+        .append(true)
+        .create_new(true)
+        .open(path)?;
+    f.sync_all()?;
+    if let Some(parent) = path.parent() {
+        fsync(parent)?;
+    }
+    Ok(f)
+}
+
+/// Appends `bytes` to `f` and makes them durable (`fdatasync`: the data and the file length).
+pub fn append_synced(f: &mut File, bytes: &[u8]) -> io::Result<()> {
+    f.write_all(bytes)?;
+    f.sync_data()
+}
+
+/// Cuts `path` to `len` bytes and fsyncs it.
+pub fn truncate_synced(path: &Path, len: u64) -> io::Result<()> {
+    let f = std::fs::OpenOptions::new().write(true).open(path)?;
+    f.set_len(len)?;
+    f.sync_all()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -40,5 +71,17 @@ mod tests {
         let missing = dir.path().join("nope");
         assert_eq!(fsync(&missing).unwrap_err().kind(), io::ErrorKind::NotFound);
         assert!(write_synced(&missing.join("x"), b"").is_err());
+
+        let log = dir.path().join("log");
+        let mut f = create_synced(&log).unwrap();
+        assert!(
+            create_synced(&log).is_err(),
+            "an existing file is not recreated"
+        );
+        append_synced(&mut f, b"abc").unwrap();
+        append_synced(&mut f, b"def").unwrap();
+        assert_eq!(std::fs::read(&log).unwrap(), b"abcdef");
+        truncate_synced(&log, 4).unwrap();
+        assert_eq!(std::fs::read(&log).unwrap(), b"abcd");
     }
 }

@@ -3,6 +3,10 @@
 //! streams, each on its own connection; then several sample streams, each on its own connection,
 //! pull batches with K in flight. Reported in transitions per second, with the process's RSS once
 //! the table holds all inserted transitions.
+//!
+//! Inserts are measured twice per round on fresh servers, with the write-ahead log on (every
+//! acknowledgement waits for its fsync; the log in a temporary folder under `wal_dir`) and off,
+//! so the cost of durability is one figure beside the other. Medians over `rounds`.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -28,6 +32,11 @@ pub struct BenchOptions {
     pub sample_for: Duration,
     pub obs_dim: usize,
     pub act_dim: usize,
+    /// Insert rounds (each: log on, then log off); the figures are medians.
+    pub rounds: usize,
+    /// Where the log-on runs put their log (a fresh temporary folder inside); none = the
+    /// system's temporary folder.
+    pub wal_dir: Option<std::path::PathBuf>,
 }
 
 impl Default for BenchOptions {
@@ -43,6 +52,8 @@ impl Default for BenchOptions {
             sample_for: Duration::from_secs(3),
             obs_dim: 20,
             act_dim: 2,
+            rounds: 1,
+            wal_dir: None,
         }
     }
 }
@@ -63,7 +74,17 @@ pub enum BenchError {
 
 #[derive(Debug, Clone, Serialize)]
 pub struct BenchReport {
+    /// With the write-ahead log on: acknowledged = fsynced (median over rounds).
     pub insert_per_s: f64,
+    /// With the log off (median over rounds).
+    pub insert_per_s_no_wal: f64,
+    pub insert_per_s_runs: Vec<f64>,
+    pub insert_per_s_no_wal_runs: Vec<f64>,
+    /// Where the log was written (its temporary folders are removed afterwards).
+    pub wal_dir: String,
+    /// Group commits (write + fsync) per log-on round, and inserted batches per group commit.
+    pub wal_fsyncs: Vec<u64>,
+    pub batches_per_fsync: f64,
     pub sample_per_s: f64,
     /// Process RSS once the table holds `transitions` rows (the name assumes the default 1M).
     pub rss_mb_at_1m: Option<f64>,
@@ -83,6 +104,7 @@ pub struct BenchReport {
     pub in_flight: usize,
     pub insert_seconds: f64,
     pub sample_seconds: f64,
+    pub rounds: usize,
 }
 
 /// Resident set size of this process in MB (10^6 bytes), from /proc (Linux only).
@@ -109,54 +131,63 @@ fn joined<T>(r: Result<Result<T, BenchError>, tokio::task::JoinError>) -> Result
     r.map_err(|e| BenchError::Failed(format!("bench task failed: {e}")))?
 }
 
-/// Runs the benchmark. Call inside a multi-threaded Tokio runtime.
-pub async fn run(o: BenchOptions) -> Result<BenchReport, BenchError> {
-    if o.streams == 0
-        || o.sample_streams == 0
-        || o.episode == 0
-        || o.transitions == 0
-        || o.batch == 0
-    {
-        return Err(BenchError::Failed(
-            "streams, sample streams, episode, batch and transitions must be at least 1".into(),
-        ));
+fn median(v: &[f64]) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => 0.0,
+        n if n % 2 == 1 => v[n / 2],
+        n => (v[n / 2 - 1] + v[n / 2]) / 2.0,
     }
-    let rss_before = rss_mb();
-    let table = TableConfig {
-        name: "bench".into(),
-        obs_dim: o.obs_dim,
-        act_dim: o.act_dim,
-        capacity: o.transitions,
-        seed: Some(1),
-        rate_limiter: RateLimiterConfig::disabled(),
-    };
-    let table_mb = (table.row_bytes() * table.capacity) as f64 / 1e6;
-    let cfg = ReplayConfig {
-        listen: "127.0.0.1:0".into(),
-        metrics_listen: String::new(),
-        max_message_bytes: 16 << 20,
-        tables: vec![table],
-        ..ReplayConfig::default()
-    };
-    let server = Arc::new(ReplayServer::new(cfg).await?);
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
-    let uri = format!("http://{}", listener.local_addr()?);
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let srv = server.clone();
-    let serving = tokio::spawn(async move {
-        srv.serve(listener, async move {
-            let _ = stop_rx.await;
-        })
-        .await
-    });
+}
 
-    // Inserts: each stream sends pre-encoded episodes (an actor encodes each episode once; that
-    // cost is the actor's, not the server's).
+/// A server serving over loopback TCP.
+struct Running {
+    server: Arc<ReplayServer>,
+    uri: String,
+    stop: tokio::sync::oneshot::Sender<()>,
+    serving: tokio::task::JoinHandle<Result<Option<crate::checkpoint::Written>, ServerError>>,
+}
+
+impl Running {
+    async fn start(cfg: ReplayConfig) -> Result<Self, BenchError> {
+        let server = Arc::new(ReplayServer::new(cfg).await?);
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        let uri = format!("http://{}", listener.local_addr()?);
+        let (stop, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let srv = server.clone();
+        let serving = tokio::spawn(async move {
+            srv.serve(listener, async move {
+                let _ = stop_rx.await;
+            })
+            .await
+        });
+        Ok(Self {
+            server,
+            uri,
+            stop,
+            serving,
+        })
+    }
+
+    async fn stop(self) -> Result<(), BenchError> {
+        let _ = self.stop.send(());
+        self.serving
+            .await
+            .map_err(|e| BenchError::Failed(format!("server task failed: {e}")))??;
+        Ok(())
+    }
+}
+
+/// Inserts `o.transitions` over `o.streams` streams; returns (inserted, seconds).
+async fn insert_phase(uri: &str, o: &BenchOptions) -> Result<(usize, f64), BenchError> {
+    // Each stream sends pre-encoded episodes (an actor encodes each episode once; that cost is
+    // the actor's, not the server's).
     let per_stream = o.transitions.div_ceil(o.streams);
     let started = Instant::now();
     let mut tasks = Vec::new();
     for s in 0..o.streams {
-        let uri = uri.clone();
+        let uri = uri.to_string();
         let o = o.clone();
         let quota = per_stream.min(o.transitions.saturating_sub(s * per_stream));
         tasks.push(tokio::spawn(async move {
@@ -191,21 +222,116 @@ pub async fn run(o: BenchOptions) -> Result<BenchReport, BenchError> {
     for t in tasks {
         inserted += joined(t.await)?;
     }
-    let insert_seconds = started.elapsed().as_secs_f64();
-    let rss_at = rss_mb();
-    let size = server.info().first().map(|t| t.size).unwrap_or(0);
-    if size as usize != o.transitions {
-        return Err(BenchError::Failed(format!(
-            "table holds {size} transitions after inserting {inserted}"
-        )));
-    }
+    Ok((inserted, started.elapsed().as_secs_f64()))
+}
 
-    // Samples: the client decodes and validates every batch, as a learner would.
+/// Runs the benchmark. Call inside a multi-threaded Tokio runtime.
+pub async fn run(o: BenchOptions) -> Result<BenchReport, BenchError> {
+    if o.streams == 0
+        || o.sample_streams == 0
+        || o.episode == 0
+        || o.transitions == 0
+        || o.batch == 0
+        || o.rounds == 0
+    {
+        return Err(BenchError::Failed(
+            "streams, sample streams, episode, batch, transitions and rounds must be at least 1"
+                .into(),
+        ));
+    }
+    let rss_before = rss_mb();
+    let table = TableConfig {
+        name: "bench".into(),
+        obs_dim: o.obs_dim,
+        act_dim: o.act_dim,
+        capacity: o.transitions,
+        seed: Some(1),
+        rate_limiter: RateLimiterConfig::disabled(),
+    };
+    let table_mb = (table.row_bytes() * table.capacity) as f64 / 1e6;
+    let wal_parent = o.wal_dir.clone().unwrap_or_else(std::env::temp_dir);
+    let (mut on, mut off, mut fsyncs) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut rss_at, mut insert_seconds, mut batches) = (None, 0.0, 0usize);
+    let mut sampled = None;
+    for round in 0..o.rounds {
+        for wal in [true, false] {
+            let dir = tempfile::Builder::new()
+                .prefix("hwr-bench-wal-")
+                .tempdir_in(&wal_parent)?;
+            let cfg = ReplayConfig {
+                listen: "127.0.0.1:0".into(),
+                metrics_listen: String::new(),
+                max_message_bytes: 16 << 20,
+                tables: vec![table.clone()],
+                checkpoint_dir: wal.then(|| dir.path().to_owned()),
+                wal,
+                ..ReplayConfig::default()
+            };
+            let running = Running::start(cfg).await?;
+            let (inserted, secs) = insert_phase(&running.uri, &o).await?;
+            let size = running.server.info().first().map(|t| t.size).unwrap_or(0);
+            if size as usize != o.transitions {
+                return Err(BenchError::Failed(format!(
+                    "table holds {size} transitions after inserting {inserted}"
+                )));
+            }
+            let rate = inserted as f64 / secs;
+            if wal {
+                on.push(rate);
+                insert_seconds = secs;
+                batches = inserted.div_ceil(o.episode);
+                if let Some(w) = running.server.wal() {
+                    fsyncs.push(w.flushes());
+                }
+                if round == 0 {
+                    rss_at = rss_mb();
+                }
+                if round + 1 == o.rounds {
+                    sampled = Some(sample_phase(&running.uri, &o).await?);
+                }
+            } else {
+                off.push(rate);
+            }
+            running.stop().await?;
+        }
+    }
+    let (sampled, sample_seconds) = sampled.unwrap_or((0, 1.0));
+    let mean_fsyncs = fsyncs.iter().sum::<u64>() as f64 / fsyncs.len().max(1) as f64;
+    Ok(BenchReport {
+        insert_per_s: median(&on),
+        insert_per_s_no_wal: median(&off),
+        insert_per_s_runs: on,
+        insert_per_s_no_wal_runs: off,
+        wal_dir: wal_parent.display().to_string(),
+        batches_per_fsync: batches as f64 / mean_fsyncs.max(1.0),
+        wal_fsyncs: fsyncs,
+        sample_per_s: sampled as f64 / sample_seconds,
+        rss_mb_at_1m: rss_at,
+        rss_mb_before_server: rss_before,
+        rss_mb_growth: rss_at.zip(rss_before).map(|(a, b)| a - b),
+        table_mb,
+        transitions: o.transitions,
+        obs_dim: o.obs_dim,
+        act_dim: o.act_dim,
+        streams: o.streams,
+        episode: o.episode,
+        batch: o.batch,
+        sample_streams: o.sample_streams,
+        in_flight: o.in_flight,
+        insert_seconds,
+        sample_seconds,
+        rounds: o.rounds,
+    })
+}
+
+/// Samples for `o.sample_for` over `o.sample_streams` streams; returns (sampled, seconds). The
+/// client decodes and validates every batch, as a learner would.
+async fn sample_phase(uri: &str, o: &BenchOptions) -> Result<(usize, f64), BenchError> {
     let started = Instant::now();
     let until = started + o.sample_for;
     let mut tasks = Vec::new();
     for _ in 0..o.sample_streams {
-        let uri = uri.clone();
+        let uri = uri.to_string();
         let (batch, k) = (o.batch, o.in_flight);
         tasks.push(tokio::spawn(async move {
             let client = ReplayClient::connect(&uri, Duration::from_secs(5)).await?;
@@ -226,29 +352,7 @@ pub async fn run(o: BenchOptions) -> Result<BenchReport, BenchError> {
     for t in tasks {
         sampled += joined(t.await)?;
     }
-    let sample_seconds = started.elapsed().as_secs_f64();
-    let _ = stop_tx.send(());
-    serving
-        .await
-        .map_err(|e| BenchError::Failed(format!("server task failed: {e}")))??;
-    Ok(BenchReport {
-        insert_per_s: inserted as f64 / insert_seconds,
-        sample_per_s: sampled as f64 / sample_seconds,
-        rss_mb_at_1m: rss_at,
-        rss_mb_before_server: rss_before,
-        rss_mb_growth: rss_at.zip(rss_before).map(|(a, b)| a - b),
-        table_mb,
-        transitions: o.transitions,
-        obs_dim: o.obs_dim,
-        act_dim: o.act_dim,
-        streams: o.streams,
-        episode: o.episode,
-        batch: o.batch,
-        sample_streams: o.sample_streams,
-        in_flight: o.in_flight,
-        insert_seconds,
-        sample_seconds,
-    })
+    Ok((sampled, started.elapsed().as_secs_f64()))
 }
 
 #[cfg(test)]
@@ -267,6 +371,15 @@ mod tests {
         .await
         .expect("bench runs");
         assert!(r.insert_per_s > 0.0 && r.sample_per_s > 0.0, "{r:?}");
+        assert!(r.insert_per_s_no_wal > 0.0, "{r:?}");
         assert_eq!(r.transitions, 20_000);
+        // The log-on run really went through the log: at least one group commit, and never
+        // more batches per fsync than batches.
+        assert_eq!(r.wal_fsyncs.len(), 1);
+        assert!(r.wal_fsyncs[0] >= 1, "{r:?}");
+        assert!(
+            r.batches_per_fsync >= 1.0 && r.batches_per_fsync <= 400.0,
+            "{r:?}"
+        );
     }
 }

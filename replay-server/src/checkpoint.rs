@@ -69,6 +69,8 @@ pub enum CheckpointError {
     },
     #[error("injected failure at {0:?}")]
     Injected(FailPoint),
+    #[error(transparent)]
+    Wal(#[from] crate::wal::WalError),
 }
 
 fn io<'a>(
@@ -112,6 +114,9 @@ pub struct TableMeta {
     pub writers: std::collections::BTreeMap<String, u64>,
     #[serde(default)]
     pub duplicates: u64,
+    /// The lsn of the last write-ahead log record in these rows (recovery skips it and older).
+    #[serde(default)]
+    pub wal_lsn: Option<u64>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -120,6 +125,10 @@ pub struct Meta {
     pub id: u64,
     pub created_unix_ms: u64,
     pub tables: Vec<TableMeta>,
+    /// With a write-ahead log: every record below this lsn is in this checkpoint (the log was
+    /// rotated here before the snapshot, and the segments before it are deleted once it is done).
+    #[serde(default)]
+    pub wal_from: Option<u64>,
 }
 
 /// A written checkpoint.
@@ -199,6 +208,7 @@ fn write_table(
             evicted: st.evicted,
             writers: st.writers.iter().map(|(k, v)| (k.clone(), *v)).collect(),
             duplicates: st.duplicates,
+            wal_lsn: st.last_lsn,
         };
         (st.store.oldest(), st.store.total, meta)
     };
@@ -298,6 +308,7 @@ pub struct Checkpointer {
     keep: usize,
     chunk_rows: usize,
     last_id: u64,
+    wal: Option<Arc<crate::wal::Wal>>,
 }
 
 impl Checkpointer {
@@ -309,7 +320,14 @@ impl Checkpointer {
             keep: keep.max(1),
             chunk_rows: chunk_rows.max(1),
             last_id,
+            wal: None,
         })
+    }
+
+    /// Rotates `wal` before every snapshot and truncates it after every complete checkpoint.
+    pub fn with_wal(mut self, wal: Arc<crate::wal::Wal>) -> Self {
+        self.wal = Some(wal);
+        self
     }
 
     pub fn dir(&self) -> &Path {
@@ -332,6 +350,11 @@ impl Checkpointer {
         let tmp = self.dir.join(format!("{TMP_PREFIX}{id:020}"));
         let fin = self.dir.join(format!("{PREFIX}{id:020}"));
         fs::create_dir_all(&tmp).map_err(io("creating", &tmp))?;
+        // Every record below `wal_from` is in the old segments and in the snapshot below.
+        let wal_from = match &self.wal {
+            Some(w) => Some(w.rotate()?),
+            None => None,
+        };
         let mut metas = Vec::with_capacity(tables.len());
         for t in tables {
             metas.push(write_table(t, &tmp.join(t.name()), self.chunk_rows, fail)?);
@@ -341,6 +364,7 @@ impl Checkpointer {
             id,
             created_unix_ms: now_ms(),
             tables: metas,
+            wal_from,
         };
         let meta_path = tmp.join(META);
         let text = serde_json::to_vec_pretty(&meta).map_err(|e| CheckpointError::Corrupt {
@@ -363,6 +387,13 @@ impl Checkpointer {
         for (t, m) in tables.iter().zip(&meta.tables) {
             t.checkpointed_inserts
                 .store(m.total, std::sync::atomic::Ordering::Relaxed);
+        }
+        if let (Some(w), Some(r)) = (&self.wal, wal_from) {
+            // The checkpoint is durable: the log it covers can go. On failure the old segments
+            // stay, which is harmless (recovery skips what the checkpoint holds).
+            if let Err(e) = w.truncate_before(r) {
+                tracing::warn!(error = %e, "could not truncate the write-ahead log after a checkpoint");
+            }
         }
         self.prune();
         Ok(Written {
@@ -417,6 +448,8 @@ pub struct RestoredTable {
 pub struct Restored {
     pub path: PathBuf,
     pub id: u64,
+    /// Every write-ahead log record below this lsn is in the checkpoint.
+    pub wal_from: Option<u64>,
     pub tables: Vec<RestoredTable>,
     /// Configured tables the checkpoint did not have (they start empty).
     pub missing: Vec<String>,
@@ -444,10 +477,11 @@ pub fn restore_latest(
             continue;
         }
         match load(&path, configs, chunk_rows.max(1)) {
-            Ok((tables, missing)) => {
+            Ok((tables, missing, wal_from)) => {
                 return Ok(Some(Restored {
                     path,
                     id,
+                    wal_from,
                     tables,
                     missing,
                 }));
@@ -472,7 +506,7 @@ fn load(
     path: &Path,
     configs: &[TableConfig],
     chunk_rows: usize,
-) -> Result<(Vec<RestoredTable>, Vec<String>), CheckpointError> {
+) -> Result<(Vec<RestoredTable>, Vec<String>, Option<u64>), CheckpointError> {
     let meta_path = path.join(META);
     let text = fs::read(&meta_path).map_err(io("reading", &meta_path))?;
     let meta: Meta =
@@ -534,7 +568,7 @@ fn load(
         .filter(|c| !meta.tables.iter().any(|t| t.name == c.name))
         .map(|c| c.name.clone())
         .collect();
-    Ok((tables, missing))
+    Ok((tables, missing, meta.wal_from))
 }
 
 fn load_table(
@@ -603,6 +637,7 @@ fn load_table(
             evicted: tm.evicted + skip,
             writers: tm.writers.iter().map(|(k, v)| (k.clone(), *v)).collect(),
             duplicates: tm.duplicates,
+            last_lsn: tm.wal_lsn,
         },
     ))
 }

@@ -48,6 +48,13 @@ pub struct ReplayConfig {
     /// On shutdown, how long to wait for in-flight calls before the final checkpoint.
     #[serde(with = "duration_str")]
     pub shutdown_grace: Duration,
+    /// Log every stored batch to a write-ahead log in `<checkpoint_dir>/wal/` and acknowledge it
+    /// only once the log is fsynced, so every acknowledged batch survives a crash. Needs
+    /// `checkpoint_dir`. false: acknowledged batches since the newest checkpoint are lost on a
+    /// crash (SIGKILL, power loss); a graceful shutdown still loses nothing.
+    pub wal: bool,
+    /// Write a checkpoint (which truncates the log) once the log has grown this many bytes.
+    pub wal_checkpoint_bytes: u64,
     pub tables: Vec<TableConfig>,
 }
 
@@ -63,6 +70,8 @@ impl Default for ReplayConfig {
             checkpoint_keep: 2,
             checkpoint_chunk_rows: 16 * 1024,
             shutdown_grace: Duration::from_secs(10),
+            wal: true,
+            wal_checkpoint_bytes: 1 << 30,
             tables: vec![TableConfig::default()],
         }
     }
@@ -292,6 +301,11 @@ impl ReplayConfig {
         if self.checkpoint_keep == 0 {
             return Err(ConfigError::Invalid(
                 "checkpoint_keep must be at least 1".into(),
+            ));
+        }
+        if self.wal_checkpoint_bytes == 0 {
+            return Err(ConfigError::Invalid(
+                "wal_checkpoint_bytes must be at least 1".into(),
             ));
         }
         if self.checkpoint_chunk_rows == 0 {

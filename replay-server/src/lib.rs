@@ -29,6 +29,7 @@ pub mod metrics;
 pub mod server;
 mod service;
 pub mod table;
+pub mod wal;
 
 pub use client::{ClientConfig, ClientError, InsertStream, ReplayClient, SampleStream};
 pub use config::{RateLimiterConfig, ReplayConfig, TableConfig};
@@ -48,4 +49,11 @@ pub enum ServerError {
     NoCheckpointDir,
     #[error("background task failed: {0}")]
     Join(String),
+    #[error(transparent)]
+    Wal(#[from] wal::WalError),
+    #[error(
+        "the write-ahead log in {0} holds records but the log is off (wal = false): start once \
+         with the log on to recover them, or delete that folder to drop those batches"
+    )]
+    StaleLog(std::path::PathBuf),
 }

@@ -22,6 +22,80 @@ use crate::checkpoint::{self, Checkpointer, Written};
 use crate::config::ReplayConfig;
 use crate::service::ReplayServiceImpl;
 use crate::table::Table;
+use crate::wal::{Wal, WalError};
+
+/// The write-ahead log's folder inside the checkpoint dir.
+pub const WAL_DIR: &str = "wal";
+
+/// Replays the log in `dir` into `tables` (skipping records below `wal_from`, which the restored
+/// checkpoint holds, and records each table already has) and opens it for appending.
+pub(crate) fn recover(
+    dir: &std::path::Path,
+    tables: &[Table],
+    wal_from: Option<u64>,
+    checkpoint_bytes: u64,
+) -> Result<(Wal, crate::wal::Recovery), WalError> {
+    let from = wal_from.unwrap_or(0);
+    let min_next = tables
+        .iter()
+        .filter_map(|t| t.lock().last_lsn)
+        .map(|l| l + 1)
+        .fold(from, u64::max);
+    let mut applied = 0u64;
+    let mut unknown = std::collections::BTreeSet::new();
+    let (wal, rec) = Wal::open(dir, min_next, checkpoint_bytes, |r| {
+        if r.lsn < from {
+            return Ok(());
+        }
+        let Some(t) = tables.iter().find(|t| t.name() == r.table) else {
+            unknown.insert(r.table.clone());
+            return Ok(());
+        };
+        if t.replay(&r).map_err(|e| WalError::Invalid {
+            path: dir.to_owned(),
+            reason: format!("record {}: {e}", r.lsn),
+        })? {
+            applied += 1;
+        }
+        Ok(())
+    })?;
+    for name in unknown {
+        tracing::warn!(table = %name, "the write-ahead log has records of a table that is not configured; dropping them");
+    }
+    if let Some(first) = rec.first_lsn
+        && first > from
+    {
+        tracing::error!(
+            first_lsn = first,
+            checkpoint_covers_below = from,
+            "the write-ahead log starts after what the restored checkpoint holds: records {from}..{first} \
+             are lost (they were in a newer checkpoint that could not be restored)"
+        );
+    }
+    tracing::info!(
+        segments = rec.segments,
+        records = rec.records,
+        applied,
+        cut_bytes = rec.cut_bytes,
+        next_lsn = rec.next_lsn,
+        "write-ahead log recovered"
+    );
+    Ok((wal, rec))
+}
+
+/// With the log off, a log holding records would be silently ignored: refuse instead.
+fn refuse_stale_log(dir: &std::path::Path) -> Result<(), ServerError> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(());
+    };
+    let holding = entries
+        .flatten()
+        .any(|e| e.metadata().map(|m| m.len() > 0).unwrap_or(true));
+    if holding {
+        return Err(ServerError::StaleLog(dir.to_owned()));
+    }
+    Ok(())
+}
 
 pub(crate) struct Core {
     pub cfg: ReplayConfig,
@@ -30,6 +104,7 @@ pub(crate) struct Core {
     inflight: AtomicUsize,
     drained: Notify,
     checkpointer: Option<Arc<std::sync::Mutex<Checkpointer>>>,
+    pub wal: Option<Arc<Wal>>,
     finished: AsyncMutex<bool>,
     pub started: Instant,
 }
@@ -136,6 +211,66 @@ impl Core {
     }
 }
 
+/// How long a failed log waits between checkpoints that would reset it.
+const WAL_RETRY: Duration = Duration::from_secs(5);
+
+/// Writes a checkpoint every `checkpoint_every` (if something changed), whenever the log grew
+/// past `wal_checkpoint_bytes`, and, after a log failure, every [`WAL_RETRY`] until one succeeds
+/// (which restarts the log).
+async fn checkpoint_task(core: Arc<Core>) {
+    let mut closing = core.closing();
+    let every = core.cfg.checkpoint_every;
+    let mut tick = every.map(|e| {
+        let mut t = tokio::time::interval_at(tokio::time::Instant::now() + e, e);
+        t.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        t
+    });
+    // Starting state is either empty or the restored checkpoint plus the log.
+    let mut last = Some(core.fingerprint());
+    loop {
+        let ticked = async {
+            match tick.as_mut() {
+                Some(t) => {
+                    t.tick().await;
+                }
+                None => std::future::pending().await,
+            }
+        };
+        let wal_wants = async {
+            match &core.wal {
+                Some(w) => w.wants_checkpoint().await,
+                None => std::future::pending().await,
+            }
+        };
+        let forced = tokio::select! {
+            _ = crate::server::closed(&mut closing) => break,
+            _ = ticked => false,
+            _ = wal_wants => true,
+        };
+        // Nothing inserted or sampled since the last one: nothing to write.
+        let now = core.fingerprint();
+        if !forced && last.as_ref() == Some(&now) {
+            continue;
+        }
+        loop {
+            match core.checkpoint().await {
+                Ok(w) => {
+                    last = Some(w.fingerprint);
+                    break;
+                }
+                Err(e) => tracing::error!(error = %e, "periodic checkpoint failed"),
+            }
+            if !core.wal.as_ref().is_some_and(|w| w.is_failed()) {
+                break;
+            }
+            tokio::select! {
+                _ = crate::server::closed(&mut closing) => return,
+                _ = tokio::time::sleep(WAL_RETRY) => {}
+            }
+        }
+    }
+}
+
 /// The replay service, ready to mount. Must be created inside a Tokio runtime.
 pub struct ReplayServer {
     core: Arc<Core>,
@@ -150,6 +285,7 @@ impl ReplayServer {
         cfg.validate()?;
         let mut tables: Vec<Arc<Table>> = Vec::with_capacity(cfg.tables.len());
         let mut checkpointer = None;
+        let mut wal_handle: Option<Arc<Wal>> = None;
         if let Some(dir) = cfg.checkpoint_dir.clone() {
             let configs = cfg.tables.clone();
             let chunk = cfg.checkpoint_chunk_rows;
@@ -160,6 +296,7 @@ impl ReplayServer {
             .await
             .map_err(|e| ServerError::Join(e.to_string()))??;
             let mut by_name = std::collections::HashMap::new();
+            let wal_from = restored.as_ref().and_then(|r| r.wal_from);
             if let Some(r) = restored {
                 for rt in r.tables {
                     tracing::info!(checkpoint = %r.path.display(), table = %rt.meta.name,
@@ -172,18 +309,44 @@ impl ReplayServer {
                         "table not in checkpoint; starting empty");
                 }
             }
-            for tc in &cfg.tables {
-                let t = by_name
-                    .remove(&tc.name)
-                    .unwrap_or_else(|| Table::new(tc.clone()));
-                tables.push(Arc::new(t));
+            let mut plain: Vec<Table> = cfg
+                .tables
+                .iter()
+                .map(|tc| {
+                    by_name
+                        .remove(&tc.name)
+                        .unwrap_or_else(|| Table::new(tc.clone()))
+                })
+                .collect();
+            let mut ck =
+                Checkpointer::new(dir.clone(), cfg.checkpoint_keep, cfg.checkpoint_chunk_rows)?;
+            let wal_dir = dir.join(WAL_DIR);
+            if cfg.wal {
+                let bytes = cfg.wal_checkpoint_bytes;
+                let (back, opened) = tokio::task::spawn_blocking(move || {
+                    let r = recover(&wal_dir, &plain, wal_from, bytes);
+                    (plain, r)
+                })
+                .await
+                .map_err(|e| ServerError::Join(e.to_string()))?;
+                plain = back;
+                let wal = Arc::new(opened?.0);
+                for t in &mut plain {
+                    t.set_wal(wal.clone());
+                }
+                ck = ck.with_wal(wal.clone());
+                wal_handle = Some(wal);
+            } else {
+                refuse_stale_log(&wal_dir)?;
             }
-            checkpointer = Some(Arc::new(std::sync::Mutex::new(Checkpointer::new(
-                dir,
-                cfg.checkpoint_keep,
-                cfg.checkpoint_chunk_rows,
-            )?)));
+            tables.extend(plain.into_iter().map(Arc::new));
+            checkpointer = Some(Arc::new(std::sync::Mutex::new(ck)));
         } else {
+            if cfg.wal {
+                tracing::info!(
+                    "no checkpoint_dir: nothing is durable (no checkpoints, no write-ahead log)"
+                );
+            }
             tables.extend(cfg.tables.iter().map(|tc| Arc::new(Table::new(tc.clone()))));
         }
         let (closing, _) = watch::channel(false);
@@ -194,6 +357,7 @@ impl ReplayServer {
             inflight: AtomicUsize::new(0),
             drained: Notify::new(),
             checkpointer,
+            wal: wal_handle,
             finished: AsyncMutex::new(false),
             started: Instant::now(),
         });
@@ -206,31 +370,10 @@ impl ReplayServer {
             .set_serving::<ReplayServiceServer<ReplayServiceImpl>>()
             .await;
         let routes = Routes::new(health_svc).add_service(svc);
-        if let Some(every) = core.cfg.checkpoint_every {
-            let core2 = core.clone();
-            tokio::spawn(async move {
-                let mut closing = core2.closing();
-                let mut tick = tokio::time::interval_at(tokio::time::Instant::now() + every, every);
-                tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-                // Starting state is either empty or the restored checkpoint: nothing new to write.
-                let mut last = Some(core2.fingerprint());
-                loop {
-                    tokio::select! {
-                        _ = crate::server::closed(&mut closing) => break,
-                        _ = tick.tick() => {
-                            // Nothing inserted or sampled since the last one: nothing to write.
-                            let now = core2.fingerprint();
-                            if last.as_ref() == Some(&now) {
-                                continue;
-                            }
-                            match core2.checkpoint().await {
-                                Ok(w) => last = Some(w.fingerprint),
-                                Err(e) => tracing::error!(error = %e, "periodic checkpoint failed"),
-                            }
-                        }
-                    }
-                }
-            });
+        if core.checkpointer.is_some()
+            && (core.cfg.checkpoint_every.is_some() || core.wal.is_some())
+        {
+            tokio::spawn(checkpoint_task(core.clone()));
         }
         Ok(Self {
             core,
@@ -267,6 +410,11 @@ impl ReplayServer {
     /// Writes a checkpoint now.
     pub async fn checkpoint(&self) -> Result<Written, ServerError> {
         self.core.checkpoint().await
+    }
+
+    /// The write-ahead log, if it is on.
+    pub fn wal(&self) -> Option<&Arc<Wal>> {
+        self.core.wal.as_ref()
     }
 
     /// Table counters, for metrics and tests.

@@ -19,6 +19,8 @@ use crate::table::{Table, TableError};
 
 /// The most batches a sample stream may keep in flight.
 pub const MAX_IN_FLIGHT: u32 = 64;
+/// Stored batches of one insert stream that may wait for the log before their acknowledgement.
+const ACK_PIPELINE: usize = 1024;
 /// Bytes a wire batch adds on top of its columns (field tags and lengths, generously).
 const BATCH_OVERHEAD: usize = 128;
 
@@ -33,6 +35,7 @@ pub(crate) fn table_status(e: TableError) -> Status {
         TableError::Closed { .. } => Status::unavailable(msg),
         TableError::WriterTooLong { .. } => Status::invalid_argument(msg),
         TableError::TooManyWriters { .. } => Status::resource_exhausted(msg),
+        TableError::Log { .. } => Status::unavailable(msg),
     }
 }
 
@@ -114,11 +117,13 @@ fn inbound_status(s: Status, last_seq: Option<u64>, limit: usize) -> Status {
 }
 
 impl ReplayServiceImpl {
+    /// Stores one batch; returns its acknowledgement and, with a log, the record to wait for
+    /// before sending it.
     async fn insert_one(
         &self,
         req: InsertRequest,
         last_seq: Option<u64>,
-    ) -> Result<InsertAck, Status> {
+    ) -> Result<(InsertAck, Option<u64>), Status> {
         let table = self.core.table(&req.table)?;
         let seq = req.sequence;
         if let Some(last) = last_seq
@@ -141,7 +146,7 @@ impl ReplayServiceImpl {
         let deadline = self.deadline(req.timeout_ms, None);
         let writer = (!req.writer.is_empty()).then_some((req.writer.as_str(), seq));
         let done = table
-            .insert_as(&batch, writer, deadline)
+            .insert_staged(&batch, writer, deadline)
             .await
             .map_err(|e| {
                 let s = table_status(e);
@@ -153,12 +158,13 @@ impl ReplayServiceImpl {
                     ),
                 )
             })?;
-        Ok(InsertAck {
+        let ack = InsertAck {
             sequence: seq,
             stored: done.rows as u32,
             table_size: done.size as u64,
             duplicate: done.duplicate,
-        })
+        };
+        Ok((ack, done.lsn))
     }
 }
 
@@ -173,8 +179,41 @@ impl ReplayService for ReplayServiceImpl {
         request: Request<Streaming<InsertRequest>>,
     ) -> Result<Response<Self::InsertStream>, Status> {
         let guard = self.core.enter()?;
+        let ack_guard = self.core.enter()?;
         let mut inbound = request.into_inner();
         let (tx, rx) = mpsc::channel(64);
+        // Stored batches (and the stream's final error) in order; the acknowledger sends each
+        // acknowledgement once the batch's log record is on disk, while this stream goes on
+        // reading, so one fsync covers many batches of every stream (group commit).
+        let (stored_tx, mut stored_rx) =
+            mpsc::channel::<Result<(InsertAck, Option<u64>), Status>>(ACK_PIPELINE);
+        let mut durable = self.core.wal.as_ref().map(|w| w.watcher());
+        tokio::spawn(async move {
+            let _guard = ack_guard;
+            while let Some(item) = stored_rx.recv().await {
+                let (ack, lsn) = match item {
+                    Ok(a) => a,
+                    Err(status) => {
+                        let _ = tx.send(Err(status)).await;
+                        break;
+                    }
+                };
+                if let (Some(d), Some(lsn)) = (durable.as_mut(), lsn)
+                    && let Err(e) = d.wait(lsn).await
+                {
+                    let _ = tx
+                        .send(Err(Status::unavailable(format!(
+                            "insert seq {}: {e}",
+                            ack.sequence
+                        ))))
+                        .await;
+                    break;
+                }
+                if tx.send(Ok(ack)).await.is_err() {
+                    break;
+                }
+            }
+        });
         let me = ReplayServiceImpl {
             core: self.core.clone(),
         };
@@ -188,7 +227,7 @@ impl ReplayService for ReplayServiceImpl {
                     biased;
                     _ = crate::server::closed(&mut closing) => {
                         let after = last_seq.map(|q| format!(" after seq {q}")).unwrap_or_default();
-                        let _ = tx.send(Err(Status::unavailable(format!(
+                        let _ = stored_tx.send(Err(Status::unavailable(format!(
                             "replay server is shutting down; batches{after} were not stored"
                         )))).await;
                         break;
@@ -197,20 +236,22 @@ impl ReplayService for ReplayServiceImpl {
                 };
                 match msg {
                     Ok(Some(req)) => match me.insert_one(req, last_seq).await {
-                        Ok(ack) => {
+                        Ok((ack, lsn)) => {
                             last_seq = Some(ack.sequence);
-                            if tx.send(Ok(ack)).await.is_err() {
+                            if stored_tx.send(Ok((ack, lsn))).await.is_err() {
                                 break;
                             }
                         }
                         Err(status) => {
-                            let _ = tx.send(Err(status)).await;
+                            let _ = stored_tx.send(Err(status)).await;
                             break;
                         }
                     },
                     Ok(None) => break,
                     Err(status) => {
-                        let _ = tx.send(Err(inbound_status(status, last_seq, limit))).await;
+                        let _ = stored_tx
+                            .send(Err(inbound_status(status, last_seq, limit)))
+                            .await;
                         break;
                     }
                 }

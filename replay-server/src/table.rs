@@ -10,8 +10,8 @@
 //! runs before the first byte is copied, and the copy happens under the lock.
 
 use std::collections::HashMap;
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use proto::replay::{RowSink, TransitionBatch};
@@ -21,6 +21,7 @@ use tokio::sync::Notify;
 
 use crate::config::TableConfig;
 use crate::limiter::RateLimiter;
+use crate::wal::Wal;
 
 /// Why a table refused a call.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -59,6 +60,8 @@ pub enum TableError {
     WriterTooLong { len: usize },
     #[error("table `{table}` already tracks {MAX_WRITERS} writers; refusing a new one")]
     TooManyWriters { table: String },
+    #[error("table `{table}`: {reason}")]
+    Log { table: String, reason: String },
 }
 
 /// The columnar ring. Global insert index `g` lives in slot `g % capacity`.
@@ -160,6 +163,9 @@ pub(crate) struct State {
     pub writers: HashMap<String, u64>,
     /// Batches acknowledged as duplicates.
     pub duplicates: u64,
+    /// The lsn of the last write-ahead log record applied (a checkpoint holds every record of
+    /// this table up to it).
+    pub last_lsn: Option<u64>,
 }
 
 /// Writers a table remembers at most; a new writer beyond this is refused.
@@ -174,6 +180,7 @@ pub(crate) struct Restored {
     pub evicted: u64,
     pub writers: HashMap<String, u64>,
     pub duplicates: u64,
+    pub last_lsn: Option<u64>,
 }
 
 /// Counters and state of a table at one instant.
@@ -205,6 +212,9 @@ pub struct Inserted {
     pub size: usize,
     /// The writer had already stored this sequence: nothing was stored (`rows` is 0).
     pub duplicate: bool,
+    /// With a write-ahead log: the record to wait for before acknowledging (for a duplicate,
+    /// the newest record, since the batch it duplicates may still be on its way to disk).
+    pub lsn: Option<u64>,
 }
 
 pub struct Table {
@@ -219,6 +229,8 @@ pub struct Table {
     insert_blocked_ns: AtomicU64,
     sample_blocked_ns: AtomicU64,
     pub(crate) checkpointed_inserts: AtomicU64,
+    /// Where stored batches are logged before they are acknowledged; none = no log.
+    wal: Option<Arc<Wal>>,
 }
 
 /// Decrements a waiting counter and adds the time waited, however the wait ends.
@@ -280,6 +292,7 @@ impl Table {
                 closed: false,
                 writers: restored.writers,
                 duplicates: restored.duplicates,
+                last_lsn: restored.last_lsn,
             }),
             cfg,
             insert_ready: Notify::new(),
@@ -289,7 +302,50 @@ impl Table {
             insert_blocked_ns: AtomicU64::new(0),
             sample_blocked_ns: AtomicU64::new(0),
             checkpointed_inserts: AtomicU64::new(checkpointed),
+            wal: None,
         }
+    }
+
+    /// Logs every batch stored from now on in `wal`, acknowledging it only once durable.
+    pub fn set_wal(&mut self, wal: Arc<Wal>) {
+        self.wal = Some(wal);
+    }
+
+    pub fn wal(&self) -> Option<&Arc<Wal>> {
+        self.wal.as_ref()
+    }
+
+    /// Applies a record read back from the log (recovery): stored without asking the rate
+    /// limiter, since it was admitted before the crash. Records this table already holds (up to
+    /// its `last_lsn`, e.g. from the checkpoint) and resends its writer table already has are
+    /// skipped. Returns whether the record was applied.
+    pub fn replay(&self, r: &crate::wal::Record) -> Result<bool, TableError> {
+        self.check_insert(&r.batch)?;
+        let mut st = self.lock();
+        if st.last_lsn.is_some_and(|l| r.lsn <= l) {
+            return Ok(false);
+        }
+        st.last_lsn = Some(r.lsn);
+        if !r.writer.is_empty() && st.writers.get(&r.writer).is_some_and(|&l| r.seq <= l) {
+            return Ok(false);
+        }
+        let real = r.batch.real_count() as u64;
+        let evicted = st.store.append(&r.batch);
+        st.limiter.inserted(real);
+        st.inserted_hindsight += r.batch.len() as u64 - real;
+        st.evicted += evicted as u64;
+        if !r.writer.is_empty() {
+            st.writers.insert(r.writer.clone(), r.seq);
+        }
+        if r.sampled > st.limiter.samples() {
+            st.limiter = RateLimiter::with_counts(
+                self.cfg.rate_limiter,
+                st.limiter.real_inserts(),
+                r.sampled,
+            );
+        }
+        st.duplicates = st.duplicates.max(r.duplicates);
+        Ok(true)
     }
 
     pub(crate) fn empty_store(cfg: &TableConfig) -> Store {
@@ -353,7 +409,31 @@ impl Table {
     /// a sequence at or above this one, the batch is a resend and is acknowledged as a duplicate
     /// without being stored or counted. The check and the store happen under one lock, so two
     /// streams of the same writer racing with the same batch store it once.
+    /// With a write-ahead log, returns once the batch is durable.
     pub async fn insert_as(
+        &self,
+        b: &TransitionBatch,
+        writer: Option<(&str, u64)>,
+        deadline: Instant,
+    ) -> Result<Inserted, TableError> {
+        let done = self.insert_staged(b, writer, deadline).await?;
+        if let (Some(wal), Some(lsn)) = (&self.wal, done.lsn) {
+            wal.wait_durable(lsn).await.map_err(|e| self.log_error(e))?;
+        }
+        Ok(done)
+    }
+
+    pub(crate) fn log_error(&self, e: crate::wal::WalError) -> TableError {
+        TableError::Log {
+            table: self.cfg.name.clone(),
+            reason: e.to_string(),
+        }
+    }
+
+    /// Like [`insert_as`](Self::insert_as), but returns as soon as the batch is stored, before it
+    /// is durable: the caller must wait for [`Inserted::lsn`] before acknowledging (the insert
+    /// stream does, so that it can go on reading while the log fsyncs).
+    pub(crate) async fn insert_staged(
         &self,
         b: &TransitionBatch,
         writer: Option<(&str, u64)>,
@@ -365,6 +445,11 @@ impl Table {
         {
             return Err(TableError::WriterTooLong { len: w.len() });
         }
+        // Encoded before any lock is taken; under the lock it is only copied into the log.
+        let record = self.wal.as_ref().map(|_| {
+            let (w, seq) = writer.unwrap_or(("", 0));
+            crate::wal::encode_insert(&self.cfg.name, w, seq, b)
+        });
         let real = b.real_count() as u64;
         let hindsight = b.len() as u64 - real;
         let mut guard = WaitGuard {
@@ -386,12 +471,20 @@ impl Table {
                 if let Some((w, seq)) = writer {
                     match st.writers.get(w) {
                         Some(&last) if seq <= last => {
+                            let lsn = match &self.wal {
+                                Some(wal) => {
+                                    wal.check().map_err(|e| self.log_error(e))?;
+                                    wal.tail()
+                                }
+                                None => None,
+                            };
                             st.duplicates += 1;
                             return Ok(Inserted {
                                 rows: 0,
                                 evicted: 0,
                                 size: st.store.size,
                                 duplicate: true,
+                                lsn,
                             });
                         }
                         None if st.writers.len() >= MAX_WRITERS => {
@@ -408,6 +501,17 @@ impl Table {
                     None => true,
                 };
                 if ckpt_ok && st.limiter.can_insert(real) {
+                    // Logged first: if the log refuses, nothing is stored.
+                    let lsn = match (&self.wal, &record) {
+                        (Some(wal), Some(rec)) => {
+                            let lsn = wal
+                                .append(rec, st.limiter.samples(), st.duplicates)
+                                .map_err(|e| self.log_error(e))?;
+                            st.last_lsn = Some(lsn);
+                            Some(lsn)
+                        }
+                        _ => None,
+                    };
                     let evicted = st.store.append(b);
                     st.limiter.inserted(real);
                     st.inserted_hindsight += hindsight;
@@ -423,6 +527,7 @@ impl Table {
                         evicted,
                         size,
                         duplicate: false,
+                        lsn,
                     });
                 }
                 if ckpt_ok {

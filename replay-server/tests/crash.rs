@@ -1,8 +1,9 @@
 //! Real crashes: a server process killed with SIGKILL, then restarted on the same checkpoint dir.
 //!
-//! What survives is stated in `checkpoint`: everything as of the newest complete checkpoint.
-//! Batches acknowledged after it are lost by a crash, and the server says how far durability
-//! reaches: `Info.checkpointed_inserts`.
+//! What survives is stated in the crate docs: with the write-ahead log on (the default), every
+//! acknowledged batch; with it off, everything as of the newest complete checkpoint (batches
+//! acknowledged after it are lost, and `Info.checkpointed_inserts` says how far durability
+//! reaches).
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -62,10 +63,10 @@ fn batch(ids: std::ops::Range<u32>) -> TransitionBatch {
     b
 }
 
-fn write_config(dir: &Path, capacity: usize, chunk_rows: usize) -> PathBuf {
+fn write_config(dir: &Path, capacity: usize, chunk_rows: usize, wal: bool) -> PathBuf {
     let cfg = format!(
         "listen = \"127.0.0.1:0\"\nmetrics_listen = \"\"\ncheckpoint_dir = \"{}\"\n\
-         checkpoint_chunk_rows = {chunk_rows}\ncheckpoint_keep = 3\n\
+         checkpoint_chunk_rows = {chunk_rows}\ncheckpoint_keep = 3\nwal = {wal}\n\
          [[tables]]\nname = \"t\"\nobs_dim = 4\nact_dim = 2\ncapacity = {capacity}\n\
          rate_limiter = {{ enabled = false, min_size_to_sample = 0 }}\n",
         dir.join("ckpt").display()
@@ -90,10 +91,12 @@ async fn insert(c: &ReplayClient, rows: std::ops::Range<u32>, per: u32) {
     s.finish().await.expect("acknowledged");
 }
 
+/// With the log off: SIGKILL keeps the newest checkpoint, and Info said beforehand what a crash
+/// would lose.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn sigkill_keeps_the_last_checkpoint_and_says_so() {
+async fn without_the_log_sigkill_keeps_the_last_checkpoint_and_says_so() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let config = write_config(dir.path(), 10_000, 1024);
+    let config = write_config(dir.path(), 10_000, 1024, false);
     let (mut p, uri) = spawn(&config);
     let c = ReplayClient::connect(&uri, Duration::from_secs(5))
         .await
@@ -135,7 +138,7 @@ async fn sigkill_keeps_the_last_checkpoint_and_says_so() {
 async fn sigkill_during_a_checkpoint_restores_a_complete_one() {
     let dir = tempfile::tempdir().expect("tempdir");
     // 200k rows in chunks of 64 take a while to write.
-    let config = write_config(dir.path(), 200_000, 64);
+    let config = write_config(dir.path(), 200_000, 64, false);
     let (mut p, uri) = spawn(&config);
     let c = ReplayClient::connect(&uri, Duration::from_secs(5))
         .await
@@ -182,4 +185,142 @@ async fn sigkill_during_a_checkpoint_restores_a_complete_one() {
         .await
         .expect("serves");
     assert!(b.reward.iter().all(|&id| (id as u64) < info.size));
+}
+
+/// With the log on: after SIGKILL every acknowledged batch is back, those after the checkpoint
+/// from the log, with the writer's sequence numbers (a resend is a duplicate).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn with_the_log_sigkill_loses_nothing_acknowledged() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = write_config(dir.path(), 10_000, 1024, true);
+    let (mut p, uri) = spawn(&config);
+    let c = ReplayClient::connect(&uri, Duration::from_secs(5))
+        .await
+        .expect("connects");
+    insert(&c, 0..3000, 50).await;
+    c.checkpoint().await.expect("checkpoint");
+    insert(&c, 3000..3500, 50).await;
+    let mut w = c
+        .insert_stream_as("t", "actor-7", 1, Duration::from_secs(5), 4)
+        .await
+        .expect("writer stream");
+    w.insert(&batch(3500..3510)).await.expect("acknowledged");
+    p.0.kill().expect("SIGKILL");
+    p.0.wait().expect("reaped");
+
+    let (_p, uri) = spawn(&config);
+    let c = ReplayClient::connect(&uri, Duration::from_secs(5))
+        .await
+        .expect("connects");
+    let info = &c.info(Some("t")).await.expect("info")[0];
+    assert_eq!(
+        (info.size, info.inserted_real, info.inserted_hindsight),
+        (3510, 1755, 1755)
+    );
+    // The writer's resend of its acknowledged batch is recognised after the crash.
+    let mut w = c
+        .insert_stream_as("t", "actor-7", 1, Duration::from_secs(5), 4)
+        .await
+        .expect("writer stream");
+    let ack = w.insert(&batch(3500..3510)).await.expect("acknowledged");
+    assert!(ack.duplicate, "{ack:?}");
+    let b = c
+        .sample("t", 256, Duration::from_secs(2))
+        .await
+        .expect("sample");
+    assert!(b.obs.chunks(4).zip(&b.reward).all(|(o, r)| o[0] == *r));
+}
+
+/// SIGKILL while four writers stream as fast as they can: every batch any of them saw
+/// acknowledged is in the restarted server, each exactly once.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigkill_mid_stream_loses_no_acknowledged_batch() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = write_config(dir.path(), 1_000_000, 4096, true);
+    let (mut p, uri) = spawn(&config);
+    let c = ReplayClient::connect(&uri, Duration::from_secs(5))
+        .await
+        .expect("connects");
+    let acked = std::sync::Arc::new(std::sync::Mutex::new(Vec::<u32>::new()));
+    let mut writers = Vec::new();
+    for k in 0..4u32 {
+        let (c, acked) = (c.clone(), acked.clone());
+        writers.push(tokio::spawn(async move {
+            let Ok(mut s) = c
+                .insert_stream_as("t", &format!("w{k}"), 1, Duration::from_secs(5), 8)
+                .await
+            else {
+                return;
+            };
+            // Batch i of writer k holds ids (k * 100_000 + i * 20)..+20.
+            for i in 0..5000u32 {
+                let start = k * 100_000 + i * 20;
+                if s.send(&batch(start..start + 20)).await.is_err() {
+                    break;
+                }
+                for a in s.take_acks() {
+                    let id = k * 100_000 + (a.sequence as u32 - 1) * 20;
+                    acked.lock().expect("lock").push(id);
+                }
+            }
+        }));
+    }
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    p.0.kill().expect("SIGKILL");
+    p.0.wait().expect("reaped");
+    for w in writers {
+        let _ = w.await;
+    }
+    let acked = std::mem::take(&mut *acked.lock().expect("lock"));
+    assert!(
+        !acked.is_empty(),
+        "nothing was acknowledged before the kill"
+    );
+
+    let (_p, uri) = spawn(&config);
+    let c = ReplayClient::connect(&uri, Duration::from_secs(5))
+        .await
+        .expect("connects");
+    let info = &c.info(Some("t")).await.expect("info")[0];
+    assert!(
+        info.size >= 20 * acked.len() as u64,
+        "{} rows restored, {} batches were acknowledged",
+        info.size,
+        acked.len()
+    );
+    // Each acknowledged batch is there: its writer's resend is a duplicate.
+    for k in 0..4u32 {
+        let mine: Vec<u32> = acked
+            .iter()
+            .copied()
+            .filter(|id| id / 100_000 == k)
+            .collect();
+        let Some(&last) = mine.iter().max() else {
+            continue;
+        };
+        let seq = u64::from((last - k * 100_000) / 20 + 1);
+        let mut s = c
+            .insert_stream_as("t", &format!("w{k}"), seq, Duration::from_secs(5), 4)
+            .await
+            .expect("stream");
+        let ack = s
+            .insert(&batch(last..last + 20))
+            .await
+            .expect("acknowledged");
+        assert!(
+            ack.duplicate,
+            "writer w{k}'s acknowledged seq {seq} was lost"
+        );
+    }
+    // Rows are intact.
+    let all = c
+        .sample("t", 256, Duration::from_secs(5))
+        .await
+        .expect("sample");
+    assert!(all.obs.chunks(4).zip(&all.reward).all(|(o, r)| o[0] == *r));
+    eprintln!(
+        "SIGKILL mid-stream: {} batches acknowledged, {} rows restored",
+        acked.len(),
+        info.size
+    );
 }

@@ -20,6 +20,7 @@ TOML example (a [replay] section of an experiment file, or a file of only its co
   metrics_listen = \"0.0.0.0:9464\"
   checkpoint_dir = \"runs/replay\"
   checkpoint_every = \"10m\"
+  wal = true
   [[replay.tables]]
   name = \"transitions\"
   obs_dim = 20
@@ -28,8 +29,12 @@ TOML example (a [replay] section of an experiment file, or a file of only its co
   rate_limiter = { samples_per_insert = 256, min_size_to_sample = 10000 }
 
 Shutdown (SIGTERM or Ctrl-C): stop accepting, finish in-flight batches, write a final checkpoint.
-On start the newest complete checkpoint in --checkpoint-dir is restored; incomplete ones are
-skipped with a warning.")]
+On start the newest complete checkpoint in --checkpoint-dir is restored (incomplete ones are
+skipped with a warning), then the write-ahead log after it is replayed.
+
+Durability: with --checkpoint-dir and the log on (the default), a batch is acknowledged only once
+its log record is fsynced, so every acknowledged batch survives a crash (SIGKILL, power loss).
+With --no-wal, batches acknowledged since the newest checkpoint are lost on a crash.")]
 pub struct ReplayServerArgs {
     /// TOML configuration file.
     #[arg(long, value_name = "FILE")]
@@ -64,6 +69,13 @@ pub struct ReplayServerArgs {
     /// On shutdown, how long to wait for in-flight calls [default: 10s].
     #[arg(long, value_name = "DURATION", value_parser = parse_duration)]
     pub shutdown_grace: Option<Duration>,
+    /// No write-ahead log: faster acknowledgements, but a crash loses every batch acknowledged
+    /// since the newest checkpoint. TOML: wal = false.
+    #[arg(long)]
+    pub no_wal: bool,
+    /// Checkpoint (truncating the log) once the log has grown this many bytes [default: 1073741824].
+    #[arg(long, value_name = "BYTES")]
+    pub wal_checkpoint_bytes: Option<u64>,
     /// Also serve gRPC health alone, in plaintext, here (for Kubernetes probes).
     #[arg(long, value_name = "ADDR", env = "HWR_HEALTH_LISTEN")]
     pub health_listen: Option<String>,
@@ -200,6 +212,12 @@ impl ReplayServerArgs {
         }
         if let Some(v) = self.shutdown_grace {
             cfg.shutdown_grace = v;
+        }
+        if self.no_wal {
+            cfg.wal = false;
+        }
+        if let Some(v) = self.wal_checkpoint_bytes {
+            cfg.wal_checkpoint_bytes = v;
         }
         self.table.apply(&mut cfg.tables)?;
         cfg.validate()?;
@@ -377,6 +395,13 @@ pub struct BenchReplayArgs {
     pub obs_dim: usize,
     #[arg(long, default_value_t = 2)]
     pub act_dim: usize,
+    /// Insert rounds, each once with the write-ahead log on and once off; medians are printed.
+    #[arg(long, default_value_t = 3)]
+    pub rounds: usize,
+    /// Folder for the log-on runs' logs (a temporary folder inside, removed afterwards)
+    /// [default: the system's temporary folder]. Put it on the disk the server would use.
+    #[arg(long, value_name = "DIR")]
+    pub wal_dir: Option<PathBuf>,
 }
 
 /// Reverb's figures through its Python client, measured earlier on this machine and quoted from
@@ -407,6 +432,8 @@ pub fn bench(args: BenchReplayArgs) -> anyhow::Result<()> {
         sample_for: args.sample_for,
         obs_dim: args.obs_dim,
         act_dim: args.act_dim,
+        rounds: args.rounds,
+        wal_dir: args.wal_dir,
     };
     let ours = runtime()?.block_on(replay_server::bench::run(opts))?;
     let result = BenchReplayOutput {
@@ -429,7 +456,11 @@ pub fn bench(args: BenchReplayArgs) -> anyhow::Result<()> {
     );
     println!(
         "{:<28}{:>16.0}{:>16.0}{:>12}",
-        "inserted transitions/s", r.insert_per_s, o.reverb_insert_per_s, ">= 500000"
+        "inserted transitions/s", r.insert_per_s, o.reverb_insert_per_s, ">= 1000000"
+    );
+    println!(
+        "{:<28}{:>16.0}{:>16}{:>12}",
+        "  same, log off", r.insert_per_s_no_wal, "", ""
     );
     println!(
         "{:<28}{:>16.0}{:>16.0}{:>12}",
@@ -441,6 +472,21 @@ pub fn bench(args: BenchReplayArgs) -> anyhow::Result<()> {
         r.rss_mb_at_1m.map_or("n/a".into(), |v| format!("{v:.0}")),
         "",
         "<= 300"
+    );
+    let runs = |v: &[f64]| {
+        v.iter()
+            .map(|x| format!("{x:.0}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    println!(
+        "(inserts: medians of {} rounds; log on: {}; log off: {}. Log on = acknowledged only once \
+         fsynced, in {}: {:.0} batches per fsync on average (group commit).)",
+        r.rounds,
+        runs(&r.insert_per_s_runs),
+        runs(&r.insert_per_s_no_wal_runs),
+        r.wal_dir,
+        r.batches_per_fsync
     );
     println!(
         "(RSS before the server started: {} MB, so the server added {} MB; table payload {:.0} MB. \
