@@ -416,7 +416,7 @@ impl Table {
         writer: Option<(&str, u64)>,
         deadline: Instant,
     ) -> Result<Inserted, TableError> {
-        let done = self.insert_staged(b, writer, deadline).await?;
+        let done = self.insert_staged(b, None, writer, deadline).await?;
         if let (Some(wal), Some(lsn)) = (&self.wal, done.lsn) {
             wal.wait_durable(lsn).await.map_err(|e| self.log_error(e))?;
         }
@@ -433,9 +433,11 @@ impl Table {
     /// Like [`insert_as`](Self::insert_as), but returns as soon as the batch is stored, before it
     /// is durable: the caller must wait for [`Inserted::lsn`] before acknowledging (the insert
     /// stream does, so that it can go on reading while the log fsyncs).
+    /// `wire`, if given, is `b` as it came over the wire (the log copies its columns as they are).
     pub(crate) async fn insert_staged(
         &self,
         b: &TransitionBatch,
+        wire: Option<&proto::replay::v1::TransitionBatch>,
         writer: Option<(&str, u64)>,
         deadline: Instant,
     ) -> Result<Inserted, TableError> {
@@ -448,7 +450,10 @@ impl Table {
         // Encoded before any lock is taken; under the lock it is only copied into the log.
         let record = self.wal.as_ref().map(|_| {
             let (w, seq) = writer.unwrap_or(("", 0));
-            crate::wal::encode_insert(&self.cfg.name, w, seq, b)
+            match wire {
+                Some(wire) => crate::wal::encode_insert_wire(&self.cfg.name, w, seq, wire),
+                None => crate::wal::encode_insert(&self.cfg.name, w, seq, b),
+            }
         });
         let real = b.real_count() as u64;
         let hindsight = b.len() as u64 - real;

@@ -113,10 +113,8 @@ pub struct Encoded {
     crc: Hasher,
 }
 
-/// Encodes an insert of `batch` into `table` by `writer` (empty: none) with `seq`.
-pub fn encode_insert(table: &str, writer: &str, seq: u64, batch: &TransitionBatch) -> Encoded {
-    let n = batch.len();
-    let cols = batch.obs.len() + batch.next_obs.len() + batch.action.len() + 2 * n;
+fn encode_head(table: &str, writer: &str, seq: u64, n: usize, od: usize, ad: usize) -> Vec<u8> {
+    let cols = n * (2 * od + ad + 2);
     let mut body = Vec::with_capacity(32 + table.len() + writer.len() + 4 * cols + n);
     body.push(KIND_INSERT);
     body.push(table.len() as u8);
@@ -125,8 +123,21 @@ pub fn encode_insert(table: &str, writer: &str, seq: u64, batch: &TransitionBatc
     body.extend_from_slice(writer.as_bytes());
     body.extend_from_slice(&seq.to_le_bytes());
     body.extend_from_slice(&(n as u32).to_le_bytes());
-    body.extend_from_slice(&(batch.obs_dim as u32).to_le_bytes());
-    body.extend_from_slice(&(batch.act_dim as u32).to_le_bytes());
+    body.extend_from_slice(&(od as u32).to_le_bytes());
+    body.extend_from_slice(&(ad as u32).to_le_bytes());
+    body
+}
+
+fn encoded(body: Vec<u8>) -> Encoded {
+    let mut crc = Hasher::new();
+    crc.update(&body);
+    Encoded { body, crc }
+}
+
+/// Encodes an insert of `batch` into `table` by `writer` (empty: none) with `seq`.
+pub fn encode_insert(table: &str, writer: &str, seq: u64, batch: &TransitionBatch) -> Encoded {
+    let n = batch.len();
+    let mut body = encode_head(table, writer, seq, n, batch.obs_dim, batch.act_dim);
     for col in [
         &batch.obs,
         &batch.next_obs,
@@ -134,14 +145,43 @@ pub fn encode_insert(table: &str, writer: &str, seq: u64, batch: &TransitionBatc
         &batch.reward,
         &batch.terminal,
     ] {
-        for v in col.iter() {
-            body.extend_from_slice(&v.to_le_bytes());
+        let start = body.len();
+        body.resize(start + 4 * col.len(), 0);
+        for (dst, v) in body[start..].chunks_exact_mut(4).zip(col.iter()) {
+            dst.copy_from_slice(&v.to_le_bytes());
         }
     }
     body.extend(batch.hindsight.iter().map(|&h| h as u8));
-    let mut crc = Hasher::new();
-    crc.update(&body);
-    Encoded { body, crc }
+    encoded(body)
+}
+
+/// Like [`encode_insert`], straight from the wire columns (already little-endian f32 and 0/1
+/// bytes): one copy per column. `wire` must have passed [`TransitionBatch::from_wire`].
+pub fn encode_insert_wire(
+    table: &str,
+    writer: &str,
+    seq: u64,
+    wire: &proto::replay::v1::TransitionBatch,
+) -> Encoded {
+    let mut body = encode_head(
+        table,
+        writer,
+        seq,
+        wire.count as usize,
+        wire.obs_dim as usize,
+        wire.act_dim as usize,
+    );
+    for col in [
+        &wire.obs,
+        &wire.next_obs,
+        &wire.action,
+        &wire.reward,
+        &wire.terminal,
+        &wire.hindsight,
+    ] {
+        body.extend_from_slice(col);
+    }
+    encoded(body)
 }
 
 /// One record read back.
@@ -677,6 +717,9 @@ impl Wal {
         }
         let r = match s.rotate {
             Some((r, _)) => r,
+            // The current segment holds no record yet (nothing appended since the last
+            // rotation): every record below R is already in older, fsynced segments.
+            None if s.segment == s.next_lsn => return Ok(s.next_lsn),
             None => {
                 let r = s.next_lsn;
                 let off = s.buf.len();
@@ -949,6 +992,24 @@ mod tests {
             .collect()
     }
 
+    #[test]
+    fn wire_and_batch_encodings_are_the_same_bytes() {
+        let b = rows(0..7, true);
+        let wire = b.to_wire().expect("valid");
+        let a = encode_insert("t", "w", 9, &b);
+        let c = encode_insert_wire("t", "w", 9, &wire);
+        assert_eq!(a.body, c.body);
+        assert_eq!(a.crc.clone().finalize(), c.crc.clone().finalize());
+        let (table, writer, seq, back) = decode_body(&a.body).expect("decodes");
+        assert_eq!((table.as_str(), writer.as_str(), seq), ("t", "w", 9));
+        assert_eq!(back, b);
+        // A body cut short or with a byte too many is not a record.
+        assert!(decode_body(&a.body[..a.body.len() - 1]).is_none());
+        let mut long = a.body.clone();
+        long.push(0);
+        assert!(decode_body(&long).is_none());
+    }
+
     async fn put(t: &Table, r: std::ops::Range<u32>, seq: u64) -> Result<(), TableError> {
         t.insert_as(&rows(r, seq % 2 == 0), Some(("w", seq)), soon())
             .await
@@ -1007,6 +1068,11 @@ mod tests {
             .with_wal(wal.clone());
         let w = ck.write(std::slice::from_ref(&t)).expect("checkpoint");
         assert_eq!(w.transitions, 25);
+        // Another checkpoint with no insert since (only a sample): nothing to rotate.
+        t.sample(1, soon()).await.expect("sample");
+        ck.write(std::slice::from_ref(&t))
+            .expect("a checkpoint right after another");
+        assert!(!wal.is_failed());
         let segs = segments(&dir.path().join("wal")).expect("ls");
         assert_eq!(segs.len(), 1, "older segments are deleted: {segs:?}");
         assert_eq!(fs::metadata(&segs[0].1).expect("stat").len(), 0);

@@ -868,3 +868,60 @@ async fn writer_resends_are_stored_once() {
     assert!(st.message().contains("writer id of 300 bytes"), "{st:?}");
     run.stop().await;
 }
+
+/// A full disk under the write-ahead log: the insert that hit it and every later one get
+/// UNAVAILABLE naming the cause, nothing is acknowledged; a checkpoint (once there is room)
+/// makes what is in memory durable and inserts are accepted again.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_full_disk_fails_inserts_with_a_clear_status() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut cfg = config(vec![table("t", 1000, RateLimiterConfig::disabled())]);
+    cfg.checkpoint_dir = Some(dir.path().to_owned());
+    let run = start(cfg).await;
+    let c = client(&run.uri).await;
+    let mut s = c
+        .insert_stream_as("t", "a", 1, Duration::from_secs(2), 4)
+        .await
+        .expect("stream");
+    s.insert(&batch(0..10, 4, false)).await.expect("durable");
+    let wal = run.server.wal().expect("the log is on by default").clone();
+    wal.inject(replay_server::wal::WalFailPoint::DiskFull);
+    let err = s
+        .insert(&batch(10..20, 4, false))
+        .await
+        .expect_err("not acknowledged");
+    let ClientError::Rpc(st) = &err else {
+        panic!("not a status: {err}")
+    };
+    assert_eq!(st.code(), Code::Unavailable, "{st:?}");
+    assert!(st.message().contains("No space left on device"), "{st:?}");
+    assert!(st.message().contains("not acknowledged"), "{st:?}");
+    let mut s = c
+        .insert_stream_as("t", "a", 3, Duration::from_secs(2), 4)
+        .await
+        .expect("stream");
+    let err = s
+        .insert(&batch(20..30, 4, false))
+        .await
+        .expect_err("refused");
+    assert!(err.to_string().contains("No space left on device"), "{err}");
+    c.checkpoint().await.expect("a checkpoint resets the log");
+    let mut s = c
+        .insert_stream_as("t", "a", 2, Duration::from_secs(2), 4)
+        .await
+        .expect("stream");
+    assert!(
+        s.insert(&batch(10..20, 4, false))
+            .await
+            .expect("ack")
+            .duplicate
+    );
+    assert!(
+        !s.insert(&batch(20..30, 4, false))
+            .await
+            .expect("ack")
+            .duplicate
+    );
+    assert_eq!(size(&c, "t").await, 30);
+    run.stop().await;
+}
