@@ -149,7 +149,7 @@ pub async fn train(
             .await
         })
     };
-    let state = LearnerState::new();
+    let state = LearnerState::new().with_levels(cfg.eval.levels.iter().map(|l| l.name()));
     let (learner_listener, learner_connector) = transport::in_memory();
     let learner_server_task = {
         let (routes, stop) = (learner::routes(state.clone()), servers_rx.clone());

@@ -37,6 +37,8 @@ pub struct LearnerState {
     pub hub: WeightsHub,
     progress: Arc<Mutex<Progress>>,
     evaluation: Arc<Mutex<Option<Evaluation>>>,
+    /// The levels this run evaluates; an evaluation naming another is refused. None: any name.
+    levels: Option<Arc<[String]>>,
     closing: watch::Receiver<bool>,
     closing_tx: Arc<watch::Sender<bool>>,
 }
@@ -54,9 +56,16 @@ impl LearnerState {
             hub: WeightsHub::new(),
             progress: Arc::new(Mutex::new(Progress::default())),
             evaluation: Arc::new(Mutex::new(None)),
+            levels: None,
             closing,
             closing_tx: Arc::new(closing_tx),
         }
+    }
+
+    /// Accepts evaluations only of these levels (the run's `eval.levels`).
+    pub fn with_levels(mut self, levels: impl IntoIterator<Item = impl Into<String>>) -> Self {
+        self.levels = Some(levels.into_iter().map(Into::into).collect());
+        self
     }
 
     pub fn set_progress(&self, f: impl FnOnce(&mut Progress)) {
@@ -125,48 +134,153 @@ pub fn routes(state: LearnerState) -> Routes {
     Routes::new(health).add_service(svc)
 }
 
-fn check_evaluation(e: &Evaluation) -> Result<(), Status> {
+/// Longest level name accepted.
+pub const MAX_LEVEL_NAME_BYTES: usize = 64;
+/// Most levels in one evaluation.
+pub const MAX_LEVELS: usize = 16;
+/// Most episodes per level in one evaluation.
+pub const MAX_EPISODES: u32 = 10_000_000;
+
+fn invalid(what: String) -> Status {
+    Status::invalid_argument(format!("{what}; the evaluation was not stored"))
+}
+
+/// Is `fraction` the ratio of a whole count to `of` (what a fraction of `of` episodes must be)?
+/// Returns the count.
+fn whole_count(fraction: f64, of: u32) -> Option<u64> {
+    let x = fraction * of as f64;
+    let k = x.round();
+    ((x - k).abs() <= 1e-6 * (of as f64).max(1.0)).then_some(k as u64)
+}
+
+/// Checks an evaluation against the run and against itself: known, distinct, bounded level
+/// names; episode counts in range; every fraction finite, in [0, 1] and a ratio of whole
+/// episodes; both straight-line splits present, each with feasible = feasible_episodes /
+/// episodes, a success on each side exactly when that side has episodes, and the same total
+/// success; weights the learner has published.
+fn check_evaluation(
+    e: &Evaluation,
+    levels: Option<&[String]>,
+    published: u64,
+) -> Result<(), Status> {
     if e.levels.is_empty() {
-        return Err(Status::invalid_argument("evaluation has no levels"));
+        return Err(invalid("evaluation has no levels".into()));
     }
-    for l in &e.levels {
-        if l.level.is_empty() {
-            return Err(Status::invalid_argument(
-                "evaluation level has an empty name",
-            ));
+    if e.levels.len() > MAX_LEVELS {
+        return Err(invalid(format!(
+            "evaluation has {} levels, more than {MAX_LEVELS}",
+            e.levels.len()
+        )));
+    }
+    if e.weights_version == 0 || e.weights_version > published {
+        return Err(invalid(format!(
+            "evaluation of weights version {}, but this learner has published versions 1..={published}",
+            e.weights_version
+        )));
+    }
+    for (i, l) in e.levels.iter().enumerate() {
+        if l.level.is_empty() || l.level.len() > MAX_LEVEL_NAME_BYTES {
+            return Err(invalid(format!(
+                "level #{i} has a name of {} bytes (1..={MAX_LEVEL_NAME_BYTES})",
+                l.level.len()
+            )));
         }
-        let mut fractions = vec![("success".to_string(), l.success)];
-        for (test, split) in [("sl_box", &l.sl_box), ("sl_physical", &l.sl_physical)] {
-            let Some(split) = split else {
-                return Err(Status::invalid_argument(format!(
-                    "level {}: {test} is missing",
-                    l.level
-                )));
-            };
-            if split.feasible_episodes > l.episodes {
-                return Err(Status::invalid_argument(format!(
-                    "level {}: {test}.feasible_episodes = {} exceeds its {} episodes",
-                    l.level, split.feasible_episodes, l.episodes
-                )));
-            }
-            fractions.push((format!("{test}.feasible"), split.feasible));
-            fractions.extend(split.success_sl.map(|v| (format!("{test}.success_sl"), v)));
-            fractions.extend(
-                split
-                    .success_no_sl
-                    .map(|v| (format!("{test}.success_no_sl"), v)),
-            );
+        if let Some(known) = levels
+            && !known.iter().any(|k| k == &l.level)
+        {
+            return Err(invalid(format!(
+                "level {:?} is not one this run evaluates ({})",
+                l.level,
+                known.join(", ")
+            )));
         }
-        for (name, v) in fractions {
-            if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
-                return Err(Status::invalid_argument(format!(
+        if e.levels[..i].iter().any(|o| o.level == l.level) {
+            return Err(invalid(format!("level {} is reported twice", l.level)));
+        }
+        let n = l.episodes;
+        if n == 0 || n > MAX_EPISODES {
+            return Err(invalid(format!(
+                "level {}: episodes = {n} is not in 1..={MAX_EPISODES}",
+                l.level
+            )));
+        }
+        let fraction = |name: &str, v: f64| -> Result<(), Status> {
+            if v.is_finite() && (0.0..=1.0).contains(&v) {
+                Ok(())
+            } else {
+                Err(invalid(format!(
                     "level {}: {name} = {v} is not a fraction in [0, 1]",
                     l.level
+                )))
+            }
+        };
+        fraction("success", l.success)?;
+        let Some(successes) = whole_count(l.success, n) else {
+            return Err(invalid(format!(
+                "level {}: success = {} is not a whole number of its {n} episodes",
+                l.level, l.success
+            )));
+        };
+        for (test, split) in [("sl_box", &l.sl_box), ("sl_physical", &l.sl_physical)] {
+            let Some(split) = split else {
+                return Err(invalid(format!("level {}: {test} is missing", l.level)));
+            };
+            let fe = split.feasible_episodes;
+            if fe > n {
+                return Err(invalid(format!(
+                    "level {}: {test}.feasible_episodes = {fe} exceeds its {n} episodes",
+                    l.level
+                )));
+            }
+            fraction(&format!("{test}.feasible"), split.feasible)?;
+            if whole_count(split.feasible, n) != Some(fe as u64) {
+                return Err(invalid(format!(
+                    "level {}: {test}.feasible = {} but feasible_episodes / episodes = {fe} / {n}",
+                    l.level, split.feasible
+                )));
+            }
+            let mut total = 0u64;
+            for (side, v, count) in [
+                ("success_sl", split.success_sl, fe),
+                ("success_no_sl", split.success_no_sl, n - fe),
+            ] {
+                match (v, count) {
+                    (None, 0) => {}
+                    (Some(v), c) if c > 0 => {
+                        fraction(&format!("{test}.{side}"), v)?;
+                        let Some(k) = whole_count(v, c) else {
+                            return Err(invalid(format!(
+                                "level {}: {test}.{side} = {v} is not a whole number of its {c} \
+                                 episodes",
+                                l.level
+                            )));
+                        };
+                        total += k;
+                    }
+                    (Some(v), _) => {
+                        return Err(invalid(format!(
+                            "level {}: {test}.{side} = {v}, but that side has no episodes",
+                            l.level
+                        )));
+                    }
+                    (None, c) => {
+                        return Err(invalid(format!(
+                            "level {}: {test}.{side} is missing, but that side has {c} episodes",
+                            l.level
+                        )));
+                    }
+                }
+            }
+            if total != successes {
+                return Err(invalid(format!(
+                    "level {}: {test} splits {total} successes, but success = {} is {successes} \
+                     of {n} episodes",
+                    l.level, l.success
                 )));
             }
         }
         if !(l.mean_length.is_finite() && l.mean_length >= 0.0) {
-            return Err(Status::invalid_argument(format!(
+            return Err(invalid(format!(
                 "level {}: mean_length = {} is not a finite non-negative number",
                 l.level, l.mean_length
             )));
@@ -230,7 +344,7 @@ impl Learner for LearnerService {
         request: Request<Evaluation>,
     ) -> Result<Response<ReportEvaluationResponse>, Status> {
         let e = request.into_inner();
-        check_evaluation(&e)?;
+        check_evaluation(&e, self.state.levels.as_deref(), self.state.hub.version())?;
         tracing::info!(
             learner_step = e.learner_step,
             version = e.weights_version,

@@ -311,7 +311,8 @@ pub fn run_learner(args: LearnerArgs) -> anyhow::Result<()> {
         };
         let replay = ReplayClient::new(replay);
 
-        let state = learner::LearnerState::new();
+        let state = learner::LearnerState::new()
+            .with_levels(cfg.eval.levels.iter().map(|l| l.name()));
         let svc = LearnerServer::new(learner::LearnerService::new(state.clone()))
             .max_decoding_message_size(learner::service::MAX_MESSAGE_BYTES)
             .max_encoding_message_size(learner::service::MAX_MESSAGE_BYTES);
