@@ -170,7 +170,7 @@ pub async fn train(
             .await
         })
     };
-    let state = LearnerState::new();
+    let state = LearnerState::new().with_levels(cfg.eval.levels.iter().map(|l| l.name()));
     if let Some(h) = &opts.handles {
         let _ = h.set(SystemHandles {
             learner: state.clone(),
