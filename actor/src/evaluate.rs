@@ -434,3 +434,131 @@ async fn report(client: &mut LearnerClient<AuthChannel>, e: &Evaluation) {
         tracing::warn!(%status, "could not report the evaluation to the learner");
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use env::{Grid, Rect};
+
+    /// A straight-line episode (the straight policy) from `start` to `goal` in `grid`.
+    fn straight(grid: Grid, start: [f64; 2], goal: [f64; 2]) -> EvaluatedEpisode {
+        EvaluatedEpisode::new(
+            env::straight_line_episode(grid, Level::Medium, 1, start, goal).expect("a valid start"),
+        )
+    }
+
+    #[test]
+    fn both_tests_split_success_on_their_own_episodes() {
+        // A wall with a 6-cell gap: the straight line passes physically but not the box test.
+        let mut gap = Grid::empty();
+        gap.fill_rect(Rect {
+            x: 15,
+            y: 0,
+            w: 1,
+            h: 32,
+        });
+        gap.clear_rect(Rect {
+            x: 15,
+            y: 12,
+            w: 1,
+            h: 6,
+        });
+        let (s, g) = ([5.5, 15.5], [25.5, 15.5]);
+        let through = straight(gap, s, g);
+        assert!(through.episode.is_success() && through.sl_physical && !through.sl_box);
+        let open = straight(Grid::empty(), s, g);
+        assert!(open.episode.is_success() && open.sl_physical && open.sl_box);
+        let blocked = straight(gap, [5.5, 5.5], [25.5, 5.5]);
+        assert!(!blocked.episode.is_success() && !blocked.sl_physical && !blocked.sl_box);
+
+        let r = summarise(Level::Medium, &[through, open, blocked]);
+        assert_eq!((r.episodes, r.success), (3, 2.0 / 3.0));
+        assert_eq!(
+            r.sl_box,
+            SlSplit {
+                feasible_episodes: 1,
+                feasible: 1.0 / 3.0,
+                success_sl: Some(1.0),
+                success_no_sl: Some(0.5),
+            }
+        );
+        assert_eq!(
+            r.sl_physical,
+            SlSplit {
+                feasible_episodes: 2,
+                feasible: 2.0 / 3.0,
+                success_sl: Some(1.0),
+                success_no_sl: Some(0.0),
+            }
+        );
+        // No infeasible episodes: the no-SL success is absent, not 0.
+        let all_open = summarise(Level::Medium, &[straight(Grid::empty(), s, g)]);
+        assert_eq!(all_open.sl_box.success_no_sl, None);
+        assert_eq!(all_open.to_wire().sl_box.unwrap().success_no_sl, None);
+
+        // The JSON names say which test each number is for.
+        let v = serde_json::to_value(&r).unwrap();
+        for test in ["sl_box", "sl_physical"] {
+            for key in [
+                "feasible_episodes",
+                "feasible",
+                "success_sl",
+                "success_no_sl",
+            ] {
+                assert!(v[test].get(key).is_some(), "{test}.{key} in {v}");
+            }
+        }
+        assert!(v.get("sl_feasible").is_none() && v.get("success_sl").is_none());
+        let back: LevelResult = serde_json::from_value(v).unwrap();
+        assert_eq!(back, r);
+
+        // The table: the report's columns (box) first, then ours.
+        let e = Evaluation {
+            learner_step: 1,
+            weights_version: 1,
+            levels: vec![r],
+            is_final: true,
+        };
+        let t = e.table();
+        let header = t.lines().next().unwrap();
+        assert!(
+            header.find("box").unwrap() < header.find("physical").unwrap(),
+            "{t}"
+        );
+        let row = t.lines().nth(2).unwrap();
+        let cells: Vec<&str> = row.split_whitespace().collect();
+        assert_eq!(
+            cells,
+            [
+                "medium",
+                "3",
+                "66.7%",
+                "33.3%",
+                "100.0%",
+                "50.0%",
+                "66.7%",
+                "100.0%",
+                "0.0%",
+                &format!("{:.1}", e.levels[0].mean_length)
+            ],
+            "{t}"
+        );
+    }
+
+    #[test]
+    fn evaluated_episode_lines_are_episode_lines_plus_both_verdicts() {
+        let ep = straight(Grid::empty(), [5.5, 15.5], [25.5, 15.5]);
+        let line = serde_json::to_string(&ep).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&line).unwrap();
+        assert_eq!(
+            (v["sl_box"].as_bool(), v["sl_physical"].as_bool()),
+            (Some(true), Some(true))
+        );
+        // A reader of the episode schema ignores the two fields.
+        let plain: Episode = serde_json::from_str(&line).unwrap();
+        assert_eq!(plain, ep.episode);
+        plain.validate().unwrap();
+        let back: EvaluatedEpisode = serde_json::from_str(&line).unwrap();
+        assert_eq!(back, ep);
+    }
+}

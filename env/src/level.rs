@@ -24,7 +24,16 @@
 //! `docs/levels.md` lists every rule and where it comes from.
 //!
 //! # Calibration against the report (SL-feasible fraction of the test episodes)
-//! (figures filled in below once measured)
+//! `hwr workspaces stats --level L --count 100 --episodes 1000 --seed S` (S = 0, 1, 2), as
+//! `sl_box` (the report's clearance-box test) / `sl_physical` (the straight policy under the
+//! collision rule): easy 0.880 / 0.979, 0.863 / 0.962, 0.857 / 0.957 (report 87–90%); medium
+//! 0.570 / 0.784, 0.560 / 0.760, 0.577 / 0.751 (report 55–59%); hard 0.002 / 0.788,
+//! 0.006 / 0.762, 0.002 / 0.749 (report 1%). Seed 11: easy 0.870 / 0.959, medium
+//! 0.584 / 0.795, hard 0.005 / 0.803. The box test matches the report on every level; the
+//! test `calibration_box_test_matches_the_report` holds it to bands. Before issue 10 the table
+//! showed only the physical test, the easy goal cap was missing and hard had one fixed passage
+//! per workspace: hard read 0.74–0.80. Our hard physical figure is above the authors' ≈ 0.50;
+//! `docs/levels.md` has what we measured about it.
 
 use std::fmt;
 use std::str::FromStr;

@@ -246,3 +246,55 @@ impl Learner for LearnerService {
         Ok(Response::new(ReportEvaluationResponse {}))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proto::learner::v1::{LevelResult, SlSplit};
+
+    fn level() -> LevelResult {
+        let split = SlSplit {
+            feasible_episodes: 3,
+            feasible: 0.3,
+            success_sl: Some(0.9),
+            success_no_sl: None,
+        };
+        LevelResult {
+            level: "medium".into(),
+            episodes: 10,
+            success: 0.5,
+            mean_length: 12.0,
+            sl_box: Some(split),
+            sl_physical: Some(split),
+        }
+    }
+
+    fn check(l: LevelResult) -> Result<(), Status> {
+        check_evaluation(&Evaluation {
+            learner_step: 1,
+            weights_version: 1,
+            levels: vec![l],
+            r#final: false,
+        })
+    }
+
+    #[test]
+    fn evaluation_reports_are_checked_per_straight_line_test() {
+        check(level()).unwrap();
+        let mut l = level();
+        l.sl_physical = None;
+        let e = check(l).unwrap_err();
+        assert!(e.message().contains("sl_physical is missing"), "{e:?}");
+        let mut l = level();
+        l.sl_box.as_mut().unwrap().success_no_sl = Some(1.5);
+        let e = check(l).unwrap_err();
+        assert!(e.message().contains("sl_box.success_no_sl = 1.5"), "{e:?}");
+        let mut l = level();
+        l.sl_box.as_mut().unwrap().feasible = f64::NAN;
+        assert!(check(l).unwrap_err().message().contains("sl_box.feasible"));
+        let mut l = level();
+        l.sl_physical.as_mut().unwrap().feasible_episodes = 11;
+        let e = check(l).unwrap_err();
+        assert!(e.message().contains("exceeds its 10 episodes"), "{e:?}");
+    }
+}
