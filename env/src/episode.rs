@@ -394,10 +394,8 @@ mod tests {
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
-    #[test]
-    fn sl_physical_follows_the_straight_line() {
-        let g = Grid::empty();
-        assert!(sl_physical(&g, [5.0, 5.0], [26.0, 26.0]));
+    /// Column 15 blocked from top to bottom.
+    fn column_15() -> Grid {
         let mut wall = Grid::empty();
         wall.fill_rect(Rect {
             x: 15,
@@ -405,6 +403,14 @@ mod tests {
             w: 1,
             h: 32,
         });
+        wall
+    }
+
+    #[test]
+    fn sl_physical_follows_the_straight_line() {
+        let g = Grid::empty();
+        assert!(sl_physical(&g, [5.0, 5.0], [26.0, 26.0]));
+        let wall = column_15();
         assert!(!sl_physical(&wall, [5.0, 5.0], [26.0, 26.0]));
         // A gap the straight line passes through: cells 12..=18 free in column 15, line at y = 15.
         let mut gap = wall;
@@ -442,13 +448,7 @@ mod tests {
         // A wall across the line with a 7-cell gap (rows 12..=18) at column 15: the walk along
         // row 15 sees rows 12..=18 there, all free. A 6-cell gap (12..=17) leaves row 18 in the
         // window: the box test fails where the collision rule lets the line through.
-        let mut wall = Grid::empty();
-        wall.fill_rect(Rect {
-            x: 15,
-            y: 0,
-            w: 1,
-            h: 32,
-        });
+        let wall = column_15();
         let mut gap7 = wall;
         gap7.clear_rect(Rect {
             x: 15,
