@@ -539,7 +539,7 @@ mod tests {
                 "66.7%",
                 "100.0%",
                 "0.0%",
-                &format!("{:.1}", e.levels[0].mean_length)
+                format!("{:.1}", e.levels[0].mean_length).as_str()
             ],
             "{t}"
         );

@@ -8,8 +8,10 @@
 //! - [`weights`]: [`watch_weights`], the background task that follows the learner's broadcast.
 //! - [`runtime`]: [`run_actor`], the async actor: core thread → insert stream, with backpressure,
 //!   reconnects and resends of unacknowledged batches.
-//! - [`evaluate`]: deterministic evaluation on the test buffers ([`evaluate_level`]), the report's
-//!   table columns ([`LevelResult`]), and the evaluator role ([`run_evaluator`]).
+//! - [`evaluate`]: deterministic evaluation on the test episodes ([`evaluate_level`] on an
+//!   [`env::TestLevel`]), the report's table columns ([`LevelResult`], with the SL columns split
+//!   by both straight-line tests, [`SlSplit`]), episodes with both verdicts
+//!   ([`EvaluatedEpisode`]), and the evaluator role ([`run_evaluator`]).
 //!
 //! # Architecture invariants
 //! - **One batched forward per step** over all of an actor's environments.
@@ -28,7 +30,9 @@ pub mod weights;
 
 pub use config::{ActorConfig, EvalConfig, WorldConfig};
 pub use core::{ActorCore, ActorStats};
-pub use evaluate::{Evaluation, LevelResult, evaluate_level, run_evaluator};
+pub use evaluate::{
+    EvaluatedEpisode, Evaluation, LevelResult, SlSplit, evaluate_level, run_evaluator,
+};
 pub use latent::{Encoder, Latents, SharedEncoder, load_encoder};
 pub use runtime::{ActorSummary, run_actor};
 pub use weights::{WeightsUpdate, watch_weights};
