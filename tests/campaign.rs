@@ -8,28 +8,14 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+mod common;
+
 const HWR: &str = env!("CARGO_BIN_EXE_hwr");
 
 /// Updates of each run: enough for the stop to land in the middle.
 const UPDATES: u64 = 3_000;
 /// The learner's checkpoint interval.
 const CKPT_EVERY: u64 = 500;
-
-fn cae(dir: &Path) -> PathBuf {
-    let out = dir.join("cae.safetensors");
-    let o = Command::new(HWR)
-        .args(["cae", "train", "--workspaces", "64", "--epochs", "1"])
-        .args(["--batch", "32", "--threads", "1", "--out"])
-        .arg(&out)
-        .output()
-        .expect("run hwr cae train");
-    assert!(
-        o.status.success(),
-        "hwr cae train failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    out
-}
 
 fn write_campaign(dir: &Path) -> PathBuf {
     let base = dir.join("tiny.toml");
@@ -74,7 +60,7 @@ act_dim = 2
 capacity = 20000
 rate_limiter = {{ samples_per_insert = 32.0, min_size_to_sample = 500 }}
 "#,
-            cae = cae(dir).display()
+            cae = common::tiny_cae(dir).display()
         ),
     )
     .expect("write base config");

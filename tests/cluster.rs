@@ -437,6 +437,18 @@ fn bad_input_fails_fast_and_says_why() {
     );
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("--actors"), "{err}");
+    for bad in ["replay=1", "learner", "learner=-1"] {
+        let (code, err) = run_quick(
+            &["cluster", "up", "--config", cfg, "--role-restarts", bad],
+            Duration::from_secs(10),
+        );
+        assert_eq!(code, Some(2), "--role-restarts {bad}: {err}");
+        assert!(err.contains("--role-restarts"), "{err}");
+    }
+    assert!(
+        !dir.path().join("runs").join("bad").exists(),
+        "bad flags changed nothing"
+    );
 
     // A peer that is not there: a clear error within the connect timeout, not a hang.
     let (code, err) = run_quick(

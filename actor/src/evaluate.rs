@@ -13,8 +13,6 @@ use env::{Env, Episode, Level, Recorder, TestEpisode, TestLevel};
 use model::Policy;
 use proto::learner::v1 as wire;
 use proto::learner::v1::learner_client::LearnerClient;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
 use transport::AuthChannel;
@@ -347,6 +345,17 @@ pub fn curve_last_step(path: &Path) -> Option<u64> {
         .max()
 }
 
+/// The last readable final evaluation in a curve file, if any: an evaluator restarted after
+/// writing it (killed before it could exit) returns it instead of evaluating the same weights
+/// again.
+pub fn curve_final(path: &Path) -> Option<Evaluation> {
+    let text = std::fs::read_to_string(path).ok()?;
+    text.lines()
+        .filter_map(|l| serde_json::from_str::<Evaluation>(l).ok())
+        .filter(|e| e.is_final)
+        .last()
+}
+
 /// The evaluator role: evaluates whenever the weights advance by `every_updates` learner
 /// updates (appending to `dir/evaluations.jsonl` and reporting to the learner), and once the
 /// learner reports `finished`, evaluates its final weights with `episodes` per level and
@@ -376,6 +385,7 @@ pub async fn run_evaluator(
     let watcher = tokio::spawn(watch_weights(learner.clone(), wtx, stop_rx));
     let mut status_client = learner;
     let mut last_eval_step: Option<u64> = curve_last_step(&dir.join(CURVE_FILE));
+    let done_final = curve_final(&dir.join(CURVE_FILE));
     let mut tick = tokio::time::interval(Duration::from_millis(500));
     tokio::pin!(shutdown);
 
@@ -424,6 +434,11 @@ pub async fn run_evaluator(
                     && let Some(w) = held
                     && w.version >= status.weights_version
                 {
+                    if let Some(e) = done_final.as_ref().filter(|e| e.learner_step == w.learner_step) {
+                        tracing::info!(step = e.learner_step, "the final evaluation of these weights is already in the curve");
+                        report(&mut status_client, e).await;
+                        break Some(e.clone());
+                    }
                     let e = eval(w, cfg.episodes, true).await?;
                     append_jsonl(&dir.join(CURVE_FILE), &e)?;
                     report(&mut status_client, &e).await;

@@ -42,6 +42,11 @@ pub struct ActorSummary {
 #[derive(Clone, Debug, Default)]
 pub struct ActorProgress {
     pub env_steps: u64,
+    /// The writer id this process inserts as (`actor-<id>-<nonce>`).
+    pub writer: String,
+    /// Batches the replay server acknowledged. Sequence numbers start at 1 and are acknowledged
+    /// in order, so this is also the writer's last acknowledged sequence number.
+    pub batches_acked: u64,
     pub transitions_acked: u64,
     pub weights_version: u64,
 }
@@ -96,6 +101,7 @@ pub async fn run_actor_core(
     };
 
     let mut sender = Sender::new(&cfg, replay, id);
+    progress.send_modify(|p| p.writer = sender.writer.clone());
     tokio::pin!(shutdown);
     let mut stopping = false;
     loop {
@@ -114,7 +120,10 @@ pub async fn run_actor_core(
                             let _ = stop_tx.send(true);
                         }
                     }
-                    progress.send_modify(|p| p.transitions_acked = sender.transitions_acked);
+                    progress.send_modify(|p| {
+                        p.batches_acked = sender.batches_acked;
+                        p.transitions_acked = sender.transitions_acked;
+                    });
                 }
                 None => break,
             },
@@ -147,7 +156,10 @@ pub async fn run_actor_core(
         ),
     }
     watcher.abort();
-    progress.send_modify(|p| p.transitions_acked = sender.transitions_acked);
+    progress.send_modify(|p| {
+        p.batches_acked = sender.batches_acked;
+        p.transitions_acked = sender.transitions_acked;
+    });
     Ok(ActorSummary {
         id,
         stats,

@@ -18,6 +18,9 @@ pub struct RoleSpec {
     pub program: PathBuf,
     /// Arguments, without the program itself.
     pub args: Vec<String>,
+    /// Arguments appended after `args` when the role is restarted (not on its first start), e.g.
+    /// `--resume` for a learner that continues from its newest checkpoint.
+    pub restart_args: Vec<String>,
     /// Extra environment variables; the supervisor's own environment is inherited.
     pub env: Vec<(String, String)>,
     /// What happens when the process crashes.
@@ -107,6 +110,7 @@ impl RoleSpec {
             name: name.into(),
             program: program.into(),
             args: Vec::new(),
+            restart_args: Vec::new(),
             env: Vec::new(),
             kind: RoleKind::Critical,
             on_clean_exit: CleanExit::Unexpected,
@@ -138,6 +142,16 @@ impl RoleSpec {
         S: Into<String>,
     {
         self.args.extend(args.into_iter().map(Into::into));
+        self
+    }
+
+    /// Appends arguments given only when the role is restarted (see [`RoleSpec::restart_args`]).
+    pub fn restart_args<I, S>(mut self, args: I) -> Self
+    where
+        I: IntoIterator<Item = S>,
+        S: Into<String>,
+    {
+        self.restart_args.extend(args.into_iter().map(Into::into));
         self
     }
 

@@ -631,17 +631,21 @@ impl Supervisor {
         } else {
             format!("restarting (restart {restarts})")
         };
+        let mut args = spec.args.clone();
+        if restarts > 0 {
+            args.extend(spec.restart_args.iter().cloned());
+        }
         writeln!(
             file,
             "--- hwr supervisor: {what} {}: {} {}",
             spec.name,
             spec.program.display(),
-            spec.args.join(" ")
+            args.join(" ")
         )
         .map_err(log_error)?;
         let request = SpawnRequest {
             program: spec.program.clone(),
-            args: spec.args.clone(),
+            args,
             env: spec.env.clone(),
             log: file,
             death_signal: self.config.parent_death_signal,

@@ -260,7 +260,9 @@ async fn crashed_restartable_role_is_restarted_with_capped_backoff() -> TestResu
             "50",
             "--exit-code",
             "1",
-        ]),
+        ])
+        // Given on restarts only (as the cluster gives the learner `--resume`).
+        .restart_args(["--term-delay-ms", "0"]),
     )
     .await?;
 
@@ -318,6 +320,13 @@ async fn crashed_restartable_role_is_restarted_with_capped_backoff() -> TestResu
     assert!(gaps[3] < 400, "backoff not capped: {gaps:?}");
     let log = log_text(dir.path(), "actor-0");
     assert!(log.contains("restarting (restart 4) actor-0"), "{log}");
+    let starts: Vec<&str> = log.lines().filter(|l| l.contains("starting") && l.contains("actor-0:")).collect();
+    assert_eq!(starts.len(), 5, "{log}");
+    assert!(!starts[0].contains("--term-delay-ms"), "restart arguments on the first start: {log}");
+    assert!(
+        starts[1..].iter().all(|l| l.ends_with("--term-delay-ms 0")),
+        "restart arguments missing on a restart: {log}"
+    );
     assert!(log.contains("exited with status 1"), "{log}");
     let all = pids_in(&pids);
     assert_eq!(all.len(), 6, "replay-server + five actor processes");

@@ -1,6 +1,7 @@
 //! The weight broadcast: newest wins.
 
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use proto::learner::v1::Weights;
 use tokio::sync::watch;
@@ -10,6 +11,8 @@ use tokio::sync::watch;
 #[derive(Clone)]
 pub struct WeightsHub {
     tx: Arc<watch::Sender<Option<Arc<Weights>>>>,
+    /// Versions published from now on are above this ([`WeightsHub::continue_after`]).
+    floor: Arc<AtomicU64>,
 }
 
 impl Default for WeightsHub {
@@ -21,14 +24,26 @@ impl Default for WeightsHub {
 impl WeightsHub {
     pub fn new() -> Self {
         let (tx, _rx) = watch::channel(None);
-        WeightsHub { tx: Arc::new(tx) }
+        WeightsHub {
+            tx: Arc::new(tx),
+            floor: Arc::new(AtomicU64::new(0)),
+        }
     }
 
-    /// Publishes `actor` bytes as the next version and returns that version (1 first).
+    /// Numbers every later publication above `version`: a restarted learner continues after the
+    /// highest version its previous process published, so watchers (which take only versions
+    /// above the one they hold) accept its weights.
+    pub fn continue_after(&self, version: u64) {
+        self.floor.fetch_max(version, Ordering::SeqCst);
+    }
+
+    /// Publishes `actor` bytes as the next version and returns that version (1 first, or one
+    /// above [`WeightsHub::continue_after`]'s).
     pub fn publish(&self, learner_step: u64, actor: Vec<u8>) -> u64 {
         let mut version = 0;
+        let floor = self.floor.load(Ordering::SeqCst);
         self.tx.send_modify(|cur| {
-            version = cur.as_ref().map_or(0, |w| w.version) + 1;
+            version = cur.as_ref().map_or(0, |w| w.version).max(floor) + 1;
             *cur = Some(Arc::new(Weights {
                 version,
                 learner_step,
@@ -52,9 +67,11 @@ impl WeightsHub {
         self.tx.borrow().clone()
     }
 
-    /// The newest version, 0 before the first publication.
+    /// The newest version (or [`WeightsHub::continue_after`]'s, if higher), 0 before the first
+    /// publication.
     pub fn version(&self) -> u64 {
-        self.tx.borrow().as_ref().map_or(0, |w| w.version)
+        let floor = self.floor.load(Ordering::SeqCst);
+        self.tx.borrow().as_ref().map_or(0, |w| w.version).max(floor)
     }
 
     pub fn subscribe(&self) -> watch::Receiver<Option<Arc<Weights>>> {
@@ -82,5 +99,17 @@ mod tests {
             (3, 30, &[3u8][..])
         );
         assert!(!rx.has_changed().unwrap());
+    }
+
+    #[test]
+    fn a_continued_hub_numbers_above_the_previous_process() {
+        let hub = WeightsHub::new();
+        hub.continue_after(41);
+        assert_eq!(hub.version(), 41, "checkpoints record the floor before a publication");
+        assert_eq!(hub.publish(10, vec![1]), 42);
+        // A lower floor (an older checkpoint's version) changes nothing.
+        hub.continue_after(7);
+        assert_eq!(hub.publish(20, vec![2]), 43);
+        assert_eq!(hub.version(), 43);
     }
 }

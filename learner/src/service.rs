@@ -367,11 +367,12 @@ mod tests {
     use proto::learner::v1::{LevelResult, SlSplit};
 
     fn level() -> LevelResult {
+        // 10 episodes, 5 successes: 3 of the 4 straight-line feasible ones, 2 of the other 6.
         let split = SlSplit {
-            feasible_episodes: 3,
-            feasible: 0.3,
-            success_sl: Some(0.9),
-            success_no_sl: None,
+            feasible_episodes: 4,
+            feasible: 0.4,
+            success_sl: Some(0.75),
+            success_no_sl: Some(2.0 / 6.0),
         };
         LevelResult {
             level: "medium".into(),
@@ -389,7 +390,7 @@ mod tests {
             weights_version: 1,
             levels: vec![l],
             r#final: false,
-        })
+        }, None, 1)
     }
 
     #[test]

@@ -109,11 +109,15 @@ pub async fn run(
         intra_op_threads = tch::get_num_threads(),
         "learner model ready"
     );
+    let versions = VersionFile(opts.dir.join(VERSION_FILE));
+    if opts.resume {
+        // Above every version a previous process published, even one newer than the checkpoint
+        // (actors and the evaluator hold those and take only higher ones).
+        state.hub.continue_after(version.max(versions.read()));
+    }
     if ddpg.step() > 0 {
         // A resumed learner publishes at once, so actors don't fall back to random actions.
-        state
-            .hub
-            .publish_version(version + 1, ddpg.step(), ddpg.actor_bytes()?);
+        versions.record(state.hub.publish(ddpg.step(), ddpg.actor_bytes()?));
     }
     state.set_progress(|p| {
         p.learner_step = ddpg.step();
@@ -163,6 +167,37 @@ pub async fn run(
 
 /// Keeps a sample stream open and its batches queued. Reopens on deadline (the rate limiter held
 /// the batch back, e.g. during warm-up) and on errors, with capped backoff for the latter.
+/// The learner folder's record of the highest weights version it published (see
+/// [`VersionFile`]).
+pub const VERSION_FILE: &str = "weights_version";
+
+/// `dir/weights_version`: rewritten (write, rename; no fsync: it has to survive the process, not
+/// the machine) after each publication, read by a learner resumed in the same folder, which
+/// then numbers its weights above it. A checkpoint's own version can be older: publications
+/// happen more often than checkpoints.
+struct VersionFile(PathBuf);
+
+impl VersionFile {
+    /// The recorded version; 0 if there is none (or it is unreadable, which a warning says).
+    fn read(&self) -> u64 {
+        match fs::read_to_string(&self.0) {
+            Ok(text) => text.trim().parse().unwrap_or_else(|_| {
+                tracing::warn!(path = %self.0.display(), "unreadable weights version record; ignoring it");
+                0
+            }),
+            Err(_) => 0,
+        }
+    }
+
+    fn record(&self, version: u64) {
+        let tmp = self.0.with_extension("tmp");
+        let written = fs::write(&tmp, format!("{version}\n")).and_then(|()| fs::rename(&tmp, &self.0));
+        if let Err(e) = written {
+            tracing::warn!(path = %self.0.display(), error = %e, "cannot record the weights version");
+        }
+    }
+}
+
 async fn sample_loop(
     cfg: LearnerConfig,
     replay: ReplayClient,
@@ -314,6 +349,7 @@ fn update_loop(
 ) -> Result<LearnerSummary, LearnerError> {
     let _name = model::os::ThreadName::set(UPDATE_THREAD_NAME);
     let ckpt_dir = dir.join("checkpoints");
+    let versions = VersionFile(dir.join(VERSION_FILE));
     let mut metrics = MetricsFile::open(dir)?;
     let (obs_dim, act_dim) = (ddpg.config().obs_dim, ddpg.config().act_dim);
     let device = ddpg.device();
@@ -359,6 +395,7 @@ fn update_loop(
         let step = m.step;
         if step.is_multiple_of(cfg.publish_every) {
             last_published = state.hub.publish(step, ddpg.actor_bytes()?);
+            versions.record(last_published);
         }
         if step.is_multiple_of(cfg.metrics_every) {
             let (t0, s0) = window;
@@ -402,7 +439,7 @@ fn update_loop(
     if step > 0
         && (last_published == 0 || state.hub.latest().is_none_or(|w| w.learner_step != step))
     {
-        state.hub.publish(step, ddpg.actor_bytes()?);
+        versions.record(state.hub.publish(step, ddpg.actor_bytes()?));
     }
     if step > start_step || last_ckpt.is_none() {
         last_ckpt = Some(write_ckpt(&ddpg, state.hub.version())?);

@@ -682,7 +682,7 @@ fn config_round_trips_through_toml_style_serde_and_rejects_unknown_keys() {
 fn unit_action_backward_matches_autograd() {
     use crate::ddpg::UnitActions;
     tch::manual_seed(3);
-    let mut z = Tensor::randn([6, 2], (Kind::Float, Device::Cpu)) * 2.0;
+    let z = Tensor::randn([6, 2], (Kind::Float, Device::Cpu)) * 2.0;
     let _ = z.get(2).fill_(3e-7);
     let z = z.set_requires_grad(true);
     let da = Tensor::randn([6, 2], (Kind::Float, Device::Cpu));

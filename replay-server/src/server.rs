@@ -426,6 +426,15 @@ impl ReplayServer {
             .collect()
     }
 
+    /// Each table's last stored sequence number per writer id, by table name.
+    pub fn writer_sequences(&self) -> Vec<(String, std::collections::HashMap<String, u64>)> {
+        self.core
+            .tables
+            .iter()
+            .map(|t| (t.name().to_string(), t.writer_sequences()))
+            .collect()
+    }
+
     /// Prometheus text exposition of every table's counters.
     pub fn metrics_text(&self) -> String {
         crate::metrics::render(&self.info(), self.core.started.elapsed())

@@ -462,6 +462,7 @@ impl Table {
             waiting: &self.inserts_waiting,
             blocked_ns: &self.insert_blocked_ns,
         };
+        let mut gap_logged = false;
         loop {
             let notified = self.insert_ready.notified();
             tokio::pin!(notified);
@@ -491,6 +492,14 @@ impl Table {
                                 duplicate: true,
                                 lsn,
                             });
+                        }
+                        Some(&last) if seq > last + 1 && !gap_logged => {
+                            gap_logged = true;
+                            // The writer forgets a batch only once it is acknowledged, so a gap
+                            // means acknowledged batches are not here (a restart from a
+                            // checkpoint with the log off).
+                            tracing::warn!(table = %self.cfg.name, writer = w, from = last + 1, to = seq - 1,
+                                "writer skipped sequence numbers: batches acknowledged to it are missing");
                         }
                         None if st.writers.len() >= MAX_WRITERS => {
                             return Err(TableError::TooManyWriters {
@@ -652,6 +661,12 @@ impl Table {
         self.lock().closed = true;
         self.insert_ready.notify_waiters();
         self.sample_ready.notify_waiters();
+    }
+
+    /// The last sequence number stored for each writer id (what exactly-once delivery and an
+    /// audit of acknowledged inserts check against).
+    pub fn writer_sequences(&self) -> HashMap<String, u64> {
+        self.lock().writers.clone()
     }
 
     pub fn stats(&self) -> TableStats {

@@ -303,6 +303,7 @@ fn run_all(c: &Campaign, args: &RunArgs) -> anyhow::Result<Ended> {
             grace: args.grace,
             health_timeout: args.health_timeout,
             max_restarts: 5,
+            role_restarts: Vec::new(),
             resume: checkpoint.is_some(),
             json: false,
         });

@@ -10,15 +10,30 @@
 //! How the run ends: the evaluator exits 0 after the final evaluation (it has written
 //! `summary.json`); the supervisor then stops every role (SIGTERM, grace, SIGKILL; actors and
 //! evaluator first, then the learner, which writes a final checkpoint, then the replay server).
-//! A crashed actor is restarted with capped backoff; a crashed replay-server, learner or
-//! evaluator stops the run with a message naming it and its log. Ctrl-C/SIGTERM stops every
-//! child the same way. Exit status: 0 completed, 1 a role failed, 130 stopped on request.
+//! A crashed role is restarted with capped backoff (1 s doubling to 30 s), up to
+//! `--max-restarts` (per kind: `--role-restarts`) times, after which the run stops with a message
+//! naming it and its log:
+//! - the replay server on the same port, from its newest checkpoint and the write-ahead log after
+//!   it (`<run>/replay/` unless `[replay] checkpoint_dir` says otherwise), so nothing it
+//!   acknowledged is lost; actors resend what it had not acknowledged, the learner's sampler
+//!   reconnects;
+//! - the learner with `--resume`: its newest checkpoint, weights versions numbered above the last
+//!   ones it published (`learner/weights_version`); actors and the evaluator reconnect. With
+//!   `[learner] checkpoint_every = 0` a learner crash ends the run;
+//! - the evaluator, which continues the curve after its last line;
+//! - an actor, with a fresh writer id; each appends its acknowledged counts to
+//!   `actors/actor-<i>.acks`.
+//!
+//! Ctrl-C/SIGTERM stops every child the same way. Exit status: 0 completed, 1 a role failed,
+//! 130 stopped on request.
 //!
 //! ```text
 //! runs/<name>/config.toml        the effective experiment (every role reads this file)
 //! runs/<name>/logs/<role>.log    each role's stdout and stderr, with supervisor lines
 //! runs/<name>/learner/           metrics.jsonl, checkpoints/step-…/, learner.json
 //! runs/<name>/actors/actor-<i>.json   each actor's summary when it stopped
+//! runs/<name>/actors/actor-<i>.acks   each actor process's acknowledged counts, one line per advance
+//! runs/<name>/replay/            the replay server's checkpoints and write-ahead log
 //! runs/<name>/evaluations.jsonl  the learning curve (the evaluator)
 //! runs/<name>/evaluation.txt     the final table (the evaluator)
 //! runs/<name>/summary.json       ClusterSummary (the evaluator's RunSummary, completed here)
@@ -37,7 +52,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
-use deploy::{Backoff, Ending, RoleSpec, Supervisor, SupervisorConfig, free_loopback_addr};
+use deploy::{
+    Backoff, CleanExit, Ending, RoleSpec, Supervisor, SupervisorConfig, free_loopback_addr,
+};
 use hwr::ExperimentConfig;
 use hwr::system::{ReplaySummary, progress_line};
 use proto::learner::v1::LearnerStatus;
@@ -66,8 +83,14 @@ pub enum ClusterCommand {
 #[derive(Args, Debug)]
 #[command(after_long_help = "\
 Starts replay-server, learner, N actors and the evaluator as separate processes on free loopback
-ports, waits for each to report healthy, and supervises them: a crashed actor is restarted with
-backoff; a crashed replay-server, learner or evaluator stops the run, naming the role and its log.
+ports, waits for each to report healthy, and supervises them: a crashed role is restarted with
+backoff (1 s doubling to 30 s) up to --max-restarts times (--role-restarts per kind), then the
+run stops, naming the role and its log. The replay server comes back on its port from its
+checkpoint and write-ahead log (runs/<name>/replay/ unless [replay] checkpoint_dir is set; with
+[replay] wal = false what it acknowledged after its newest checkpoint is lost), the learner with
+--resume from its newest checkpoint (needs [learner] checkpoint_every > 0, otherwise a learner
+crash ends the run), the evaluator continuing its curve, actors resending what was not
+acknowledged.
 The run ends when the evaluator has evaluated the learner's final weights; then every process is
 stopped (SIGTERM, a grace period, SIGKILL), the table is printed and runs/<name>/summary.json is
 written. Ctrl-C stops every process the same way. No process outlives the cluster: if it is
@@ -98,9 +121,14 @@ pub struct ClusterUpArgs {
     /// How long a role may take to report healthy at start-up.
     #[arg(long, value_name = "DURATION", default_value = "120s", value_parser = parse_duration)]
     pub health_timeout: Duration,
-    /// Restarts each actor gets over the run before its next crash fails the run.
+    /// Restarts each role gets over the run before its next crash fails the run (each actor
+    /// counts on its own). `--role-restarts` overrides it for one kind of role.
     #[arg(long, value_name = "N", default_value_t = 5)]
     pub max_restarts: u32,
+    /// Restarts for one kind of role: `replay-server=N`, `learner=N`, `evaluator=N` or
+    /// `actor=N` (each actor). Repeatable. 0 makes a crash of that role end the run.
+    #[arg(long, value_name = "ROLE=N", value_parser = parse_role_restarts)]
+    pub role_restarts: Vec<(RoleKindName, u32)>,
     /// Continue a stopped run in its folder: the learner's and the replay server's newest
     /// checkpoints, the same config (refused if it differs). Needs `[replay] checkpoint_dir`.
     /// Without a learner checkpoint yet, the run starts afresh.
@@ -109,6 +137,48 @@ pub struct ClusterUpArgs {
     /// Print the summary as one JSON object on stdout instead of the table.
     #[arg(long)]
     pub json: bool,
+}
+
+/// The kinds of role `--role-restarts` names.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RoleKindName {
+    ReplayServer,
+    Learner,
+    Evaluator,
+    Actor,
+}
+
+fn parse_role_restarts(s: &str) -> Result<(RoleKindName, u32), String> {
+    let (role, n) = s
+        .split_once('=')
+        .ok_or_else(|| format!("{s:?}: expected ROLE=N, e.g. learner=3"))?;
+    let role = match role.trim() {
+        "replay-server" => RoleKindName::ReplayServer,
+        "learner" => RoleKindName::Learner,
+        "evaluator" => RoleKindName::Evaluator,
+        "actor" => RoleKindName::Actor,
+        other => {
+            return Err(format!(
+                "{other:?} is not a role; expected replay-server, learner, evaluator or actor"
+            ));
+        }
+    };
+    let n = n
+        .trim()
+        .parse()
+        .map_err(|e| format!("{s:?}: the restart count: {e}"))?;
+    Ok((role, n))
+}
+
+impl ClusterUpArgs {
+    /// How many restarts a role of this kind gets.
+    fn restarts_for(&self, kind: RoleKindName) -> u32 {
+        self.role_restarts
+            .iter()
+            .rev()
+            .find(|(k, _)| *k == kind)
+            .map_or(self.max_restarts, |(_, n)| *n)
+    }
 }
 
 /// How a cluster run that did not fail ended.
@@ -230,6 +300,12 @@ pub(crate) fn up_observed(
     }
     cfg.validate()
         .map_err(|m| anyhow::anyhow!("{}: {m}", args.config.display()))?;
+    let run_dir = cfg.run_dir();
+    // The replay server keeps its checkpoints and write-ahead log in the run folder unless the
+    // config says where: a restarted replay server (or a resumed run) continues from them.
+    if cfg.replay.checkpoint_dir.is_none() {
+        cfg.replay.checkpoint_dir = Some(run_dir.join("replay"));
+    }
     if !cfg.cae.weights.is_file() {
         bail!(
             "{}: the CAE weights {} ([cae] weights) do not exist; make them with `hwr cae train --out {}`",
@@ -239,7 +315,6 @@ pub(crate) fn up_observed(
         );
     }
     let hwr = std::env::current_exe().context("finding the hwr executable")?;
-    let run_dir = cfg.run_dir();
     let resumed = if args.resume {
         hwr::rundir::prepare_resume(&run_dir, &cfg)
             .with_context(|| format!("--resume {}", run_dir.display()))?
@@ -272,13 +347,33 @@ pub(crate) fn up_observed(
         let run_arg = run_dir.display().to_string();
         let log_dir = run_dir.join("logs");
         let common = |spec: RoleSpec| spec.env("HWR_TOKEN", &token);
+        let backoff = Backoff::new(RESTART_BACKOFF.0, RESTART_BACKOFF.1);
+        let role = |name: String, kind: RoleKindName| {
+            common(RoleSpec::restartable(name, &hwr, backoff, args.restarts_for(kind)))
+        };
 
-        let replay_role = common(RoleSpec::critical("replay-server", &hwr))
+        // Restarted on the same port; it restores its newest checkpoint and the log after it.
+        let replay_role = role("replay-server".into(), RoleKindName::ReplayServer)
+            .on_clean_exit(CleanExit::Unexpected)
             .args(["replay-server", "--config", &cfg_arg])
             .args(["--listen", &replay.to_string(), "--metrics-listen", &metrics.to_string()])
             .health_grpc(replay, "");
         let learner_env = hwr::tuning::learner(&cfg).env;
-        let mut learner_role = with_env(common(RoleSpec::critical("learner", &hwr)), &learner_env)
+        // Restarted with --resume: its newest checkpoint, weights versions above the last ones
+        // published. Without checkpoints a restart would start training over, so then a crash
+        // ends the run as before.
+        let learner_spec = if cfg.learner.checkpoint_every > 0 {
+            role("learner".into(), RoleKindName::Learner)
+                .on_clean_exit(CleanExit::Unexpected)
+                .restart_args(["--resume"])
+        } else {
+            eprintln!(
+                "[learner] checkpoint_every = 0: a learner crash ends the run (set it to let the \
+                 cluster restart the learner from its newest checkpoint)"
+            );
+            common(RoleSpec::critical("learner", &hwr))
+        };
+        let mut learner_role = with_env(learner_spec, &learner_env)
             .args(["learner", "--config", &cfg_arg, "--run-dir", &run_arg])
             .args(["--listen", &learner.to_string(), "--replay", &replay_url])
             .args(["--connect-timeout", "30s"])
@@ -288,34 +383,35 @@ pub(crate) fn up_observed(
         }
         let mut last = Vec::new();
         let eval_health = addr()?;
+        // Restarted, it continues the curve after its last line (and does not evaluate the
+        // final weights twice).
         last.push(
-            one_thread(common(RoleSpec::critical("evaluator", &hwr)))
+            one_thread(role("evaluator".into(), RoleKindName::Evaluator))
                 .args(["evaluate", "--config", &cfg_arg, "--run-dir", &run_arg])
                 .args(["--learner", &learner_url, "--health-listen", &eval_health.to_string()])
                 .args(["--connect-timeout", "30s"])
                 .health_grpc(eval_health, "")
                 .completes_run(),
         );
-        let backoff = Backoff::new(Duration::from_secs(1), Duration::from_secs(30));
         for i in 0..cfg.actors {
             let health = addr()?;
-            let summary = run_dir.join("actors").join(format!("actor-{i}.json"));
+            let actors_dir = run_dir.join("actors");
+            let summary = actors_dir.join(format!("actor-{i}.json"));
+            let acks = actors_dir.join(format!("actor-{i}.acks"));
             let seed = hwr::rundir::actor_seed(cfg.seed, i as u64, resumed.as_ref().map(|r| r.learner_step));
             last.push(
-                one_thread(common(RoleSpec::restartable(
-                    format!("actor-{i}"),
-                    &hwr,
-                    backoff,
-                    args.max_restarts,
-                )))
+                one_thread(role(format!("actor-{i}"), RoleKindName::Actor))
                 .args(["actor", "--config", &cfg_arg, "--id", &i.to_string()])
                 .args(["--seed", &seed.to_string()])
                 .args(["--replay", &replay_url, "--learner", &learner_url])
                 .args(["--health-listen", &health.to_string(), "--connect-timeout", "30s"])
                 .args(["--summary-out", &summary.display().to_string()])
+                .args(["--acks-out", &acks.display().to_string()])
                 .health_grpc(health, ""),
             );
         }
+        std::fs::create_dir_all(run_dir.join("actors"))
+            .with_context(|| format!("creating {}", run_dir.join("actors").display()))?;
         let stages = vec![vec![replay_role], vec![learner_role], last];
         let n_roles: usize = stages.iter().map(Vec::len).sum();
 
@@ -446,6 +542,9 @@ pub(crate) fn up_observed(
     println!("summary: {}", summary_path.display());
     Ok(Ended::Completed)
 }
+
+/// Delay before a crashed role's first restart, and the cap of its doubling.
+const RESTART_BACKOFF: (Duration, Duration) = (Duration::from_secs(1), Duration::from_secs(30));
 
 /// Actors and the evaluator run one libtorch thread each unless the user chose otherwise, so
 /// that N processes don't oversubscribe the cores (`hwr::tuning`).

@@ -429,6 +429,13 @@ pub struct ActorArgs {
     /// JSON; it is printed on stdout either way.
     #[arg(long, value_name = "FILE.json")]
     pub summary_out: Option<PathBuf>,
+    /// Append a line `<writer> <batches> <transitions>` to this file each time the replay
+    /// server's acknowledgements advance (cumulative counts of this process; batches is also
+    /// the writer's last acknowledged sequence number). An audit trail that survives kill -9:
+    /// `hwr cluster up` gives each actor one, and its chaos test checks that the replay server
+    /// kept everything in it.
+    #[arg(long, value_name = "FILE")]
+    pub acks_out: Option<PathBuf>,
     /// After SIGTERM/Ctrl-C, how long the actor may spend flushing unacknowledged batches (the
     /// replay server's rate limiter may hold them when the learner has stopped sampling) before
     /// it exits anyway; what was not acknowledged by then is not stored.
@@ -492,6 +499,11 @@ pub fn run_actor(args: ActorArgs) -> anyhow::Result<()> {
         };
         reporter.set_service_status("", ServingStatus::Serving).await;
         tracing::info!(id, seed, envs = cfg.actor.envs, strategy = %cfg.actor.strategy, "actor running");
+        let (progress, watched) = watch::channel(actor::ActorProgress::default());
+        let acks_task = match &args.acks_out {
+            Some(path) => Some(tokio::spawn(log_acks(path.clone(), watched)?)),
+            None => None,
+        };
         let running = actor::run_actor(
             cfg.actor.clone(),
             cfg.world.clone(),
@@ -500,7 +512,7 @@ pub fn run_actor(args: ActorArgs) -> anyhow::Result<()> {
             encoder,
             ReplayClient::new(replay),
             learner_client(learner),
-            None,
+            Some(progress),
             stopped(stop.clone()),
         );
         let grace = args.stop_grace;
@@ -527,7 +539,44 @@ pub fn run_actor(args: ActorArgs) -> anyhow::Result<()> {
         if let Some(h) = health_task {
             h.abort();
         }
+        if let Some(t) = acks_task {
+            // It ends when the progress sender (dropped with the actor) is gone.
+            let _ = t.await;
+        }
         Ok(())
+    })
+}
+
+/// `--acks-out`: opens `path` for appending (an error here is the user's, reported at once) and
+/// returns the task that appends a line whenever the acknowledged counts advance.
+fn log_acks(
+    path: PathBuf,
+    mut progress: watch::Receiver<actor::ActorProgress>,
+) -> anyhow::Result<impl std::future::Future<Output = ()>> {
+    use std::io::Write;
+    let mut file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .with_context(|| format!("--acks-out {}", path.display()))?;
+    Ok(async move {
+        let mut logged = 0;
+        while progress.changed().await.is_ok() {
+            let line = {
+                let p = progress.borrow_and_update();
+                (p.batches_acked > logged).then(|| {
+                    logged = p.batches_acked;
+                    format!("{} {} {}\n", p.writer, p.batches_acked, p.transitions_acked)
+                })
+            };
+            // One write per line, unbuffered: a kill -9 leaves at most a torn last line.
+            if let Some(line) = line
+                && let Err(e) = file.write_all(line.as_bytes())
+            {
+                tracing::warn!(path = %path.display(), error = %e, "cannot append to --acks-out");
+                return;
+            }
+        }
     })
 }
 

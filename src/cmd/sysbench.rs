@@ -361,6 +361,8 @@ fn cluster(
         grace: Duration::from_secs(10),
         health_timeout: Duration::from_secs(120),
         max_restarts: 5,
+        role_restarts: Vec::new(),
+        resume: false,
         json: true,
     };
     let (stop_tx, stop) = watch::channel(false);

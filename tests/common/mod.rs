@@ -62,3 +62,21 @@ pub async fn channel(c: &transport::InMemoryConnector) -> transport::AuthChannel
     .await
     .unwrap()
 }
+
+/// Trains a tiny CAE (64 workspaces, one epoch) into `dir/cae.safetensors` with the `hwr`
+/// binary, for tests that start real processes.
+pub fn tiny_cae(dir: &std::path::Path) -> std::path::PathBuf {
+    let out = dir.join("cae.safetensors");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_hwr"))
+        .args(["cae", "train", "--workspaces", "64", "--epochs", "1"])
+        .args(["--batch", "32", "--threads", "1", "--out"])
+        .arg(&out)
+        .output()
+        .expect("run hwr cae train");
+    assert!(
+        o.status.success(),
+        "hwr cae train failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    out
+}

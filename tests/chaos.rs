@@ -1,0 +1,400 @@
+//! The chaos test: one short `hwr cluster up` run (real processes, real sockets) during which
+//! an actor, then the replay server, then the learner, then the evaluator are killed with
+//! SIGKILL, each at a random learner step. The run must still finish, and:
+//! - it exits 0 with a final evaluation of the last step;
+//! - every transition the replay server acknowledged to any actor process is still in its table
+//!   (each actor process appends its acknowledged counts to `actors/actor-<i>.acks`; the replay
+//!   server's state, reopened from its checkpoint and write-ahead log as a restart would, holds
+//!   at least that sequence number for every writer);
+//! - the learner's step never goes back by more than one checkpoint interval;
+//! - weights versions in the learning curve only increase, across the learner's restart;
+//! - no process of the run is left behind.
+//!
+//! `HWR_CHAOS_RUNS=N` repeats it N times (default 1); `HWR_CHAOS_SEED` fixes the kill points
+//! (each run prints its seed and the restarts it saw).
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+mod common;
+
+const HWR: &str = env!("CARGO_BIN_EXE_hwr");
+const UPDATES: u64 = 4_000;
+const CKPT_EVERY: u64 = 500;
+/// How long one run may take, kills and restarts included.
+const RUN_LIMIT: Duration = Duration::from_secs(300);
+
+fn write_config(dir: &Path, cae: &Path) -> PathBuf {
+    let file = dir.join("chaos.toml");
+    std::fs::write(
+        &file,
+        format!(
+            r#"
+name = "chaos"
+actors = 2
+
+[cae]
+weights = "{cae}"
+
+[world]
+train_level = "empty"
+buffer_size = 8
+
+[ddpg]
+hidden = [16, 16]
+
+[learner]
+total_updates = {UPDATES}
+batch_size = 32
+publish_every = 50
+metrics_every = 50
+checkpoint_every = {CKPT_EVERY}
+threads = 1
+
+[actor]
+envs = 4
+flush_transitions = 64
+
+[eval]
+episodes = 20
+curve_episodes = 10
+levels = ["empty"]
+every_updates = 500
+parallel_envs = 20
+
+[replay]
+checkpoint_every = "2s"
+
+[[replay.tables]]
+name = "transitions"
+obs_dim = 20
+act_dim = 2
+capacity = 50000
+rate_limiter = {{ samples_per_insert = 32.0, min_size_to_sample = 500 }}
+"#,
+            cae = cae.display()
+        ),
+    )
+    .expect("write the config");
+    file
+}
+
+/// A small deterministic generator for the kill points (xorshift64*).
+struct Rng(u64);
+impl Rng {
+    fn below(&mut self, n: u64) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) % n
+    }
+    fn between(&mut self, lo: u64, hi: u64) -> u64 {
+        lo + self.below(hi - lo)
+    }
+}
+
+/// The cluster's role processes: (role, pid), the role being `replay-server`, `learner`,
+/// `evaluate` or `actor-<id>` (from their command lines).
+fn roles_of(cluster: u32) -> Vec<(String, u32)> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+            continue;
+        };
+        let Some((_, rest)) = stat.rsplit_once(')') else {
+            continue;
+        };
+        let fields: Vec<&str> = rest.split_whitespace().collect();
+        if fields.first().is_some_and(|s| *s == "Z") || fields.get(1) != Some(&cluster.to_string().as_str()) {
+            continue;
+        }
+        let Ok(cmd) = std::fs::read(format!("/proc/{pid}/cmdline")) else {
+            continue;
+        };
+        let args: Vec<String> = cmd
+            .split(|b| *b == 0)
+            .map(|a| String::from_utf8_lossy(a).into_owned())
+            .collect();
+        let Some(role) = args.get(1) else { continue };
+        let role = if role == "actor" {
+            let id = args
+                .iter()
+                .position(|a| a == "--id")
+                .and_then(|i| args.get(i + 1))
+                .cloned()
+                .unwrap_or_default();
+            format!("actor-{id}")
+        } else {
+            role.clone()
+        };
+        out.push((role, pid));
+    }
+    out
+}
+
+fn pid_of(cluster: u32, role: &str) -> Option<u32> {
+    roles_of(cluster)
+        .into_iter()
+        .find(|(r, _)| r == role)
+        .map(|(_, p)| p)
+}
+
+/// Learner steps as `metrics.jsonl` recorded them, in order (every process of the learner).
+fn learner_steps(run: &Path) -> Vec<u64> {
+    std::fs::read_to_string(run.join("learner").join("metrics.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["kind"] == "update")
+        .filter_map(|v| v["step"].as_u64())
+        .collect()
+}
+
+fn assert_running(cluster: &mut Child, what: &str) {
+    if let Some(status) = cluster.try_wait().expect("try_wait") {
+        panic!("the cluster ended ({status}) {what}");
+    }
+}
+
+/// Waits until the learner has reached `step` (the highest step any of its processes logged).
+fn wait_step(cluster: &mut Child, run: &Path, step: u64, started: Instant) {
+    loop {
+        assert_running(cluster, &format!("before learner step {step}"));
+        if learner_steps(run).into_iter().max().is_some_and(|s| s >= step) {
+            return;
+        }
+        assert!(started.elapsed() < RUN_LIMIT, "learner step {step} not reached");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// SIGKILLs the role's process and waits until the supervisor has started another.
+fn kill_and_wait_restart(cluster: &mut Child, role: &str, started: Instant) {
+    let pid = pid_of(cluster.id(), role).unwrap_or_else(|| panic!("no {role} process"));
+    let ok = Command::new("kill")
+        .args(["-KILL", &pid.to_string()])
+        .status()
+        .expect("kill");
+    assert!(ok.success(), "kill -9 {role} ({pid})");
+    loop {
+        assert_running(cluster, &format!("after {role} was killed"));
+        if pid_of(cluster.id(), role).is_some_and(|p| p != pid) {
+            return;
+        }
+        assert!(started.elapsed() < RUN_LIMIT, "{role} was not restarted");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Each writer's highest acknowledged (batches, transitions), from every `actors/*.acks` file.
+/// A torn last line (the process was killed mid-write) is skipped: what it would have said is
+/// at most one acknowledgement more.
+fn acknowledged(run: &Path) -> HashMap<String, (u64, u64)> {
+    let mut acked: HashMap<String, (u64, u64)> = HashMap::new();
+    for e in std::fs::read_dir(run.join("actors")).expect("actors folder").flatten() {
+        if e.path().extension().is_none_or(|x| x != "acks") {
+            continue;
+        }
+        let text = std::fs::read_to_string(e.path()).expect("read acks");
+        for line in text.lines() {
+            let f: Vec<&str> = line.split(' ').collect();
+            let (Some(w), Some(b), Some(t)) = (f.first(), f.get(1), f.get(2)) else {
+                continue;
+            };
+            let (Ok(b), Ok(t)) = (b.parse::<u64>(), t.parse::<u64>()) else {
+                continue;
+            };
+            let entry = acked.entry(w.to_string()).or_default();
+            *entry = (entry.0.max(b), entry.1.max(t));
+        }
+    }
+    acked
+}
+
+/// Every process whose command line mentions `needle`.
+fn processes_mentioning(needle: &str) -> Vec<(u32, String)> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
+            continue;
+        };
+        if let Ok(cmd) = std::fs::read(format!("/proc/{pid}/cmdline")) {
+            let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+            let zombie = std::fs::read_to_string(format!("/proc/{pid}/stat"))
+                .ok()
+                .and_then(|s| s.rsplit_once(')').map(|(_, r)| r.trim_start().starts_with('Z')))
+                .unwrap_or(true);
+            if cmd.contains(needle) && !zombie {
+                out.push((pid, cmd));
+            }
+        }
+    }
+    out
+}
+
+/// One chaos run; returns the restarts each role saw.
+fn chaos_run(dir: &Path, cae: &Path, seed: u64) -> Vec<(String, u64)> {
+    let mut rng = Rng(seed | 1);
+    let config = write_config(dir, cae);
+    let runs = dir.join("runs");
+    let run = runs.join("chaos");
+    let err = std::fs::File::create(dir.join("cluster.stderr")).expect("stderr file");
+    let started = Instant::now();
+    let mut cluster = Command::new(HWR)
+        .args(["cluster", "up", "--config"])
+        .arg(&config)
+        .arg("--runs-dir")
+        .arg(&runs)
+        .args(["--grace", "10s"])
+        .stdout(Stdio::null())
+        .stderr(err)
+        .spawn()
+        .expect("spawn hwr cluster up");
+
+    // The kill points, each in its own quarter of the run (the learner's after a checkpoint).
+    let plan = [
+        ("actor-0", rng.between(200, 900)),
+        ("replay-server", rng.between(1_000, 1_800)),
+        ("learner", rng.between(2_000, 2_800)),
+        ("evaluate", rng.between(3_000, 3_600)),
+    ];
+    eprintln!("chaos run, seed {seed}: kill points {plan:?}");
+    for (role, step) in plan {
+        wait_step(&mut cluster, &run, step, started);
+        kill_and_wait_restart(&mut cluster, role, started);
+    }
+    let status = loop {
+        if let Some(s) = cluster.try_wait().expect("try_wait") {
+            break s;
+        }
+        if started.elapsed() > RUN_LIMIT {
+            let _ = cluster.kill();
+            panic!("the run did not end within {RUN_LIMIT:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let stderr = std::fs::read_to_string(dir.join("cluster.stderr")).unwrap_or_default();
+    assert_eq!(status.code(), Some(0), "the run failed:\n{stderr}");
+
+    // The final evaluation, of the last step.
+    let summary: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(run.join("summary.json")).expect("summary.json"),
+    )
+    .expect("JSON");
+    assert_eq!(summary["learner_step"], UPDATES, "{summary}");
+    assert_eq!(summary["evaluation"]["is_final"], true, "{summary}");
+    let restarts: Vec<(String, u64)> = summary["cluster"]["roles"]
+        .as_array()
+        .expect("roles")
+        .iter()
+        .map(|r| {
+            (
+                r["name"].as_str().unwrap_or("?").to_string(),
+                r["restarts"].as_u64().unwrap_or(0),
+            )
+        })
+        .collect();
+    for role in ["actor-0", "replay-server", "learner", "evaluator"] {
+        assert!(
+            restarts.iter().any(|(r, n)| r == role && *n >= 1),
+            "{role} was killed but not restarted: {restarts:?}"
+        );
+    }
+
+    // Not one acknowledged transition lost: reopen the replay server's state as a restart would.
+    let acked = acknowledged(&run);
+    assert!(acked.len() >= 3, "at least three actor processes acknowledged: {acked:?}");
+    let cfg = hwr::ExperimentConfig::from_file(&run.join("config.toml")).expect("config.toml");
+    let stored = tokio::runtime::Runtime::new()
+        .expect("runtime")
+        .block_on(async {
+            let server = replay_server::ReplayServer::new(cfg.replay.clone())
+                .await
+                .expect("reopen the replay server's checkpoint and log");
+            let seqs = server.writer_sequences();
+            let info = server.info();
+            server.shutdown().await.expect("close");
+            (seqs, info)
+        });
+    let (seqs, info) = stored;
+    let table = &seqs.iter().find(|(t, _)| t == "transitions").expect("table").1;
+    for (writer, (batches, _)) in &acked {
+        let kept = table.get(writer).copied().unwrap_or(0);
+        assert!(
+            kept >= *batches,
+            "writer {writer}: {batches} batches acknowledged, the replay server kept {kept}"
+        );
+    }
+    let acked_transitions: u64 = acked.values().map(|(_, t)| t).sum();
+    let inserted: u64 = info.iter().map(|t| t.inserted_real + t.inserted_hindsight).sum();
+    assert!(
+        inserted >= acked_transitions,
+        "{acked_transitions} transitions acknowledged, {inserted} inserted"
+    );
+
+    // The learner's step went back by at most one checkpoint interval, once.
+    let steps = learner_steps(&run);
+    for w in steps.windows(2) {
+        assert!(
+            w[1] + CKPT_EVERY >= w[0],
+            "the learner went back from {} to {}: {steps:?}",
+            w[0],
+            w[1]
+        );
+    }
+    assert!(steps.windows(2).any(|w| w[1] <= w[0]), "the learner resumed from a checkpoint");
+
+    // Weights versions only increase along the curve (the final may repeat the last version).
+    let versions: Vec<u64> = std::fs::read_to_string(run.join("evaluations.jsonl"))
+        .expect("evaluations.jsonl")
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| v["weights_version"].as_u64())
+        .collect();
+    assert!(
+        versions.windows(2).all(|w| w[0] <= w[1]),
+        "weights versions went back: {versions:?}"
+    );
+
+    // Nothing left behind.
+    let left = processes_mentioning(&run.display().to_string());
+    assert!(left.is_empty(), "processes left behind: {left:?}");
+    eprintln!(
+        "chaos run, seed {seed}: {} s, {} writers checked, {acked_transitions} transitions acknowledged, \
+         {inserted} inserted, restarts {restarts:?}",
+        started.elapsed().as_secs(),
+        acked.len()
+    );
+    restarts
+}
+
+#[test]
+fn a_run_survives_kill_9_of_every_role() {
+    let runs: u64 = std::env::var("HWR_CHAOS_RUNS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1);
+    let base_seed: u64 = std::env::var("HWR_CHAOS_SEED")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| {
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(1, |d| d.as_nanos() as u64)
+        });
+    let cae_dir = tempfile::tempdir().expect("tempdir");
+    let cae = common::tiny_cae(cae_dir.path());
+    let mut total: HashMap<String, u64> = HashMap::new();
+    for i in 0..runs {
+        let dir = tempfile::tempdir().expect("tempdir");
+        for (role, n) in chaos_run(dir.path(), &cae, base_seed.wrapping_add(i)) {
+            *total.entry(role).or_default() += n;
+        }
+    }
+    eprintln!("{runs} chaos runs in a row passed; restarts over all of them: {total:?}");
+}
