@@ -2,10 +2,13 @@
 //! an actor, then the replay server, then the learner, then the evaluator are killed with
 //! SIGKILL, each at a random learner step. The run must still finish, and:
 //! - it exits 0 with a final evaluation of the last step;
-//! - every transition the replay server acknowledged to any actor process is still in its table
-//!   (each actor process appends its acknowledged counts to `actors/actor-<i>.acks`; the replay
+//! - every transition the replay server acknowledged to any actor process is still in its table:
+//!   each actor process appends its acknowledged counts to `actors/actor-<i>.acks`; the replay
 //!   server's state, reopened from its checkpoint and write-ahead log as a restart would, holds
-//!   at least that sequence number for every writer);
+//!   at least that sequence number for every writer and at least that many transitions in all,
+//!   and its log reports no writer whose sequence numbers skipped (a live writer resends from its
+//!   oldest unacknowledged batch, so lost acknowledged batches would leave a gap). With
+//!   `[replay] wal = false` this test fails, as it should;
 //! - the learner's step never goes back by more than one checkpoint interval;
 //! - weights versions in the learning curve only increase, across the learner's restart;
 //! - no process of the run is left behind.
@@ -65,6 +68,7 @@ every_updates = 500
 parallel_envs = 20
 
 [replay]
+checkpoint_dir = "{replay}"
 checkpoint_every = "2s"
 
 [[replay.tables]]
@@ -74,7 +78,8 @@ act_dim = 2
 capacity = 50000
 rate_limiter = {{ samples_per_insert = 32.0, min_size_to_sample = 500 }}
 "#,
-            cae = cae.display()
+            cae = cae.display(),
+            replay = dir.join("runs").join("chaos").join("replay").display(),
         ),
     )
     .expect("write the config");
@@ -157,8 +162,14 @@ fn learner_steps(run: &Path) -> Vec<u64> {
 
 fn assert_running(cluster: &mut Child, what: &str) {
     if let Some(status) = cluster.try_wait().expect("try_wait") {
-        panic!("the cluster ended ({status}) {what}");
+        let stderr = STDERR.with(|p| std::fs::read_to_string(&*p.borrow()).unwrap_or_default());
+        panic!("the cluster ended ({status}) {what}:\n{stderr}");
     }
+}
+
+thread_local! {
+    /// Where the running cluster's stderr goes, for failure messages.
+    static STDERR: std::cell::RefCell<PathBuf> = std::cell::RefCell::new(PathBuf::new());
 }
 
 /// Waits until the learner has reached `step` (the highest step any of its processes logged).
@@ -244,6 +255,7 @@ fn chaos_run(dir: &Path, cae: &Path, seed: u64) -> Vec<(String, u64)> {
     let runs = dir.join("runs");
     let run = runs.join("chaos");
     let err = std::fs::File::create(dir.join("cluster.stderr")).expect("stderr file");
+    STDERR.with(|p| *p.borrow_mut() = dir.join("cluster.stderr"));
     let started = Instant::now();
     let mut cluster = Command::new(HWR)
         .args(["cluster", "up", "--config"])
@@ -287,7 +299,7 @@ fn chaos_run(dir: &Path, cae: &Path, seed: u64) -> Vec<(String, u64)> {
     )
     .expect("JSON");
     assert_eq!(summary["learner_step"], UPDATES, "{summary}");
-    assert_eq!(summary["evaluation"]["is_final"], true, "{summary}");
+    assert_eq!(summary["evaluation"]["final"], true, "{summary}");
     let restarts: Vec<(String, u64)> = summary["cluster"]["roles"]
         .as_array()
         .expect("roles")
@@ -330,6 +342,15 @@ fn chaos_run(dir: &Path, cae: &Path, seed: u64) -> Vec<(String, u64)> {
             "writer {writer}: {batches} batches acknowledged, the replay server kept {kept}"
         );
     }
+    // A live writer resends from its oldest unacknowledged batch, so acknowledged batches the
+    // server lost show up as a gap in its sequence numbers, which the server logs.
+    let replay_log = std::fs::read_to_string(run.join("logs").join("replay-server.log"))
+        .expect("replay-server.log");
+    let gaps: Vec<&str> = replay_log
+        .lines()
+        .filter(|l| l.contains("writer skipped sequence numbers"))
+        .collect();
+    assert!(gaps.is_empty(), "acknowledged batches went missing: {gaps:#?}");
     let acked_transitions: u64 = acked.values().map(|(_, t)| t).sum();
     let inserted: u64 = info.iter().map(|t| t.inserted_real + t.inserted_hindsight).sum();
     assert!(

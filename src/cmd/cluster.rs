@@ -298,14 +298,14 @@ pub(crate) fn up_observed(
     if let Some(n) = &args.name {
         cfg.name = n.clone();
     }
-    cfg.validate()
-        .map_err(|m| anyhow::anyhow!("{}: {m}", args.config.display()))?;
     let run_dir = cfg.run_dir();
     // The replay server keeps its checkpoints and write-ahead log in the run folder unless the
     // config says where: a restarted replay server (or a resumed run) continues from them.
     if cfg.replay.checkpoint_dir.is_none() {
         cfg.replay.checkpoint_dir = Some(run_dir.join("replay"));
     }
+    cfg.validate()
+        .map_err(|m| anyhow::anyhow!("{}: {m}", args.config.display()))?;
     if !cfg.cae.weights.is_file() {
         bail!(
             "{}: the CAE weights {} ([cae] weights) do not exist; make them with `hwr cae train --out {}`",
