@@ -145,6 +145,9 @@ fn role_group(name: &str) -> String {
     }
 }
 
+/// The learner's target in the bench's run: out of reach of any window.
+const BENCH_TOTAL_UPDATES: u64 = 1_000_000_000;
+
 pub fn run(args: BenchSystemArgs) -> anyhow::Result<()> {
     let mut cfg = ExperimentConfig::from_file(&args.config)?;
     if let Some(n) = args.actors {
@@ -155,6 +158,10 @@ pub fn run(args: BenchSystemArgs) -> anyhow::Result<()> {
         std::env::temp_dir().join(format!("hwr-bench-system-{}", std::process::id()))
     });
     cfg.name = format!("{}-bench-system", cfg.name);
+    // A quick config (e.g. 30k updates) could finish inside the window: the bench's run goes on
+    // until the bench stops it. Nothing that sets the speed (ratio, batch, networks) changes.
+    let config_updates = cfg.learner.total_updates;
+    cfg.learner.total_updates = config_updates.max(BENCH_TOTAL_UPDATES);
     cfg.validate()
         .map_err(|m| anyhow::anyhow!("{}: {m}", args.config.display()))?;
     if args.duration.is_zero() {
@@ -253,7 +260,7 @@ pub fn run(args: BenchSystemArgs) -> anyhow::Result<()> {
         min_size_to_sample: spec.min_size_to_sample,
         learner: plan,
         minutes_for_800k_updates: 800_000.0 / ups / 60.0,
-        minutes_for_config_updates: cfg.learner.total_updates as f64 / ups / 60.0,
+        minutes_for_config_updates: config_updates as f64 / ups / 60.0,
         system_vs_learner_bench: learner_bench
             .as_ref()
             .map(|l| window.updates_per_s / l.updates_per_s.max(1e-9)),
