@@ -115,7 +115,9 @@ fn roles_of(cluster: u32) -> Vec<(String, u32)> {
             continue;
         };
         let fields: Vec<&str> = rest.split_whitespace().collect();
-        if fields.first().is_some_and(|s| *s == "Z") || fields.get(1) != Some(&cluster.to_string().as_str()) {
+        if fields.first().is_some_and(|s| *s == "Z")
+            || fields.get(1) != Some(&cluster.to_string().as_str())
+        {
             continue;
         }
         let Ok(cmd) = std::fs::read(format!("/proc/{pid}/cmdline")) else {
@@ -176,10 +178,17 @@ thread_local! {
 fn wait_step(cluster: &mut Child, run: &Path, step: u64, started: Instant) {
     loop {
         assert_running(cluster, &format!("before learner step {step}"));
-        if learner_steps(run).into_iter().max().is_some_and(|s| s >= step) {
+        if learner_steps(run)
+            .into_iter()
+            .max()
+            .is_some_and(|s| s >= step)
+        {
             return;
         }
-        assert!(started.elapsed() < RUN_LIMIT, "learner step {step} not reached");
+        assert!(
+            started.elapsed() < RUN_LIMIT,
+            "learner step {step} not reached"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
 }
@@ -207,7 +216,10 @@ fn kill_and_wait_restart(cluster: &mut Child, role: &str, started: Instant) {
 /// at most one acknowledgement more.
 fn acknowledged(run: &Path) -> HashMap<String, (u64, u64)> {
     let mut acked: HashMap<String, (u64, u64)> = HashMap::new();
-    for e in std::fs::read_dir(run.join("actors")).expect("actors folder").flatten() {
+    for e in std::fs::read_dir(run.join("actors"))
+        .expect("actors folder")
+        .flatten()
+    {
         if e.path().extension().is_none_or(|x| x != "acks") {
             continue;
         }
@@ -238,7 +250,10 @@ fn processes_mentioning(needle: &str) -> Vec<(u32, String)> {
             let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
             let zombie = std::fs::read_to_string(format!("/proc/{pid}/stat"))
                 .ok()
-                .and_then(|s| s.rsplit_once(')').map(|(_, r)| r.trim_start().starts_with('Z')))
+                .and_then(|s| {
+                    s.rsplit_once(')')
+                        .map(|(_, r)| r.trim_start().starts_with('Z'))
+                })
                 .unwrap_or(true);
             if cmd.contains(needle) && !zombie {
                 out.push((pid, cmd));
@@ -294,10 +309,9 @@ fn chaos_run(dir: &Path, cae: &Path, seed: u64) -> Vec<(String, u64)> {
     assert_eq!(status.code(), Some(0), "the run failed:\n{stderr}");
 
     // The final evaluation, of the last step.
-    let summary: serde_json::Value = serde_json::from_slice(
-        &std::fs::read(run.join("summary.json")).expect("summary.json"),
-    )
-    .expect("JSON");
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("summary.json")).expect("summary.json"))
+            .expect("JSON");
     assert_eq!(summary["learner_step"], UPDATES, "{summary}");
     assert_eq!(summary["evaluation"]["final"], true, "{summary}");
     let restarts: Vec<(String, u64)> = summary["cluster"]["roles"]
@@ -320,7 +334,10 @@ fn chaos_run(dir: &Path, cae: &Path, seed: u64) -> Vec<(String, u64)> {
 
     // Not one acknowledged transition lost: reopen the replay server's state as a restart would.
     let acked = acknowledged(&run);
-    assert!(acked.len() >= 3, "at least three actor processes acknowledged: {acked:?}");
+    assert!(
+        acked.len() >= 3,
+        "at least three actor processes acknowledged: {acked:?}"
+    );
     let cfg = hwr::ExperimentConfig::from_file(&run.join("config.toml")).expect("config.toml");
     let stored = tokio::runtime::Runtime::new()
         .expect("runtime")
@@ -334,7 +351,11 @@ fn chaos_run(dir: &Path, cae: &Path, seed: u64) -> Vec<(String, u64)> {
             (seqs, info)
         });
     let (seqs, info) = stored;
-    let table = &seqs.iter().find(|(t, _)| t == "transitions").expect("table").1;
+    let table = &seqs
+        .iter()
+        .find(|(t, _)| t == "transitions")
+        .expect("table")
+        .1;
     for (writer, (batches, _)) in &acked {
         let kept = table.get(writer).copied().unwrap_or(0);
         assert!(
@@ -350,9 +371,15 @@ fn chaos_run(dir: &Path, cae: &Path, seed: u64) -> Vec<(String, u64)> {
         .lines()
         .filter(|l| l.contains("writer skipped sequence numbers"))
         .collect();
-    assert!(gaps.is_empty(), "acknowledged batches went missing: {gaps:#?}");
+    assert!(
+        gaps.is_empty(),
+        "acknowledged batches went missing: {gaps:#?}"
+    );
     let acked_transitions: u64 = acked.values().map(|(_, t)| t).sum();
-    let inserted: u64 = info.iter().map(|t| t.inserted_real + t.inserted_hindsight).sum();
+    let inserted: u64 = info
+        .iter()
+        .map(|t| t.inserted_real + t.inserted_hindsight)
+        .sum();
     assert!(
         inserted >= acked_transitions,
         "{acked_transitions} transitions acknowledged, {inserted} inserted"
@@ -368,7 +395,10 @@ fn chaos_run(dir: &Path, cae: &Path, seed: u64) -> Vec<(String, u64)> {
             w[1]
         );
     }
-    assert!(steps.windows(2).any(|w| w[1] <= w[0]), "the learner resumed from a checkpoint");
+    assert!(
+        steps.windows(2).any(|w| w[1] <= w[0]),
+        "the learner resumed from a checkpoint"
+    );
 
     // Weights versions only increase along the curve (the final may repeat the last version).
     let versions: Vec<u64> = std::fs::read_to_string(run.join("evaluations.jsonl"))

@@ -320,9 +320,15 @@ async fn crashed_restartable_role_is_restarted_with_capped_backoff() -> TestResu
     assert!(gaps[3] < 400, "backoff not capped: {gaps:?}");
     let log = log_text(dir.path(), "actor-0");
     assert!(log.contains("restarting (restart 4) actor-0"), "{log}");
-    let starts: Vec<&str> = log.lines().filter(|l| l.contains("starting") && l.contains("actor-0:")).collect();
+    let starts: Vec<&str> = log
+        .lines()
+        .filter(|l| l.contains("starting") && l.contains("actor-0:"))
+        .collect();
     assert_eq!(starts.len(), 5, "{log}");
-    assert!(!starts[0].contains("--term-delay-ms"), "restart arguments on the first start: {log}");
+    assert!(
+        !starts[0].contains("--term-delay-ms"),
+        "restart arguments on the first start: {log}"
+    );
     assert!(
         starts[1..].iter().all(|l| l.ends_with("--term-delay-ms 0")),
         "restart arguments missing on a restart: {log}"

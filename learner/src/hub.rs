@@ -71,7 +71,11 @@ impl WeightsHub {
     /// publication.
     pub fn version(&self) -> u64 {
         let floor = self.floor.load(Ordering::SeqCst);
-        self.tx.borrow().as_ref().map_or(0, |w| w.version).max(floor)
+        self.tx
+            .borrow()
+            .as_ref()
+            .map_or(0, |w| w.version)
+            .max(floor)
     }
 
     pub fn subscribe(&self) -> watch::Receiver<Option<Arc<Weights>>> {
@@ -105,7 +109,11 @@ mod tests {
     fn a_continued_hub_numbers_above_the_previous_process() {
         let hub = WeightsHub::new();
         hub.continue_after(41);
-        assert_eq!(hub.version(), 41, "checkpoints record the floor before a publication");
+        assert_eq!(
+            hub.version(),
+            41,
+            "checkpoints record the floor before a publication"
+        );
         assert_eq!(hub.publish(10, vec![1]), 42);
         // A lower floor (an older checkpoint's version) changes nothing.
         hub.continue_after(7);

@@ -385,12 +385,16 @@ mod tests {
     }
 
     fn check(l: LevelResult) -> Result<(), Status> {
-        check_evaluation(&Evaluation {
-            learner_step: 1,
-            weights_version: 1,
-            levels: vec![l],
-            r#final: false,
-        }, None, 1)
+        check_evaluation(
+            &Evaluation {
+                learner_step: 1,
+                weights_version: 1,
+                levels: vec![l],
+                r#final: false,
+            },
+            None,
+            1,
+        )
     }
 
     #[test]

@@ -191,7 +191,8 @@ impl VersionFile {
 
     fn record(&self, version: u64) {
         let tmp = self.0.with_extension("tmp");
-        let written = fs::write(&tmp, format!("{version}\n")).and_then(|()| fs::rename(&tmp, &self.0));
+        let written =
+            fs::write(&tmp, format!("{version}\n")).and_then(|()| fs::rename(&tmp, &self.0));
         if let Err(e) = written {
             tracing::warn!(path = %self.0.display(), error = %e, "cannot record the weights version");
         }

@@ -40,8 +40,8 @@
 //! ```
 //! A previous run folder of the same name is moved to `<name>.previous` first, unless `--resume`:
 //! then the folder is kept, the learner continues from its newest complete checkpoint
-//! (`hwr learner --resume`), the replay server restores its newest complete checkpoint (which
-//! needs `[replay] checkpoint_dir`), the learning curve is cut back to the learner's step and the
+//! (`hwr learner --resume`), the replay server restores its newest complete checkpoint and its
+//! log, the learning curve is cut back to the learner's step and the
 //! evaluator continues it, and the actors get fresh seeds derived from that step (see
 //! [`hwr::rundir`]). With no learner checkpoint yet, `--resume` starts the run afresh.
 
@@ -130,8 +130,9 @@ pub struct ClusterUpArgs {
     #[arg(long, value_name = "ROLE=N", value_parser = parse_role_restarts)]
     pub role_restarts: Vec<(RoleKindName, u32)>,
     /// Continue a stopped run in its folder: the learner's and the replay server's newest
-    /// checkpoints, the same config (refused if it differs). Needs `[replay] checkpoint_dir`.
-    /// Without a learner checkpoint yet, the run starts afresh.
+    /// checkpoints (the replay server's are in <run>/replay/ unless `[replay] checkpoint_dir`
+    /// says otherwise), the same config (refused if it differs). Without a learner checkpoint
+    /// yet, the run starts afresh.
     #[arg(long)]
     pub resume: bool,
     /// Print the summary as one JSON object on stdout instead of the table.

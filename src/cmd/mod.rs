@@ -13,13 +13,15 @@ pub mod train;
 pub mod world;
 
 /// Logs go to stderr, filtered by `RUST_LOG` (default `info`), so that `--json` output on stdout
-/// stays machine-readable.
+/// stays machine-readable. Colours only on a terminal: a cluster role's stderr is its log file.
 pub fn init_tracing() {
+    use std::io::IsTerminal;
     use tracing_subscriber::EnvFilter;
     let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
         .with_target(false)
         .init();
 }

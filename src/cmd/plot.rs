@@ -114,8 +114,9 @@ pub fn run(args: PlotArgs) -> anyhow::Result<()> {
             .flat_map(|c| c.points.iter().map(|p| p.level))
             .collect(),
     };
-    levels.sort_by_key(|l| l.name());
-    levels.dedup();
+    // In the order the runs evaluate them (the config's `eval.levels`, e.g. easy, medium, hard).
+    let mut seen = std::collections::HashSet::new();
+    levels.retain(|l| seen.insert(*l));
     if levels.iter().all(|l| {
         !curves
             .iter()
