@@ -58,6 +58,8 @@ pub enum ServerError {
     Checkpoint(#[from] checkpoint::CheckpointError),
     #[error("serving gRPC: {0}")]
     Transport(#[from] tonic::transport::Error),
+    #[error(transparent)]
+    Serve(#[from] transport::ServeError),
     #[error("no checkpoint dir is configured (--checkpoint-dir)")]
     NoCheckpointDir,
     #[error("background task failed: {0}")]

@@ -461,10 +461,26 @@ impl ReplayServer {
         Ok(w)
     }
 
-    /// Serves over plain TCP until `signal` resolves, then shuts down as [`shutdown`](Self::shutdown).
+    /// Serves over plain TCP, without a token, until `signal` resolves, then shuts down as
+    /// [`shutdown`](Self::shutdown): [`serve_with`](Self::serve_with) with no security.
     pub async fn serve(
         &self,
         listener: TcpListener,
+        signal: impl Future<Output = ()> + Send,
+    ) -> Result<Option<Written>, ServerError> {
+        self.serve_with(listener.into(), &transport::ServerSecurity::insecure(), signal)
+            .await
+    }
+
+    /// Serves on `on` through `transport::serve` (the token check, TLS, keepalive, the
+    /// non-loopback warning and the HTTP/2 windows every role gets) until `signal` resolves:
+    /// health turns NOT_SERVING, streams end, new calls are refused; then in-flight calls drain
+    /// and the final checkpoint is written ([`shutdown`](Self::shutdown)). The one way the
+    /// replay server serves.
+    pub async fn serve_with(
+        &self,
+        on: transport::Listen,
+        security: &transport::ServerSecurity,
         signal: impl Future<Output = ()> + Send,
     ) -> Result<Option<Written>, ServerError> {
         let core = self.core.clone();
@@ -474,18 +490,12 @@ impl ReplayServer {
             health
                 .set_not_serving::<ReplayServiceServer<ReplayServiceImpl>>()
                 .await;
+            health
+                .set_service_status("", tonic_health::ServingStatus::NotServing)
+                .await;
             core.begin_shutdown();
         };
-        let incoming =
-            tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true));
-        tonic::transport::Server::builder()
-            .http2_keepalive_interval(Some(Duration::from_secs(10)))
-            .http2_keepalive_timeout(Some(Duration::from_secs(20)))
-            .initial_stream_window_size(Some(4 << 20))
-            .initial_connection_window_size(Some(16 << 20))
-            .add_routes(self.routes())
-            .serve_with_incoming_shutdown(incoming, signal)
-            .await?;
+        transport::serve(self.routes(), on, security, signal).await?;
         self.shutdown().await
     }
 }

@@ -296,11 +296,27 @@ pub fn run_server(args: ReplayServerArgs) -> anyhow::Result<()> {
             }));
         }
         tracing::info!(addr = %listener.local_addr()?, tables = cfg.tables.len(), "replay server listening");
-        if security.tls.is_some() || security.token.is_some() || args.health_listen.is_some() {
-            return serve_secured(server, listener, security, args.health_listen.as_deref(), stop_tx).await;
-        }
+        let health_task = match args.health_listen.as_deref() {
+            Some(addr) => {
+                let l = tokio::net::TcpListener::bind(addr)
+                    .await
+                    .with_context(|| format!("binding --health-listen {addr}"))?;
+                let mut rx = stop_rx.clone();
+                Some(tokio::spawn(transport::serve_health(
+                    server.health_service(),
+                    l.into(),
+                    async move {
+                        let _ = rx.wait_for(|s| *s).await;
+                    },
+                )))
+            }
+            None => None,
+        };
+        // The one serve path (token, TLS, the non-loopback warning, the HTTP/2 windows); on
+        // SIGTERM/Ctrl-C health goes NOT_SERVING, streams end, in-flight calls drain and the final
+        // checkpoint is written.
         let done = server
-            .serve(listener, async move {
+            .serve_with(listener.into(), &security, async move {
                 shutdown_signal().await;
                 let _ = stop_tx.send(true);
             })
@@ -308,57 +324,12 @@ pub fn run_server(args: ReplayServerArgs) -> anyhow::Result<()> {
         if let Some(w) = done {
             tracing::info!(path = %w.path.display(), transitions = w.transitions, "final checkpoint written");
         }
+        if let Some(h) = health_task {
+            h.await.context("the health port's task")??;
+        }
         drop(stop_rx);
         Ok(())
     })
-}
-
-/// Serving with a token and/or TLS (through `transport::serve`, like every other role) and an
-/// optional plaintext health-only port. On SIGTERM/Ctrl-C: health goes NOT_SERVING, streams end,
-/// in-flight calls drain and the final checkpoint is written, as in `ReplayServer::serve`.
-async fn serve_secured(
-    server: Arc<ReplayServer>,
-    listener: tokio::net::TcpListener,
-    security: transport::ServerSecurity,
-    health_listen: Option<&str>,
-    stop_tx: tokio::sync::watch::Sender<bool>,
-) -> anyhow::Result<()> {
-    let (reporter, health) = tonic_health::server::health_reporter();
-    let health_task = match health_listen {
-        Some(addr) => {
-            let l = tokio::net::TcpListener::bind(addr)
-                .await
-                .with_context(|| format!("binding --health-listen {addr}"))?;
-            let mut rx = stop_tx.subscribe();
-            Some(tokio::spawn(transport::serve_health(
-                health,
-                l.into(),
-                async move {
-                    let _ = rx.wait_for(|s| *s).await;
-                },
-            )))
-        }
-        None => None,
-    };
-    let srv = server.clone();
-    transport::serve(server.routes(), listener.into(), &security, async move {
-        shutdown_signal().await;
-        reporter
-            .set_service_status("", tonic_health::ServingStatus::NotServing)
-            .await;
-        match srv.shutdown().await {
-            Ok(Some(w)) => tracing::info!(path = %w.path.display(), transitions = w.transitions, "final checkpoint written"),
-            Ok(None) => {}
-            Err(e) => tracing::error!(error = %e, "shutting down the replay server"),
-        }
-        let _ = stop_tx.send(true);
-    })
-    .await?;
-    server.shutdown().await?;
-    if let Some(h) = health_task {
-        h.await.context("the health port's task")??;
-    }
-    Ok(())
 }
 
 /// `hwr bench replay`: a real server and clients over loopback TCP in this process.

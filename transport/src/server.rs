@@ -69,6 +69,11 @@ pub struct ServeOptions {
     pub tls_handshake_timeout: Duration,
     /// After shutdown, how long open calls (streams) may go on before `serve` returns anyway.
     pub drain_grace: Duration,
+    /// HTTP/2 flow-control windows a client may fill before it must wait for the server to
+    /// read: per stream and per connection. Large enough that a replay server's insert and
+    /// sample streams (hundreds of KB per batch) never wait on a window update.
+    pub stream_window: u32,
+    pub connection_window: u32,
 }
 
 impl Default for ServeOptions {
@@ -78,6 +83,8 @@ impl Default for ServeOptions {
             keepalive_timeout: Duration::from_secs(20),
             tls_handshake_timeout: Duration::from_secs(10),
             drain_grace: Duration::from_secs(5),
+            stream_window: 4 << 20,
+            connection_window: 16 << 20,
         }
     }
 }
@@ -141,7 +148,9 @@ async fn serve_inner(
 ) -> Result<(), ServeError> {
     let mut builder = Server::builder()
         .http2_keepalive_interval(Some(options.keepalive_interval))
-        .http2_keepalive_timeout(Some(options.keepalive_timeout));
+        .http2_keepalive_timeout(Some(options.keepalive_timeout))
+        .initial_stream_window_size(Some(options.stream_window))
+        .initial_connection_window_size(Some(options.connection_window));
     if let Some(tls) = &security.tls {
         builder = builder
             .tls_config(server_tls_config(tls, options))
