@@ -468,8 +468,12 @@ impl ReplayServer {
         listener: TcpListener,
         signal: impl Future<Output = ()> + Send,
     ) -> Result<Option<Written>, ServerError> {
-        self.serve_with(listener.into(), &transport::ServerSecurity::insecure(), signal)
-            .await
+        self.serve_with(
+            listener.into(),
+            &transport::ServerSecurity::insecure(),
+            signal,
+        )
+        .await
     }
 
     /// Serves on `on` through `transport::serve` (the token check, TLS, keepalive, the
