@@ -393,6 +393,8 @@ pub async fn run_evaluator(
         let (tests, cfg) = (tests.clone(), cfg.clone());
         async move {
             tokio::task::spawn_blocking(move || -> Result<Evaluation, ActorError> {
+                // One libtorch thread, as the cluster gives the evaluator (see the actor's core).
+                tch::set_num_threads(1);
                 let policy = Policy::from_bytes(&w.actor, model::Device::Cpu)?;
                 let levels = tests.evaluate(&policy, episodes, cfg.parallel_envs, cfg.seed)?;
                 Ok(Evaluation {

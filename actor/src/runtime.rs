@@ -184,6 +184,10 @@ fn core_loop(
     progress: watch::Sender<ActorProgress>,
 ) -> Result<(ActorStats, u64), ActorError> {
     let _name = model::os::ThreadName::set(CORE_THREAD_NAME);
+    // One libtorch thread for this thread's small forwards, as the cluster gives actor
+    // processes (OpenMP's count is per thread; an in-process system's would default to every
+    // core, and idle team members spin beside the learner).
+    tch::set_num_threads(1);
     let mut policy: Option<Policy> = None;
     let mut version = 0;
     let mut out = empty_batch(cfg.flush_transitions * 2);

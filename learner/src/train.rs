@@ -349,6 +349,13 @@ fn update_loop(
     stop: &AtomicBool,
 ) -> Result<LearnerSummary, LearnerError> {
     let _name = model::os::ThreadName::set(UPDATE_THREAD_NAME);
+    // OpenMP's thread count is per thread: set where the updates run, not only where `run` was
+    // called (a tokio worker). Without this the update thread of an in-process system (`hwr
+    // train`, whose process has no OMP_NUM_THREADS) ran a team of every core whatever
+    // `learner.threads` said.
+    if let Some(n) = cfg.threads.resolve(ddpg.device()) {
+        tch::set_num_threads(n);
+    }
     let ckpt_dir = dir.join("checkpoints");
     let versions = VersionFile(dir.join(VERSION_FILE));
     let mut metrics = MetricsFile::open(dir)?;
