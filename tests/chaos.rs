@@ -9,7 +9,8 @@
 //!   and its log reports no writer whose sequence numbers skipped (a live writer resends from its
 //!   oldest unacknowledged batch, so lost acknowledged batches would leave a gap). With
 //!   `[replay] wal = false` this test fails, as it should;
-//! - the learner's step never goes back by more than one checkpoint interval;
+//! - the restarted learner resumed from a checkpoint, and its step never goes back by more than
+//!   one checkpoint interval;
 //! - weights versions in the learning curve only increase, across the learner's restart;
 //! - no process of the run is left behind.
 //!
@@ -395,9 +396,13 @@ fn chaos_run(dir: &Path, cae: &Path, seed: u64) -> Vec<(String, u64)> {
             w[1]
         );
     }
+    // (Its metrics need not step back: killed within 50 updates of a checkpoint, it resumes
+    // past its last metrics line.)
+    let learner_log =
+        std::fs::read_to_string(run.join("logs").join("learner.log")).expect("learner.log");
     assert!(
-        steps.windows(2).any(|w| w[1] <= w[0]),
-        "the learner resumed from a checkpoint"
+        learner_log.contains("resuming learner"),
+        "the restarted learner resumed from a checkpoint:\n{learner_log}"
     );
 
     // Weights versions only increase along the curve (the final may repeat the last version).
