@@ -12,6 +12,8 @@ use std::process::{Child, Command, Output, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
+mod common;
+
 const HWR: &str = env!("CARGO_BIN_EXE_hwr");
 
 /// A small CAE, trained once per test binary (its quality doesn't matter here).
@@ -20,28 +22,7 @@ fn cae() -> &'static Path {
     CAE.get_or_init(|| {
         let dir = std::env::temp_dir().join(format!("hwr-cluster-test-{}", std::process::id()));
         std::fs::create_dir_all(&dir).expect("temp dir");
-        let out = dir.join("cae.safetensors");
-        let o = Command::new(HWR)
-            .args([
-                "cae",
-                "train",
-                "--workspaces",
-                "64",
-                "--epochs",
-                "1",
-                "--batch",
-                "32",
-            ])
-            .args(["--threads", "1", "--out"])
-            .arg(&out)
-            .output()
-            .expect("run hwr cae train");
-        assert!(
-            o.status.success(),
-            "hwr cae train failed: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
-        out
+        common::tiny_cae(&dir)
     })
 }
 
