@@ -4,6 +4,7 @@
 //! Layout:
 //! - [`cae`]: [`Cae`] (batched `encode`), [`CaeConfig`], training and evaluation.
 //! - [`ddpg`]: [`DdpgConfig`], [`Batch`], [`Ddpg`], [`UpdateMetrics`].
+//! - [`separability`]: how well the CAE's latent tells two workspace sets apart (a linear probe).
 //! - [`policy`]: [`Policy`], the actor alone for batched inference in actors.
 //! - `mlp`: the MLPs and the fused CPU optimiser step.
 //! - `st`: safetensors bytes, used for weight broadcasts and files alike.
@@ -21,6 +22,7 @@ pub mod error;
 mod mlp;
 pub mod os;
 pub mod policy;
+pub mod separability;
 mod st;
 
 pub use alloc::tune_allocator_for_updates;

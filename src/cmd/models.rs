@@ -374,6 +374,11 @@ pub struct CaeEvalArgs {
     /// Rows in the rendering, one held-out workspace each, taken in turn from the levels.
     #[arg(long, default_value_t = 6)]
     pub render_rows: usize,
+    /// Also say how well the latent tells each level's workspaces apart from this source's
+    /// (another draw of them): a linear probe's held-out accuracy (0.5 = indistinguishable)
+    /// and the distance between the mean latents in units of their spread.
+    #[arg(long, value_name = "SOURCE")]
+    pub against: Option<Source>,
     #[arg(long)]
     pub threads: Option<i32>,
 }
@@ -383,8 +388,17 @@ struct CaeEvalOut {
     weights: String,
     /// Level name → metrics.
     levels: std::collections::BTreeMap<String, cae::Metrics>,
+    /// With `--against S`: level name → its latents compared with another draw of S's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    against: Option<Against>,
     goal: &'static str,
     goal_met_on_medium: Option<bool>,
+}
+
+#[derive(Serialize)]
+struct Against {
+    source: String,
+    levels: std::collections::BTreeMap<String, model::separability::Separability>,
 }
 
 /// The goal for the medium level.
@@ -403,6 +417,23 @@ fn cae_eval(args: CaeEvalArgs) -> anyhow::Result<()> {
         samples.push((source, grids));
         levels.insert(source.name().to_string(), m);
     }
+    let against = match args.against {
+        None => None,
+        Some(source) => {
+            // Another draw than the evaluated sets, so `--against medium` compares medium with
+            // medium as a control.
+            let reference = cae::workspaces(source, args.workspaces, cae::EVAL_SEED ^ 0x0a9a_1257);
+            let mut by_level = std::collections::BTreeMap::new();
+            for (level, grids) in &samples {
+                let s = model::separability::separability(&cae, grids, &reference, cae::EVAL_SEED)?;
+                by_level.insert(level.name().to_string(), s);
+            }
+            Some(Against {
+                source: source.name().to_string(),
+                levels: by_level,
+            })
+        }
+    };
     let medium = levels
         .get("medium")
         .map(|m| m.pixel_accuracy >= GOAL_PIXEL_ACCURACY && m.obstacle_iou >= GOAL_OBSTACLE_IOU);
@@ -424,6 +455,7 @@ fn cae_eval(args: CaeEvalArgs) -> anyhow::Result<()> {
     let out = CaeEvalOut {
         weights: args.weights.display().to_string(),
         levels,
+        against,
         goal: "medium: pixel accuracy >= 0.97 and obstacle IoU >= 0.80",
         goal_met_on_medium: medium,
     };
@@ -439,6 +471,18 @@ fn cae_eval(args: CaeEvalArgs) -> anyhow::Result<()> {
             "  {name:<7} pixel accuracy {:.4}  obstacle IoU {:.4}  (mean per workspace {:.4})",
             m.pixel_accuracy, m.obstacle_iou, m.mean_workspace_iou
         );
+    }
+    if let Some(a) = &out.against {
+        println!(
+            "latent against another draw of {} (linear probe, held-out halves):",
+            a.source
+        );
+        for (name, s) in &a.levels {
+            println!(
+                "  {name:<7} probe accuracy {:.3}  centroid distance {:.2} spreads",
+                s.probe_accuracy, s.centroid_distance
+            );
+        }
     }
     if let Some(met) = out.goal_met_on_medium {
         println!(
