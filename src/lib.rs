@@ -18,6 +18,7 @@
 pub mod bench_system;
 pub mod campaign;
 pub mod config;
+pub mod files;
 pub mod peer;
 pub mod rundir;
 pub mod system;

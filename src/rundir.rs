@@ -137,14 +137,11 @@ pub fn cut_curve(path: &Path, step: u64) -> Result<usize, ResumeError> {
         }
     }
     if dropped > 0 {
-        let tmp = path.with_extension("jsonl.tmp");
-        let io = |op, source| ResumeError::Io {
-            op,
+        durable::write_atomic(path, kept.as_bytes()).map_err(|source| ResumeError::Io {
+            op: "write",
             path: path.to_path_buf(),
             source,
-        };
-        std::fs::write(&tmp, kept).map_err(|e| io("write", e))?;
-        std::fs::rename(&tmp, path).map_err(|e| io("rename", e))?;
+        })?;
     }
     Ok(dropped)
 }

@@ -19,7 +19,8 @@ use std::time::{Duration, Instant};
 use actor::{ActorSummary, Evaluation, SharedEncoder, runtime::ActorProgress};
 use learner::{LearnerState, LearnerSummary};
 use proto::learner::v1::learner_client::LearnerClient;
-use replay_server::{ReplayClient, ReplayServer};
+use replay_client::ReplayClient;
+use replay_server::ReplayServer;
 use serde::Serialize;
 use tokio::sync::{mpsc, watch};
 use transport::{ClientSecurity, ConnectOptions, Listen, ServerSecurity, Target};
@@ -35,6 +36,8 @@ pub enum SystemError {
         path: PathBuf,
         source: std::io::Error,
     },
+    #[error(transparent)]
+    Write(#[from] crate::files::WriteError),
     #[error("replay server: {0}")]
     Replay(#[from] replay_server::ServerError),
     #[error("connecting in memory: {0}")]
@@ -49,7 +52,7 @@ pub enum SystemError {
     NoFinalEvaluation,
     #[error("{0} task panicked or was cancelled: {1}")]
     Task(&'static str, String),
-    #[error("interrupted (Ctrl-C); the learner wrote a final checkpoint under {0}")]
+    #[error("interrupted (Ctrl-C or SIGTERM); the learner wrote a final checkpoint under {0}")]
     Interrupted(PathBuf),
     #[error("stopped by the caller before the final evaluation")]
     Stopped,
@@ -113,7 +116,7 @@ pub struct TrainSummary {
 }
 
 impl ReplaySummary {
-    pub fn from_info(t: &proto::replay::v1::TableInfo) -> Self {
+    pub fn from_info(t: &proto::replay::TableInfo) -> Self {
         ReplaySummary {
             table: t.name.clone(),
             size: t.size,
@@ -138,10 +141,6 @@ fn io<'a>(
     }
 }
 
-async fn signalled(mut rx: watch::Receiver<bool>) {
-    let _ = rx.wait_for(|v| *v).await;
-}
-
 /// Runs the experiment in this process until the final evaluation; see the module header.
 pub async fn train(
     cfg: &ExperimentConfig,
@@ -152,7 +151,7 @@ pub async fn train(
     let run_dir = cfg.run_dir();
     std::fs::create_dir_all(&run_dir).map_err(io("create", &run_dir))?;
     let cfg_path = run_dir.join("config.toml");
-    std::fs::write(&cfg_path, cfg.to_toml()).map_err(io("write", &cfg_path))?;
+    crate::files::write_bytes(&cfg_path, cfg.to_toml().as_bytes())?;
 
     // Servers, each on its own in-memory listener.
     let (servers_tx, servers_rx) = watch::channel(false);
@@ -165,7 +164,7 @@ pub async fn train(
                 routes,
                 Listen::InMemory(replay_listener),
                 &ServerSecurity::insecure(),
-                signalled(stop),
+                transport::triggered(stop),
             )
             .await
         })
@@ -185,7 +184,7 @@ pub async fn train(
                 routes,
                 Listen::InMemory(learner_listener),
                 &ServerSecurity::insecure(),
-                signalled(stop),
+                transport::triggered(stop),
             )
             .await
         })
@@ -214,7 +213,7 @@ pub async fn train(
             replay_client,
             state,
             opts,
-            signalled(learner_stop_rx),
+            transport::triggered(learner_stop_rx),
         ))
     };
 
@@ -246,7 +245,7 @@ pub async fn train(
                 replay_client,
                 learner_client,
                 Some(ptx),
-                signalled(stop),
+                transport::triggered(stop),
             )
             .await;
             if let Err(e) = &r {
@@ -278,7 +277,7 @@ pub async fn train(
             enc,
             client,
             dir,
-            signalled(eval_stop_rx),
+            transport::triggered(eval_stop_rx),
         ))
     };
 
@@ -301,6 +300,10 @@ pub async fn train(
     };
     tokio::pin!(stopped_by_caller);
     let mut learner_summary: Option<LearnerSummary> = None;
+    let mut interrupted = std::pin::pin!(
+        transport::termination_signal()
+            .map_err(io("listening for SIGINT and SIGTERM in", &run_dir))?
+    );
     let outcome: Result<Evaluation, SystemError> = loop {
         tokio::select! {
             r = &mut learner_task, if learner_summary.is_none() => match r {
@@ -318,7 +321,7 @@ pub async fn train(
                 Err(e) => break Err(SystemError::Task("evaluator", e.to_string())),
             },
             Some(e) = fail_rx.recv() => break Err(e),
-            _ = tokio::signal::ctrl_c() => break Err(SystemError::Interrupted(run_dir.join("learner").join("checkpoints"))),
+            _ = &mut interrupted => break Err(SystemError::Interrupted(run_dir.join("learner").join("checkpoints"))),
             _ = &mut stopped_by_caller => break Err(SystemError::Stopped),
         }
     };
@@ -370,9 +373,7 @@ pub async fn train(
         evaluation,
     };
     let path = run_dir.join("summary.json");
-    let json = serde_json::to_vec_pretty(&summary)
-        .map_err(|e| io("encode", &path)(std::io::Error::other(e)))?;
-    std::fs::write(&path, json).map_err(io("write", &path))?;
+    crate::files::write_json(&path, &summary)?;
     Ok(summary)
 }
 

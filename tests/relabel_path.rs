@@ -24,7 +24,8 @@ use env::grid::{Rect, nearest_cell};
 use env::world::{REWARD_COLLISION, REWARD_GOAL, REWARD_STEP};
 use env::{Env, Episode, Grid, Method, Outcome};
 use proto::learner::v1::learner_client::LearnerClient;
-use replay_server::{RateLimiterConfig, ReplayClient, ReplayConfig, TableConfig};
+use replay_client::ReplayClient;
+use replay_server::{RateLimiterConfig, ReplayConfig, TableConfig};
 
 const LATENT: usize = actor::LATENT_DIM;
 const OBS: usize = actor::OBS_DIM;

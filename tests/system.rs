@@ -11,7 +11,8 @@ use common::{channel, in_memory_replay, silent_learner};
 use hwr::ExperimentConfig;
 use hwr::system::{TrainOptions, train};
 use proto::learner::v1::learner_client::LearnerClient;
-use replay_server::{RateLimiterConfig, ReplayClient, ReplayConfig, TableConfig};
+use replay_client::ReplayClient;
+use replay_server::{RateLimiterConfig, ReplayConfig, TableConfig};
 use tokio::sync::watch;
 
 fn repo(path: &str) -> std::path::PathBuf {

@@ -53,7 +53,7 @@ pub enum ActorError {
     #[error(transparent)]
     Model(#[from] model::ModelError),
     #[error(transparent)]
-    Replay(#[from] replay_server::ClientError),
+    Replay(#[from] replay_client::ClientError),
     #[error("learner: {0}")]
     Learner(#[from] tonic::Status),
     #[error("{op} {path}: {source}")]

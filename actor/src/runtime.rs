@@ -8,7 +8,7 @@ use std::time::Duration;
 use model::Policy;
 use proto::learner::v1::learner_client::LearnerClient;
 use proto::replay::TransitionBatch;
-use replay_server::{InsertStream, ReplayClient};
+use replay_client::{InsertStream, ReplayClient};
 use serde::Serialize;
 use tokio::sync::{mpsc, watch};
 use transport::{AuthChannel, Backoff, BackoffConfig};
@@ -320,7 +320,7 @@ impl Sender {
                     if *stop.borrow() {
                         return Ok(());
                     }
-                    if matches!(e, replay_server::ClientError::Batch(_)) {
+                    if matches!(e, replay_client::ClientError::Batch(_)) {
                         // The batch itself is invalid: resending cannot help. A bug, not a peer.
                         return Err(e.into());
                     }
@@ -340,7 +340,7 @@ impl Sender {
 
     /// Opens a stream if needed (numbering from the oldest unacknowledged batch) and sends every
     /// batch not yet sent on it.
-    async fn try_send_pending(&mut self) -> Result<(), replay_server::ClientError> {
+    async fn try_send_pending(&mut self) -> Result<(), replay_client::ClientError> {
         if self.stream.is_none() {
             let first = self
                 .unacked
@@ -362,7 +362,7 @@ impl Sender {
             let stream = self.stream.as_mut().expect("opened above");
             let seq = stream.send(&self.unacked[i].1).await?;
             if seq != self.unacked[i].0 {
-                return Err(replay_server::ClientError::Protocol(format!(
+                return Err(replay_client::ClientError::Protocol(format!(
                     "insert stream numbered a batch {seq}, expected {}",
                     self.unacked[i].0
                 )));
@@ -373,7 +373,7 @@ impl Sender {
         Ok(())
     }
 
-    async fn finish(&mut self) -> Result<(), replay_server::ClientError> {
+    async fn finish(&mut self) -> Result<(), replay_client::ClientError> {
         if self.unacked.iter().any(|(_, _, sent)| !sent) {
             self.try_send_pending().await?;
         }

@@ -64,32 +64,7 @@ pub use supervisor::{
     SupervisorConfig,
 };
 
-use std::future::Future;
-use std::io;
-
-/// Which signal asked the supervisor to stop.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum TerminationSignal {
-    /// SIGINT (Ctrl-C in a terminal).
-    Interrupt,
-    /// SIGTERM.
-    Terminate,
-}
-
-/// Installs SIGINT and SIGTERM handlers now and returns a future that resolves on the first of
-/// them, for [`Supervisor::run`] / [`Supervisor::launch`]. Call it inside a tokio runtime.
-///
-/// Children run in their own process groups, so a terminal's Ctrl-C reaches only the
-/// supervisor, which then stops them in order.
-pub fn termination_signal() -> io::Result<impl Future<Output = TerminationSignal> + Send + 'static>
-{
-    use tokio::signal::unix::{SignalKind, signal};
-    let mut interrupt = signal(SignalKind::interrupt())?;
-    let mut terminate = signal(SignalKind::terminate())?;
-    Ok(async move {
-        tokio::select! {
-            _ = interrupt.recv() => TerminationSignal::Interrupt,
-            _ = terminate.recv() => TerminationSignal::Terminate,
-        }
-    })
-}
+/// SIGINT / SIGTERM for [`Supervisor::run`] / [`Supervisor::launch`]: `transport`'s, the one
+/// place a process hears them. Children run in their own process groups, so a terminal's Ctrl-C
+/// reaches only the supervisor, which then stops them in order.
+pub use transport::shutdown::{TerminationSignal, termination_signal};

@@ -1,4 +1,5 @@
-//! Crash-safe file primitives shared by the learner's and the replay server's checkpoints.
+//! Crash-safe file primitives: [`write_atomic`] for every whole file a process keeps, and the
+//! steps of the learner's and the replay server's checkpoints.
 //!
 //! Both write a checkpoint the same way: files into a temporary folder, each fsynced
 //! ([`write_synced`], [`fsync`]); the folder fsynced ([`fsync`] again); renamed into place and
@@ -20,6 +21,34 @@ pub fn write_synced(path: &Path, bytes: &[u8]) -> io::Result<()> {
     let mut f = File::create(path)?;
     f.write_all(bytes)?;
     f.sync_all()
+}
+
+/// Replaces `path` with `bytes` atomically and durably: a reader (or a restart after a crash)
+/// sees the old contents or the new, never a torn file. Writes a sibling temporary file, fsyncs
+/// it, renames it over `path` and fsyncs the folder. Creates missing parent folders. The one
+/// way this codebase writes a whole file it keeps (summaries, configs, weights, reports).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
+    let name = path.file_name().ok_or_else(|| {
+        io::Error::new(
+            io::ErrorKind::InvalidInput,
+            format!("{} names no file", path.display()),
+        )
+    })?;
+    let parent = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    std::fs::create_dir_all(parent)?;
+    let mut tmp_name = std::ffi::OsString::from(".");
+    tmp_name.push(name);
+    tmp_name.push(format!(".tmp-{}", std::process::id()));
+    let tmp = parent.join(tmp_name);
+    let written = write_synced(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, path));
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
+    }
+    fsync(parent)
 }
 
 /// Fsyncs an existing file (one written by someone else, e.g. a library's `save`) or a folder
@@ -58,6 +87,30 @@ pub fn truncate_synced(path: &Path, len: u64) -> io::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn atomic_writes_replace_whole_files_and_leave_nothing_behind() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("sub").join("summary.json");
+        write_atomic(&p, b"first, longer").unwrap();
+        write_atomic(&p, b"second").unwrap();
+        assert_eq!(std::fs::read(&p).unwrap(), b"second");
+        let names: Vec<_> = std::fs::read_dir(p.parent().unwrap())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names, vec![std::ffi::OsString::from("summary.json")]);
+        // A folder in the way: an error, the folder untouched, no temporary left.
+        let blocked = dir.path().join("blocked");
+        std::fs::create_dir_all(blocked.join("inner")).unwrap();
+        assert!(write_atomic(&blocked, b"x").is_err());
+        assert!(blocked.join("inner").is_dir());
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
+        assert_eq!(
+            write_atomic(Path::new("/"), b"x").unwrap_err().kind(),
+            io::ErrorKind::InvalidInput
+        );
+    }
 
     #[test]
     fn writes_are_whole_and_missing_paths_are_errors() {

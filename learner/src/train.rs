@@ -10,7 +10,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use model::{Batch, Columns, Ddpg, DdpgConfig};
-use replay_server::{ReplayClient, TransitionBatch};
+use proto::replay::TransitionBatch;
+use replay_client::ReplayClient;
 use tokio::sync::{mpsc, watch};
 use tonic::Code;
 use transport::{Backoff, BackoffConfig};
@@ -190,10 +191,7 @@ impl VersionFile {
     }
 
     fn record(&self, version: u64) {
-        let tmp = self.0.with_extension("tmp");
-        let written =
-            fs::write(&tmp, format!("{version}\n")).and_then(|()| fs::rename(&tmp, &self.0));
-        if let Err(e) = written {
+        if let Err(e) = durable::write_atomic(&self.0, format!("{version}\n").as_bytes()) {
             tracing::warn!(path = %self.0.display(), error = %e, "cannot record the weights version");
         }
     }
@@ -281,7 +279,7 @@ async fn replay_stats_loop(
             continue;
         };
         for t in tables {
-            let rl = t.rate_limiter.unwrap_or_default();
+            let rl = &t.rate_limiter;
             let line = serde_json::json!({
                 "kind": "replay",
                 "wall_s": started.elapsed().as_secs_f64(),

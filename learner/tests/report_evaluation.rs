@@ -10,16 +10,14 @@ use tonic::Code;
 use tonic::transport::Channel;
 
 async fn serve(state: learner::LearnerState) -> LearnerClient<Channel> {
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+    let listener = transport::Listen::bind("127.0.0.1:0".parse().expect("addr"))
         .await
         .expect("bind");
     let addr = listener.local_addr().expect("addr");
     let routes = learner::routes(state);
     tokio::spawn(async move {
-        tonic::transport::Server::builder()
-            .add_routes(routes)
-            .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener))
-            .await
+        let security = transport::ServerSecurity::insecure();
+        transport::serve(routes, listener, &security, std::future::pending()).await
     });
     let ch = Channel::from_shared(format!("http://{addr}"))
         .expect("uri")

@@ -436,9 +436,7 @@ impl Cae {
             path: path.display().to_string(),
             source,
         };
-        let tmp = path.with_extension("tmp-save");
-        std::fs::write(&tmp, self.to_bytes()?).map_err(io)?;
-        std::fs::rename(&tmp, path).map_err(io)
+        durable::write_atomic(path, &self.to_bytes()?).map_err(io)
     }
 
     pub fn load(path: impl AsRef<Path>, device: Device) -> Result<Cae> {

@@ -817,9 +817,7 @@ impl Ddpg {
             path: path.display().to_string(),
             source,
         };
-        let tmp = path.with_extension("tmp-save");
-        std::fs::write(&tmp, &bytes).map_err(io)?;
-        std::fs::rename(&tmp, path).map_err(io)
+        durable::write_atomic(path, &bytes).map_err(io)
     }
 
     /// Reads a state written by [`Ddpg::save`] onto `device`.

@@ -6,8 +6,11 @@
 //! - [`replay`]: the replay service. `replay::v1` is the generated code (messages, tonic client
 //!   and server); [`replay::TransitionBatch`] is the columnar domain batch, with checked
 //!   conversions to and from the wire's little-endian `bytes` columns.
+//! - [`replay_info`]: the replay service's counters (`TableInfo`, `CheckpointInfo`) in domain form,
+//!   re-exported from [`replay`].
 //! - [`learner`]: the learner service (weight broadcast, status, evaluation reports);
 //!   `learner::v1` is the generated code.
 
 pub mod learner;
 pub mod replay;
+pub mod replay_info;

@@ -6,6 +6,8 @@
 
 use bytes::Bytes;
 
+pub use crate::replay_info::{CheckpointInfo, RateLimiterInfo, TableInfo};
+
 /// Generated messages and the tonic client and server for `hwr.replay.v1`.
 pub mod v1 {
     tonic::include_proto!("hwr.replay.v1");

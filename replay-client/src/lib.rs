@@ -1,4 +1,6 @@
-//! A typed client for the replay service, over a [`transport::AuthChannel`] (TCP, TLS,
+//! The replay service's typed client, in its own crate so that actors and the learner do not build
+//! the server. Domain types in and out (`TransitionBatch`, `TableInfo`, `CheckpointInfo`); only
+//! this file and the server's `service.rs` see the generated `v1` messages. Over a [`transport::AuthChannel`] (TCP, TLS,
 //! in-memory; with the bearer token and default deadline that `transport::connect` sets up).
 //!
 //! **Architecture Invariant:** every call has a deadline. Unary calls and every wait for a
@@ -16,7 +18,7 @@ use proto::replay::v1::{
     self, InsertAck, InsertRequest, SampleRequest, SampleStreamRequest,
     replay_service_client::ReplayServiceClient,
 };
-use proto::replay::{BatchError, TransitionBatch};
+use proto::replay::{BatchError, CheckpointInfo, TableInfo, TransitionBatch};
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Code, Request, Status, Streaming};
@@ -253,7 +255,7 @@ impl ReplayClient {
     }
 
     /// Counters of `table`, or of every table when `None`.
-    pub async fn info(&self, table: Option<&str>) -> Result<Vec<v1::TableInfo>, ClientError> {
+    pub async fn info(&self, table: Option<&str>) -> Result<Vec<TableInfo>, ClientError> {
         let mut req = Request::new(v1::InfoRequest {
             table: table.unwrap_or_default().to_string(),
         });
@@ -262,18 +264,22 @@ impl ReplayClient {
         Ok(bounded("info", self.cfg.call_timeout, inner.info(req))
             .await?
             .into_inner()
-            .tables)
+            .tables
+            .into_iter()
+            .map(TableInfo::from)
+            .collect())
     }
 
     /// Asks the server to write a checkpoint and waits until it is durable.
-    pub async fn checkpoint(&self) -> Result<v1::CheckpointResponse, ClientError> {
+    pub async fn checkpoint(&self) -> Result<CheckpointInfo, ClientError> {
         let t = self.cfg.checkpoint_timeout;
         let mut req = Request::new(v1::CheckpointRequest {});
         req.set_timeout(t);
         let mut inner = self.inner.clone();
         Ok(bounded("checkpoint", t, inner.checkpoint(req))
             .await?
-            .into_inner())
+            .into_inner()
+            .into())
     }
 }
 

@@ -14,9 +14,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let listener = tokio::net::TcpListener::bind(&cfg.listen).await?;
         let server = replay_server::ReplayServer::new(cfg).await?;
         println!("LISTENING {}", listener.local_addr()?);
+        let signal = transport::termination_signal()?;
         server
             .serve(listener, async {
-                let _ = tokio::signal::ctrl_c().await;
+                signal.await;
             })
             .await?;
         Ok(())

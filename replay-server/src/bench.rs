@@ -16,9 +16,9 @@ use rand::{Rng, SeedableRng};
 use serde::Serialize;
 
 use crate::ServerError;
-use crate::client::{ClientError, ReplayClient};
 use crate::config::{RateLimiterConfig, ReplayConfig, TableConfig};
 use crate::server::ReplayServer;
+use replay_client::{ClientError, ReplayClient};
 
 #[derive(Debug, Clone)]
 pub struct BenchOptions {

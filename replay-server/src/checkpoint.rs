@@ -142,6 +142,17 @@ pub struct Written {
     pub fingerprint: Vec<(u64, u64, u64)>,
 }
 
+impl Written {
+    /// What the `Checkpoint` call answers about it.
+    pub fn info(&self) -> proto::replay::CheckpointInfo {
+        proto::replay::CheckpointInfo {
+            path: self.path.display().to_string(),
+            transitions: self.transitions,
+            seconds: self.elapsed.as_secs_f64(),
+        }
+    }
+}
+
 const COLUMNS: [&str; 6] = [
     "obs.f32le",
     "next_obs.f32le",

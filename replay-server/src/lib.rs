@@ -11,7 +11,6 @@
 //! - `service`: the gRPC edge, wire ↔ domain, errors → status codes.
 //! - [`server`]: [`ReplayServer`]: construction (with restore), routes, shutdown, `serve`.
 //! - [`metrics`]: Prometheus text and its HTTP listener.
-//! - [`client`]: [`ReplayClient`], with a deadline on every call.
 //! - [`bench`](mod@bench): the loopback throughput benchmark behind `hwr bench replay`.
 //!
 //! What survives a crash (SIGKILL, power loss), with a checkpoint dir and the write-ahead log on
@@ -35,7 +34,6 @@
 
 pub mod bench;
 pub mod checkpoint;
-pub mod client;
 pub mod config;
 pub mod limiter;
 pub mod metrics;
@@ -44,7 +42,6 @@ mod service;
 pub mod table;
 pub mod wal;
 
-pub use client::{ClientConfig, ClientError, InsertStream, ReplayClient, SampleStream};
 pub use config::{RateLimiterConfig, ReplayConfig, TableConfig};
 pub use proto::replay::TransitionBatch;
 pub use server::ReplayServer;

@@ -11,7 +11,7 @@ use bytes::Bytes;
 use http_body_util::Full;
 use hyper::{Request, Response, StatusCode};
 use hyper_util::rt::TokioIo;
-use proto::replay::v1::TableInfo;
+use proto::replay::TableInfo;
 use tokio::net::TcpListener;
 
 use crate::server::ReplayServer;
@@ -94,11 +94,11 @@ pub fn render(tables: &[TableInfo], uptime: Duration) -> String {
         "hwr_replay_rate_limiter_diff",
         "gauge",
         "real_inserted * samples_per_insert - sampled.",
-        per(&|t| t.rate_limiter.as_ref().map_or(0.0, |l| l.diff)),
+        per(&|t| t.rate_limiter.diff),
     );
     let mut waiting = Vec::new();
     for t in tables {
-        let l = t.rate_limiter.unwrap_or_default();
+        let l = &t.rate_limiter;
         waiting.push((
             format!("table=\"{}\",op=\"insert\"", t.name),
             l.inserts_waiting as f64,

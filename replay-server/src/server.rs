@@ -109,11 +109,6 @@ pub(crate) struct Core {
     pub started: Instant,
 }
 
-/// Resolves once shutdown has begun (or the server is gone).
-pub(crate) async fn closed(rx: &mut watch::Receiver<bool>) {
-    let _ = rx.wait_for(|c| *c).await;
-}
-
 /// Counts a call in flight until dropped.
 pub(crate) struct InflightGuard(Arc<Core>);
 impl Drop for InflightGuard {
@@ -218,7 +213,7 @@ const WAL_RETRY: Duration = Duration::from_secs(5);
 /// past `wal_checkpoint_bytes`, and, after a log failure, every [`WAL_RETRY`] until one succeeds
 /// (which restarts the log).
 async fn checkpoint_task(core: Arc<Core>) {
-    let mut closing = core.closing();
+    let closing = core.closing();
     let every = core.cfg.checkpoint_every;
     let mut tick = every.map(|e| {
         let mut t = tokio::time::interval_at(tokio::time::Instant::now() + e, e);
@@ -243,7 +238,7 @@ async fn checkpoint_task(core: Arc<Core>) {
             }
         };
         let forced = tokio::select! {
-            _ = crate::server::closed(&mut closing) => break,
+            _ = transport::triggered(closing.clone()) => break,
             _ = ticked => false,
             _ = wal_wants => true,
         };
@@ -264,7 +259,7 @@ async fn checkpoint_task(core: Arc<Core>) {
                 break;
             }
             tokio::select! {
-                _ = crate::server::closed(&mut closing) => return,
+                _ = transport::triggered(closing.clone()) => return,
                 _ = tokio::time::sleep(WAL_RETRY) => {}
             }
         }
@@ -418,12 +413,8 @@ impl ReplayServer {
     }
 
     /// Table counters, for metrics and tests.
-    pub fn info(&self) -> Vec<proto::replay::v1::TableInfo> {
-        self.core
-            .tables
-            .iter()
-            .map(|t| crate::service::table_info(t))
-            .collect()
+    pub fn info(&self) -> Vec<proto::replay::TableInfo> {
+        self.core.tables.iter().map(|t| t.info()).collect()
     }
 
     /// Each table's last stored sequence number per writer id, by table name.

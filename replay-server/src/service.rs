@@ -217,7 +217,7 @@ impl ReplayService for ReplayServiceImpl {
         let me = ReplayServiceImpl {
             core: self.core.clone(),
         };
-        let mut closing = self.core.closing();
+        let closing = self.core.closing();
         tokio::spawn(async move {
             let _guard = guard;
             let limit = me.core.cfg.max_message_bytes;
@@ -225,7 +225,7 @@ impl ReplayService for ReplayServiceImpl {
             loop {
                 let msg = tokio::select! {
                     biased;
-                    _ = crate::server::closed(&mut closing) => {
+                    _ = transport::triggered(closing.clone()) => {
                         let after = last_seq.map(|q| format!(" after seq {q}")).unwrap_or_default();
                         let _ = stored_tx.send(Err(Status::unavailable(format!(
                             "replay server is shutting down; batches{after} were not stored"
@@ -307,7 +307,7 @@ impl ReplayService for ReplayServiceImpl {
         };
         let (tx, rx) = mpsc::channel::<Result<SampleResponse, Status>>(k as usize);
         let core = self.core.clone();
-        let mut closing = self.core.closing();
+        let closing = self.core.closing();
         let me = ReplayServiceImpl { core: core.clone() };
         tokio::spawn(async move {
             let _guard = guard;
@@ -316,7 +316,7 @@ impl ReplayService for ReplayServiceImpl {
                 // Take a slot first, so at most k batches are ever sampled ahead of the client.
                 let permit = tokio::select! {
                     biased;
-                    _ = crate::server::closed(&mut closing) => break,
+                    _ = transport::triggered(closing.clone()) => break,
                     p = tx.reserve() => match p { Ok(p) => p, Err(_) => break },
                 };
                 let deadline = me.deadline(req.timeout_ms, None);
@@ -353,7 +353,7 @@ impl ReplayService for ReplayServiceImpl {
             vec![self.core.table(&req.table)?]
         };
         Ok(Response::new(v1::InfoResponse {
-            tables: tables.into_iter().map(|t| table_info(t)).collect(),
+            tables: tables.into_iter().map(|t| t.info().into()).collect(),
         }))
     }
 
@@ -366,11 +366,7 @@ impl ReplayService for ReplayServiceImpl {
             crate::ServerError::NoCheckpointDir => Status::failed_precondition(e.to_string()),
             other => Status::internal(other.to_string()),
         })?;
-        Ok(Response::new(v1::CheckpointResponse {
-            path: w.path.display().to_string(),
-            transitions: w.transitions,
-            seconds: w.elapsed.as_secs_f64(),
-        }))
+        Ok(Response::new(w.info().into()))
     }
 }
 
@@ -383,39 +379,4 @@ async fn sample_wire(
     let c = table.config();
     let b = WireBatchBuilder::with_capacity(c.obs_dim, c.act_dim, batch_size);
     Ok(table.sample_into(batch_size, deadline, b).await?.finish())
-}
-
-pub(crate) fn table_info(t: &Table) -> v1::TableInfo {
-    let s = t.stats();
-    let c = t.config();
-    let l = &s.limiter;
-    v1::TableInfo {
-        name: c.name.clone(),
-        obs_dim: c.obs_dim as u32,
-        act_dim: c.act_dim as u32,
-        capacity: s.capacity as u64,
-        size: s.size as u64,
-        inserted_real: s.inserted_real,
-        inserted_hindsight: s.inserted_hindsight,
-        sampled: s.sampled,
-        evicted: s.evicted,
-        rate_limiter: Some(v1::RateLimiterInfo {
-            enabled: l.config().enabled,
-            samples_per_insert: l.config().samples_per_insert,
-            min_size_to_sample: l.config().min_size_to_sample,
-            error_buffer: l.error_buffer(),
-            diff: l.diff(),
-            min_diff: l.min_diff(),
-            max_diff: l.max_diff(),
-            can_insert: s.can_insert,
-            can_sample: s.can_sample,
-            inserts_waiting: s.inserts_waiting,
-            samples_waiting: s.samples_waiting,
-        }),
-        insert_blocked_seconds: s.insert_blocked.as_secs_f64(),
-        sample_blocked_seconds: s.sample_blocked.as_secs_f64(),
-        checkpointed_inserts: s.checkpointed_inserts,
-        duplicates: s.duplicates,
-        writers: s.writers as u32,
-    }
 }

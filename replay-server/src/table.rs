@@ -14,7 +14,7 @@ use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use proto::replay::{RowSink, TransitionBatch};
+use proto::replay::{RateLimiterInfo, RowSink, TableInfo, TransitionBatch};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tokio::sync::Notify;
@@ -667,6 +667,42 @@ impl Table {
     /// audit of acknowledged inserts check against).
     pub fn writer_sequences(&self) -> HashMap<String, u64> {
         self.lock().writers.clone()
+    }
+
+    /// The table's counters, as `Info` reports them.
+    pub fn info(&self) -> TableInfo {
+        let s = self.stats();
+        let c = self.config();
+        let l = &s.limiter;
+        TableInfo {
+            name: c.name.clone(),
+            obs_dim: c.obs_dim as u32,
+            act_dim: c.act_dim as u32,
+            capacity: s.capacity as u64,
+            size: s.size as u64,
+            inserted_real: s.inserted_real,
+            inserted_hindsight: s.inserted_hindsight,
+            sampled: s.sampled,
+            evicted: s.evicted,
+            rate_limiter: RateLimiterInfo {
+                enabled: l.config().enabled,
+                samples_per_insert: l.config().samples_per_insert,
+                min_size_to_sample: l.config().min_size_to_sample,
+                error_buffer: l.error_buffer(),
+                diff: l.diff(),
+                min_diff: l.min_diff(),
+                max_diff: l.max_diff(),
+                can_insert: s.can_insert,
+                can_sample: s.can_sample,
+                inserts_waiting: s.inserts_waiting,
+                samples_waiting: s.samples_waiting,
+            },
+            insert_blocked_seconds: s.insert_blocked.as_secs_f64(),
+            sample_blocked_seconds: s.sample_blocked.as_secs_f64(),
+            checkpointed_inserts: s.checkpointed_inserts,
+            duplicates: s.duplicates,
+            writers: s.writers as u32,
+        }
     }
 
     pub fn stats(&self) -> TableStats {

@@ -11,7 +11,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 use proto::replay::TransitionBatch;
-use replay_server::ReplayClient;
+use replay_client::ReplayClient;
 
 /// The `serve` example, built by `cargo test` next to this test's executable.
 fn serve_exe() -> PathBuf {

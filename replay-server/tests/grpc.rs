@@ -9,9 +9,8 @@ use proto::replay::v1::{
     self, InsertRequest, SampleRequest, SampleStreamRequest,
     replay_service_client::ReplayServiceClient,
 };
-use replay_server::{
-    ClientError, RateLimiterConfig, ReplayClient, ReplayConfig, ReplayServer, TableConfig,
-};
+use replay_client::{ClientError, ReplayClient};
+use replay_server::{RateLimiterConfig, ReplayConfig, ReplayServer, TableConfig};
 use tokio::net::TcpListener;
 use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
@@ -558,7 +557,7 @@ async fn a_dead_server_gives_errors_not_hangs() {
     let t0 = Instant::now();
     let outcome = tokio::time::timeout(Duration::from_secs(20), async {
         let c = ReplayClient::connect(&format!("http://{addr}"), Duration::from_secs(1)).await?;
-        let c = c.configured(replay_server::ClientConfig {
+        let c = c.configured(replay_client::ClientConfig {
             call_timeout: Duration::from_secs(1),
             ..Default::default()
         });

@@ -72,6 +72,8 @@ pub enum CampaignError {
         path: PathBuf,
         source: std::io::Error,
     },
+    #[error(transparent)]
+    Write(#[from] crate::files::WriteError),
     #[error("{0}")]
     Other(String),
 }
@@ -342,23 +344,6 @@ pub fn lock_holder(c: &Campaign) -> Option<Lock> {
     process_alive(lock.pid).then_some(lock)
 }
 
-/// Writes a JSON file atomically (temporary file, rename).
-pub fn write_json_atomic(path: &Path, v: &impl Serialize) -> Result<(), CampaignError> {
-    let io = |op, source| CampaignError::Io {
-        op,
-        path: path.to_path_buf(),
-        source,
-    };
-    if let Some(p) = path.parent() {
-        std::fs::create_dir_all(p).map_err(|e| io("create", e))?;
-    }
-    let tmp = path.with_extension("json.tmp");
-    let text =
-        serde_json::to_string_pretty(v).map_err(|e| io("encode", std::io::Error::other(e)))?;
-    std::fs::write(&tmp, text + "\n").map_err(|e| io("write", e))?;
-    std::fs::rename(&tmp, path).map_err(|e| io("rename", e))
-}
-
 /// Takes the campaign's lock for this process. Refused while another live process holds it.
 pub fn take_lock(c: &Campaign, run: Option<&str>) -> Result<(), CampaignError> {
     if let Some(l) = lock_holder(c)
@@ -371,13 +356,14 @@ pub fn take_lock(c: &Campaign, run: Option<&str>) -> Result<(), CampaignError> {
             c.lock_path().display()
         )));
     }
-    write_json_atomic(
+    crate::files::write_json(
         &c.lock_path(),
         &Lock {
             pid: std::process::id(),
             run: run.map(str::to_string),
         },
     )
+    .map_err(CampaignError::from)
 }
 
 /// Removes the lock if this process holds it.

@@ -107,12 +107,11 @@ pub fn export(c: &Campaign, run: &PlannedRun, results: &Path) -> Result<PathBuf,
         std::fs::remove_dir_all(&tmp).map_err(io("remove", &tmp))?;
     }
     std::fs::create_dir_all(&tmp).map_err(io("create", &tmp))?;
-    super::write_json_atomic(&tmp.join(SUMMARY), &summary)?;
+    crate::files::write_json(&tmp.join(SUMMARY), &summary)?;
     let curve = src.join(actor::evaluate::CURVE_FILE);
     std::fs::copy(&curve, tmp.join(CURVE)).map_err(io("copy", &curve))?;
-    std::fs::write(tmp.join(CONFIG), portable_config(c, run))
-        .map_err(io("write", &tmp.join(CONFIG)))?;
-    std::fs::write(tmp.join(POLICY), policy).map_err(io("write", &tmp.join(POLICY)))?;
+    crate::files::write_bytes(&tmp.join(CONFIG), portable_config(c, run).as_bytes())?;
+    crate::files::write_bytes(&tmp.join(POLICY), &policy)?;
     if out.exists() {
         std::fs::remove_dir_all(&out).map_err(io("remove", &out))?;
     }

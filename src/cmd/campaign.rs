@@ -146,7 +146,7 @@ impl Heartbeat {
                     if let Some(a) = attempts.attempts.last_mut() {
                         a.wall_s = started.elapsed().as_secs_f64();
                     }
-                    if let Err(e) = campaign::write_json_atomic(&path, &attempts) {
+                    if let Err(e) = hwr::files::write_json(&path, &attempts) {
                         tracing::warn!(error = %e, "could not record the attempt's wall time");
                     }
                 }
@@ -284,11 +284,10 @@ fn run_all(c: &Campaign, args: &RunArgs) -> anyhow::Result<Ended> {
             resumed_from_step: checkpoint.as_ref().map(|c| c.0),
             ending: None,
         });
-        campaign::write_json_atomic(&attempts_path, &attempts)?;
+        hwr::files::write_json(&attempts_path, &attempts)?;
         campaign::take_lock(c, Some(&run.name))?;
         let cfg_path = configs.join(format!("{}.toml", run.name));
-        std::fs::write(&cfg_path, run.config.to_toml())
-            .with_context(|| format!("writing {}", cfg_path.display()))?;
+        hwr::files::write_bytes(&cfg_path, run.config.to_toml().as_bytes())?;
         match &checkpoint {
             Some((step, _)) => eprintln!("run {}: resuming at learner step {step}", run.name),
             None => eprintln!("run {}: starting", run.name),
@@ -316,7 +315,7 @@ fn run_all(c: &Campaign, args: &RunArgs) -> anyhow::Result<Ended> {
                 Err(e) => format!("failed: {e:#}"),
             });
         }
-        campaign::write_json_atomic(&attempts_path, &attempts)?;
+        hwr::files::write_json(&attempts_path, &attempts)?;
         campaign::take_lock(c, None)?;
         match ended.with_context(|| format!("run {} of campaign {}", run.name, c.name))? {
             Ended::Completed => {
@@ -394,10 +393,8 @@ fn report(args: ReportArgs) -> anyhow::Result<()> {
         crate::cmd::plot::draw_curves(&path, (900, 420), &fig.levels, &curves, false)?;
         eprintln!("wrote {}", path.display());
     }
-    let tmp = args.out.with_extension("md.tmp");
-    std::fs::write(&tmp, &report.markdown).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, &args.out)
-        .with_context(|| format!("renaming {} to {}", tmp.display(), args.out.display()))?;
+    durable::write_atomic(&args.out, report.markdown.as_bytes())
+        .with_context(|| format!("writing {}", args.out.display()))?;
     eprintln!("wrote {}", args.out.display());
     Ok(())
 }

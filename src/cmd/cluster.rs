@@ -59,12 +59,13 @@ use hwr::ExperimentConfig;
 use hwr::system::{ReplaySummary, progress_line};
 use proto::learner::v1::LearnerStatus;
 use proto::learner::v1::learner_client::LearnerClient;
-use proto::replay::v1::TableInfo;
-use replay_server::ReplayClient;
+use proto::replay::TableInfo;
+use replay_client::ReplayClient;
 use replay_server::config::parse_duration;
 use serde::Serialize;
 
-use crate::cmd::roles::{RunSummary, SUMMARY_FILE, runtime, write_json};
+use crate::cmd::roles::{RunSummary, SUMMARY_FILE, runtime};
+use hwr::files::write_json;
 
 /// `hwr cluster …`
 #[derive(Args, Debug)]
@@ -333,8 +334,7 @@ pub(crate) fn up_observed(
         None => fresh_run_dir(&run_dir)?,
     }
     let cfg_path = run_dir.join("config.toml");
-    std::fs::write(&cfg_path, cfg.to_toml())
-        .with_context(|| format!("writing {}", cfg_path.display()))?;
+    hwr::files::write_bytes(&cfg_path, cfg.to_toml().as_bytes())?;
     let token = random_token();
 
     let started = Instant::now();

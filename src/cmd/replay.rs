@@ -232,34 +232,6 @@ fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
         .context("starting the async runtime")
 }
 
-/// Resolves on SIGTERM or Ctrl-C.
-async fn shutdown_signal() {
-    let ctrl_c = async {
-        if let Err(e) = tokio::signal::ctrl_c().await {
-            tracing::error!(error = %e, "cannot listen for Ctrl-C");
-            std::future::pending::<()>().await;
-        }
-    };
-    #[cfg(unix)]
-    let term = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut s) => {
-                s.recv().await;
-            }
-            Err(e) => {
-                tracing::error!(error = %e, "cannot listen for SIGTERM");
-                std::future::pending::<()>().await;
-            }
-        }
-    };
-    #[cfg(not(unix))]
-    let term = std::future::pending::<()>();
-    tokio::select! {
-        _ = ctrl_c => tracing::info!("Ctrl-C received"),
-        _ = term => tracing::info!("SIGTERM received"),
-    }
-}
-
 pub fn run_server(args: ReplayServerArgs) -> anyhow::Result<()> {
     let cfg = args.resolve()?;
     if args.print_config {
@@ -301,13 +273,10 @@ pub fn run_server(args: ReplayServerArgs) -> anyhow::Result<()> {
                 let l = tokio::net::TcpListener::bind(addr)
                     .await
                     .with_context(|| format!("binding --health-listen {addr}"))?;
-                let mut rx = stop_rx.clone();
                 Some(tokio::spawn(transport::serve_health(
                     server.health_service(),
                     l.into(),
-                    async move {
-                        let _ = rx.wait_for(|s| *s).await;
-                    },
+                    transport::triggered(stop_rx.clone()),
                 )))
             }
             None => None,
@@ -315,9 +284,11 @@ pub fn run_server(args: ReplayServerArgs) -> anyhow::Result<()> {
         // The one serve path (token, TLS, the non-loopback warning, the HTTP/2 windows); on
         // SIGTERM/Ctrl-C health goes NOT_SERVING, streams end, in-flight calls drain and the final
         // checkpoint is written.
+        let signal = transport::termination_signal().context("listening for SIGTERM and SIGINT")?;
         let done = server
             .serve_with(listener.into(), &security, async move {
-                shutdown_signal().await;
+                let got = signal.await;
+                tracing::info!("{} received; stopping", got.name());
                 let _ = stop_tx.send(true);
             })
             .await?;

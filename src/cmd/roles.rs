@@ -28,9 +28,10 @@ use anyhow::{Context, bail};
 use clap::Args;
 use env::Level;
 use hwr::ExperimentConfig;
+use hwr::files::{write_bytes, write_json};
 use proto::learner::v1::learner_client::LearnerClient;
 use proto::learner::v1::learner_server::LearnerServer;
-use replay_server::ReplayClient;
+use replay_client::ReplayClient;
 use replay_server::config::parse_duration;
 use serde::Serialize;
 use tokio::sync::watch;
@@ -159,27 +160,12 @@ pub(crate) fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
         .context("starting the async runtime")
 }
 
-/// A watch that turns true on the first SIGTERM or Ctrl-C. Installed at once, so a signal that
-/// arrives during start-up is not lost.
+/// A watch that turns true on the first SIGTERM or Ctrl-C (`transport::Shutdown`). Installed at
+/// once, so a signal that arrives during start-up is not lost.
 fn stop_on_signal() -> anyhow::Result<watch::Receiver<bool>> {
-    use tokio::signal::unix::{SignalKind, signal};
-    let mut term = signal(SignalKind::terminate()).context("listening for SIGTERM")?;
-    let mut int = signal(SignalKind::interrupt()).context("listening for SIGINT")?;
-    let (tx, rx) = watch::channel(false);
-    tokio::spawn(async move {
-        tokio::select! {
-            _ = term.recv() => tracing::info!("SIGTERM received; stopping"),
-            _ = int.recv() => tracing::info!("Ctrl-C received; stopping"),
-        }
-        tx.send_replace(true);
-        // Hold the sender, so receivers never see it closed.
-        std::future::pending::<()>().await;
-    });
-    Ok(rx)
-}
-
-async fn stopped(mut rx: watch::Receiver<bool>) {
-    let _ = rx.wait_for(|s| *s).await;
+    Ok(transport::Shutdown::on_signals()
+        .context("listening for SIGTERM and SIGINT")?
+        .receiver())
 }
 
 /// Binds a listen flag, naming it on failure. (`transport::serve` prints the exposure warnings
@@ -215,7 +201,7 @@ async fn spawn_health(
     let Some(addr) = addr else { return Ok(None) };
     let on = bind("--health-listen", addr).await?;
     Ok(Some(tokio::spawn(async move {
-        if let Err(e) = transport::serve_health(health, on, stopped(stop)).await {
+        if let Err(e) = transport::serve_health(health, on, transport::triggered(stop)).await {
             tracing::error!(error = %e, "health port failed");
         }
     })))
@@ -307,7 +293,7 @@ pub fn run_learner(args: LearnerArgs) -> anyhow::Result<()> {
 
         let replay = tokio::select! {
             r = connect_peer("--replay", &args.replay, &client_sec, &args.connect) => r?,
-            _ = stopped(stop.clone()) => return Ok(()),
+            _ = transport::triggered(stop.clone()) => return Ok(()),
         };
         let replay = ReplayClient::new(replay);
 
@@ -321,7 +307,7 @@ pub fn run_learner(args: LearnerArgs) -> anyhow::Result<()> {
         let (serve_stop_tx, serve_stop_rx) = watch::channel(false);
         let server = tokio::spawn({
             let rx = serve_stop_rx.clone();
-            async move { transport::serve(routes, on, &server_sec, stopped(rx)).await }
+            async move { transport::serve(routes, on, &server_sec, transport::triggered(rx)).await }
         });
         reporter.set_service_status("", ServingStatus::Serving).await;
         tracing::info!(dir = %dir.display(), total_updates = cfg.learner.total_updates, "learner running");
@@ -332,7 +318,7 @@ pub fn run_learner(args: LearnerArgs) -> anyhow::Result<()> {
             replay,
             state.clone(),
             learner::train::RunOptions { dir: dir.clone(), resume: args.resume },
-            stopped(stop.clone()),
+            transport::triggered(stop.clone()),
         )
         .await;
         let summary = match summary {
@@ -348,7 +334,7 @@ pub fn run_learner(args: LearnerArgs) -> anyhow::Result<()> {
             finished = summary.finished, "learner done with its updates");
         if summary.finished && !*stop.borrow() {
             tracing::info!("final weights published; serving them until SIGTERM/Ctrl-C");
-            stopped(stop.clone()).await;
+            transport::triggered(stop.clone()).await;
         }
         reporter.set_service_status("", ServingStatus::NotServing).await;
         state.close_streams();
@@ -362,19 +348,6 @@ pub fn run_learner(args: LearnerArgs) -> anyhow::Result<()> {
         }
         Ok(())
     })
-}
-
-pub(crate) fn write_json(path: &Path, v: &impl Serialize) -> anyhow::Result<()> {
-    if let Some(parent) = path.parent() {
-        std::fs::create_dir_all(parent)
-            .with_context(|| format!("creating {}", parent.display()))?;
-    }
-    let tmp = path.with_extension("json.tmp");
-    let text = serde_json::to_string_pretty(v)?;
-    std::fs::write(&tmp, text + "\n").with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path)
-        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
-    Ok(())
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -495,7 +468,7 @@ pub fn run_actor(args: ActorArgs) -> anyhow::Result<()> {
         };
         let (replay, learner) = tokio::select! {
             p = peers => p?,
-            _ = stopped(stop.clone()) => return Ok(()),
+            _ = transport::triggered(stop.clone()) => return Ok(()),
         };
         reporter.set_service_status("", ServingStatus::Serving).await;
         tracing::info!(id, seed, envs = cfg.actor.envs, strategy = %cfg.actor.strategy, "actor running");
@@ -513,11 +486,11 @@ pub fn run_actor(args: ActorArgs) -> anyhow::Result<()> {
             ReplayClient::new(replay),
             learner_client(learner),
             Some(progress),
-            stopped(stop.clone()),
+            transport::triggered(stop.clone()),
         );
         let grace = args.stop_grace;
         let overdue = async {
-            stopped(stop.clone()).await;
+            transport::triggered(stop.clone()).await;
             tokio::time::sleep(grace).await;
         };
         let summary = tokio::select! {
@@ -714,7 +687,7 @@ pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
         let health_task = spawn_health(args.health_listen.as_deref(), health, stop.clone()).await?;
         let learner = tokio::select! {
             r = connect_peer("--learner", &url, &sec, &args.connect) => r?,
-            _ = stopped(stop.clone()) => return Ok(()),
+            _ = transport::triggered(stop.clone()) => return Ok(()),
         };
         reporter.set_service_status("", ServingStatus::Serving).await;
         tracing::info!(dir = %dir.display(), levels = ?cfg.eval.levels, episodes = cfg.eval.episodes,
@@ -725,7 +698,7 @@ pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
             encoder,
             learner_client(learner),
             dir.clone(),
-            stopped(stop.clone()),
+            transport::triggered(stop.clone()),
         )
         .await
         .context("the evaluator failed")?;
@@ -748,8 +721,7 @@ pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
             cluster: None,
         };
         write_json(&dir.join(SUMMARY_FILE), &summary)?;
-        std::fs::write(dir.join("evaluation.txt"), &table)
-            .with_context(|| format!("writing {}", dir.join("evaluation.txt").display()))?;
+        write_bytes(&dir.join("evaluation.txt"), table.as_bytes())?;
         tracing::info!(path = %dir.join(SUMMARY_FILE).display(), step = summary.learner_step, "final evaluation written");
         println!("final evaluation at learner step {}:\n{table}", summary.learner_step);
         Ok(())

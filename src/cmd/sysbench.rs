@@ -358,8 +358,7 @@ fn cluster(
     std::fs::create_dir_all(&cfg.runs_dir)
         .with_context(|| format!("creating {}", cfg.runs_dir.display()))?;
     let cfg_path = cfg.runs_dir.join(format!("{}.toml", cfg.name));
-    std::fs::write(&cfg_path, cfg.to_toml())
-        .with_context(|| format!("writing {}", cfg_path.display()))?;
+    hwr::files::write_bytes(&cfg_path, cfg.to_toml().as_bytes())?;
     let up = ClusterUpArgs {
         config: cfg_path,
         actors: args.actors,
@@ -419,7 +418,7 @@ fn cluster(
 
 fn table_sample(
     learner_step: u64,
-    tables: &[proto::replay::v1::TableInfo],
+    tables: &[proto::replay::TableInfo],
     table: &str,
     cpu_s: BTreeMap<String, f64>,
 ) -> Sample {

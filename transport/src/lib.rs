@@ -14,6 +14,8 @@
 //! - [`auth`]: the token on the wire — [`AuthLayer`] (server, constant-time compare,
 //!   `Unauthenticated` before the service sees the call) and [`CallDefaults`] (client).
 //! - [`memory`]: the in-memory transport ([`in_memory`]) for whole-system tests.
+//! - [`shutdown`]: [`Shutdown`], the one stop flag of a process, and [`termination_signal`], the
+//!   one place SIGINT and SIGTERM are heard.
 //! - [`backoff`]: [`Backoff`], capped exponential with jitter, for anything that reconnects.
 //! - [`error`]: typed errors.
 //!
@@ -50,6 +52,7 @@ pub mod error;
 pub mod memory;
 pub mod security;
 pub mod server;
+pub mod shutdown;
 
 pub use auth::{AuthLayer, CallDefaults, HEALTH_PATH_PREFIX};
 pub use backoff::{Backoff, BackoffConfig};
@@ -61,4 +64,5 @@ pub use security::{
     ServerSecurityPaths, ServerTls, TOKEN_ENV,
 };
 pub use server::{Listen, ServeOptions, exposure_warnings, serve, serve_health, serve_with};
+pub use shutdown::{Shutdown, TerminationSignal, termination_signal, triggered};
 pub use tonic::transport::Channel;

@@ -138,6 +138,8 @@ enum Kind {
     HealthOnly,
 }
 
+// The one `Server::builder` of the codebase (clippy.toml refuses it everywhere else).
+#[allow(clippy::disallowed_methods)]
 async fn serve_inner(
     routes: Routes,
     on: Listen,

@@ -134,13 +134,9 @@ async fn run(opts: Opts) -> Result<u8, Box<dyn std::error::Error>> {
         reporter
             .set_service_status(&opts.service, ServingStatus::NotServing)
             .await;
-        let listener = tokio::net::TcpListener::bind(addr).await?;
-        let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
+        let listener = transport::Listen::bind(addr).await?;
         tokio::spawn(async move {
-            if let Err(e) = tonic::transport::Server::builder()
-                .add_service(service)
-                .serve_with_incoming(incoming)
-                .await
+            if let Err(e) = transport::serve_health(service, listener, std::future::pending()).await
             {
                 eprintln!("hwr-test-child: health server: {e}");
                 std::process::exit(71);
