@@ -188,6 +188,7 @@ mod tests {
             "{\"learner_st".to_string(),
         ]
         .join("\n");
+        #[allow(clippy::disallowed_methods)] // a test fixture, written directly
         std::fs::write(&p, text).unwrap();
         assert_eq!(cut_curve(&p, 200).unwrap(), 2);
         let back = std::fs::read_to_string(&p).unwrap();
@@ -210,6 +211,7 @@ mod tests {
             None,
             "no folder yet"
         );
+        #[allow(clippy::disallowed_methods)] // a test fixture, written directly
         std::fs::write(dir.path().join("config.toml"), cfg.to_toml()).unwrap();
         assert_eq!(
             prepare_resume(dir.path(), &cfg).unwrap(),

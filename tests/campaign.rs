@@ -19,6 +19,7 @@ const CKPT_EVERY: u64 = 500;
 
 fn write_campaign(dir: &Path) -> PathBuf {
     let base = dir.join("tiny.toml");
+    #[allow(clippy::disallowed_methods)] // a test fixture, written directly
     std::fs::write(
         &base,
         format!(
@@ -65,6 +66,7 @@ rate_limiter = {{ samples_per_insert = 32.0, min_size_to_sample = 500 }}
     )
     .expect("write base config");
     let file = dir.join("twoseeds.toml");
+    #[allow(clippy::disallowed_methods)] // a test fixture, written directly
     std::fs::write(
         &file,
         format!(
@@ -238,7 +240,7 @@ fn a_campaign_runs_stops_resumes_and_reports() {
         .as_u64()
         .expect("a checkpoint");
     assert!(
-        stopped_at >= CKPT_EVERY && stopped_at < UPDATES,
+        (CKPT_EVERY..UPDATES).contains(&stopped_at),
         "stopped in the middle: {s}"
     );
     assert_eq!(s["runs"][0]["attempts"], 1, "{s}");

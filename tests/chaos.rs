@@ -32,6 +32,7 @@ const RUN_LIMIT: Duration = Duration::from_secs(300);
 
 fn write_config(dir: &Path, cae: &Path) -> PathBuf {
     let file = dir.join("chaos.toml");
+    #[allow(clippy::disallowed_methods)] // a test fixture, written directly
     std::fs::write(
         &file,
         format!(
@@ -172,7 +173,7 @@ fn assert_running(cluster: &mut Child, what: &str) {
 
 thread_local! {
     /// Where the running cluster's stderr goes, for failure messages.
-    static STDERR: std::cell::RefCell<PathBuf> = std::cell::RefCell::new(PathBuf::new());
+    static STDERR: std::cell::RefCell<PathBuf> = const { std::cell::RefCell::new(PathBuf::new()) };
 }
 
 /// Waits until the learner has reached `step` (the highest step any of its processes logged).

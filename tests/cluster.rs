@@ -72,6 +72,7 @@ rate_limiter = {{ samples_per_insert = 32.0, min_size_to_sample = 500 }}
         cae = cae().display(),
     );
     let path = dir.join(format!("{name}.toml"));
+    #[allow(clippy::disallowed_methods)] // a test fixture, written directly
     std::fs::write(&path, text).expect("write config");
     path
 }

@@ -86,6 +86,9 @@ fn rows_of(ep: &Episode, rewards: &[f32], latent: &[f32; LATENT], hindsight: boo
         .collect()
 }
 
+/// What [`replay`] gives back: positions, rewards, outcome.
+type Replayed = (Vec<[f64; 2]>, Vec<f32>, Option<Outcome>);
+
 /// Replays `actions` from `start` in `grid` through the world: positions, rewards, outcome.
 fn replay(
     grid: Grid,
@@ -93,7 +96,7 @@ fn replay(
     start: [f64; 2],
     goal: [f64; 2],
     actions: &[[f64; 2]],
-) -> Result<(Vec<[f64; 2]>, Vec<f32>, Option<Outcome>), String> {
+) -> Result<Replayed, String> {
     let mut env = Env::new(grid, ep.level, ep.seed, start, goal).map_err(|e| e.to_string())?;
     let mut positions = vec![start];
     let mut rewards = Vec::new();
@@ -467,7 +470,7 @@ async fn stream(
 }
 
 fn cae() -> model::Cae {
-    model::Cae::load(&repo("assets/cae.safetensors"), model::Device::Cpu).unwrap()
+    model::Cae::load(repo("assets/cae.safetensors"), model::Device::Cpu).unwrap()
 }
 
 /// Streams with `cfg`, reconstructs expecting `expect_latent`, reads back; returns both.

@@ -156,7 +156,8 @@ impl ActorConfig {
             return Err("actor.insert_timeout_ms must be at least 1".into());
         }
         let min_clear = 2 * env::relabel::RP_CLEAR_HALF_MIN as u32 + 1;
-        if self.rp_clear % 2 == 0 || !(min_clear..=env::grid::SIZE as u32).contains(&self.rp_clear)
+        if self.rp_clear.is_multiple_of(2)
+            || !(min_clear..=env::grid::SIZE as u32).contains(&self.rp_clear)
         {
             return Err(format!(
                 "actor.rp_clear must be odd and in {min_clear}..={} (a square centred on a cell; \

@@ -351,9 +351,9 @@ pub fn curve_last_step(path: &Path) -> Option<u64> {
 pub fn curve_final(path: &Path) -> Option<Evaluation> {
     let text = std::fs::read_to_string(path).ok()?;
     text.lines()
+        .rev()
         .filter_map(|l| serde_json::from_str::<Evaluation>(l).ok())
-        .filter(|e| e.is_final)
-        .last()
+        .find(|e| e.is_final)
 }
 
 /// The evaluator role: evaluates whenever the weights advance by `every_updates` learner

@@ -197,6 +197,7 @@ mod tests {
         // A crash after the rename but before DONE leaves a folder that must be ignored.
         let torn = dir.path().join(step_dir_name(4));
         fs::create_dir(&torn).unwrap();
+        #[allow(clippy::disallowed_methods)] // a test fixture, written directly
         fs::write(torn.join(STATE_FILE), b"garbage").unwrap();
         let newest = latest(dir.path()).unwrap().unwrap();
         let (meta, loaded) = load(&newest, model::Device::Cpu).unwrap();

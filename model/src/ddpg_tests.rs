@@ -434,6 +434,7 @@ fn save_then_load_gives_identical_outputs_and_identical_next_updates() {
     .unwrap();
     assert!(!a.act(&obs).unwrap().equal(&c.act(&obs).unwrap()));
     // A garbage file is a typed error.
+    #[allow(clippy::disallowed_methods)] // a test fixture, written directly
     std::fs::write(&path, b"not safetensors").unwrap();
     assert!(matches!(
         Ddpg::load(&path, Device::Cpu),

@@ -513,11 +513,15 @@ fn corrupt(path: &Path, reason: impl Into<String>) -> CheckpointError {
     }
 }
 
+/// What [`load`] restores: the tables, the names of tables dropped from the config, and the
+/// checkpoint's id when it has one.
+type Loaded = (Vec<RestoredTable>, Vec<String>, Option<u64>);
+
 fn load(
     path: &Path,
     configs: &[TableConfig],
     chunk_rows: usize,
-) -> Result<(Vec<RestoredTable>, Vec<String>, Option<u64>), CheckpointError> {
+) -> Result<Loaded, CheckpointError> {
     let meta_path = path.join(META);
     let text = fs::read(&meta_path).map_err(io("reading", &meta_path))?;
     let meta: Meta =

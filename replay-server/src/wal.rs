@@ -1011,7 +1011,7 @@ mod tests {
     }
 
     async fn put(t: &Table, r: std::ops::Range<u32>, seq: u64) -> Result<(), TableError> {
-        t.insert_as(&rows(r, seq % 2 == 0), Some(("w", seq)), soon())
+        t.insert_as(&rows(r, seq.is_multiple_of(2)), Some(("w", seq)), soon())
             .await
             .map(|_| ())
     }
@@ -1146,6 +1146,7 @@ mod tests {
         let flip = |at: usize| {
             let mut b = clean.clone();
             b[at] ^= 0x40;
+            #[allow(clippy::disallowed_methods)] // a test fixture, written directly
             fs::write(&path, b).expect("write");
         };
 

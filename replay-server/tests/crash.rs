@@ -72,6 +72,7 @@ fn write_config(dir: &Path, capacity: usize, chunk_rows: usize, wal: bool) -> Pa
         dir.join("ckpt").display()
     );
     let path = dir.join("replay.toml");
+    #[allow(clippy::disallowed_methods)] // a test fixture, written directly
     std::fs::write(&path, cfg).expect("config written");
     path
 }

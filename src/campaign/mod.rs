@@ -410,6 +410,7 @@ mod tests {
 
     fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
         let p = dir.join(name);
+        #[allow(clippy::disallowed_methods)] // a test fixture, written directly
         std::fs::write(&p, text).unwrap();
         p
     }
@@ -454,7 +455,7 @@ mod tests {
         let base = write(dir.path(), "base.toml", BASE);
         let b = base.display();
         let cases = [
-            (format!("{SET}"), "runs"),
+            (SET.to_string(), "runs"),
             (
                 format!("{SET}[[runs]]\nname = \"a\"\nconfig = \"nope.toml\""),
                 "nope.toml",

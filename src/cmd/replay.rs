@@ -131,7 +131,7 @@ impl TableFlags {
             || self.no_rate_limit
     }
 
-    fn apply(&self, tables: &mut Vec<TableConfig>) -> anyhow::Result<()> {
+    fn apply(&self, tables: &mut [TableConfig]) -> anyhow::Result<()> {
         if self.table.is_none() && !self.any() {
             return Ok(());
         }

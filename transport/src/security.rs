@@ -370,8 +370,10 @@ mod tests {
     fn secret_from_file_trims_the_newline() {
         let dir = tempfile::tempdir().expect("tempdir");
         let path = dir.path().join("token");
+        #[allow(clippy::disallowed_methods)] // a test fixture, written directly
         std::fs::write(&path, "abc123\n").expect("write");
         assert_eq!(Secret::from_file(&path).expect("loads").expose(), "abc123");
+        #[allow(clippy::disallowed_methods)] // a test fixture, written directly
         std::fs::write(&path, "\n").expect("write");
         let err = Secret::from_file(&path)
             .expect_err("empty token")
@@ -391,6 +393,7 @@ mod tests {
     fn non_pem_files_are_rejected_on_load() {
         let dir = tempfile::tempdir().expect("tempdir");
         let path = dir.path().join("cert.pem");
+        #[allow(clippy::disallowed_methods)] // a test fixture, written directly
         std::fs::write(&path, "not a certificate").expect("write");
         let err = Pem::from_file("TLS certificate", &path).expect_err("not PEM");
         assert!(matches!(err, LoadError::NotPem { .. }), "{err:?}");

@@ -89,9 +89,7 @@ async fn run() -> Result<u8, Box<dyn std::error::Error>> {
         .iter()
         .filter_map(|r| r.pid.map(|pid| format!("{} {pid}\n", r.name)))
         .collect();
-    let tmp = opts.ready_file.with_extension("tmp");
-    std::fs::write(&tmp, ready)?;
-    std::fs::rename(&tmp, &opts.ready_file)?;
+    durable::write_atomic(&opts.ready_file, ready.as_bytes())?;
 
     let outcome = supervisor.run(shutdown).await;
     print!("{outcome}");
