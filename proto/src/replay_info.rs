@@ -58,131 +58,64 @@ pub struct CheckpointInfo {
     pub seconds: f64,
 }
 
-impl From<v1::RateLimiterInfo> for RateLimiterInfo {
-    fn from(w: v1::RateLimiterInfo) -> Self {
-        let v1::RateLimiterInfo {
-            enabled,
-            samples_per_insert,
-            min_size_to_sample,
-            error_buffer,
-            diff,
-            min_diff,
-            max_diff,
-            can_insert,
-            can_sample,
-            inserts_waiting,
-            samples_waiting,
-        } = w;
-        Self {
-            enabled,
-            samples_per_insert,
-            min_size_to_sample,
-            error_buffer,
-            diff,
-            min_diff,
-            max_diff,
-            can_insert,
-            can_sample,
-            inserts_waiting,
-            samples_waiting,
+/// `From` both ways between a domain struct and its wire message with the same fields. Each
+/// struct literal names every field of its target, so a field added on either side without the
+/// other fails to compile.
+macro_rules! same_fields {
+    ($domain:ty, $wire:ty, { $($field:ident),* $(,)? } $(, $extra:ident via $to_domain:path, $to_wire:path)*) => {
+        impl From<$wire> for $domain {
+            fn from(w: $wire) -> Self {
+                Self { $($field: w.$field,)* $($extra: $to_domain(w.$extra),)* }
+            }
         }
-    }
+        impl From<$domain> for $wire {
+            fn from(d: $domain) -> Self {
+                Self { $($field: d.$field,)* $($extra: $to_wire(d.$extra),)* }
+            }
+        }
+    };
 }
 
-impl From<RateLimiterInfo> for v1::RateLimiterInfo {
-    fn from(d: RateLimiterInfo) -> Self {
-        let RateLimiterInfo {
-            enabled,
-            samples_per_insert,
-            min_size_to_sample,
-            error_buffer,
-            diff,
-            min_diff,
-            max_diff,
-            can_insert,
-            can_sample,
-            inserts_waiting,
-            samples_waiting,
-        } = d;
-        Self {
-            enabled,
-            samples_per_insert,
-            min_size_to_sample,
-            error_buffer,
-            diff,
-            min_diff,
-            max_diff,
-            can_insert,
-            can_sample,
-            inserts_waiting,
-            samples_waiting,
-        }
-    }
+same_fields!(RateLimiterInfo, v1::RateLimiterInfo, {
+    enabled,
+    samples_per_insert,
+    min_size_to_sample,
+    error_buffer,
+    diff,
+    min_diff,
+    max_diff,
+    can_insert,
+    can_sample,
+    inserts_waiting,
+    samples_waiting,
+});
+
+same_fields!(CheckpointInfo, v1::CheckpointResponse, { path, transitions, seconds });
+
+same_fields!(TableInfo, v1::TableInfo, {
+    name,
+    obs_dim,
+    act_dim,
+    capacity,
+    size,
+    inserted_real,
+    inserted_hindsight,
+    sampled,
+    evicted,
+    insert_blocked_seconds,
+    sample_blocked_seconds,
+    checkpointed_inserts,
+    duplicates,
+    writers,
+}, rate_limiter via limiter_from_wire, limiter_to_wire);
+
+/// A wire message without a rate limiter (not sent by this server) reads as a default one.
+fn limiter_from_wire(w: Option<v1::RateLimiterInfo>) -> RateLimiterInfo {
+    w.map(Into::into).unwrap_or_default()
 }
 
-impl From<v1::TableInfo> for TableInfo {
-    /// A wire message without a rate limiter (not sent by this server) reads as a default one.
-    fn from(w: v1::TableInfo) -> Self {
-        Self {
-            name: w.name,
-            obs_dim: w.obs_dim,
-            act_dim: w.act_dim,
-            capacity: w.capacity,
-            size: w.size,
-            inserted_real: w.inserted_real,
-            inserted_hindsight: w.inserted_hindsight,
-            sampled: w.sampled,
-            evicted: w.evicted,
-            rate_limiter: w.rate_limiter.map(Into::into).unwrap_or_default(),
-            insert_blocked_seconds: w.insert_blocked_seconds,
-            sample_blocked_seconds: w.sample_blocked_seconds,
-            checkpointed_inserts: w.checkpointed_inserts,
-            duplicates: w.duplicates,
-            writers: w.writers,
-        }
-    }
-}
-
-impl From<TableInfo> for v1::TableInfo {
-    fn from(d: TableInfo) -> Self {
-        Self {
-            name: d.name,
-            obs_dim: d.obs_dim,
-            act_dim: d.act_dim,
-            capacity: d.capacity,
-            size: d.size,
-            inserted_real: d.inserted_real,
-            inserted_hindsight: d.inserted_hindsight,
-            sampled: d.sampled,
-            evicted: d.evicted,
-            rate_limiter: Some(d.rate_limiter.into()),
-            insert_blocked_seconds: d.insert_blocked_seconds,
-            sample_blocked_seconds: d.sample_blocked_seconds,
-            checkpointed_inserts: d.checkpointed_inserts,
-            duplicates: d.duplicates,
-            writers: d.writers,
-        }
-    }
-}
-
-impl From<v1::CheckpointResponse> for CheckpointInfo {
-    fn from(w: v1::CheckpointResponse) -> Self {
-        Self {
-            path: w.path,
-            transitions: w.transitions,
-            seconds: w.seconds,
-        }
-    }
-}
-
-impl From<CheckpointInfo> for v1::CheckpointResponse {
-    fn from(d: CheckpointInfo) -> Self {
-        Self {
-            path: d.path,
-            transitions: d.transitions,
-            seconds: d.seconds,
-        }
-    }
+fn limiter_to_wire(d: RateLimiterInfo) -> Option<v1::RateLimiterInfo> {
+    Some(d.into())
 }
 
 #[cfg(test)]

@@ -1,0 +1,103 @@
+//! Architecture invariants that the compiler does not check by itself (ARCHITECTURE.md,
+//! "Architecture invariants"): which crates may depend on the replay server, and where the replay
+//! service's generated wire types may be named. (The one-serve-path, one-signal-listener and
+//! one-file-writer rules are clippy's: `clippy.toml`, `scripts/lint`.)
+
+use std::path::{Path, PathBuf};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Every `.rs` file of the checkout, outside `target/` and hidden folders.
+fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
+    for entry in std::fs::read_dir(dir).expect("readable folder") {
+        let path = entry.expect("entry").path();
+        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
+        if name.starts_with('.') || name == "target" {
+            continue;
+        }
+        if path.is_dir() {
+            rust_files(&path, out);
+        } else if name.ends_with(".rs") {
+            out.push(path);
+        }
+    }
+}
+
+fn members() -> Vec<String> {
+    let text = std::fs::read_to_string(root().join("Cargo.toml")).expect("Cargo.toml");
+    let manifest: toml::Value = toml::from_str(&text).expect("Cargo.toml parses");
+    manifest["workspace"]["members"]
+        .as_array()
+        .expect("members")
+        .iter()
+        .map(|m| m.as_str().expect("a path").to_string())
+        .collect()
+}
+
+#[test]
+fn only_the_root_crate_depends_on_the_replay_server() {
+    let mut offenders = Vec::new();
+    for member in members() {
+        if member == "." || member == "replay-server" {
+            continue;
+        }
+        let path = root().join(&member).join("Cargo.toml");
+        let text = std::fs::read_to_string(&path).expect("member manifest");
+        let manifest: toml::Value = toml::from_str(&text).expect("manifest parses");
+        for section in ["dependencies", "dev-dependencies", "build-dependencies"] {
+            if manifest
+                .get(section)
+                .and_then(|d| d.get("replay-server"))
+                .is_some()
+            {
+                offenders.push(format!("{member} [{section}]"));
+            }
+        }
+    }
+    assert!(
+        offenders.is_empty(),
+        "these crates depend on replay-server; use replay-client instead: {offenders:?}"
+    );
+}
+
+#[test]
+fn the_replay_wire_types_are_named_only_at_the_edges() {
+    // The generated code's home, the client, the server's gRPC edge, and the two places that
+    // keep the wire batch as received (stored and logged without a copy); the server's gRPC
+    // tests speak the wire on purpose.
+    let allowed = [
+        "proto/src/lib.rs",
+        "proto/src/replay.rs",
+        "proto/src/replay_info.rs",
+        "replay-client/src/lib.rs",
+        "replay-server/src/server.rs",
+        "replay-server/src/service.rs",
+        "replay-server/src/table.rs",
+        "replay-server/src/wal.rs",
+        "replay-server/tests/grpc.rs",
+        "tests/invariants.rs",
+    ];
+    let mut files = Vec::new();
+    rust_files(&root(), &mut files);
+    assert!(files.len() > 50, "found only {} .rs files", files.len());
+    let mut offenders = Vec::new();
+    for f in files {
+        let rel = f
+            .strip_prefix(root())
+            .expect("inside the checkout")
+            .to_string_lossy()
+            .replace('\\', "/");
+        let text = std::fs::read_to_string(&f).expect("readable source");
+        if (text.contains("replay::v1") || text.contains("replay::{v1"))
+            && !allowed.contains(&rel.as_str())
+        {
+            offenders.push(rel);
+        }
+    }
+    assert!(
+        offenders.is_empty(),
+        "these files name proto::replay::v1; convert to domain types at the edge instead: {offenders:?}"
+    );
+}
