@@ -195,7 +195,8 @@ pub struct CaeArgs {
 pub enum CaeCommand {
     /// Train the convolutional autoencoder on generated workspaces and write safetensors.
     Train(CaeTrainArgs),
-    /// Pixel accuracy and obstacle IoU on held-out workspaces per level.
+    /// Pixel accuracy and obstacle IoU on held-out workspaces per level; with `--against`, how
+    /// well the latent tells each level apart from another.
     Eval(CaeEvalArgs),
 }
 
