@@ -1,7 +1,9 @@
 //! The replay service's typed client, in its own crate so that actors and the learner do not build
-//! the server. Domain types in and out (`TransitionBatch`, `TableInfo`, `CheckpointInfo`); only
-//! this file and the server's `service.rs` see the generated `v1` messages. Over a [`transport::AuthChannel`] (TCP, TLS,
-//! in-memory; with the bearer token and default deadline that `transport::connect` sets up).
+//! the server, over a [`transport::AuthChannel`] (TCP, TLS, in-memory; with the bearer token and
+//! default deadline that `transport::connect` sets up). Batches and counters are domain types
+//! (`TransitionBatch`, `TableInfo`, `CheckpointInfo`); two wire types still cross this API:
+//! acknowledgements (`v1::InsertAck`) and batches the caller encoded itself
+//! ([`InsertStream::send_wire`], which saves the actor a copy).
 //!
 //! **Architecture Invariant:** every call has a deadline. Unary calls and every wait for a
 //! streamed message are bounded by a client-side timer as well as by what the server is told,
