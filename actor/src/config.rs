@@ -59,6 +59,9 @@ impl WorldConfig {
     }
 }
 
+/// The largest `actor.prefill`: about 20 million synthetic transitions, far beyond any replay.
+pub const MAX_PREFILL: usize = 1_000_000;
+
 /// One actor process (or task).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -67,7 +70,11 @@ pub struct ActorConfig {
     pub envs: usize,
     /// Exploration: Gaussian noise N(0, σ) on each action component, then normalised.
     pub sigma: f64,
-    /// Relabeling: `none`, `ct`, `ct+zigzag-filter`, `rp`, `rp+zigzag-filter`, `sl`.
+    /// Relabeling. The report's: `none`, `ct`, `ct+zigzag-filter`, `rp`, `rp+zigzag-filter`,
+    /// `sl`. Ours: `rp+block` (an obstacle across the straight line, clear of the path), `bend`
+    /// and `bend+block` (a section of the path bent into an arc first), each also with
+    /// `+zigzag-filter`; `her-future` (standard HER: 4 goals per transition from later
+    /// positions, every episode, workspace as flown).
     pub strategy: Strategy,
     /// Radians; the zig-zag filter skips episodes whose mean turn angle exceeds it.
     pub zigzag_threshold: f64,
@@ -94,6 +101,12 @@ pub struct ActorConfig {
     /// relabeled episode, the report's). With p < 1 one extra draw per relabeled episode comes
     /// from the actor's rng.
     pub relabel_probability: f64,
+    /// Synthetic detour episodes this actor inserts as hindsight at its start (a few per batch
+    /// until done): smooth bent paths in the empty workspace with a passage and an obstacle
+    /// that blocks the straight line (`env::relabel::detour::synthetic`). Counted as hindsight,
+    /// never as real steps, so the rate limiter is unchanged. Each actor process inserts its
+    /// own, again after a restart. 0 (the default) = none.
+    pub prefill: usize,
 }
 
 /// Which latent a relabeled transition carries (see [`ActorConfig::relabeled_latent`]).
@@ -122,6 +135,7 @@ impl Default for ActorConfig {
             relabeled_latent: RelabeledLatent::Relabeled,
             rp_clear: 2 * env::relabel::RP_CLEAR_HALF as u32 + 1,
             relabel_probability: 1.0,
+            prefill: 0,
         }
     }
 }
@@ -170,6 +184,12 @@ impl ActorConfig {
             return Err(format!(
                 "actor.relabel_probability must be in (0, 1], got {}",
                 self.relabel_probability
+            ));
+        }
+        if self.prefill > MAX_PREFILL {
+            return Err(format!(
+                "actor.prefill must be at most {MAX_PREFILL} episodes, got {}",
+                self.prefill
             ));
         }
         Ok(())

@@ -47,7 +47,14 @@ pub struct ActorStats {
     pub hindsight_transitions: u64,
     /// Steps taken with random actions because no weights had arrived yet.
     pub random_steps: u64,
+    /// Synthetic detour episodes inserted as hindsight (`actor.prefill`); their transitions
+    /// are counted in `hindsight_transitions`.
+    pub prefilled: u64,
 }
+
+/// Synthetic episodes made per [`ActorCore::drain`] while `actor.prefill` lasts, so the
+/// pre-fill is spread over the first batches instead of delaying the first one.
+pub const PREFILL_PER_DRAIN: usize = 32;
 
 /// K environments of the training buffer, with their recorders.
 pub struct ActorCore {
@@ -64,6 +71,10 @@ pub struct ActorCore {
     finished: Vec<(Episode, usize)>,
     relabeled_latent: RelabeledLatent,
     relabel_probability: f64,
+    /// Synthetic detour episodes still to insert (`actor.prefill`), and their own rng stream,
+    /// so the pre-fill changes nothing of the real experience.
+    prefill_left: usize,
+    prefill_rng: ChaCha8Rng,
     log: Option<std::sync::mpsc::Sender<EpisodeRecord>>,
     pub stats: ActorStats,
 }
@@ -110,6 +121,12 @@ impl ActorCore {
             finished: Vec::new(),
             relabeled_latent: RelabeledLatent::Relabeled,
             relabel_probability: 1.0,
+            prefill_left: 0,
+            prefill_rng: {
+                let mut r = ChaCha8Rng::seed_from_u64(seed);
+                r.set_stream(1);
+                r
+            },
             log: None,
             stats: ActorStats::default(),
         })
@@ -127,6 +144,7 @@ impl ActorCore {
         let mut core = ActorCore::new(cfg.envs, cfg.sigma, cfg.strategy(), buffer, latents, seed)?;
         core.relabeled_latent = cfg.relabeled_latent;
         core.relabel_probability = cfg.relabel_probability;
+        core.prefill_left = cfg.prefill;
         Ok(core)
     }
 
@@ -195,10 +213,48 @@ impl ActorCore {
         Ok(())
     }
 
+    /// `actor.relabel_probability`: whether this relabeled episode is kept (one draw from the
+    /// actor's rng when p < 1). A dropped one is counted under [`SKIP_PROBABILITY`].
+    fn kept_by_probability(&mut self) -> bool {
+        if self.relabel_probability >= 1.0 || self.rng.random::<f64>() < self.relabel_probability {
+            return true;
+        }
+        *self
+            .stats
+            .skipped
+            .entry(SKIP_PROBABILITY.to_string())
+            .or_default() += 1;
+        false
+    }
+
+    /// Up to [`PREFILL_PER_DRAIN`] of the synthetic detour episodes `actor.prefill` still owes
+    /// ([`env::relabel::detour::synthetic`], with this strategy's passage width), appended to
+    /// `out` as hindsight with their workspaces' latents (one batched encode).
+    fn prefill(&mut self, out: &mut TransitionBatch) -> Result<(), ActorError> {
+        let n = self.prefill_left.min(PREFILL_PER_DRAIN);
+        if n == 0 {
+            return Ok(());
+        }
+        self.prefill_left -= n;
+        let half = self.strategy.rp_clear_half;
+        let made: Vec<Episode> = (0..n)
+            .filter_map(|_| env::relabel::detour::synthetic(half, &mut self.prefill_rng))
+            .collect();
+        let grids: Vec<env::Grid> = made.iter().map(|e| e.grid).collect();
+        let latents = self.latents.encode(&grids)?;
+        for (ep, latent) in made.iter().zip(&latents) {
+            push_episode(out, ep, latent, true);
+            self.stats.hindsight_transitions += ep.len() as u64;
+        }
+        self.stats.prefilled += made.len() as u64;
+        Ok(())
+    }
+
     /// Turns the finished episodes into transitions appended to `out`: each original (real),
     /// then, for a failed one, its relabeled copy (hindsight). New workspaces are encoded in one
     /// batched forward.
     pub fn drain(&mut self, out: &mut TransitionBatch) -> Result<(), ActorError> {
+        self.prefill(out)?;
         let finished = std::mem::take(&mut self.finished);
         // Relabeled copies with the index (into `finished`) of their original.
         let mut relabeled: Vec<(Episode, usize)> = Vec::new();
@@ -214,20 +270,23 @@ impl ActorCore {
             }
             push_episode(out, ep, self.latents.of(*wi), false);
             self.stats.real_transitions += ep.len() as u64;
+            if self.strategy.method == env::Method::HerFuture {
+                // Goal-only, every episode, in the workspace as flown: its own latent.
+                if self.kept_by_probability() {
+                    let copies = env::relabel::her_future(ep, self.strategy.her_k, &mut self.rng);
+                    for t in &copies {
+                        push_transition(out, t, self.latents.of(*wi), true);
+                    }
+                    self.stats.relabeled += 1;
+                    self.stats.hindsight_transitions += copies.len() as u64;
+                }
+                continue;
+            }
             if ep.is_success() || self.strategy.method == env::Method::None {
                 continue;
             }
             match env::relabel(ep, &self.strategy, &mut self.rng) {
-                Ok(_)
-                    if self.relabel_probability < 1.0
-                        && self.rng.random::<f64>() >= self.relabel_probability =>
-                {
-                    *self
-                        .stats
-                        .skipped
-                        .entry(SKIP_PROBABILITY.to_string())
-                        .or_default() += 1
-                }
+                Ok(_) if !self.kept_by_probability() => {}
                 Ok(r) => {
                     self.stats.relabeled += 1;
                     relabeled.push((r, k));
@@ -297,15 +356,25 @@ pub fn push_episode(
     hindsight: bool,
 ) {
     for t in ep.transitions() {
-        out.obs.extend_from_slice(&t.obs);
-        out.obs.extend_from_slice(latent);
-        out.action.extend_from_slice(&t.action);
-        out.reward.push(t.reward);
-        out.next_obs.extend_from_slice(&t.next_obs);
-        out.next_obs.extend_from_slice(latent);
-        out.terminal.push(if t.terminal { 1.0 } else { 0.0 });
-        out.hindsight.push(hindsight);
+        push_transition(out, &t, latent, hindsight);
     }
+}
+
+/// Appends one transition with `latent` to `out`.
+pub fn push_transition(
+    out: &mut TransitionBatch,
+    t: &env::Transition,
+    latent: &[f32; LATENT_DIM],
+    hindsight: bool,
+) {
+    out.obs.extend_from_slice(&t.obs);
+    out.obs.extend_from_slice(latent);
+    out.action.extend_from_slice(&t.action);
+    out.reward.push(t.reward);
+    out.next_obs.extend_from_slice(&t.next_obs);
+    out.next_obs.extend_from_slice(latent);
+    out.terminal.push(if t.terminal { 1.0 } else { 0.0 });
+    out.hindsight.push(hindsight);
 }
 
 /// An empty batch of this system's dimensions.
@@ -324,10 +393,25 @@ mod tests {
     }
 
     fn run(strategy: &str, seed: u64, steps: usize) -> (TransitionBatch, ActorStats) {
+        run_with(strategy, seed, steps, 0)
+    }
+
+    fn run_with(
+        strategy: &str,
+        seed: u64,
+        steps: usize,
+        prefill: usize,
+    ) -> (TransitionBatch, ActorStats) {
         let buffer = WorkspaceBuffer::generate(env::Level::Medium, 10, 3);
         let lat = latents(&buffer);
-        let mut core =
-            ActorCore::new(4, 0.1, strategy.parse().unwrap(), buffer, lat, seed).unwrap();
+        let cfg = ActorConfig {
+            envs: 4,
+            sigma: 0.1,
+            strategy: strategy.parse().unwrap(),
+            prefill,
+            ..ActorConfig::default()
+        };
+        let mut core = ActorCore::from_config(&cfg, buffer, lat, seed).unwrap();
         let mut out = empty_batch(0);
         for _ in 0..steps {
             core.step(None).unwrap();
@@ -380,5 +464,76 @@ mod tests {
         let (c, stats) = run("none", 7, 120);
         assert_eq!(stats.hindsight_transitions, 0);
         assert!(c.hindsight.iter().all(|h| !h));
+    }
+
+    #[test]
+    fn her_future_relabels_every_episode_goal_only_with_its_own_latent() {
+        let (out, stats) = run("her-future", 2, 300);
+        out.validate().expect("a valid batch");
+        assert_eq!(
+            stats.relabeled, stats.episodes,
+            "every episode, successes too"
+        );
+        assert!(stats.skipped.is_empty(), "{:?}", stats.skipped);
+        let h = stats.hindsight_transitions;
+        // Up to 4 copies per real transition, fewer where a draw was already at its goal.
+        assert!(h <= 4 * stats.real_transitions && h > 2 * stats.real_transitions);
+        assert_eq!(out.len() as u64, stats.real_transitions + h);
+        // Each copy is a real transition with another goal: same position, action and latent
+        // as some real row.
+        let key = |i: usize| {
+            let o = &out.obs[i * OBS_DIM..(i + 1) * OBS_DIM];
+            let mut k: Vec<u32> = o[..2].iter().chain(&o[4..]).map(|v| v.to_bits()).collect();
+            k.extend(
+                out.action[i * ACT_DIM..(i + 1) * ACT_DIM]
+                    .iter()
+                    .map(|v| v.to_bits()),
+            );
+            k
+        };
+        let real: std::collections::HashSet<Vec<u32>> = (0..out.len())
+            .filter(|&i| !out.hindsight[i])
+            .map(key)
+            .collect();
+        assert!(
+            (0..out.len())
+                .filter(|&i| out.hindsight[i])
+                .all(|i| real.contains(&key(i)))
+        );
+        let goals = (0..out.len())
+            .filter(|&i| out.hindsight[i] && out.reward[i] == env::world::REWARD_GOAL)
+            .count();
+        assert!(goals as u64 > stats.real_transitions / 4, "{goals}");
+    }
+
+    #[test]
+    fn prefill_inserts_synthetic_detours_as_hindsight_only() {
+        let (plain, base) = run_with("ct", 4, 100, 0);
+        let (out, stats) = run_with("ct", 4, 100, 50);
+        out.validate().expect("a valid batch");
+        assert_eq!(stats.prefilled, 50);
+        // The real experience is unchanged (the pre-fill has its own rng stream); it only adds
+        // hindsight rows.
+        assert_eq!(stats.env_steps, base.env_steps);
+        assert_eq!(stats.real_transitions, base.real_transitions);
+        assert_eq!(stats.relabeled, base.relabeled);
+        let real = |b: &TransitionBatch| -> Vec<f32> {
+            (0..b.len())
+                .filter(|&i| !b.hindsight[i])
+                .map(|i| b.reward[i])
+                .collect()
+        };
+        assert_eq!(real(&out), real(&plain));
+        assert!(stats.hindsight_transitions > base.hindsight_transitions + 50 * 5);
+        let extra_goals = (0..out.len())
+            .filter(|&i| out.hindsight[i] && out.terminal[i] == 1.0)
+            .count() as u64;
+        assert_eq!(extra_goals, stats.relabeled + 50);
+        // Bad input: a pre-fill beyond the bound is refused.
+        let cfg = ActorConfig {
+            prefill: crate::config::MAX_PREFILL + 1,
+            ..ActorConfig::default()
+        };
+        assert!(cfg.validate().unwrap_err().contains("actor.prefill"));
     }
 }

@@ -173,6 +173,11 @@ impl Grid {
         self.rows.iter().zip(&other.rows).any(|(a, b)| a & b != 0)
     }
 
+    /// Whether every obstacle cell of `other` is one of this grid's too.
+    pub fn contains(&self, other: &Grid) -> bool {
+        self.rows.iter().zip(&other.rows).all(|(a, b)| a & b == *b)
+    }
+
     /// Number of 4-connected components of obstacle cells: the obstacles one sees.
     pub fn obstacle_components(&self) -> u32 {
         let mut seen = Grid::empty();

@@ -1,6 +1,9 @@
 //! Hindsight relabeling of failed episodes: `none`, cutting trajectory (`ct`), random passage
 //! (`rp`), straight line (`sl`), and the zig-zag filter modifier (`ct+zigzag-filter`,
-//! `rp+zigzag-filter`).
+//! `rp+zigzag-filter`): the report's. Ours, beyond it ([`detour`]): the blocking obstacle
+//! (`rp+block`), the bent trajectory (`bend`, `bend+block`) and synthetic detour episodes for
+//! pre-filling the replay ([`detour::synthetic`]); and standard goal-only HER (`her-future`,
+//! [`her_future`], per transition).
 //!
 //! [`relabel`] is a pure function of the episode, the strategy and an rng. It never changes the
 //! original, and it returns either the relabeled episode or why there is none ([`Skip`]). The
@@ -26,6 +29,13 @@
 //!    the path, narrow where the path is straight and wider at its bends. The block's half-width
 //!    is [`Strategy::rp_clear_half`] (default [`RP_CLEAR_HALF`] = 3, the report's 7×7;
 //!    [`Strategy::with_rp_clear_half`] sets another, for ablations).
+//!
+//! `bend` runs as `rp`, with one more step between 2 and 3: a middle section of the path is
+//! replaced by a circular arc of unit steps between the same two positions ([`detour::bend`]).
+//! `+block` adds one more after 4: an obstacle across the straight line from start to goal, at
+//! least 1.5 (the collision distance) from every path position
+//! ([`detour::block_straight_line`]); when the path runs close to that line, as a straight path
+//! does, there is no room for one, and the episode stays as `rp` made it.
 
 use std::f64::consts::FRAC_PI_2;
 use std::fmt;
@@ -38,6 +48,10 @@ use crate::episode::{Episode, Recorder, straight_line_episode};
 use crate::grid::{Grid, Rect, SIZE, nearest_cell};
 use crate::level::rect_side;
 use crate::world::{Env, Outcome, RADIUS, reached, unit_action};
+
+pub mod detour;
+mod her;
+pub use her::her_future;
 
 /// Steps cut after an obstacle collision: radius + 2.
 pub const CUT_STEPS: usize = 3;
@@ -76,29 +90,65 @@ pub enum Method {
     Rp,
     /// Straight line: the straight-line episode from start to goal, when it is feasible.
     Sl,
+    /// Bent trajectory (ours, the report's outlook): as `rp`, but a middle section of the path
+    /// is replaced by a circular arc of unit steps first (see [`detour`]).
+    Bend,
+    /// Standard HER, goal only (ours, the baseline the report never ran): every transition gets
+    /// [`Strategy::her_k`] goals drawn from positions the episode reached later, in the workspace
+    /// as flown ([`her_future`]). It relabels transitions, not episodes.
+    HerFuture,
 }
 
-/// A relabeling strategy: a method, optionally with the zig-zag filter (for `ct` and `rp`).
+/// A relabeling strategy: a method with its modifiers: the zig-zag filter (`ct`, `rp`,
+/// `bend`) and the blocking obstacle (`rp`, `bend`).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Strategy {
     pub method: Method,
     pub zigzag_filter: bool,
+    /// `+block`: at least one new obstacle stands across the straight line from the relabeled
+    /// start to the relabeled goal, clear of the path ([`detour::block_straight_line`]).
+    pub block: bool,
     /// Radians; used when `zigzag_filter` is on.
     pub zigzag_threshold: f64,
-    /// Random retries for the new goal after the first candidate (`ct`, `rp`).
+    /// Random retries for the new goal after the first candidate (`ct`, `rp`, `bend`).
     pub goal_retries: usize,
-    /// `rp`: half-width of the block cleared around every path position (3 = the report's 7×7).
+    /// `rp`, `bend`: half-width of the block cleared around every path position (3 = the
+    /// report's 7×7).
     pub rp_clear_half: i32,
+    /// `her-future`: goals drawn per transition (4, as Andrychowicz et al. and SB3).
+    pub her_k: usize,
 }
+
+/// Every strategy the parser accepts, with its method, zig-zag filter and block modifier.
+const TABLE: [(&str, Method, bool, bool); 13] = [
+    ("none", Method::None, false, false),
+    ("ct", Method::Ct, false, false),
+    ("ct+zigzag-filter", Method::Ct, true, false),
+    ("rp", Method::Rp, false, false),
+    ("rp+zigzag-filter", Method::Rp, true, false),
+    ("sl", Method::Sl, false, false),
+    ("rp+block", Method::Rp, false, true),
+    ("rp+block+zigzag-filter", Method::Rp, true, true),
+    ("bend", Method::Bend, false, false),
+    ("bend+zigzag-filter", Method::Bend, true, false),
+    ("bend+block", Method::Bend, false, true),
+    ("bend+block+zigzag-filter", Method::Bend, true, true),
+    ("her-future", Method::HerFuture, false, false),
+];
+
+/// Goals per transition of `her-future`.
+pub const HER_K: usize = 4;
 
 impl Strategy {
     pub const fn new(method: Method, zigzag_filter: bool) -> Strategy {
         Strategy {
             method,
             zigzag_filter,
+            block: false,
             zigzag_threshold: DEFAULT_ZIGZAG_THRESHOLD,
             goal_retries: GOAL_RETRIES,
             rp_clear_half: RP_CLEAR_HALF,
+            her_k: HER_K,
         }
     }
 
@@ -120,14 +170,15 @@ impl Strategy {
     }
 
     /// Every strategy name the parser accepts.
-    pub const NAMES: [&'static str; 6] = [
-        "none",
-        "ct",
-        "ct+zigzag-filter",
-        "rp",
-        "rp+zigzag-filter",
-        "sl",
-    ];
+    pub const NAMES: [&'static str; 13] = {
+        let mut out = [""; 13];
+        let mut i = 0;
+        while i < TABLE.len() {
+            out[i] = TABLE[i].0;
+            i += 1;
+        }
+        out
+    };
 
     pub fn with_zigzag_threshold(self, radians: f64) -> Strategy {
         Strategy {
@@ -136,15 +187,22 @@ impl Strategy {
         }
     }
 
+    /// Whether the strategy relabels whole episodes with [`relabel`] (every method but `none`
+    /// and `her-future`).
+    pub fn relabels_episodes(&self) -> bool {
+        !matches!(self.method, Method::None | Method::HerFuture)
+    }
+
     pub fn name(&self) -> &'static str {
-        match (self.method, self.zigzag_filter) {
-            (Method::None, _) => "none",
-            (Method::Ct, false) => "ct",
-            (Method::Ct, true) => "ct+zigzag-filter",
-            (Method::Rp, false) => "rp",
-            (Method::Rp, true) => "rp+zigzag-filter",
-            (Method::Sl, _) => "sl",
-        }
+        // Modifiers a method does not use do not change its name.
+        let zz =
+            self.zigzag_filter && matches!(self.method, Method::Ct | Method::Rp | Method::Bend);
+        let block = self.block && matches!(self.method, Method::Rp | Method::Bend);
+        TABLE
+            .iter()
+            .find(|(_, m, z, b)| *m == self.method && *z == zz && *b == block)
+            .map(|row| row.0)
+            .expect("every method and modifier combination is in TABLE")
     }
 }
 
@@ -155,24 +213,25 @@ impl fmt::Display for Strategy {
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error(
-    "unknown strategy {0:?}; valid strategies: none, ct, ct+zigzag-filter, rp, rp+zigzag-filter, sl"
-)]
-pub struct UnknownStrategy(pub String);
+#[error("unknown strategy {name:?}; valid strategies: {}", Strategy::NAMES.join(", "))]
+pub struct UnknownStrategy {
+    pub name: String,
+}
 
 impl FromStr for Strategy {
     type Err = UnknownStrategy;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let (method, zz) = match s {
-            "none" => (Method::None, false),
-            "ct" => (Method::Ct, false),
-            "ct+zigzag-filter" => (Method::Ct, true),
-            "rp" => (Method::Rp, false),
-            "rp+zigzag-filter" => (Method::Rp, true),
-            "sl" => (Method::Sl, false),
-            _ => return Err(UnknownStrategy(s.to_string())),
-        };
-        Ok(Strategy::new(method, zz))
+        let &(_, method, zz, block) =
+            TABLE
+                .iter()
+                .find(|row| row.0 == s)
+                .ok_or_else(|| UnknownStrategy {
+                    name: s.to_string(),
+                })?;
+        Ok(Strategy {
+            block,
+            ..Strategy::new(method, zz)
+        })
     }
 }
 
@@ -208,6 +267,10 @@ pub enum Skip {
     NoGoalFitted,
     #[error("the straight line from start to goal is not feasible")]
     SlInfeasible,
+    #[error("no detour fitted: the path is too short, or every arc tried left the grid")]
+    NoDetour,
+    #[error("her-future relabels each transition's goal (relabel::her_future), not episodes")]
+    PerTransition,
 }
 
 impl Skip {
@@ -221,6 +284,8 @@ impl Skip {
             Skip::Collides => "collides",
             Skip::NoGoalFitted => "no_goal_fitted",
             Skip::SlInfeasible => "sl_infeasible",
+            Skip::NoDetour => "no_detour",
+            Skip::PerTransition => "per_transition",
         }
     }
 }
@@ -251,8 +316,10 @@ pub fn relabel<R: Rng + ?Sized>(
     strategy: &Strategy,
     rng: &mut R,
 ) -> Result<Episode, Skip> {
-    if strategy.method == Method::None {
-        return Err(Skip::NoRelabeling);
+    match strategy.method {
+        Method::None => return Err(Skip::NoRelabeling),
+        Method::HerFuture => return Err(Skip::PerTransition),
+        _ => {}
     }
     if ep.outcome == Outcome::Goal {
         return Err(Skip::NotFailed);
@@ -293,7 +360,16 @@ pub fn relabel<R: Rng + ?Sized>(
         Method::Ct => ep.grid.shifted(shift.0, shift.1),
         _ => Grid::empty(),
     };
-    let positions = trace(&base, start, actions).ok_or(Skip::Collides)?;
+    let mut positions = trace(&base, start, actions).ok_or(Skip::Collides)?;
+    // 2b. `bend`: a middle section becomes an arc.
+    let bent;
+    let actions = if strategy.method == Method::Bend {
+        bent = detour::bend(&base, &positions, actions, rng).ok_or(Skip::NoDetour)?;
+        positions = bent.1;
+        &bent.0[..]
+    } else {
+        actions
+    };
     // 3. New goal.
     let goal = fit_goal(
         &base,
@@ -305,12 +381,18 @@ pub fn relabel<R: Rng + ?Sized>(
     .ok_or(Skip::NoGoalFitted)?;
     // 4. New workspace.
     let grid = match strategy.method {
-        Method::Rp => random_passage(
-            &positions,
-            goal,
-            strategy.rp_clear_half.max(RP_CLEAR_HALF_MIN),
-            rng,
-        ),
+        Method::Rp | Method::Bend => {
+            let mut grid = random_passage(
+                &positions,
+                goal,
+                strategy.rp_clear_half.max(RP_CLEAR_HALF_MIN),
+                rng,
+            );
+            if strategy.block {
+                detour::block_straight_line(&mut grid, &positions, goal);
+            }
+            grid
+        }
         _ => base,
     };
     build(ep, grid, start, goal, actions, strategy)

@@ -12,7 +12,9 @@
 
 use std::collections::BTreeMap;
 
+use env::relabel::detour::straight_line_blocked;
 use env::relabel::{CUT_STEPS, goal_is_clear, mean_turn_angle};
+use env::world::MAX_STEPS;
 use env::{
     Env, Episode, Grid, Level, Method, Outcome, Skip, Strategy, WorkspaceBuffer, relabel,
     run_episode,
@@ -104,10 +106,19 @@ fn episode(buf: &WorkspaceBuffer, pol: Pol, rng: &mut ChaCha8Rng) -> Episode {
 
 #[test]
 fn relabeled_episodes_keep_every_invariant() {
-    let strategies: Vec<Strategy> = ["ct", "ct+zigzag-filter", "rp", "rp+zigzag-filter", "sl"]
-        .iter()
-        .map(|s| s.parse().unwrap())
-        .collect();
+    let strategies: Vec<Strategy> = [
+        "ct",
+        "ct+zigzag-filter",
+        "rp",
+        "rp+zigzag-filter",
+        "sl",
+        "rp+block",
+        "bend",
+        "bend+block",
+    ]
+    .iter()
+    .map(|s| s.parse().unwrap())
+    .collect();
     let mut summary = BTreeMap::new();
     for level in Level::ALL {
         let buf = WorkspaceBuffer::generate(level, 100, 11);
@@ -115,6 +126,7 @@ fn relabeled_episodes_keep_every_invariant() {
             let mut rng = ChaCha8Rng::seed_from_u64(1000 + si as u64);
             let mut counts: BTreeMap<&'static str, usize> = BTreeMap::new();
             let mut rp_obstacles = 0u64;
+            let (mut blocked, mut added_block) = (0usize, 0usize);
             for i in 0..EPISODES {
                 let pol = [Pol::Random, Pol::NoisyStraight, Pol::Random, Pol::Straight][i % 4];
                 let ep = episode(&buf, pol, &mut rng);
@@ -145,7 +157,9 @@ fn relabeled_episodes_keep_every_invariant() {
                             Skip::Collides | Skip::NoGoalFitted => {
                                 assert_ne!(strategy.method, Method::Sl)
                             }
+                            Skip::NoDetour => assert_eq!(strategy.method, Method::Bend),
                             Skip::NoRelabeling => panic!("only `none` skips everything"),
+                            Skip::PerTransition => panic!("only `her-future` skips episodes"),
                         }
                         *counts.entry(skip.name()).or_default() += 1;
                         continue;
@@ -171,6 +185,28 @@ fn relabeled_episodes_keep_every_invariant() {
                     assert!(mean_turn_angle(&ep.actions) <= strategy.zigzag_threshold);
                 }
                 let n = ep.len();
+                if matches!(strategy.method, Method::Rp | Method::Bend) {
+                    rp_obstacles += r.grid.obstacle_cells() as u64;
+                    let is_blocked = straight_line_blocked(&r.grid, r.start, r.goal);
+                    blocked += is_blocked as usize;
+                    if strategy.block {
+                        // The same relabeling without the modifier, from the same seed: the
+                        // blocking obstacle only adds cells, and only where it blocks the line.
+                        let twin = Strategy {
+                            block: false,
+                            ..*strategy
+                        };
+                        let plain = relabel(&ep, &twin, &mut ChaCha8Rng::seed_from_u64(seed))
+                            .expect("the twin relabels what the blocked strategy relabels");
+                        assert_eq!((&plain.positions, plain.goal), (&r.positions, r.goal));
+                        assert!(r.grid.contains(&plain.grid));
+                        if r.grid != plain.grid {
+                            assert!(is_blocked);
+                            assert!(!straight_line_blocked(&plain.grid, r.start, r.goal));
+                            added_block += 1;
+                        }
+                    }
+                }
                 match strategy.method {
                     Method::Ct => {
                         let dx = (r.start[0] - ep.start[0]).round();
@@ -194,7 +230,6 @@ fn relabeled_episodes_keep_every_invariant() {
                         }
                     }
                     Method::Rp => {
-                        rp_obstacles += r.grid.obstacle_cells() as u64;
                         let expect = if ep.outcome == Outcome::Collision {
                             n - CUT_STEPS
                         } else {
@@ -202,11 +237,17 @@ fn relabeled_episodes_keep_every_invariant() {
                         };
                         assert_eq!(r.len(), expect);
                     }
+                    Method::Bend => {
+                        // A section of the path became an arc: the steps are not the flown
+                        // ones, and the episode fits the step limit.
+                        assert!(r.len() <= MAX_STEPS as usize);
+                        assert_ne!(&r.actions[..], &ep.actions[..r.len().min(n)]);
+                    }
                     Method::Sl => {
                         assert_eq!((r.start, r.goal, r.grid), (ep.start, ep.goal, ep.grid));
                         assert!(env::sl_physical(&ep.grid, ep.start, ep.goal));
                     }
-                    Method::None => unreachable!(),
+                    Method::None | Method::HerFuture => unreachable!(),
                 }
             }
             let relabeled = counts.get("relabeled").copied().unwrap_or(0);
@@ -215,7 +256,21 @@ fn relabeled_episodes_keep_every_invariant() {
                 relabeled >= 300,
                 "{level} {strategy}: only {relabeled} relabeled: {counts:?}"
             );
-            if strategy.method == Method::Rp {
+            if matches!(strategy.method, Method::Rp | Method::Bend) {
+                let share = blocked as f64 / relabeled as f64;
+                let added = added_block as f64 / relabeled as f64;
+                eprintln!(
+                    "{level} {strategy}: straight line blocked in {share:.3}, by the added obstacle in {added:.3}"
+                );
+                // Not vacuous: the obstacle is added often, and more often after a bend, which
+                // takes the path away from the straight line.
+                match (strategy.method, strategy.block) {
+                    (Method::Rp, true) => assert!(added > 0.08, "{level} {strategy}: {added}"),
+                    (Method::Bend, true) => assert!(added > 0.35, "{level} {strategy}: {added}"),
+                    _ => {}
+                }
+            }
+            if matches!(strategy.method, Method::Rp | Method::Bend) {
                 let mean = rp_obstacles as f64 / relabeled as f64;
                 assert!(
                     mean > 50.0,

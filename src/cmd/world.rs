@@ -289,7 +289,9 @@ pub fn episodes(args: EpisodesArgs) -> anyhow::Result<()> {
 
 #[derive(Args)]
 pub struct RelabelArgs {
-    /// Relabeling strategy: none, ct, ct+zigzag-filter, rp, rp+zigzag-filter or sl.
+    /// Relabeling strategy: the report's none, ct, ct+zigzag-filter, rp, rp+zigzag-filter, sl;
+    /// ours rp+block, bend, bend+block (and their +zigzag-filter twins). her-future relabels
+    /// transitions, not episodes, so it has no episodes to write here.
     #[arg(long)]
     pub strategy: Strategy,
     /// Workspace level: empty, train, medium, easy or hard.
@@ -337,6 +339,12 @@ struct RelabelSummary {
     skipped_too_short: usize,
     skipped_collides: usize,
     skipped_sl_infeasible: usize,
+    skipped_no_detour: usize,
+    /// Relabeled episodes whose straight line from start to goal fails both straight-line
+    /// tests (the report's box test and our physical one): successes a straight line could not
+    /// have had. `+block` strategies aim for this; where it is not so, they fell back to the
+    /// plain strategy (the path left no room for a blocking obstacle).
+    straight_line_blocked: usize,
     lines: usize,
     /// Relabeled episodes: mean over episodes of the mean distance from path positions to the
     /// nearest blocked cell centre (walls included; collision is < 1.5).
@@ -356,6 +364,11 @@ pub fn relabel_cmd(args: RelabelArgs) -> anyhow::Result<()> {
         bail!(
             "--zigzag-threshold must be a finite angle ≥ 0 (radians), got {}",
             args.zigzag_threshold
+        );
+    }
+    if args.strategy.method == Method::HerFuture {
+        bail!(
+            "her-future relabels each transition's goal, not whole episodes, so `hwr relabel` has no episodes to write; use it as [actor] strategy"
         );
     }
     check_out_path(&args.out)?;
@@ -403,6 +416,8 @@ pub fn relabel_cmd(args: RelabelArgs) -> anyhow::Result<()> {
                 comps += r.grid.obstacle_components() as f64;
                 steps += r.len() as f64;
                 s.empty_workspaces += (r.grid.obstacle_cells() == 0) as usize;
+                s.straight_line_blocked +=
+                    env::relabel::detour::straight_line_blocked(&r.grid, r.start, r.goal) as usize;
                 write(&r, &mut s)?;
             }
             Err(skip) => {
@@ -412,7 +427,8 @@ pub fn relabel_cmd(args: RelabelArgs) -> anyhow::Result<()> {
                     Skip::TooShort { .. } => s.skipped_too_short += 1,
                     Skip::Collides => s.skipped_collides += 1,
                     Skip::SlInfeasible => s.skipped_sl_infeasible += 1,
-                    Skip::NotFailed | Skip::NoRelabeling => {}
+                    Skip::NoDetour => s.skipped_no_detour += 1,
+                    Skip::NotFailed | Skip::NoRelabeling | Skip::PerTransition => {}
                 }
                 if strategy.method != Method::None {
                     tracing::info!(episode = i, line, outcome = %ep.outcome, reason = skip.name(), "not relabeled: {skip}");
@@ -444,6 +460,11 @@ pub fn relabel_cmd(args: RelabelArgs) -> anyhow::Result<()> {
     println!("  too short to cut: {}", s.skipped_too_short);
     println!("  collides after the shift: {}", s.skipped_collides);
     println!("  straight line infeasible: {}", s.skipped_sl_infeasible);
+    println!("  no detour fitted: {}", s.skipped_no_detour);
+    println!(
+        "  relabeled with the straight line blocked (box and physical tests): {}",
+        s.straight_line_blocked
+    );
     if let (Some(c), Some(m), Some(o), Some(k)) = (
         s.mean_path_clearance,
         s.mean_min_path_clearance,
@@ -863,7 +884,14 @@ mod tests {
     #[test]
     fn relabel_writes_each_original_then_its_relabeled_copy() {
         let dir = tempfile::tempdir().unwrap();
-        for strategy in ["ct", "rp+zigzag-filter", "sl", "none"] {
+        for strategy in [
+            "ct",
+            "rp+zigzag-filter",
+            "sl",
+            "none",
+            "rp+block",
+            "bend+block",
+        ] {
             let out = dir.path().join(format!("{strategy}.jsonl"));
             relabel_cmd(relabel_args(strategy, out.clone())).unwrap();
             let eps = read(&out);
@@ -889,6 +917,13 @@ mod tests {
                 assert!(relabeled > 50, "{strategy}: {relabeled}");
             }
         }
+        // her-future has no episodes to write: a clear error, and no file.
+        let her = dir.path().join("her.jsonl");
+        let err = relabel_cmd(relabel_args("her-future", her.clone()))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("not whole episodes"), "{err}");
+        assert!(!her.exists());
         // Same seed, same file.
         let a = dir.path().join("a.jsonl");
         let b = dir.path().join("b.jsonl");
