@@ -237,14 +237,16 @@ pub async fn train(
         let seed = cfg.seed.wrapping_add(i);
         actor_tasks.push(tokio::spawn(async move {
             let r = actor::run_actor(
-                acfg,
-                world,
-                i,
-                seed,
-                enc,
-                replay_client,
-                learner_client,
-                Some(ptx),
+                actor::ActorRun {
+                    cfg: acfg,
+                    world,
+                    id: i,
+                    seed,
+                    cae: enc,
+                    replay: replay_client,
+                    learner: learner_client,
+                    progress: Some(ptx),
+                },
                 transport::triggered(stop),
             )
             .await;

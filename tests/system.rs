@@ -156,14 +156,16 @@ async fn killing_an_actor_loses_no_acknowledged_transitions() {
                 let _ = srx.wait_for(|v| *v).await;
             };
             actor::run_actor(
-                cfg,
-                world,
-                id,
-                100 + id,
-                enc,
-                replay,
-                learner,
-                Some(ptx),
+                actor::ActorRun {
+                    cfg,
+                    world,
+                    id,
+                    seed: 100 + id,
+                    cae: enc,
+                    replay,
+                    learner,
+                    progress: Some(ptx),
+                },
                 stop,
             )
             .await

@@ -195,6 +195,16 @@ impl ActorConfig {
         Ok(())
     }
 
+    /// What tables and figures call this actor's relabeling: the strategy's name, plus
+    /// `+prefill` when synthetic detour episodes are pre-filled.
+    pub fn relabeling_label(&self) -> String {
+        if self.prefill > 0 {
+            format!("{}+prefill", self.strategy.name())
+        } else {
+            self.strategy.name().to_string()
+        }
+    }
+
     /// The strategy with the configured zig-zag threshold and `rp` corridor.
     pub fn strategy(&self) -> Strategy {
         self.strategy

@@ -34,7 +34,7 @@ pub use evaluate::{
     EvaluatedEpisode, Evaluation, LevelResult, SlSplit, evaluate_level, run_evaluator,
 };
 pub use latent::{Encoder, Latents, SharedEncoder, load_encoder};
-pub use runtime::{ActorProgress, ActorSummary, run_actor, run_actor_core};
+pub use runtime::{ActorProgress, ActorRun, ActorSummary, run_actor, run_actor_core};
 pub use weights::{WeightsUpdate, watch_weights};
 
 /// Observation size: scaled position (2) + scaled goal (2) + CAE latent.

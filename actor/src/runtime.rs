@@ -51,19 +51,37 @@ pub struct ActorProgress {
     pub weights_version: u64,
 }
 
+/// Everything one actor needs: what [`run_actor`] takes besides its stop signal.
+pub struct ActorRun {
+    pub cfg: ActorConfig,
+    pub world: WorldConfig,
+    /// The actor's id: its writer name and its summary's.
+    pub id: u64,
+    /// Decides every start, goal, exploration draw and relabeling of this actor.
+    pub seed: u64,
+    /// The frozen workspace encoder, shared by the process's tasks.
+    pub cae: SharedEncoder,
+    pub replay: ReplayClient,
+    pub learner: LearnerClient<AuthChannel>,
+    /// Live counters for whoever watches (progress bars, acks files, tests).
+    pub progress: Option<watch::Sender<ActorProgress>>,
+}
+
 /// Runs one actor until `shutdown` resolves or `cfg.max_env_steps` real steps are done.
-#[allow(clippy::too_many_arguments)]
 pub async fn run_actor(
-    cfg: ActorConfig,
-    world: WorldConfig,
-    id: u64,
-    seed: u64,
-    cae: SharedEncoder,
-    replay: ReplayClient,
-    learner: LearnerClient<AuthChannel>,
-    progress: Option<watch::Sender<ActorProgress>>,
+    run: ActorRun,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<ActorSummary, ActorError> {
+    let ActorRun {
+        cfg,
+        world,
+        id,
+        seed,
+        cae,
+        replay,
+        learner,
+        progress,
+    } = run;
     cfg.validate().map_err(ActorError::Config)?;
     world.validate().map_err(ActorError::Config)?;
     let buffer = world.train_buffer();

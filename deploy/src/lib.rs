@@ -3,7 +3,7 @@
 //! exponential backoff, stops the run when a critical role dies, and never leaves a process behind.
 //!
 //! # Layout
-//! - [`spec`]: what to run — [`RoleSpec`], [`RoleKind`], [`CleanExit`], [`Backoff`],
+//! - [`spec`]: what to run — [`RoleSpec`], [`RoleKind`], [`CleanExit`], [`BackoffConfig`],
 //!   [`HealthCheck`], and [`free_loopback_port`].
 //! - [`supervisor`]: the [`Supervisor`] — start in stages, supervise, stop (SIGTERM, grace,
 //!   SIGKILL, last stage first) — and what it reports: [`Snapshot`] (live, via a `watch`) and
@@ -22,7 +22,7 @@
 //! # Example
 //! ```no_run
 //! # async fn cluster(hwr: std::path::PathBuf, n: usize) -> Result<i32, Box<dyn std::error::Error>> {
-//! use deploy::{Backoff, RoleSpec, Supervisor, SupervisorConfig, free_loopback_addr};
+//! use deploy::{RESTART_BACKOFF, RoleSpec, Supervisor, SupervisorConfig, free_loopback_addr};
 //! let (replay, learner) = (free_loopback_addr()?, free_loopback_addr()?);
 //! let replay_role = RoleSpec::critical("replay-server", &hwr)
 //!     .args(["replay-server", "--listen", &replay.to_string()])
@@ -35,7 +35,7 @@
 //!     .args(["evaluate", "--learner", &learner.to_string()])
 //!     .completes_run()];
 //! last.extend((0..n).map(|i| {
-//!     RoleSpec::restartable(format!("actor-{i}"), &hwr, Backoff::default(), 5)
+//!     RoleSpec::restartable(format!("actor-{i}"), &hwr, RESTART_BACKOFF, 5)
 //!         .args(["actor", "--replay", &replay.to_string(), "--learner", &learner.to_string()])
 //! }));
 //! let supervisor = Supervisor::new(SupervisorConfig::new("runs/x/logs"))?;
@@ -57,7 +57,8 @@ pub mod supervisor;
 pub use error::{FailureReason, HealthTimeout, RoleFailure, SupervisorError};
 pub use process::{ParentDeathSignal, describe_exit, status_text};
 pub use spec::{
-    Backoff, CleanExit, HealthCheck, RoleKind, RoleSpec, free_loopback_addr, free_loopback_port,
+    BackoffConfig, CleanExit, HealthCheck, RESTART_BACKOFF, RoleKind, RoleSpec, free_loopback_addr,
+    free_loopback_port,
 };
 pub use supervisor::{
     Ending, RoleProgress, RoleReport, RoleState, RunOutcome, Snapshot, StopKind, Supervisor,

@@ -1,10 +1,12 @@
 //! What to run: one [`RoleSpec`] per OS process, how it is supervised ([`RoleKind`],
-//! [`CleanExit`], [`Backoff`]) and how it reports that it is ready ([`HealthCheck`]).
+//! [`CleanExit`], [`BackoffConfig`]) and how it reports that it is ready ([`HealthCheck`]).
 
 use std::io;
 use std::net::{Ipv4Addr, SocketAddr, TcpListener};
 use std::path::PathBuf;
 use std::time::Duration;
+
+pub use transport::BackoffConfig;
 
 /// One role of the cluster: a program the supervisor runs as a separate OS process.
 ///
@@ -37,11 +39,11 @@ pub struct RoleSpec {
 pub enum RoleKind {
     /// The run cannot go on without it (replay-server, learner): a crash stops the run.
     Critical,
-    /// Restarted after a crash (actors), after `backoff.delay(restarts_so_far)`. The crash after
+    /// Restarted after a crash (actors), after `backoff.ceiling(restarts_so_far)`. The crash after
     /// `max_restarts` restarts stops the run: a role that keeps crashing is a bug, not bad luck.
     Restartable {
         /// Delay before each restart.
-        backoff: Backoff,
+        backoff: BackoffConfig,
         /// How many restarts a role gets over the whole run.
         max_restarts: u32,
     },
@@ -61,34 +63,11 @@ pub enum CleanExit {
     Unexpected,
 }
 
-/// Capped exponential backoff: restart `n` (0-based) waits `min(initial * 2^n, max)`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Backoff {
-    /// Delay before the first restart.
-    pub initial: Duration,
-    /// Upper bound on any delay.
-    pub max: Duration,
-}
-
-impl Backoff {
-    /// A backoff starting at `initial` and doubling up to `max`.
-    pub fn new(initial: Duration, max: Duration) -> Self {
-        Self { initial, max }
-    }
-
-    /// The delay before restart number `restarts_so_far` (0 for the first restart).
-    pub fn delay(&self, restarts_so_far: u32) -> Duration {
-        let factor = 2u32.saturating_pow(restarts_so_far);
-        self.initial.saturating_mul(factor).min(self.max)
-    }
-}
-
-impl Default for Backoff {
-    /// 500 ms, doubling up to 30 s.
-    fn default() -> Self {
-        Self::new(Duration::from_millis(500), Duration::from_secs(30))
-    }
-}
+/// The restart backoff a role gets unless the caller chooses another: 500 ms, doubling up to
+/// 30 s. Restart `n` (0-based) waits exactly `RESTART_BACKOFF.ceiling(n)`; the clients' shape
+/// and arithmetic are the same (`transport::BackoffConfig`), they only add jitter.
+pub const RESTART_BACKOFF: BackoffConfig =
+    BackoffConfig::new(Duration::from_millis(500), Duration::from_secs(30));
 
 /// How a role reports that it is ready.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -122,7 +101,7 @@ impl RoleSpec {
     pub fn restartable(
         name: impl Into<String>,
         program: impl Into<PathBuf>,
-        backoff: Backoff,
+        backoff: BackoffConfig,
         max_restarts: u32,
     ) -> Self {
         Self {
@@ -213,11 +192,11 @@ mod tests {
 
     #[test]
     fn backoff_doubles_and_caps() {
-        let b = Backoff::new(Duration::from_millis(100), Duration::from_millis(1000));
-        let delays: Vec<u128> = (0..6).map(|n| b.delay(n).as_millis()).collect();
+        let b = BackoffConfig::new(Duration::from_millis(100), Duration::from_millis(1000));
+        let delays: Vec<u128> = (0..6).map(|n| b.ceiling(n).as_millis()).collect();
         assert_eq!(delays, vec![100, 200, 400, 800, 1000, 1000]);
         // No overflow for absurd restart counts.
-        assert_eq!(b.delay(u32::MAX), Duration::from_millis(1000));
+        assert_eq!(b.ceiling(u32::MAX), Duration::from_millis(1000));
     }
 
     #[test]
@@ -235,7 +214,7 @@ mod tests {
         assert_eq!(c.kind, RoleKind::Critical);
         assert_eq!(c.on_clean_exit, CleanExit::Unexpected);
         assert_eq!(c.args, vec!["learner", "--steps", "5"]);
-        let r = RoleSpec::restartable("actor-0", "hwr", Backoff::default(), 3).completes_run();
+        let r = RoleSpec::restartable("actor-0", "hwr", RESTART_BACKOFF, 3).completes_run();
         assert!(matches!(
             r.kind,
             RoleKind::Restartable {

@@ -742,7 +742,7 @@ impl Supervisor {
                             error!(role = %name, status = %status_text(status), restarts = role.restarts, log = %role.log.display(), "role out of restarts; stopping the run");
                             return Some(Event::Failed(failure));
                         }
-                        let delay = backoff.delay(role.restarts);
+                        let delay = backoff.ceiling(role.restarts);
                         warn!(role = %name, status = %status_text(status), restarts = role.restarts, delay_ms = delay.as_millis() as u64, log = %role.log.display(), "role crashed; restarting after backoff");
                         role.proc = Proc::BackingOff { until: now + delay };
                         None

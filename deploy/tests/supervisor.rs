@@ -7,8 +7,8 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use deploy::{
-    Backoff, CleanExit, Ending, FailureReason, ParentDeathSignal, RoleSpec, RoleState, StopKind,
-    Supervisor, SupervisorConfig, SupervisorError, free_loopback_addr,
+    BackoffConfig, CleanExit, Ending, FailureReason, ParentDeathSignal, RESTART_BACKOFF, RoleSpec,
+    RoleState, StopKind, Supervisor, SupervisorConfig, SupervisorError, free_loopback_addr,
 };
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 
@@ -244,7 +244,7 @@ async fn crashed_restartable_role_is_restarted_with_capped_backoff() -> TestResu
         RoleSpec::restartable(
             "actor-0",
             CHILD,
-            Backoff::new(Duration::from_millis(100), Duration::from_millis(120)),
+            BackoffConfig::new(Duration::from_millis(100), Duration::from_millis(120)),
             10,
         )
         .args([
@@ -344,7 +344,7 @@ async fn crashed_restartable_role_is_restarted_with_capped_backoff() -> TestResu
 async fn restartable_role_out_of_restarts_fails_the_run() -> TestResult {
     let dir = tempfile::tempdir()?;
     let pids = dir.path().join("pids");
-    let backoff = Backoff::new(Duration::from_millis(20), Duration::from_millis(40));
+    let backoff = BackoffConfig::new(Duration::from_millis(20), Duration::from_millis(40));
     let mut sup = Supervisor::new(config(dir.path()))?;
     sup.start_stage(vec![
         RoleSpec::restartable("actor-0", CHILD, backoff, 2)
@@ -399,7 +399,7 @@ async fn crashed_critical_role_stops_the_run_and_every_child() -> TestResult {
     .await?;
     sup.start_role(child("learner", &pids)).await?;
     let actor = |i: usize| {
-        RoleSpec::restartable(format!("actor-{i}"), CHILD, Backoff::default(), 5)
+        RoleSpec::restartable(format!("actor-{i}"), CHILD, RESTART_BACKOFF, 5)
             .args(["--pid-file", &path_arg(&pids)])
     };
     sup.start_stage(vec![actor(0), actor(1).args(["--ignore-sigterm"])])
@@ -519,7 +519,7 @@ async fn clean_exit_of_the_completing_role_ends_the_run() -> TestResult {
         child("evaluator", &pids)
             .args(["--exit-after-ms", "500"])
             .completes_run(),
-        RoleSpec::restartable("actor-0", CHILD, Backoff::default(), 3)
+        RoleSpec::restartable("actor-0", CHILD, RESTART_BACKOFF, 3)
             .args(["--pid-file", &path_arg(&pids)]),
     ])
     .await?;
@@ -572,7 +572,7 @@ async fn launch_starts_stages_in_order() -> TestResult {
                 .completes_run(),
         ],
         vec![
-            RoleSpec::restartable("actor-0", CHILD, Backoff::default(), 3)
+            RoleSpec::restartable("actor-0", CHILD, RESTART_BACKOFF, 3)
                 .args(["--pid-file", &path_arg(&pids)]),
         ],
     ];

@@ -31,7 +31,9 @@
 //!    [`Strategy::with_rp_clear_half`] sets another, for ablations).
 //!
 //! `bend` runs as `rp`, with one more step between 2 and 3: a middle section of the path is
-//! replaced by a circular arc of unit steps between the same two positions ([`detour::bend`]).
+//! replaced by a circular arc of unit steps between the same two positions ([`detour::bend`]);
+//! a path too short for one (under 4 steps after the cut), or whose arcs all leave the grid,
+//! stays as flown, so `bend` relabels what `rp` relabels ([`detour::is_bent`] tells which).
 //! `+block` adds one more after 4: an obstacle across the straight line from start to goal, at
 //! least 1.5 (the collision distance) from every path position
 //! ([`detour::block_straight_line`]); when the path runs close to that line, as a straight path
@@ -267,8 +269,6 @@ pub enum Skip {
     NoGoalFitted,
     #[error("the straight line from start to goal is not feasible")]
     SlInfeasible,
-    #[error("no detour fitted: the path is too short, or every arc tried left the grid")]
-    NoDetour,
     #[error("her-future relabels each transition's goal (relabel::her_future), not episodes")]
     PerTransition,
 }
@@ -284,7 +284,6 @@ impl Skip {
             Skip::Collides => "collides",
             Skip::NoGoalFitted => "no_goal_fitted",
             Skip::SlInfeasible => "sl_infeasible",
-            Skip::NoDetour => "no_detour",
             Skip::PerTransition => "per_transition",
         }
     }
@@ -361,14 +360,18 @@ pub fn relabel<R: Rng + ?Sized>(
         _ => Grid::empty(),
     };
     let mut positions = trace(&base, start, actions).ok_or(Skip::Collides)?;
-    // 2b. `bend`: a middle section becomes an arc.
+    // 2b. `bend`: a middle section becomes an arc, where one fits (else the path as flown).
     let bent;
-    let actions = if strategy.method == Method::Bend {
-        bent = detour::bend(&base, &positions, actions, rng).ok_or(Skip::NoDetour)?;
-        positions = bent.1;
-        &bent.0[..]
-    } else {
-        actions
+    let actions = match strategy.method {
+        Method::Bend => match detour::bend(&base, &positions, actions, rng) {
+            Some(b) => {
+                bent = b.actions;
+                positions = b.positions;
+                &bent[..]
+            }
+            None => actions,
+        },
+        _ => actions,
     };
     // 3. New goal.
     let goal = fit_goal(

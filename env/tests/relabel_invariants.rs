@@ -12,7 +12,7 @@
 
 use std::collections::BTreeMap;
 
-use env::relabel::detour::straight_line_blocked;
+use env::relabel::detour::{is_bent, straight_line_blocked};
 use env::relabel::{CUT_STEPS, goal_is_clear, mean_turn_angle};
 use env::world::MAX_STEPS;
 use env::{
@@ -126,7 +126,7 @@ fn relabeled_episodes_keep_every_invariant() {
             let mut rng = ChaCha8Rng::seed_from_u64(1000 + si as u64);
             let mut counts: BTreeMap<&'static str, usize> = BTreeMap::new();
             let mut rp_obstacles = 0u64;
-            let (mut blocked, mut added_block) = (0usize, 0usize);
+            let (mut blocked, mut added_block, mut bent) = (0usize, 0usize, 0usize);
             for i in 0..EPISODES {
                 let pol = [Pol::Random, Pol::NoisyStraight, Pol::Random, Pol::Straight][i % 4];
                 let ep = episode(&buf, pol, &mut rng);
@@ -157,7 +157,6 @@ fn relabeled_episodes_keep_every_invariant() {
                             Skip::Collides | Skip::NoGoalFitted => {
                                 assert_ne!(strategy.method, Method::Sl)
                             }
-                            Skip::NoDetour => assert_eq!(strategy.method, Method::Bend),
                             Skip::NoRelabeling => panic!("only `none` skips everything"),
                             Skip::PerTransition => panic!("only `her-future` skips episodes"),
                         }
@@ -238,10 +237,19 @@ fn relabeled_episodes_keep_every_invariant() {
                         assert_eq!(r.len(), expect);
                     }
                     Method::Bend => {
-                        // A section of the path became an arc: the steps are not the flown
-                        // ones, and the episode fits the step limit.
+                        // The episode fits the step limit; where no section was bent, it is
+                        // what `rp` makes of the episode (same steps, cut as rp cuts).
                         assert!(r.len() <= MAX_STEPS as usize);
-                        assert_ne!(&r.actions[..], &ep.actions[..r.len().min(n)]);
+                        if is_bent(&ep, &r) {
+                            bent += 1;
+                        } else {
+                            let cut = if ep.outcome == Outcome::Collision {
+                                n - CUT_STEPS
+                            } else {
+                                n
+                            };
+                            assert_eq!(&r.actions[..], &ep.actions[..cut]);
+                        }
                     }
                     Method::Sl => {
                         assert_eq!((r.start, r.goal, r.grid), (ep.start, ep.goal, ep.grid));
@@ -256,6 +264,11 @@ fn relabeled_episodes_keep_every_invariant() {
                 relabeled >= 300,
                 "{level} {strategy}: only {relabeled} relabeled: {counts:?}"
             );
+            if strategy.method == Method::Bend {
+                let share = bent as f64 / relabeled as f64;
+                eprintln!("{level} {strategy}: bent {share:.3}");
+                assert!(share > 0.5, "{level} {strategy}: bent only {share}");
+            }
             if matches!(strategy.method, Method::Rp | Method::Bend) {
                 let share = blocked as f64 / relabeled as f64;
                 let added = added_block as f64 / relabeled as f64;
@@ -266,7 +279,7 @@ fn relabeled_episodes_keep_every_invariant() {
                 // takes the path away from the straight line.
                 match (strategy.method, strategy.block) {
                     (Method::Rp, true) => assert!(added > 0.08, "{level} {strategy}: {added}"),
-                    (Method::Bend, true) => assert!(added > 0.35, "{level} {strategy}: {added}"),
+                    (Method::Bend, true) => assert!(added > 0.15, "{level} {strategy}: {added}"),
                     _ => {}
                 }
             }

@@ -5,7 +5,7 @@ use crate::ddpg::{Batch, Ddpg, DdpgConfig, PhaseTimes, update_macs_per_sample};
 use crate::error::Result;
 use serde::Serialize;
 use std::time::Instant;
-use tch::Device;
+use tch::{Device, Tensor};
 
 /// What to measure.
 #[derive(Clone, Debug)]
@@ -55,6 +55,61 @@ pub struct LearnerBenchReport {
     pub phases_ms: PhaseTimes,
     /// Median updates/s of the same model with the tensor-op optimiser, if asked for.
     pub unfused_updates_per_s: Option<f64>,
+    /// The roofline: the best GFLOP/s libtorch reaches on this update's largest matrix
+    /// products alone, at this thread count and device ([`gemm_peak`]).
+    pub gemm: GemmPeak,
+    /// `gemm.gflops / gflop_per_update`: updates/s if every multiply-add of an update ran at
+    /// that rate and nothing else took time. No implementation of this update beats it here.
+    pub roofline_updates_per_s: f64,
+    /// `updates_per_s / roofline_updates_per_s`.
+    pub fraction_of_roofline: f64,
+}
+
+/// The best rate of the three products a hidden layer's update needs: forward
+/// `[batch, k] × [k, n]`, weight gradient `[k, batch] × [batch, n]` and input gradient
+/// `[batch, n] × [n, k]`, f32, each timed for at least 0.2 s after a warm-up.
+#[derive(Clone, Debug, Serialize)]
+pub struct GemmPeak {
+    /// `[batch, k, n]` of the layer measured: the critic's largest hidden product.
+    pub shape: [usize; 3],
+    /// GFLOP/s of forward, weight gradient and input gradient.
+    pub products_gflops: [f64; 3],
+    /// The best of the three.
+    pub gflops: f64,
+}
+
+/// Measures [`GemmPeak`] for a `[batch, k] × [k, n]` layer on `device`, with libtorch's
+/// current thread count.
+pub fn gemm_peak(batch: usize, k: usize, n: usize, device: Device) -> GemmPeak {
+    let _g = tch::no_grad_guard();
+    let (b, k_, n_) = (batch as i64, k as i64, n as i64);
+    let opts = (tch::Kind::Float, device);
+    let pairs = [
+        (Tensor::randn([b, k_], opts), Tensor::randn([k_, n_], opts)),
+        (Tensor::randn([k_, b], opts), Tensor::randn([b, n_], opts)),
+        (Tensor::randn([b, n_], opts), Tensor::randn([n_, k_], opts)),
+    ];
+    let flop = 2.0 * (batch * k * n) as f64;
+    let mut out = [0.0; 3];
+    for (slot, (x, y)) in out.iter_mut().zip(&pairs) {
+        for _ in 0..20 {
+            let _ = x.matmul(y);
+        }
+        let t0 = Instant::now();
+        let mut reps = 0u64;
+        while t0.elapsed().as_secs_f64() < 0.2 {
+            let z = x.matmul(y);
+            // Synchronous on the CPU; on CUDA this forces the work to finish.
+            let _ = z.double_value(&[0, 0]);
+            reps += 1;
+        }
+        *slot = flop * reps as f64 / t0.elapsed().as_secs_f64() / 1e9;
+    }
+    GemmPeak {
+        shape: [batch, k, n],
+        products_gflops: out,
+        gflops: out.iter().cloned().fold(0.0, f64::max),
+    }
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -109,6 +164,13 @@ pub fn bench_learner(cfg: &LearnerBenchConfig) -> Result<LearnerBenchReport> {
         None
     };
     let gflop = 2.0 * update_macs_per_sample(d) as f64 * cfg.batch as f64 / 1e9;
+    let sizes = d.critic_sizes();
+    let (k, n) = sizes
+        .windows(2)
+        .max_by_key(|w| w[0] * w[1])
+        .map_or((1, 1), |w| (w[0], w[1]));
+    let gemm = gemm_peak(cfg.batch, k, n, cfg.device);
+    let roofline = gemm.gflops / gflop;
     Ok(LearnerBenchReport {
         updates_per_s: ups,
         updates_per_s_min: lo,
@@ -124,5 +186,8 @@ pub fn bench_learner(cfg: &LearnerBenchConfig) -> Result<LearnerBenchReport> {
         device: crate::device_name(cfg.device),
         phases_ms: phases.per_update(cfg.updates_per_round),
         unfused_updates_per_s,
+        roofline_updates_per_s: roofline,
+        fraction_of_roofline: ups / roofline,
+        gemm,
     })
 }

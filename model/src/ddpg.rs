@@ -758,17 +758,8 @@ impl Ddpg {
 
     /// The online actor's weights as self-describing safetensors bytes, for broadcasting.
     pub fn actor_bytes(&self) -> Result<Vec<u8>> {
-        let meta = BTreeMap::from([
-            ("format".to_string(), ACTOR_FORMAT.to_string()),
-            ("obs_dim".to_string(), self.cfg.obs_dim.to_string()),
-            ("act_dim".to_string(), self.cfg.act_dim.to_string()),
-            (
-                "hidden".to_string(),
-                serde_json::to_string(&self.cfg.hidden).expect("Vec<usize>"),
-            ),
-            ("action_eps".to_string(), self.cfg.action_eps.to_string()),
-            ("step".to_string(), self.step.to_string()),
-        ]);
+        let c = &self.cfg;
+        let meta = crate::Policy::meta(c.obs_dim, c.act_dim, &c.hidden, c.action_eps, self.step);
         st::encode(&self.actor.online.named("actor"), &meta)
     }
 
@@ -793,9 +784,15 @@ impl Ddpg {
         self.actor.online.copy_from(&values)
     }
 
-    /// A [`crate::Policy`] holding a copy of the current online actor, on `device`.
+    /// A [`crate::Policy`] holding a copy of the current online actor, on `device` (a tensor
+    /// copy; the same weights [`Ddpg::actor_bytes`] would carry).
     pub fn policy(&self, device: Device) -> Result<crate::Policy> {
-        crate::Policy::from_bytes(&self.actor_bytes()?, device)
+        Ok(crate::Policy::copy_of(
+            &self.actor.online,
+            &self.cfg,
+            self.step,
+            device,
+        ))
     }
 
     /// Writes the whole state (config, step, nets, targets, Adam moments) to `path` as one

@@ -774,3 +774,29 @@ fn auto_precision_resolves_once_and_names_parse() {
     let err = "fp16".parse::<Precision>().unwrap_err();
     assert!(err.contains("auto, f32 or bf16"), "{err}");
 }
+
+#[test]
+fn the_policy_copy_is_the_broadcast_weights_and_does_not_follow_later_updates() {
+    let cfg = DdpgConfig {
+        hidden: vec![32, 32],
+        ..DdpgConfig::default()
+    };
+    let mut ddpg = Ddpg::new(cfg, Device::Cpu).unwrap();
+    let batch = Batch::synthetic(32, 20, 2, 3, Device::Cpu).unwrap();
+    ddpg.update(&batch).unwrap();
+    let copy = ddpg.policy(Device::Cpu).unwrap();
+    let decoded = Policy::from_bytes(&ddpg.actor_bytes().unwrap(), Device::Cpu).unwrap();
+    // The same bytes, so the same actions and the same metadata.
+    assert_eq!(copy.to_bytes().unwrap(), ddpg.actor_bytes().unwrap());
+    let obs: Vec<f32> = (0..20 * 7)
+        .map(|i| ((i * 31 % 61) as f32 / 30.0) - 1.0)
+        .collect();
+    let before = copy.act(&obs).unwrap();
+    assert_eq!(before, decoded.act(&obs).unwrap());
+    // A copy, not a view: further updates leave it as it was.
+    for _ in 0..5 {
+        ddpg.update(&batch).unwrap();
+    }
+    assert_eq!(copy.act(&obs).unwrap(), before);
+    assert_ne!(ddpg.policy(Device::Cpu).unwrap().act(&obs).unwrap(), before);
+}

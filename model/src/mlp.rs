@@ -450,6 +450,8 @@ fn clip_scale(norm: f64, max: Option<f64>) -> f64 {
 // libtorch itself needs to write; the caller guarantees exclusivity (see Safety).
 #[allow(clippy::mut_from_ref)]
 unsafe fn as_mut_slice(t: &Tensor) -> &mut [f32] {
+    // SAFETY: the caller's contract: `data_ptr` points at `numel` contiguous f32 values on the
+    // CPU that nothing else borrows while the slice lives.
     unsafe { std::slice::from_raw_parts_mut(t.data_ptr() as *mut f32, t.numel()) }
 }
 

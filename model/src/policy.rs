@@ -85,19 +85,60 @@ impl Policy {
         })
     }
 
-    /// The same bytes format (a round trip is exact).
-    pub fn to_bytes(&self) -> Result<Vec<u8>> {
-        let meta = std::collections::BTreeMap::from([
+    /// A policy holding a detached copy of `mlp` on `device` (the learner's online actor).
+    pub(crate) fn copy_of(mlp: &Mlp, cfg: &crate::DdpgConfig, step: u64, device: Device) -> Policy {
+        let layers = mlp
+            .layers
+            .iter()
+            .map(|(w, b)| {
+                (
+                    w.detach().to_device(device).copy(),
+                    b.detach().to_device(device).copy(),
+                )
+            })
+            .collect();
+        Policy {
+            mlp: Mlp { layers },
+            obs_dim: cfg.obs_dim,
+            act_dim: cfg.act_dim,
+            hidden: cfg.hidden.clone(),
+            action_eps: cfg.action_eps,
+            step,
+            device,
+        }
+    }
+
+    /// The metadata of the actor bytes format, for [`Policy::to_bytes`] and the learner's
+    /// `Ddpg::actor_bytes`.
+    pub(crate) fn meta(
+        obs_dim: usize,
+        act_dim: usize,
+        hidden: &[usize],
+        action_eps: f64,
+        step: u64,
+    ) -> std::collections::BTreeMap<String, String> {
+        std::collections::BTreeMap::from([
             ("format".to_string(), ACTOR_FORMAT.to_string()),
-            ("obs_dim".to_string(), self.obs_dim.to_string()),
-            ("act_dim".to_string(), self.act_dim.to_string()),
+            ("obs_dim".to_string(), obs_dim.to_string()),
+            ("act_dim".to_string(), act_dim.to_string()),
             (
                 "hidden".to_string(),
-                serde_json::to_string(&self.hidden).expect("Vec<usize>"),
+                serde_json::to_string(hidden).expect("Vec<usize>"),
             ),
-            ("action_eps".to_string(), self.action_eps.to_string()),
-            ("step".to_string(), self.step.to_string()),
-        ]);
+            ("action_eps".to_string(), action_eps.to_string()),
+            ("step".to_string(), step.to_string()),
+        ])
+    }
+
+    /// The same bytes format (a round trip is exact).
+    pub fn to_bytes(&self) -> Result<Vec<u8>> {
+        let meta = Policy::meta(
+            self.obs_dim,
+            self.act_dim,
+            &self.hidden,
+            self.action_eps,
+            self.step,
+        );
         st::encode(&self.mlp.named("actor"), &meta)
     }
 

@@ -131,6 +131,12 @@ pub fn colour(strategy: &str) -> (u8, u8, u8) {
         "ct+zigzag-filter" => (214, 39, 40),
         "sl" | "rp" => (90, 180, 235),
         "rp+zigzag-filter" => (230, 110, 190),
+        // Ours, beyond the report.
+        "her-future" => (44, 160, 44),
+        "rp+block" => (148, 103, 189),
+        "bend" => (140, 86, 75),
+        "bend+block" => (188, 189, 34),
+        s if s.ends_with("+prefill") => (23, 190, 207),
         _ => (110, 110, 110),
     }
 }
@@ -201,9 +207,30 @@ pub fn physical_split(l: &actor::LevelResult) -> Option<Split> {
     Some(Split::from(&l.sl_physical))
 }
 
-/// A run's strategy and training level, from its config.
-fn kind(r: &RunResult) -> (&'static str, Level) {
-    (r.config.actor.strategy.name(), r.config.world.train_level)
+/// A run's relabeling (the strategy, `+prefill` when pre-filled) and training level, from its
+/// config.
+fn kind(r: &RunResult) -> (String, Level) {
+    (
+        r.config.actor.relabeling_label(),
+        r.config.world.train_level,
+    )
+}
+
+/// The relabelings among `runs`: the report's five (those present) in the report's order, then
+/// ours in the order they first appear.
+fn medium_order(runs: &[&RunResult]) -> Vec<String> {
+    let mut out: Vec<String> = MEDIUM_STRATEGIES
+        .iter()
+        .filter(|s| runs.iter().any(|r| kind(r).0 == **s))
+        .map(|s| s.to_string())
+        .collect();
+    for r in runs {
+        let k = kind(r).0;
+        if !out.contains(&k) {
+            out.push(k);
+        }
+    }
+    out
 }
 
 fn level_of(r: &RunResult, level: Level) -> Option<&actor::LevelResult> {
@@ -353,7 +380,7 @@ fn campaign_section(md: &mut String, figures: &mut Vec<Figure>, l: &Loaded, comm
         fig6(md, figures, c, &empty, command);
     }
     if !medium.is_empty() {
-        let seeded = MEDIUM_STRATEGIES
+        let seeded = medium_order(&medium)
             .iter()
             .any(|s| medium.iter().filter(|r| kind(r).0 == *s).count() > 1);
         if seeded {
@@ -366,12 +393,13 @@ fn campaign_section(md: &mut String, figures: &mut Vec<Figure>, l: &Loaded, comm
 }
 
 /// Curves of `runs`, one colour per strategy, the legend naming each strategy once.
-fn series(runs: &[&RunResult], order: &[&str]) -> Vec<Series> {
+fn series<S: AsRef<str>>(runs: &[&RunResult], order: &[S]) -> Vec<Series> {
     let mut out = Vec::new();
     for s in order {
+        let s = s.as_ref();
         let mut first = true;
-        for r in runs.iter().filter(|r| kind(r).0 == *s) {
-            let n = runs.iter().filter(|r| kind(r).0 == *s).count();
+        for r in runs.iter().filter(|r| kind(r).0 == s) {
+            let n = runs.iter().filter(|r| kind(r).0 == s).count();
             out.push(Series {
                 label: first.then(|| {
                     if n > 1 {
@@ -461,7 +489,7 @@ fn fig7(
     figures.push(Figure {
         file: file.clone(),
         levels,
-        series: series(runs, &MEDIUM_STRATEGIES),
+        series: series(runs, &medium_order(runs)),
     });
     let _ = writeln!(md, "### Fig. 7: training in medium workspaces\n");
     let _ = writeln!(md, "![Fig. 7, campaign {}]({})\n", c.name, file.display());
@@ -471,7 +499,9 @@ fn fig7(
          relabeling (`none`), dark blue: cutting trajectory (`ct`), red: cutting trajectory with \
          the zig-zag filter (`ct+zigzag-filter`), light blue: random passage (`rp`), pink: random \
          passage with the zig-zag filter (`rp+zigzag-filter`), the report's colours; seeds of one \
-         strategy share its colour. The report's Fig. 7 shows the same five strategies on \
+         strategy share its colour; our strategies beyond the report's: green `her-future`, \
+         purple `rp+block`, brown `bend`, olive `bend+block`, cyan pre-filled, grey any other. \
+         The report's Fig. 7 shows the same five strategies on \
          medium; its data are not published; its conclusion says that with relabeling the agent \
          learns much faster than without.* Made by `{command}`.\n"
     );
@@ -569,8 +599,10 @@ fn seeds_table(md: &mut String, runs: &[&RunResult]) {
         "|{}",
         " --- |".repeat(if has_physical { 10 } else { 8 })
     );
+    let order = medium_order(runs);
     for level in TABLE_LEVELS {
-        for s in MEDIUM_STRATEGIES {
+        for s in &order {
+            let s = s.as_str();
             let ls: Vec<&actor::LevelResult> = runs
                 .iter()
                 .filter(|r| kind(r).0 == s)

@@ -53,7 +53,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 use deploy::{
-    Backoff, CleanExit, Ending, RoleSpec, Supervisor, SupervisorConfig, free_loopback_addr,
+    BackoffConfig, CleanExit, Ending, RoleSpec, Supervisor, SupervisorConfig, free_loopback_addr,
 };
 use hwr::ExperimentConfig;
 use hwr::system::{ReplaySummary, progress_line};
@@ -348,7 +348,7 @@ pub(crate) fn up_observed(
         let run_arg = run_dir.display().to_string();
         let log_dir = run_dir.join("logs");
         let common = |spec: RoleSpec| spec.env("HWR_TOKEN", &token);
-        let backoff = Backoff::new(RESTART_BACKOFF.0, RESTART_BACKOFF.1);
+        let backoff = ROLE_RESTART_BACKOFF;
         let role = |name: String, kind: RoleKindName| {
             common(RoleSpec::restartable(name, &hwr, backoff, args.restarts_for(kind)))
         };
@@ -545,7 +545,8 @@ pub(crate) fn up_observed(
 }
 
 /// Delay before a crashed role's first restart, and the cap of its doubling.
-const RESTART_BACKOFF: (Duration, Duration) = (Duration::from_secs(1), Duration::from_secs(30));
+const ROLE_RESTART_BACKOFF: BackoffConfig =
+    BackoffConfig::new(Duration::from_secs(1), Duration::from_secs(30));
 
 /// Actors and the evaluator run one libtorch thread each unless the user chose otherwise, so
 /// that N processes don't oversubscribe the cores (`hwr::tuning`).

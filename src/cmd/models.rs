@@ -158,6 +158,17 @@ pub fn bench_learner_cmd(args: LearnerBenchArgs) -> anyhow::Result<()> {
             None => println!("peer:    {}", p.describe()),
         }
     }
+    println!(
+        "roofline: {:.0} GFLOP/s on the largest product {:?} (forward / weight grad / input grad {:.0} / {:.0} / {:.0}) = at most {:.0} updates/s at {:.3} GFLOP per update; ours is {:.0}% of it",
+        o.gemm.gflops,
+        o.gemm.shape,
+        o.gemm.products_gflops[0],
+        o.gemm.products_gflops[1],
+        o.gemm.products_gflops[2],
+        o.roofline_updates_per_s,
+        o.gflop_per_update,
+        100.0 * o.fraction_of_roofline
+    );
     if let Some(u) = o.unfused_updates_per_s {
         println!("baseline in this run (same model, tensor-op optimiser): {u:.0} updates/s");
     }

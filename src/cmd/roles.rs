@@ -478,14 +478,16 @@ pub fn run_actor(args: ActorArgs) -> anyhow::Result<()> {
             None => None,
         };
         let running = actor::run_actor(
-            cfg.actor.clone(),
-            cfg.world.clone(),
-            id,
-            seed,
-            encoder,
-            ReplayClient::new(replay),
-            learner_client(learner),
-            Some(progress),
+            actor::ActorRun {
+                cfg: cfg.actor.clone(),
+                world: cfg.world.clone(),
+                id,
+                seed,
+                cae: encoder,
+                replay: ReplayClient::new(replay),
+                learner: learner_client(learner),
+                progress: Some(progress),
+            },
             transport::triggered(stop.clone()),
         );
         let grace = args.stop_grace;

@@ -215,11 +215,16 @@ fn stats(args: StatsArgs) -> anyhow::Result<()> {
 #[derive(Args)]
 pub struct EpisodesArgs {
     /// Workspace level: empty, train, medium, easy or hard.
-    #[arg(long)]
-    pub level: Level,
+    #[arg(long, required_unless_present = "synthetic")]
+    pub level: Option<Level>,
     /// Policy: straight (a = g − p) or random (a uniformly random direction every step).
-    #[arg(long)]
-    pub policy: Policy,
+    #[arg(long, required_unless_present = "synthetic")]
+    pub policy: Option<Policy>,
+    /// Instead of running a policy: synthetic detour episodes, the ones `[actor] prefill`
+    /// inserts (a bent path in the empty workspace, a passage around it, the straight line
+    /// blocked), with the report's 7×7 passage.
+    #[arg(long, conflicts_with_all = ["level", "policy"])]
+    pub synthetic: bool,
     /// Episodes to run.
     #[arg(long, value_parser = positive)]
     pub count: usize,
@@ -248,7 +253,6 @@ struct EpisodesSummary {
 
 pub fn episodes(args: EpisodesArgs) -> anyhow::Result<()> {
     check_out_path(&args.out)?;
-    let buffer = WorkspaceBuffer::generate(args.level, args.workspaces, args.seed);
     let mut rng = stream(args.seed, 1);
     let file =
         File::create(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
@@ -258,14 +262,27 @@ pub fn episodes(args: EpisodesArgs) -> anyhow::Result<()> {
         ..Default::default()
     };
     let mut steps = 0usize;
-    run_episodes(&buffer, args.policy, args.count, &mut rng, |_, ep| {
+    let mut write = |ep: Episode| -> anyhow::Result<()> {
         *s.outcomes.entry(ep.outcome.name()).or_default() += 1;
         steps += ep.len();
         serde_json::to_writer(&mut out, &ep)?;
         out.write_all(b"\n")?;
         s.lines += 1;
         Ok(())
-    })?;
+    };
+    match (args.level, args.policy) {
+        (Some(level), Some(policy)) => {
+            let buffer = WorkspaceBuffer::generate(level, args.workspaces, args.seed);
+            run_episodes(&buffer, policy, args.count, &mut rng, |_, ep| write(ep))?
+        }
+        _ => {
+            for _ in 0..args.count {
+                let ep = env::relabel::detour::synthetic(env::relabel::RP_CLEAR_HALF, &mut rng)
+                    .context("no synthetic episode within the tries (never seen; a bug)")?;
+                write(ep)?;
+            }
+        }
+    }
     out.flush()?;
     s.episodes = args.count;
     s.mean_steps = steps as f64 / args.count as f64;
@@ -273,9 +290,13 @@ pub fn episodes(args: EpisodesArgs) -> anyhow::Result<()> {
     if args.json {
         return crate::cmd::print_json(&s);
     }
+    let source = match (args.level, args.policy) {
+        (Some(l), Some(p)) => format!("{l} {p}"),
+        _ => "synthetic detours".to_string(),
+    };
     println!(
-        "{} episodes ({} {}, seed {}) written to {}",
-        s.episodes, args.level, args.policy, args.seed, s.out
+        "{} episodes ({source}, seed {}) written to {}",
+        s.episodes, args.seed, s.out
     );
     for (k, v) in &s.outcomes {
         println!("  {k}: {v}");
@@ -339,7 +360,9 @@ struct RelabelSummary {
     skipped_too_short: usize,
     skipped_collides: usize,
     skipped_sl_infeasible: usize,
-    skipped_no_detour: usize,
+    /// `bend` strategies: relabeled episodes whose path was bent (the rest were too short for
+    /// an arc and kept the flown path, as `rp` does).
+    bent: usize,
     /// Relabeled episodes whose straight line from start to goal fails both straight-line
     /// tests (the report's box test and our physical one): successes a straight line could not
     /// have had. `+block` strategies aim for this; where it is not so, they fell back to the
@@ -416,6 +439,9 @@ pub fn relabel_cmd(args: RelabelArgs) -> anyhow::Result<()> {
                 comps += r.grid.obstacle_components() as f64;
                 steps += r.len() as f64;
                 s.empty_workspaces += (r.grid.obstacle_cells() == 0) as usize;
+                if strategy.method == Method::Bend {
+                    s.bent += env::relabel::detour::is_bent(&ep, &r) as usize;
+                }
                 s.straight_line_blocked +=
                     env::relabel::detour::straight_line_blocked(&r.grid, r.start, r.goal) as usize;
                 write(&r, &mut s)?;
@@ -427,7 +453,6 @@ pub fn relabel_cmd(args: RelabelArgs) -> anyhow::Result<()> {
                     Skip::TooShort { .. } => s.skipped_too_short += 1,
                     Skip::Collides => s.skipped_collides += 1,
                     Skip::SlInfeasible => s.skipped_sl_infeasible += 1,
-                    Skip::NoDetour => s.skipped_no_detour += 1,
                     Skip::NotFailed | Skip::NoRelabeling | Skip::PerTransition => {}
                 }
                 if strategy.method != Method::None {
@@ -460,7 +485,9 @@ pub fn relabel_cmd(args: RelabelArgs) -> anyhow::Result<()> {
     println!("  too short to cut: {}", s.skipped_too_short);
     println!("  collides after the shift: {}", s.skipped_collides);
     println!("  straight line infeasible: {}", s.skipped_sl_infeasible);
-    println!("  no detour fitted: {}", s.skipped_no_detour);
+    if strategy.method == Method::Bend {
+        println!("  relabeled with a bent path: {}", s.bent);
+    }
     println!(
         "  relabeled with the straight line blocked (box and physical tests): {}",
         s.straight_line_blocked
@@ -937,8 +964,9 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("e.jsonl");
         episodes(EpisodesArgs {
-            level: Level::Easy,
-            policy: Policy::Straight,
+            level: Some(Level::Easy),
+            policy: Some(Policy::Straight),
+            synthetic: false,
             count: 50,
             seed: 1,
             workspaces: 10,
@@ -1005,8 +1033,9 @@ mod tests {
     #[test]
     fn bad_output_paths_are_refused_before_any_work() {
         let err = episodes(EpisodesArgs {
-            level: Level::Easy,
-            policy: Policy::Straight,
+            level: Some(Level::Easy),
+            policy: Some(Policy::Straight),
+            synthetic: false,
             count: 5,
             seed: 1,
             workspaces: 10,

@@ -22,6 +22,22 @@ pub struct BackoffConfig {
     pub cap: Duration,
 }
 
+impl BackoffConfig {
+    /// A backoff starting at `base` and doubling up to `cap`.
+    pub const fn new(base: Duration, cap: Duration) -> Self {
+        Self { base, cap }
+    }
+
+    /// The delay before retry `attempt` (0-based), without jitter: `min(cap, base · 2^attempt)`,
+    /// never below `base` (a cap below the base counts as the base), with no overflow for any
+    /// attempt count. A process supervisor restarting a crashed role waits exactly this.
+    pub fn ceiling(&self, attempt: u32) -> Duration {
+        let cap = self.cap.max(self.base);
+        let factor = 1u32.checked_shl(attempt.min(31)).unwrap_or(u32::MAX);
+        self.base.checked_mul(factor).unwrap_or(cap).min(cap)
+    }
+}
+
 impl Default for BackoffConfig {
     /// 100 ms, doubling, capped at 5 s.
     fn default() -> Self {
@@ -64,14 +80,9 @@ impl Backoff {
         }
     }
 
-    /// The delay before the next retry, without jitter: `min(cap, base * 2^attempt)`.
+    /// The delay before the next retry, without jitter: [`BackoffConfig::ceiling`].
     pub fn ceiling(&self) -> Duration {
-        let factor = 1u32.checked_shl(self.attempt.min(31)).unwrap_or(u32::MAX);
-        self.config
-            .base
-            .checked_mul(factor)
-            .unwrap_or(self.config.cap)
-            .min(self.config.cap)
+        self.config.ceiling(self.attempt)
     }
 
     /// The next delay (in `[ceiling/2, ceiling]`), and count one more failed attempt.

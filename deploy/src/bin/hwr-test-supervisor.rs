@@ -11,7 +11,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
-use deploy::{Backoff, RoleSpec, Supervisor, SupervisorConfig};
+use deploy::{BackoffConfig, RoleSpec, Supervisor, SupervisorConfig};
 
 struct Opts {
     child: PathBuf,
@@ -76,7 +76,7 @@ async fn run() -> Result<u8, Box<dyn std::error::Error>> {
             RoleSpec::restartable(
                 format!("actor-{i}"),
                 &opts.child,
-                Backoff::new(Duration::from_millis(50), Duration::from_millis(200)),
+                BackoffConfig::new(Duration::from_millis(50), Duration::from_millis(200)),
                 3,
             )
         })

@@ -23,7 +23,9 @@ use crate::relabel::GOAL_BLOCK_HALF;
 use crate::world::{MAX_STEPS, Outcome, REWARD_STEP};
 
 /// Paths shorter than this (after the cut) are not bent.
-pub const BEND_MIN_STEPS: usize = 6;
+pub const BEND_MIN_STEPS: usize = 4;
+/// The bent section spans at least this many steps of the path.
+pub const BEND_MIN_SECTION: usize = 3;
 /// The straight distance the arc spans is at least this many cells.
 pub const BEND_MIN_CHORD: f64 = 3.0;
 /// Half the arc's total turn, in radians, is drawn uniformly from this range (46°–80°): the
@@ -83,26 +85,34 @@ fn arc(chord: [f64; 2], theta: f64, side: f64) -> Vec<[f64; 2]> {
         .collect()
 }
 
+/// A bent path: its unit steps and its positions (start first).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Bent {
+    pub actions: Vec<[f64; 2]>,
+    pub positions: Vec<[f64; 2]>,
+}
+
 /// Replaces a middle section of the path (`positions`, start first, and the `actions` between
 /// them) by a circular arc of unit steps between the same two positions, keeping the steps
 /// before it and after it. Tries [`BEND_TRIES`] random sections (the first third of the path to
 /// the last third), angles ([`BEND_ANGLE`]) and sides; the first whose path stays clear of
 /// `base` (the walls, for the empty base of `bend`) wins. A bend that makes the path longer
 /// than [`MAX_STEPS`] drops steps from its end. `None` for paths shorter than
-/// [`BEND_MIN_STEPS`] or when no section fits. Returns the new actions and positions.
+/// [`BEND_MIN_STEPS`] or when no section fits.
 pub fn bend<R: Rng + ?Sized>(
     base: &Grid,
     positions: &[[f64; 2]],
     actions: &[[f64; 2]],
     rng: &mut R,
-) -> Option<(Vec<[f64; 2]>, Vec<[f64; 2]>)> {
+) -> Option<Bent> {
     let m = actions.len();
     if m < BEND_MIN_STEPS || positions.len() != m + 1 {
         return None;
     }
     for _ in 0..BEND_TRIES {
         let i = rng.random_range(0..=m / 3);
-        let j = rng.random_range((i + 4).max(2 * m / 3)..=m);
+        // Non-empty: i ≤ m/3 and m ≥ 4 give i + 3 ≤ m.
+        let j = rng.random_range((i + BEND_MIN_SECTION).max(2 * m / 3)..=m);
         let theta = rng.random_range(BEND_ANGLE);
         let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
         let (p, q) = (positions[i], positions[j]);
@@ -120,10 +130,20 @@ pub fn bend<R: Rng + ?Sized>(
         out.extend_from_slice(&steps);
         out.extend_from_slice(&actions[j..j + tail]);
         if let Some(path) = trace(base, positions[0], &out) {
-            return Some((out, path));
+            return Some(Bent {
+                actions: out,
+                positions: path,
+            });
         }
     }
     None
+}
+
+/// Whether `relabeled` (made from `original` by `bend` or `bend+block`) had a section of its
+/// path bent: its steps are not the original's (a cut or a wall shift keeps them).
+pub fn is_bent(original: &Episode, relabeled: &Episode) -> bool {
+    let n = relabeled.len().min(original.len());
+    relabeled.len() > original.len() || relabeled.actions[..n] != original.actions[..n]
 }
 
 /// Whether a straight line cannot take a robot from `start` to `goal` in `grid` under either
@@ -296,7 +316,11 @@ mod tests {
         let positions: Vec<[f64; 2]> = (0..=20).map(|k| [5.0 + k as f64, 16.0]).collect();
         let mut bent = 0;
         for _ in 0..500 {
-            let Some((a, p)) = bend(&Grid::empty(), &positions, &actions, &mut rng) else {
+            let Some(Bent {
+                actions: a,
+                positions: p,
+            }) = bend(&Grid::empty(), &positions, &actions, &mut rng)
+            else {
                 continue;
             };
             bent += 1;
@@ -310,7 +334,7 @@ mod tests {
         }
         assert!(bent > 490, "{bent}");
         // Too short to bend.
-        assert!(bend(&Grid::empty(), &positions[..5], &actions[..4], &mut rng).is_none());
+        assert!(bend(&Grid::empty(), &positions[..4], &actions[..3], &mut rng).is_none());
     }
 
     #[test]
