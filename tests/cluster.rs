@@ -185,6 +185,30 @@ fn wait_until_learning(child: &mut Child, run: &Path, seen: &mut BTreeSet<u32>) 
 /// Updates of the tiny run.
 const TINY_UPDATES: u64 = 2_000;
 
+/// Every role log of a run folder, for a failure message (the folder is a tempdir, gone after
+/// the test).
+fn role_logs(run: &Path) -> String {
+    let mut out = String::new();
+    let mut logs: Vec<_> = std::fs::read_dir(run.join("logs"))
+        .map(|d| d.filter_map(|e| e.ok()).map(|e| e.path()).collect())
+        .unwrap_or_default();
+    logs.sort();
+    for log in logs {
+        let text = std::fs::read_to_string(&log).unwrap_or_default();
+        let tail: Vec<&str> = text.lines().rev().take(40).collect();
+        out.push_str(&format!(
+            "--- {} (last {} lines)\n",
+            log.display(),
+            tail.len()
+        ));
+        for l in tail.into_iter().rev() {
+            out.push_str(l);
+            out.push('\n');
+        }
+    }
+    out
+}
+
 #[test]
 fn a_tiny_run_completes_with_a_summary_survives_an_actor_crash_and_leaves_no_process() {
     let dir = tempfile::tempdir().expect("tempdir");
@@ -233,7 +257,11 @@ fn a_tiny_run_completes_with_a_summary_survives_an_actor_crash_and_leaves_no_pro
     let status = wait_recording(&mut child, &mut seen, Duration::from_secs(120));
     let (stdout, stderr) = output_of(child);
     let secs = started.elapsed().as_secs_f64();
-    assert!(status.success(), "cluster failed ({status}):\n{stderr}");
+    assert!(
+        status.success(),
+        "cluster failed ({status}):\n{stderr}\n{}",
+        role_logs(&run)
+    );
     eprintln!("tiny cluster run: {secs:.1} s");
 
     let summary: serde_json::Value =

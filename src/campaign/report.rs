@@ -705,6 +705,39 @@ fn collapse(r: &RunResult, level: Level) -> Option<(f64, f64, u64)> {
     (peak - last > 0.2).then_some((peak, last, peak_step))
 }
 
+/// How the training episodes ended, per relabeling (shares summed over its runs' actors): shows
+/// what an agent learned to do where it learned nothing else (e.g. hover until the time-out).
+fn training_outcomes(md: &mut String, runs: &[&RunResult]) {
+    let mut parts = Vec::new();
+    for s in medium_order(runs) {
+        let mut sum = std::collections::BTreeMap::<&str, u64>::new();
+        for r in runs.iter().filter(|r| kind(r).0 == s) {
+            for (k, v) in &r.train_outcomes {
+                *sum.entry(k.as_str()).or_default() += v;
+            }
+        }
+        let n: u64 = sum.values().sum();
+        if n == 0 {
+            continue;
+        }
+        let share = |k: &str| 100.0 * sum.get(k).copied().unwrap_or(0) as f64 / n as f64;
+        parts.push(format!(
+            "{s} goal {:.1}%, time-out {:.1}%, collision {:.1}%, wall {:.1}%",
+            share("goal"),
+            share("timeout"),
+            share("collision"),
+            share("wall")
+        ));
+    }
+    if !parts.is_empty() {
+        let _ = writeln!(
+            md,
+            "- How training episodes ended (all actors, all seeds): {}.",
+            parts.join("; ")
+        );
+    }
+}
+
 /// Which of the report's claims hold here, computed from the data.
 fn discussion(md: &mut String, loaded: &[Loaded]) {
     let _ = writeln!(md, "## Discussion (computed from the results above)\n");
@@ -795,6 +828,7 @@ fn discussion(md: &mut String, loaded: &[Loaded]) {
                 collapsed.join("; ")
             );
         }
+        training_outcomes(md, &runs);
         let total: f64 = runs.iter().map(|r| r.campaign.wall_s).sum();
         let _ = writeln!(
             md,
@@ -1031,6 +1065,7 @@ mod tests {
             dir: PathBuf::from("r"),
             learner_step: 1000,
             curve: vec![evaluation.clone()],
+            train_outcomes: [("goal".to_string(), 3), ("timeout".to_string(), 1)].into(),
             evaluation,
             campaign: CampaignSection {
                 campaign: "c".into(),
@@ -1098,5 +1133,36 @@ mod tests {
             r.markdown
                 .contains("1 of 4 runs are not in the results yet")
         );
+        // Training outcomes, summed over the three seeds (3 goals and 1 time-out each).
+        assert!(
+            r.markdown.contains(
+                "How training episodes ended (all actors, all seeds): ct goal 75.0%, time-out 25.0%, collision 0.0%, wall 0.0%."
+            ),
+            "{}",
+            r.markdown
+        );
+    }
+
+    #[test]
+    fn our_strategies_get_rows_after_the_reports_and_prefill_its_own_label() {
+        let c = campaign("quick");
+        let mut prefill = run("rp", 0, 0.5);
+        prefill.config.actor.prefill = 10;
+        let runs: Vec<(String, Option<RunResult>)> = vec![
+            ("bend-seed0".into(), Some(run("bend+block", 0, 0.4))),
+            ("bend-seed1".into(), Some(run("bend+block", 1, 0.6))),
+            ("rp-seed0".into(), Some(run("rp", 0, 0.7))),
+            ("rp-seed1".into(), Some(run("rp", 1, 0.7))),
+            ("rp-prefill-seed0".into(), Some(prefill)),
+        ];
+        let loaded = [Loaded { campaign: &c, runs }];
+        let md = build(&loaded, Path::new("results"), "cmd").markdown;
+        let at = |needle: &str| {
+            md.find(needle)
+                .unwrap_or_else(|| panic!("{needle:?} missing:\n{md}"))
+        };
+        // The report's strategy first, then ours in the order they appear.
+        assert!(at("| easy | rp | 2 |") < at("| easy | bend+block | 2 |"));
+        assert!(at("| easy | bend+block | 2 |") < at("| easy | rp+prefill | 1 |"));
     }
 }

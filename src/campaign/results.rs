@@ -47,6 +47,9 @@ pub struct RunResult {
     pub campaign: CampaignSection,
     pub config: ExperimentConfig,
     pub curve: Vec<actor::Evaluation>,
+    /// Training episodes by outcome name (`goal`, `collision`, `wall`, `timeout`), summed over
+    /// the run's actors; empty when the summary has no actor counters.
+    pub train_outcomes: std::collections::BTreeMap<String, u64>,
 }
 
 fn io<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> CampaignError + 'a {
@@ -142,11 +145,28 @@ pub fn read(dir: &Path) -> Result<RunResult, CampaignError> {
     let bad = |what: &str, e: &dyn std::fmt::Display| {
         CampaignError::Other(format!("{}: {what}: {e}", dir.display()))
     };
+    #[derive(Deserialize, Default)]
+    struct Stats {
+        #[serde(default)]
+        outcomes: std::collections::BTreeMap<String, u64>,
+    }
+    #[derive(Deserialize)]
+    struct Actor {
+        #[serde(default)]
+        stats: Stats,
+    }
+    #[derive(Deserialize, Default)]
+    struct Cluster {
+        #[serde(default)]
+        actor_summaries: Vec<Actor>,
+    }
     #[derive(Deserialize)]
     struct Summary {
         learner_step: u64,
         evaluation: actor::Evaluation,
         campaign: CampaignSection,
+        #[serde(default)]
+        cluster: Cluster,
     }
     let p = dir.join(SUMMARY);
     let s: Summary = serde_json::from_slice(&std::fs::read(&p).map_err(io("read", &p))?)
@@ -162,7 +182,14 @@ pub fn read(dir: &Path) -> Result<RunResult, CampaignError> {
             serde_json::from_str(l).map_err(|e| bad(&format!("{CURVE} line {}", i + 1), &e))
         })
         .collect::<Result<Vec<actor::Evaluation>, _>>()?;
+    let mut train_outcomes = std::collections::BTreeMap::new();
+    for a in &s.cluster.actor_summaries {
+        for (k, v) in &a.stats.outcomes {
+            *train_outcomes.entry(k.clone()).or_default() += v;
+        }
+    }
     Ok(RunResult {
+        train_outcomes,
         name: s.campaign.run.clone(),
         dir: dir.to_path_buf(),
         learner_step: s.learner_step,

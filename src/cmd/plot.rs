@@ -163,6 +163,8 @@ pub fn draw_curves(
                 (FONT, 20),
             )
             .margin(12)
+            // Room for the last tick label (e.g. 200000) at the right edge.
+            .margin_right(36)
             .x_label_area_size(40)
             .y_label_area_size(50)
             .build_cartesian_2d(0u64..max_step, 0f64..100f64)
