@@ -282,7 +282,7 @@ impl ActorCore {
                 }
                 continue;
             }
-            if ep.is_success() || self.strategy.method == env::Method::None {
+            if ep.is_success() || !self.strategy.relabels_episodes() {
                 continue;
             }
             match env::relabel(ep, &self.strategy, &mut self.rng) {
