@@ -88,14 +88,10 @@ impl Policy {
     /// A policy holding a detached copy of `mlp` on `device` (the learner's online actor).
     pub(crate) fn copy_of(mlp: &Mlp, cfg: &crate::DdpgConfig, step: u64, device: Device) -> Policy {
         let layers = mlp
+            .deep_copy(false)
             .layers
-            .iter()
-            .map(|(w, b)| {
-                (
-                    w.detach().to_device(device).copy(),
-                    b.detach().to_device(device).copy(),
-                )
-            })
+            .into_iter()
+            .map(|(w, b)| (w.to_device(device), b.to_device(device)))
             .collect();
         Policy {
             mlp: Mlp { layers },
