@@ -55,44 +55,94 @@ pub const LATENT: usize = 16;
 const FILTERS: [i64; 3] = [4, 8, 16];
 const FORMAT: &str = "hwr-cae-v1";
 
-/// Where workspaces come from.
+/// Where workspaces come from: a level's generator, or hindsight workspaces (what an agent
+/// trained with a workspace-rewriting strategy sees after relabeling). Written as the level's
+/// name or the strategy's (`medium`, `rp`, `rp+block`, `bend`, `bend+block`), in TOML too.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[serde(try_from = "String", into = "String")]
 pub enum Source {
     Level(Level),
-    /// Random-passage relabeled workspaces (`rp`): what an RP-trained agent sees after
-    /// relabeling. Made from failed noisy straight-line episodes in train workspaces.
+    /// Workspaces rewritten by a hindsight strategy, made from failed noisy straight-line
+    /// episodes in train workspaces.
+    Relabeled(Rewrite),
+}
+
+/// The relabeling strategies that build a new workspace (`ct`, `her-future` and `sl` keep the
+/// flown one, so their workspaces are the training level's).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Rewrite {
+    /// Random passage (the report's).
     Rp,
+    /// Random passage with an obstacle across the straight line (ours, issue 15).
+    RpBlock,
+    /// Bent trajectory (ours, issue 15).
+    Bend,
+    /// Bent trajectory with an obstacle across the straight line.
+    BendBlock,
+}
+
+impl Rewrite {
+    pub const ALL: [Rewrite; 4] = [Rewrite::Rp, Rewrite::RpBlock, Rewrite::Bend, Rewrite::BendBlock];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Rewrite::Rp => "rp",
+            Rewrite::RpBlock => "rp+block",
+            Rewrite::Bend => "bend",
+            Rewrite::BendBlock => "bend+block",
+        }
+    }
+
+    /// The relabeling strategy that makes these workspaces.
+    pub fn strategy(self) -> env::Strategy {
+        self.name()
+            .parse()
+            .expect("every Rewrite name is a strategy name")
+    }
 }
 
 impl Source {
     pub fn name(self) -> &'static str {
         match self {
             Source::Level(l) => l.name(),
-            Source::Rp => "rp",
+            Source::Relabeled(r) => r.name(),
         }
     }
 
-    /// The sources CAE training uses by default: the training level, the three test levels,
-    /// and random-passage grids.
+    /// The sources CAE training uses by default (the shipped file's mix): the training level,
+    /// the three test levels, and random-passage grids.
     pub const TRAINING: [Source; 5] = [
         Source::Level(Level::Train),
         Source::Level(Level::Easy),
         Source::Level(Level::Medium),
         Source::Level(Level::Hard),
-        Source::Rp,
+        Source::Relabeled(Rewrite::Rp),
     ];
 }
 
 impl std::str::FromStr for Source {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
-        if s == "rp" {
-            return Ok(Source::Rp);
+        if let Some(r) = Rewrite::ALL.into_iter().find(|r| r.name() == s) {
+            return Ok(Source::Relabeled(r));
         }
-        s.parse::<Level>()
-            .map(Source::Level)
-            .map_err(|e| format!("{e}, or rp"))
+        s.parse::<Level>().map(Source::Level).map_err(|e| {
+            let names: Vec<_> = Rewrite::ALL.iter().map(|r| r.name()).collect();
+            format!("{e}, or a workspace-rewriting strategy: {}", names.join(", "))
+        })
+    }
+}
+
+impl TryFrom<String> for Source {
+    type Error = String;
+    fn try_from(s: String) -> std::result::Result<Self, String> {
+        s.parse()
+    }
+}
+
+impl From<Source> for String {
+    fn from(s: Source) -> String {
+        s.name().to_string()
     }
 }
 
@@ -107,15 +157,16 @@ pub fn workspaces(source: Source, n: usize, seed: u64) -> Vec<Grid> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x00ca_e5ee_d000_0000);
     match source {
         Source::Level(level) => (0..n).map(|_| level.generate(rng.random()).grid).collect(),
-        Source::Rp => {
-            let strategy = env::Strategy::new(env::relabel::Method::Rp, false);
+        Source::Relabeled(rewrite) => {
+            let strategy = rewrite.strategy();
             let mut out = Vec::with_capacity(n);
             let mut attempts = 0usize;
             while out.len() < n {
                 attempts += 1;
                 assert!(
                     attempts < 1000 * (n + 10),
-                    "random-passage relabeling keeps failing"
+                    "{} relabeling keeps failing",
+                    rewrite.name()
                 );
                 let ws = Level::Train.generate(rng.random());
                 let Ok(mut e) = env::Env::in_workspace(&ws, &mut rng) else {
@@ -123,10 +174,11 @@ pub fn workspaces(source: Source, n: usize, seed: u64) -> Vec<Grid> {
                 };
                 // Noisy straight-line steps: smooth-ish paths that often collide or time out.
                 let noise: f64 = rng.random_range(0.2..1.2);
+                let mut steps = ChaCha8Rng::seed_from_u64(rng.random());
                 let Ok(ep) = env::episode::run_episode(&mut e, |env| {
                     let a = env::episode::straight_action(env);
                     let n = a[0].hypot(a[1]).max(1e-9);
-                    let r = env::episode::random_action(&mut rand::rng());
+                    let r = env::episode::random_action(&mut steps);
                     [a[0] / n + noise * r[0], a[1] / n + noise * r[1]]
                 }) else {
                     continue;
@@ -683,10 +735,37 @@ mod tests {
     }
 
     #[test]
+    fn sources_are_written_by_name_on_the_command_line_and_in_toml() {
+        for name in ["train", "medium", "rp", "rp+block", "bend", "bend+block"] {
+            let s: Source = name.parse().unwrap();
+            assert_eq!(s.to_string(), name);
+        }
+        let err = "ct".parse::<Source>().unwrap_err();
+        assert!(err.contains("rp+block") && err.contains("bend"), "{err}");
+        let cfg: CaeConfig = toml::from_str(r#"sources = ["medium", "rp+block", "bend"]"#).unwrap();
+        assert_eq!(
+            cfg.sources,
+            [
+                Source::Level(Level::Medium),
+                Source::Relabeled(Rewrite::RpBlock),
+                Source::Relabeled(Rewrite::Bend)
+            ]
+        );
+        assert!(toml::from_str::<CaeConfig>(r#"sources = ["her-future"]"#).is_err());
+        let back = toml::to_string(&cfg).unwrap();
+        assert!(back.contains(r#"sources = ["medium", "rp+block", "bend"]"#), "{back}");
+    }
+
+    #[test]
     fn training_lowers_the_loss_and_rp_grids_are_made() {
-        let rp = workspaces(Source::Rp, 4, 9);
-        assert_eq!(rp.len(), 4);
-        assert!(rp.iter().all(|g| g.obstacle_cells() > 0));
+        for rewrite in Rewrite::ALL {
+            let grids = workspaces(Source::Relabeled(rewrite), 4, 9);
+            assert_eq!(grids.len(), 4, "{}", rewrite.name());
+            assert!(grids.iter().all(|g| g.obstacle_cells() > 0), "{}", rewrite.name());
+            assert_eq!(rewrite.strategy().name(), rewrite.name());
+            let again = workspaces(Source::Relabeled(rewrite), 4, 9);
+            assert!(grids == again, "{} is not deterministic in its seed", rewrite.name());
+        }
         let cfg = CaeConfig {
             workspaces: 120,
             epochs: 3,

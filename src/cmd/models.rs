@@ -232,7 +232,8 @@ pub struct CaeTrainArgs {
     /// β, the weight of the obstacle term of the binary cross-entropy (default 1024/(3·64)).
     #[arg(long)]
     pub obstacle_weight: Option<f64>,
-    /// Comma-separated sources: train, easy, medium, hard, empty, rp.
+    /// Comma-separated sources: levels (train, easy, medium, hard, empty) and hindsight workspaces
+    /// of a workspace-rewriting strategy (rp, rp+block, bend, bend+block). Repeat one to weight it.
     #[arg(long, value_delimiter = ',')]
     pub sources: Option<Vec<Source>>,
     /// Seed of the generated workspaces and of the initial weights (default 0).
@@ -370,7 +371,8 @@ pub struct CaeEvalArgs {
     /// Held-out workspaces per level.
     #[arg(long, default_value_t = 1000)]
     pub workspaces: usize,
-    /// Comma-separated levels (train, easy, medium, hard, empty, rp).
+    /// Comma-separated levels (train, easy, medium, hard, empty) and hindsight workspaces (rp,
+    /// rp+block, bend, bend+block).
     #[arg(
         long,
         value_delimiter = ',',
