@@ -82,7 +82,12 @@ pub enum Rewrite {
 }
 
 impl Rewrite {
-    pub const ALL: [Rewrite; 4] = [Rewrite::Rp, Rewrite::RpBlock, Rewrite::Bend, Rewrite::BendBlock];
+    pub const ALL: [Rewrite; 4] = [
+        Rewrite::Rp,
+        Rewrite::RpBlock,
+        Rewrite::Bend,
+        Rewrite::BendBlock,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -128,7 +133,10 @@ impl std::str::FromStr for Source {
         }
         s.parse::<Level>().map(Source::Level).map_err(|e| {
             let names: Vec<_> = Rewrite::ALL.iter().map(|r| r.name()).collect();
-            format!("{e}, or a workspace-rewriting strategy: {}", names.join(", "))
+            format!(
+                "{e}, or a workspace-rewriting strategy: {}",
+                names.join(", ")
+            )
         })
     }
 }
@@ -753,7 +761,10 @@ mod tests {
         );
         assert!(toml::from_str::<CaeConfig>(r#"sources = ["her-future"]"#).is_err());
         let back = toml::to_string(&cfg).unwrap();
-        assert!(back.contains(r#"sources = ["medium", "rp+block", "bend"]"#), "{back}");
+        assert!(
+            back.contains(r#"sources = ["medium", "rp+block", "bend"]"#),
+            "{back}"
+        );
     }
 
     #[test]
@@ -761,10 +772,18 @@ mod tests {
         for rewrite in Rewrite::ALL {
             let grids = workspaces(Source::Relabeled(rewrite), 4, 9);
             assert_eq!(grids.len(), 4, "{}", rewrite.name());
-            assert!(grids.iter().all(|g| g.obstacle_cells() > 0), "{}", rewrite.name());
+            assert!(
+                grids.iter().all(|g| g.obstacle_cells() > 0),
+                "{}",
+                rewrite.name()
+            );
             assert_eq!(rewrite.strategy().name(), rewrite.name());
             let again = workspaces(Source::Relabeled(rewrite), 4, 9);
-            assert!(grids == again, "{} is not deterministic in its seed", rewrite.name());
+            assert!(
+                grids == again,
+                "{} is not deterministic in its seed",
+                rewrite.name()
+            );
         }
         let cfg = CaeConfig {
             workspaces: 120,

@@ -1,6 +1,6 @@
 //! The throughput benchmark behind `hwr bench replay`: a real server and real clients over
-//! loopback TCP in this process. Inserts come as episode-sized batches from several concurrent
-//! streams, each on its own connection; then several sample streams, each on its own connection,
+//! loopback TCP in this process. Inserts come as actor-shaped batches (a failed episode and its
+//! hindsight copy, see `episode_batch`) from several concurrent streams, each on its own connection; then several sample streams, each on its own connection,
 //! pull batches with K in flight. Reported in transitions per second, with the process's RSS once
 //! the table holds all inserted transitions.
 //!
@@ -85,6 +85,8 @@ pub struct BenchReport {
     /// Group commits (write + fsync) per log-on round, and inserted batches per group commit.
     pub wal_fsyncs: Vec<u64>,
     pub batches_per_fsync: f64,
+    /// Log bytes written per inserted transition (records and headers; median over rounds).
+    pub wal_bytes_per_transition: f64,
     pub sample_per_s: f64,
     /// Process RSS once the table holds `transitions` rows (the name assumes the default 1M).
     pub rss_mb_at_1m: Option<f64>,
@@ -115,14 +117,36 @@ pub fn rss_mb() -> Option<f64> {
     Some(kb * 1024.0 / 1e6)
 }
 
+/// An actor-shaped batch of `n` transitions: a failed episode and its hindsight copy (half each),
+/// as an actor's drain sends them. Within an episode the position (the first 2 observation
+/// numbers) moves by unit steps, while the goal and the workspace latent (the rest) stay the same;
+/// rewards are the step cost but for the last step (a collision, or the relabeled goal). This
+/// shape is what the log's run-length columns are for, so the bench must not use random rows.
 fn episode_batch(obs_dim: usize, act_dim: usize, n: usize, seed: u64) -> TransitionBatch {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let mut b = TransitionBatch::with_capacity(obs_dim, act_dim, n);
-    for i in 0..n {
-        let o: Vec<f32> = (0..obs_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let a: Vec<f32> = (0..act_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let no: Vec<f32> = (0..obs_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
-        b.push(&o, &a, -0.06, &no, i + 1 == n, i % 2 == 1);
+    let real = n.div_ceil(2);
+    for (len, hindsight) in [(real, false), (n - real, true)] {
+        let fixed: Vec<f32> = (2..obs_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let mut pos = [
+            rng.random_range(0.0..32.0f32),
+            rng.random_range(0.0..32.0f32),
+        ];
+        for i in 0..len {
+            let angle = rng.random_range(0.0..std::f32::consts::TAU);
+            let step = [angle.cos(), angle.sin()];
+            let a: Vec<f32> = (0..act_dim).map(|k| step[k % 2]).collect();
+            let o: Vec<f32> = pos.iter().chain(&fixed).copied().take(obs_dim).collect();
+            pos = [pos[0] + step[0], pos[1] + step[1]];
+            let no: Vec<f32> = pos.iter().chain(&fixed).copied().take(obs_dim).collect();
+            let last = i + 1 == len;
+            let reward = match (last, hindsight) {
+                (false, _) => -0.06,
+                (true, false) => -7.0,
+                (true, true) => 8.0,
+            };
+            b.push(&o, &a, reward, &no, last, hindsight);
+        }
     }
     b
 }
@@ -251,6 +275,7 @@ pub async fn run(o: BenchOptions) -> Result<BenchReport, BenchError> {
     let table_mb = (table.row_bytes() * table.capacity) as f64 / 1e6;
     let wal_parent = o.wal_dir.clone().unwrap_or_else(std::env::temp_dir);
     let (mut on, mut off, mut fsyncs) = (Vec::new(), Vec::new(), Vec::new());
+    let mut wal_bytes = Vec::new();
     let (mut rss_at, mut insert_seconds, mut batches) = (None, 0.0, 0usize);
     let mut sampled = None;
     for round in 0..o.rounds {
@@ -282,6 +307,7 @@ pub async fn run(o: BenchOptions) -> Result<BenchReport, BenchError> {
                 batches = inserted.div_ceil(o.episode);
                 if let Some(w) = running.server.wal() {
                     fsyncs.push(w.flushes());
+                    wal_bytes.push(w.bytes_since_checkpoint() as f64 / inserted.max(1) as f64);
                 }
                 if round == 0 {
                     rss_at = rss_mb();
@@ -304,6 +330,7 @@ pub async fn run(o: BenchOptions) -> Result<BenchReport, BenchError> {
         insert_per_s_no_wal_runs: off,
         wal_dir: wal_parent.display().to_string(),
         batches_per_fsync: batches as f64 / mean_fsyncs.max(1.0),
+        wal_bytes_per_transition: median(&wal_bytes),
         wal_fsyncs: fsyncs,
         sample_per_s: sampled as f64 / sample_seconds,
         rss_mb_at_1m: rss_at,

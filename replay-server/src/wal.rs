@@ -9,10 +9,19 @@
 //! ```text
 //! magic u32 | len u32 (body bytes) | crc32 u32 (of everything after it) | epoch u64
 //! | sampled u64 | duplicates u64 (the table's counters when the batch was stored) | body
-//! body: kind u8 (1 = insert) | table name (u8 length + bytes) | writer (u16 length + bytes)
-//!       | sequence u64 | rows u32 | obs_dim u32 | act_dim u32
-//!       | obs, next_obs, action, reward, terminal (f32) | hindsight (u8 per row)
+//! body: kind u8 | table name (u8 length + bytes) | writer (u16 length + bytes)
+//!       | sequence u64 | rows u32 | obs_dim u32 | act_dim u32 | columns
+//! kind 2 (written): obs, next_obs, action, reward, terminal (f32), hindsight (u8), each matrix
+//!       column by column, each column either raw (u8 0 | rows elements) or as runs of equal
+//!       elements (u8 1 | runs u32 | runs × (length u32 | element))
+//! kind 1 (read only, logs written before kind 2): the six matrices raw, row-major
 //! ```
+//!
+//! **Runs.** An actor's batch is a few whole episodes, and within an episode the goal and the
+//! workspace latent (18 of an observation's 20 numbers, in obs and in next_obs) are the same in
+//! every row, as are most rewards, terminals and hindsight flags. So 36 of the 45 numbers of a
+//! row are long runs, and a record is about 5× smaller than the raw columns. Equality is bitwise,
+//! so every value reads back exactly. A column that does not shrink is written raw.
 //!
 //! **Group commit.** Inserts append their record to one in-memory buffer (under their table's
 //! lock, so the log's order is the tables' order) and wait. One flusher thread takes the whole
@@ -55,7 +64,11 @@ const SEGMENT_PREFIX: &str = "wal-";
 const SEGMENT_SUFFIX: &str = ".log";
 /// Longer bodies than this are damage, not records (a batch is at most one gRPC message).
 const MAX_BODY: u32 = 1 << 30;
-const KIND_INSERT: u8 = 1;
+/// Records written before the columns were run-length encoded (still read).
+const KIND_INSERT_RAW: u8 = 1;
+const KIND_INSERT: u8 = 2;
+const COLUMN_RAW: u8 = 0;
+const COLUMN_RUNS: u8 = 1;
 
 #[derive(Debug, thiserror::Error)]
 pub enum WalError {
@@ -114,8 +127,7 @@ pub struct Encoded {
 }
 
 fn encode_head(table: &str, writer: &str, seq: u64, n: usize, od: usize, ad: usize) -> Vec<u8> {
-    let cols = n * (2 * od + ad + 2);
-    let mut body = Vec::with_capacity(32 + table.len() + writer.len() + 4 * cols + n);
+    let mut body = Vec::with_capacity(32 + table.len() + writer.len() + n * (2 * od + ad + 2));
     body.push(KIND_INSERT);
     body.push(table.len() as u8);
     body.extend_from_slice(table.as_bytes());
@@ -128,60 +140,94 @@ fn encode_head(table: &str, writer: &str, seq: u64, n: usize, od: usize, ad: usi
     body
 }
 
-fn encoded(body: Vec<u8>) -> Encoded {
+/// Appends the `cols` columns of the row-major matrix `m` (elements of `W` bytes), column by
+/// column: each as runs of equal elements when that is shorter, raw otherwise.
+fn push_columns<const W: usize>(body: &mut Vec<u8>, m: &[u8], cols: usize) {
+    let rows = m.len().checked_div(W * cols).unwrap_or(0);
+    let at = |r: usize, c: usize| -> &[u8] { &m[(r * cols + c) * W..][..W] };
+    for c in 0..cols {
+        let runs = 1 + (1..rows).filter(|&r| at(r, c) != at(r - 1, c)).count();
+        if rows == 0 || runs * (4 + W) >= rows * W {
+            body.push(COLUMN_RAW);
+            body.reserve(rows * W);
+            (0..rows).for_each(|r| body.extend_from_slice(at(r, c)));
+            continue;
+        }
+        body.push(COLUMN_RUNS);
+        body.extend_from_slice(&(runs as u32).to_le_bytes());
+        let mut start = 0;
+        for r in 1..=rows {
+            if r == rows || at(r, c) != at(start, c) {
+                body.extend_from_slice(&((r - start) as u32).to_le_bytes());
+                body.extend_from_slice(at(start, c));
+                start = r;
+            }
+        }
+    }
+}
+
+/// The six columns (obs, next_obs, action, reward, terminal as little-endian f32 bytes,
+/// hindsight as 0/1 bytes) after the head.
+fn encode_columns(mut body: Vec<u8>, od: usize, ad: usize, cols: [&[u8]; 6]) -> Encoded {
+    let [obs, next_obs, action, reward, terminal, hindsight] = cols;
+    push_columns::<4>(&mut body, obs, od);
+    push_columns::<4>(&mut body, next_obs, od);
+    push_columns::<4>(&mut body, action, ad);
+    push_columns::<4>(&mut body, reward, 1);
+    push_columns::<4>(&mut body, terminal, 1);
+    push_columns::<1>(&mut body, hindsight, 1);
     let mut crc = Hasher::new();
     crc.update(&body);
     Encoded { body, crc }
 }
 
+fn le_bytes(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
 /// Encodes an insert of `batch` into `table` by `writer` (empty: none) with `seq`.
 pub fn encode_insert(table: &str, writer: &str, seq: u64, batch: &TransitionBatch) -> Encoded {
-    let n = batch.len();
-    let mut body = encode_head(table, writer, seq, n, batch.obs_dim, batch.act_dim);
-    for col in [
-        &batch.obs,
-        &batch.next_obs,
-        &batch.action,
-        &batch.reward,
-        &batch.terminal,
-    ] {
-        let start = body.len();
-        body.resize(start + 4 * col.len(), 0);
-        for (dst, v) in body[start..].chunks_exact_mut(4).zip(col.iter()) {
-            dst.copy_from_slice(&v.to_le_bytes());
-        }
-    }
-    body.extend(batch.hindsight.iter().map(|&h| h as u8));
-    encoded(body)
+    let (od, ad) = (batch.obs_dim, batch.act_dim);
+    let head = encode_head(table, writer, seq, batch.len(), od, ad);
+    let hindsight: Vec<u8> = batch.hindsight.iter().map(|&h| h as u8).collect();
+    encode_columns(
+        head,
+        od,
+        ad,
+        [
+            &le_bytes(&batch.obs),
+            &le_bytes(&batch.next_obs),
+            &le_bytes(&batch.action),
+            &le_bytes(&batch.reward),
+            &le_bytes(&batch.terminal),
+            &hindsight,
+        ],
+    )
 }
 
 /// Like [`encode_insert`], straight from the wire columns (already little-endian f32 and 0/1
-/// bytes): one copy per column. `wire` must have passed [`TransitionBatch::from_wire`].
+/// bytes). `wire` must have passed [`TransitionBatch::from_wire`].
 pub fn encode_insert_wire(
     table: &str,
     writer: &str,
     seq: u64,
     wire: &proto::replay::v1::TransitionBatch,
 ) -> Encoded {
-    let mut body = encode_head(
-        table,
-        writer,
-        seq,
-        wire.count as usize,
-        wire.obs_dim as usize,
-        wire.act_dim as usize,
-    );
-    for col in [
-        &wire.obs,
-        &wire.next_obs,
-        &wire.action,
-        &wire.reward,
-        &wire.terminal,
-        &wire.hindsight,
-    ] {
-        body.extend_from_slice(col);
-    }
-    encoded(body)
+    let (od, ad) = (wire.obs_dim as usize, wire.act_dim as usize);
+    let head = encode_head(table, writer, seq, wire.count as usize, od, ad);
+    encode_columns(
+        head,
+        od,
+        ad,
+        [
+            &wire.obs,
+            &wire.next_obs,
+            &wire.action,
+            &wire.reward,
+            &wire.terminal,
+            &wire.hindsight,
+        ],
+    )
 }
 
 /// One record read back.
@@ -199,43 +245,96 @@ pub struct Record {
     pub batch: TransitionBatch,
 }
 
+/// The next `k` bytes of `r`, consumed.
+fn take<'a>(r: &mut &'a [u8], k: usize) -> Option<&'a [u8]> {
+    if r.len() < k {
+        return None;
+    }
+    let (h, t) = r.split_at(k);
+    *r = t;
+    Some(h)
+}
+
+/// Reads `cols` columns of `rows` elements of `W` bytes written by [`push_columns`] (or, for
+/// `raw`, the row-major matrix as it was written before) from `r` into a row-major matrix.
+fn take_columns<const W: usize>(
+    r: &mut &[u8],
+    rows: usize,
+    cols: usize,
+    raw: bool,
+) -> Option<Vec<u8>> {
+    let len = rows.checked_mul(cols)?.checked_mul(W)?;
+    // A batch was one gRPC message: a length past that is damage (and would not be allocated).
+    if len > MAX_BODY as usize {
+        return None;
+    }
+    if raw {
+        return take(r, len).map(<[u8]>::to_vec);
+    }
+    let mut m = vec![0u8; len];
+    for c in 0..cols {
+        match take(r, 1)?[0] {
+            COLUMN_RAW => {
+                let col = take(r, rows.checked_mul(W)?)?;
+                for (row, e) in col.chunks_exact(W).enumerate() {
+                    m[(row * cols + c) * W..][..W].copy_from_slice(e);
+                }
+            }
+            COLUMN_RUNS => {
+                let runs = u32::from_le_bytes(take(r, 4)?.try_into().ok()?) as usize;
+                let mut row = 0usize;
+                for _ in 0..runs {
+                    let n = u32::from_le_bytes(take(r, 4)?.try_into().ok()?) as usize;
+                    let e = take(r, W)?;
+                    if n == 0 || row.checked_add(n)? > rows {
+                        return None;
+                    }
+                    for i in row..row + n {
+                        m[(i * cols + c) * W..][..W].copy_from_slice(e);
+                    }
+                    row += n;
+                }
+                if row != rows {
+                    return None;
+                }
+            }
+            _ => return None,
+        }
+    }
+    Some(m)
+}
+
 /// Reads a body; `None` if it is malformed (recovery treats that as damage).
 fn decode_body(b: &[u8]) -> Option<(String, String, u64, TransitionBatch)> {
     let mut r = b;
-    let mut take = |k: usize| -> Option<&[u8]> {
-        if r.len() < k {
-            return None;
-        }
-        let (h, t) = r.split_at(k);
-        r = t;
-        Some(h)
+    let raw = match take(&mut r, 1)?[0] {
+        KIND_INSERT => false,
+        KIND_INSERT_RAW => true,
+        _ => return None,
     };
-    if take(1)?[0] != KIND_INSERT {
-        return None;
-    }
-    let tl = take(1)?[0] as usize;
-    let table = String::from_utf8(take(tl)?.to_vec()).ok()?;
-    let wl = u16::from_le_bytes(take(2)?.try_into().ok()?) as usize;
-    let writer = String::from_utf8(take(wl)?.to_vec()).ok()?;
-    let seq = u64::from_le_bytes(take(8)?.try_into().ok()?);
-    let n = u32::from_le_bytes(take(4)?.try_into().ok()?) as usize;
-    let od = u32::from_le_bytes(take(4)?.try_into().ok()?) as usize;
-    let ad = u32::from_le_bytes(take(4)?.try_into().ok()?) as usize;
-    let mut f32s = |count: usize| -> Option<Vec<f32>> {
-        let bytes = take(count.checked_mul(4)?)?;
-        Some(
-            bytes
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect(),
-        )
+    let tl = take(&mut r, 1)?[0] as usize;
+    let table = String::from_utf8(take(&mut r, tl)?.to_vec()).ok()?;
+    let wl = u16::from_le_bytes(take(&mut r, 2)?.try_into().ok()?) as usize;
+    let writer = String::from_utf8(take(&mut r, wl)?.to_vec()).ok()?;
+    let seq = u64::from_le_bytes(take(&mut r, 8)?.try_into().ok()?);
+    let n = u32::from_le_bytes(take(&mut r, 4)?.try_into().ok()?) as usize;
+    let od = u32::from_le_bytes(take(&mut r, 4)?.try_into().ok()?) as usize;
+    let ad = u32::from_le_bytes(take(&mut r, 4)?.try_into().ok()?) as usize;
+    let f32s = |bytes: Vec<u8>| -> Vec<f32> {
+        bytes
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect()
     };
-    let obs = f32s(n.checked_mul(od)?)?;
-    let next_obs = f32s(n * od)?;
-    let action = f32s(n.checked_mul(ad)?)?;
-    let reward = f32s(n)?;
-    let terminal = f32s(n)?;
-    let hindsight = take(n)?.iter().map(|&h| h != 0).collect();
+    let obs = f32s(take_columns::<4>(&mut r, n, od, raw)?);
+    let next_obs = f32s(take_columns::<4>(&mut r, n, od, raw)?);
+    let action = f32s(take_columns::<4>(&mut r, n, ad, raw)?);
+    let reward = f32s(take_columns::<4>(&mut r, n, 1, raw)?);
+    let terminal = f32s(take_columns::<4>(&mut r, n, 1, raw)?);
+    let hindsight = take_columns::<1>(&mut r, n, 1, raw)?
+        .iter()
+        .map(|&h| h != 0)
+        .collect();
     if !r.is_empty() {
         return None;
     }
@@ -990,6 +1089,129 @@ mod tests {
         (st.store.oldest()..st.store.total)
             .map(|g| st.store.reward[(g % st.store.capacity as u64) as usize] as u32)
             .collect()
+    }
+
+    /// Two episodes as an actor sends them: position moving, goal and latent fixed, with -0.0 and
+    /// a subnormal among the fixed numbers (runs compare bits: both must come back as they were).
+    fn actor_batch() -> TransitionBatch {
+        let (od, ad) = (20, 2);
+        let mut b = TransitionBatch::with_capacity(od, ad, 60);
+        for (e, len) in [(0u8, 35), (1, 25)] {
+            let mut fixed: Vec<f32> = (2..od)
+                .map(|k| (k as f32 * 0.37 + f32::from(e)).sin())
+                .collect();
+            fixed[3] = -0.0;
+            fixed[5] = 1e-40; // subnormal
+            for i in 0..len {
+                let p = [i as f32 * 0.7, 3.0 + i as f32 * 0.1];
+                let o: Vec<f32> = p.iter().chain(&fixed).copied().collect();
+                let no: Vec<f32> = [p[0] + 0.7, p[1] + 0.1]
+                    .iter()
+                    .chain(&fixed)
+                    .copied()
+                    .collect();
+                let last = i + 1 == len;
+                let r = if last { 8.0 } else { -0.06 };
+                b.push(&o, &[0.6, 0.8], r, &no, last, e == 1);
+            }
+        }
+        b
+    }
+
+    fn bits(b: &TransitionBatch) -> Vec<u32> {
+        [&b.obs, &b.next_obs, &b.action, &b.reward, &b.terminal]
+            .into_iter()
+            .flat_map(|c| c.iter().map(|v| v.to_bits()))
+            .collect()
+    }
+
+    #[test]
+    fn actor_shaped_batches_shrink_by_runs_and_read_back_bit_exact() {
+        let b = actor_batch();
+        let raw_bytes = b.len() * (4 * (2 * b.obs_dim + b.act_dim + 2) + 1);
+        let e = encode_insert("t", "w", 3, &b);
+        assert!(
+            e.body.len() * 4 < raw_bytes,
+            "{} body bytes for {raw_bytes} raw",
+            e.body.len()
+        );
+        let (_, _, _, back) = decode_body(&e.body).expect("decodes");
+        assert_eq!(bits(&back), bits(&b));
+        assert_eq!(back.hindsight, b.hindsight);
+        assert!(back.obs[7] == 1e-40 && back.obs[5].to_bits() == (-0.0f32).to_bits());
+        // The wire path writes the same bytes.
+        let w = encode_insert_wire("t", "w", 3, &b.to_wire().expect("valid"));
+        assert_eq!(w.body, e.body);
+    }
+
+    #[test]
+    fn records_of_the_raw_kind_written_before_runs_still_read_back() {
+        let b = rows(0..9, true);
+        let mut body = encode_head("t", "w", 4, b.len(), b.obs_dim, b.act_dim);
+        body[0] = KIND_INSERT_RAW;
+        for col in [&b.obs, &b.next_obs, &b.action, &b.reward, &b.terminal] {
+            body.extend(col.iter().flat_map(|v| v.to_le_bytes()));
+        }
+        body.extend(b.hindsight.iter().map(|&h| h as u8));
+        let (table, writer, seq, back) = decode_body(&body).expect("decodes");
+        assert_eq!((table.as_str(), writer.as_str(), seq), ("t", "w", 4));
+        assert_eq!(back, b);
+        // An unknown kind is not a record.
+        body[0] = 7;
+        assert!(decode_body(&body).is_none());
+    }
+
+    #[test]
+    fn malformed_runs_are_not_records() {
+        let e = encode_insert("t", "w", 3, &actor_batch());
+        assert!(decode_body(&e.body).is_some());
+        // Find the first run-encoded column (after the head) and break its run lengths.
+        let head = encode_head("t", "w", 3, 60, 20, 2).len();
+        let mut at = head;
+        // obs column 0 (position x) is raw: flag + 60 floats.
+        assert_eq!(e.body[at], COLUMN_RAW);
+        at += 1 + 60 * 4;
+        assert_eq!(e.body[at], COLUMN_RAW, "obs column 1 is raw too");
+        at += 1 + 60 * 4;
+        assert_eq!(e.body[at], COLUMN_RUNS, "obs column 2 (the goal) is runs");
+        for (offset, value) in [(5, 0u32), (5, 36), (1, 1)] {
+            // A run of length 0, runs past the rows, and a run count that leaves rows short.
+            let mut bad = e.body.clone();
+            bad[at + offset..at + offset + 4].copy_from_slice(&value.to_le_bytes());
+            assert!(decode_body(&bad).is_none(), "offset {offset} value {value}");
+        }
+        let mut bad = e.body.clone();
+        bad[at] = 9;
+        assert!(decode_body(&bad).is_none(), "an unknown column flag");
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn any_batch_reads_back_as_written(
+            n in 1usize..40,
+            od in 1usize..5,
+            ad in 1usize..3,
+            values in proptest::collection::vec(0u8..3, 0..1000),
+        ) {
+            // Values from a set of three, so that columns have runs of every length.
+            let v = |k: usize| [0.5f32, -1.25, 3.0][usize::from(values.get(k).copied().unwrap_or(0))];
+            let mut b = TransitionBatch::with_capacity(od, ad, n);
+            let mut k = 0;
+            let mut next = || { k += 1; v(k) };
+            for _ in 0..n {
+                let o: Vec<f32> = (0..od).map(|_| next()).collect();
+                let a: Vec<f32> = (0..ad).map(|_| next()).collect();
+                let no: Vec<f32> = (0..od).map(|_| next()).collect();
+                let r = next();
+                let t = next() > 0.0;
+                let h = next() < 0.0;
+                b.push(&o, &a, r, &no, t, h);
+            }
+            let e = encode_insert("table", "writer", 11, &b);
+            let (_, _, seq, back) = decode_body(&e.body).expect("decodes");
+            proptest::prop_assert_eq!(seq, 11);
+            proptest::prop_assert_eq!(back, b);
+        }
     }
 
     #[test]

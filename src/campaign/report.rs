@@ -13,10 +13,12 @@
 //! authors' clearance-box walk, the tables' "SL"/"No SL") and the **physical** one (the straight
 //! line under the collision rule); see `../shared/paper/NOTES.md`.
 
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use env::Level;
+use serde::Deserialize;
 
 use super::results::{self, RunResult};
 use super::stats::{MeanCi, mean_ci};
@@ -290,7 +292,7 @@ pub fn load<'a>(
 
 /// Builds the report. `command` is the command line that generates it (quoted in the file);
 /// `out_dir` is the markdown file's folder (figure paths are relative to it).
-pub fn build(loaded: &[Loaded], results_root: &Path, command: &str) -> Report {
+pub fn build(loaded: &[Loaded], cae: &[CaeEval], results_root: &Path, command: &str) -> Report {
     let mut md = String::new();
     let mut figures = Vec::new();
     let _ = writeln!(md, "# Results\n");
@@ -315,11 +317,155 @@ pub fn build(loaded: &[Loaded], results_root: &Path, command: &str) -> Report {
     for l in loaded {
         campaign_section(&mut md, &mut figures, l, command);
     }
+    cae_section(&mut md, cae, results_root);
     discussion(&mut md, loaded);
     Report {
         markdown: md,
         figures,
     }
+}
+
+/// The folder of `results/` that holds `hwr cae eval --json` outputs, one file per CAE.
+pub const CAE_DIR: &str = "cae";
+/// The shipped CAE, the reference the others are compared with.
+const SHIPPED_CAE: &str = "assets/cae.safetensors";
+
+/// One CAE's evaluation (`hwr cae eval --json`, saved as `results/cae/<label>.json`).
+#[derive(Clone, Debug, Deserialize)]
+pub struct CaeEval {
+    #[serde(skip)]
+    pub label: String,
+    pub weights: String,
+    /// Level or hindsight source name → metrics.
+    pub levels: BTreeMap<String, model::cae::Metrics>,
+}
+
+/// Reads `results_root/cae/*.json`, by file name; none if the folder is missing.
+pub fn load_cae(results_root: &Path) -> Result<Vec<CaeEval>, CampaignError> {
+    let dir = results_root.join(CAE_DIR);
+    let Ok(entries) = std::fs::read_dir(&dir) else {
+        return Ok(Vec::new());
+    };
+    let mut paths: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "json"))
+        .collect();
+    paths.sort();
+    paths
+        .into_iter()
+        .map(|path| {
+            let text = std::fs::read_to_string(&path).map_err(|source| CampaignError::Read {
+                path: path.clone(),
+                source,
+            })?;
+            let mut e: CaeEval =
+                serde_json::from_str(&text).map_err(|e| CampaignError::Invalid {
+                    path: path.clone(),
+                    message: format!("not `hwr cae eval --json` output: {e}"),
+                })?;
+            e.label = path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            Ok(e)
+        })
+        .collect()
+}
+
+/// The order CAE columns are shown in: the test levels, the training level, then hindsight.
+const CAE_ORDER: [&str; 9] = [
+    "easy",
+    "medium",
+    "hard",
+    "train",
+    "empty",
+    "rp",
+    "rp+block",
+    "bend",
+    "bend+block",
+];
+
+fn cae_section(md: &mut String, cae: &[CaeEval], results_root: &Path) {
+    if cae.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        md,
+        "## The CAE on each kind of workspace
+"
+    );
+    let _ = writeln!(
+        md,
+        "Pixel accuracy / obstacle IoU of each CAE's reconstruction on held-out workspaces, from \
+         `hwr cae eval --weights W --levels … --workspaces N --json > {}/{CAE_DIR}/<label>.json`. \
+         Hindsight columns (`rp`, `rp+block`, `bend`, `bend+block`) are workspaces those \
+         strategies build from failed noisy straight-line episodes: what the agent sees of its \
+         own relabeled data.\n",
+        results_root.display()
+    );
+    let mut cols: Vec<&str> = CAE_ORDER
+        .iter()
+        .copied()
+        .filter(|c| cae.iter().any(|e| e.levels.contains_key(*c)))
+        .collect();
+    for e in cae {
+        for k in e.levels.keys() {
+            if !cols.contains(&k.as_str()) {
+                cols.push(k);
+            }
+        }
+    }
+    let _ = writeln!(md, "| CAE | weights | {} |", cols.join(" | "));
+    let _ = writeln!(md, "|{}", " --- |".repeat(cols.len() + 2));
+    for e in cae {
+        let cells: Vec<String> = cols
+            .iter()
+            .map(|c| {
+                e.levels.get(*c).map_or("–".into(), |m| {
+                    format!("{:.3} / {:.3}", m.pixel_accuracy, m.obstacle_iou)
+                })
+            })
+            .collect();
+        let _ = writeln!(
+            md,
+            "| {} | `{}` | {} |",
+            e.label,
+            e.weights,
+            cells.join(" | ")
+        );
+    }
+    let _ = writeln!(md);
+    let Some(shipped) = cae.iter().find(|e| e.weights == SHIPPED_CAE) else {
+        return;
+    };
+    for e in cae.iter().filter(|e| e.weights != SHIPPED_CAE) {
+        let diffs: Vec<(&str, f64)> = cols
+            .iter()
+            .filter_map(|c| {
+                let (a, b) = (e.levels.get(*c)?, shipped.levels.get(*c)?);
+                Some((*c, a.obstacle_iou - b.obstacle_iou))
+            })
+            .collect();
+        let test: Vec<&(&str, f64)> = diffs
+            .iter()
+            .filter(|(c, _)| ["easy", "medium", "hard"].contains(c))
+            .collect();
+        let verdict = if test.is_empty() {
+            "has no test level to compare on"
+        } else if test.iter().all(|(_, d)| *d > 0.0) {
+            "is better than the shipped CAE on every test level"
+        } else {
+            "is not better than the shipped CAE on every test level, so the shipped one stays the default"
+        };
+        let listed: Vec<String> = diffs.iter().map(|(c, d)| format!("{c} {d:+.3}")).collect();
+        let _ = writeln!(
+            md,
+            "- `{}` {verdict}. Obstacle IoU against the shipped CAE: {}.",
+            e.label,
+            listed.join(", ")
+        );
+    }
+    let _ = writeln!(md);
 }
 
 fn campaign_section(md: &mut String, figures: &mut Vec<Figure>, l: &Loaded, command: &str) {
@@ -1099,7 +1245,7 @@ mod tests {
             .map(|(i, s)| (s.to_string(), Some(run(s, 0, 0.5 + 0.05 * i as f64))))
             .collect();
         let loaded = [Loaded { campaign: &c, runs }];
-        let r = build(&loaded, Path::new("results"), "hwr campaign report x");
+        let r = build(&loaded, &[], Path::new("results"), "hwr campaign report x");
         // Table II (medium), rp: the report's 59/70/97/31, ours box 50.0, total 65.0 (0.5 + 3 *
         // 0.05 - 0.1 on medium), SL 90.0, No SL 13.3; physical 75.0 / 80.0 / 25.0.
         let row = "| RP-No-ZZ (`rp`) | 59 | 50.0 | 70 | 55.0 | 97 | 90.0 | 31 | 13.3 | 75.0 | 80.0 | 25.0 | 1000 |";
@@ -1112,6 +1258,46 @@ mod tests {
     }
 
     #[test]
+    fn the_cae_section_compares_each_cae_with_the_shipped_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let cae = dir.path().join(CAE_DIR);
+        std::fs::create_dir_all(&cae).unwrap();
+        let m = |acc: f64, iou: f64| {
+            serde_json::json!({"workspaces": 10, "pixel_accuracy": acc, "obstacle_iou": iou,
+                "mean_workspace_iou": iou})
+        };
+        let shipped = serde_json::json!({"weights": SHIPPED_CAE, "goal": "x",
+            "levels": {"medium": m(0.95, 0.79), "rp": m(0.96, 0.65)}});
+        let other = serde_json::json!({"weights": "/tmp/h.safetensors",
+            "levels": {"medium": m(0.94, 0.78), "rp": m(0.97, 0.70)}});
+        std::fs::write(cae.join("a-shipped.json"), shipped.to_string()).unwrap();
+        std::fs::write(cae.join("b-hindsight.json"), other.to_string()).unwrap();
+        std::fs::write(cae.join("notes.txt"), "not read").unwrap();
+        let evals = load_cae(dir.path()).unwrap();
+        assert_eq!(evals.len(), 2);
+        let md = build(&[], &evals, dir.path(), "cmd").markdown;
+        assert!(md.contains("| CAE | weights | medium | rp |"), "{md}");
+        assert!(
+            md.contains("| a-shipped | `assets/cae.safetensors` | 0.950 / 0.790 | 0.960 / 0.650 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("- `b-hindsight` is not better than the shipped CAE on every test level, so the shipped one stays the default. Obstacle IoU against the shipped CAE: medium -0.010, rp +0.050."),
+            "{md}"
+        );
+        // A file that is not an evaluation is an error naming it.
+        std::fs::write(cae.join("c-bad.json"), "{}").unwrap();
+        let err = load_cae(dir.path()).unwrap_err().to_string();
+        assert!(
+            err.contains("c-bad.json") && err.contains("hwr cae eval --json"),
+            "{err}"
+        );
+        // No folder: no section.
+        let none = tempfile::tempdir().unwrap();
+        assert!(load_cae(none.path()).unwrap().is_empty());
+    }
+
+    #[test]
     fn seeds_get_a_mean_and_a_t_interval() {
         let c = campaign("quick");
         let runs: Vec<(String, Option<RunResult>)> = [0.5, 0.6, 0.7]
@@ -1121,7 +1307,7 @@ mod tests {
             .chain(std::iter::once(("none-seed0".to_string(), None)))
             .collect();
         let loaded = [Loaded { campaign: &c, runs }];
-        let r = build(&loaded, Path::new("results"), "cmd");
+        let r = build(&loaded, &[], Path::new("results"), "cmd");
         // easy: 60.0 ± 4.303 * 0.1 / sqrt(3) = 24.8; No SL (box) is the same on every seed.
         let row = "| easy | ct | 3 | 60.0 ± 24.8 | 90.0 ± 0.0 | 12.3 ± 0.0 | 96 | 70 | 80.0 ± 0.0 | 25.0 ± 0.0 |";
         assert!(r.markdown.contains(row), "{}", r.markdown);
@@ -1156,7 +1342,7 @@ mod tests {
             ("rp-prefill-seed0".into(), Some(prefill)),
         ];
         let loaded = [Loaded { campaign: &c, runs }];
-        let md = build(&loaded, Path::new("results"), "cmd").markdown;
+        let md = build(&loaded, &[], Path::new("results"), "cmd").markdown;
         let at = |needle: &str| {
             md.find(needle)
                 .unwrap_or_else(|| panic!("{needle:?} missing:\n{md}"))

@@ -363,7 +363,8 @@ fn report(args: ReportArgs) -> anyhow::Result<()> {
     if args.out != Path::new("docs/results.md") {
         command += &format!(" --out {}", args.out.display());
     }
-    let report = campaign::report::build(&loaded, &args.results, &command);
+    let cae = campaign::report::load_cae(&args.results)?;
+    let report = campaign::report::build(&loaded, &cae, &args.results, &command);
     let out_dir = args
         .out
         .parent()

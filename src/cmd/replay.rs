@@ -423,12 +423,14 @@ pub fn bench(args: BenchReplayArgs) -> anyhow::Result<()> {
     };
     println!(
         "(inserts: medians of {} rounds; log on: {}; log off: {}. Log on = acknowledged only once \
-         fsynced, in {}: {:.0} batches per fsync on average (group commit).)",
+         fsynced, in {}: {:.0} batches per fsync on average (group commit), {:.1} log bytes per \
+         transition. Batches are actor-shaped: a failed episode and its hindsight copy.)",
         r.rounds,
         runs(&r.insert_per_s_runs),
         runs(&r.insert_per_s_no_wal_runs),
         r.wal_dir,
-        r.batches_per_fsync
+        r.batches_per_fsync,
+        r.wal_bytes_per_transition
     );
     println!(
         "(RSS before the server started: {} MB, so the server added {} MB; table payload {:.0} MB. \
