@@ -21,9 +21,11 @@ pub enum BenchCommand {
     /// stable-baselines3 peer where a Python has it. `--json` prints {"updates_per_s": …, "gflops": …, "precision": …,
     /// "peer_updates_per_s": …, …}.
     Learner(crate::cmd::models::LearnerBenchArgs),
-    /// Replay server throughput over loopback TCP: concurrent episode-sized insert streams, then
+    /// Replay server throughput over loopback TCP: concurrent insert streams of actor-shaped
+    /// batches (an episode and its hindsight copy), with the write-ahead log on and off, then
     /// streamed sampling of batches of 256, and RSS at 1M stored transitions. `--json` prints
-    /// {"insert_per_s": …, "sample_per_s": …, "rss_mb_at_1m": …} beside Reverb's figures.
+    /// {"insert_per_s": …, "insert_per_s_no_wal": …, "wal_bytes_per_transition": …,
+    /// "sample_per_s": …, "rss_mb_at_1m": …} beside Reverb's figures.
     Replay(crate::cmd::replay::BenchReplayArgs),
     /// The whole system as a user runs it (local cluster, or in process with --in-process) for
     /// a fixed window after the warm-up: updates/s, env steps/s, the time 800k updates take,
