@@ -20,7 +20,8 @@
 //! **Runs.** An actor's batch is a few whole episodes, and within an episode the goal and the
 //! workspace latent (18 of an observation's 20 numbers, in obs and in next_obs) are the same in
 //! every row, as are most rewards, terminals and hindsight flags. So 36 of the 45 numbers of a
-//! row are long runs, and a record is about 5× smaller than the raw columns. Equality is bitwise,
+//! row are long runs, and a record is 4–6× smaller than the raw columns (4.1× for `hwr bench
+//! replay`'s batches of two 25-step episodes; longer episodes shrink more). Equality is bitwise,
 //! so every value reads back exactly. A column that does not shrink is written raw.
 //!
 //! **Group commit.** Inserts append their record to one in-memory buffer (under their table's

@@ -1270,9 +1270,11 @@ mod tests {
             "levels": {"medium": m(0.95, 0.79), "rp": m(0.96, 0.65)}});
         let other = serde_json::json!({"weights": "/tmp/h.safetensors",
             "levels": {"medium": m(0.94, 0.78), "rp": m(0.97, 0.70)}});
-        std::fs::write(cae.join("a-shipped.json"), shipped.to_string()).unwrap();
-        std::fs::write(cae.join("b-hindsight.json"), other.to_string()).unwrap();
-        std::fs::write(cae.join("notes.txt"), "not read").unwrap();
+        crate::files::write_bytes(&cae.join("a-shipped.json"), shipped.to_string().as_bytes())
+            .unwrap();
+        crate::files::write_bytes(&cae.join("b-hindsight.json"), other.to_string().as_bytes())
+            .unwrap();
+        crate::files::write_bytes(&cae.join("notes.txt"), "not read".as_bytes()).unwrap();
         let evals = load_cae(dir.path()).unwrap();
         assert_eq!(evals.len(), 2);
         let md = build(&[], &evals, dir.path(), "cmd").markdown;
@@ -1286,7 +1288,7 @@ mod tests {
             "{md}"
         );
         // A file that is not an evaluation is an error naming it.
-        std::fs::write(cae.join("c-bad.json"), "{}").unwrap();
+        crate::files::write_bytes(&cae.join("c-bad.json"), "{}".as_bytes()).unwrap();
         let err = load_cae(dir.path()).unwrap_err().to_string();
         assert!(
             err.contains("c-bad.json") && err.contains("hwr cae eval --json"),
