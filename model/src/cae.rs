@@ -30,7 +30,9 @@
 //!
 //! What the shipped file reaches (1000 held-out workspaces per level, `EVAL_SEED`): medium pixel
 //! accuracy 0.954, obstacle IoU 0.790 — short of the goal (0.97 / 0.80); easy 0.988 /
-//! 0.897, hard 0.947 / 0.785, train 0.962 / 0.814, rp 0.966 / 0.657. The report's 96% is on its
+//! 0.897, hard 0.924 / 0.726, train 0.962 / 0.814, rp 0.965 / 0.655 (`results/cae/shipped.json`,
+//! with the hindsight kinds beside them; hard read 0.947 / 0.785 when this was first written,
+//! for a reason not traced, and rp's moved when its paths were seeded). The report's 96% is on its
 //! own (unstated) test mix. The limit is reconstruction sharpness: edges blur by about a cell and
 //! nearby rectangles merge (see `--render`). More training does not fix it: a third stage from the
 //! shipped weights on 100 000 further workspaces (seed 2, lr 3e-4 decaying) stayed at validation
