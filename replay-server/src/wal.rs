@@ -141,69 +141,58 @@ fn encode_head(table: &str, writer: &str, seq: u64, n: usize, od: usize, ad: usi
     body
 }
 
-/// Appends the `cols` columns of the row-major matrix `m` (elements of `W` bytes), column by
-/// column: each as runs of equal elements when that is shorter, raw otherwise.
-fn push_columns<const W: usize>(body: &mut Vec<u8>, m: &[u8], cols: usize) {
-    let rows = m.len().checked_div(W * cols).unwrap_or(0);
-    let at = |r: usize, c: usize| -> &[u8] { &m[(r * cols + c) * W..][..W] };
+/// Appends the `cols` columns of a row-major matrix of `rows` rows, whose element `k` (in
+/// row-major order) is `at(k)` as `W` little-endian bytes, column by column: each as runs of
+/// equal elements when that is shorter, raw otherwise.
+fn push_columns<const W: usize>(
+    body: &mut Vec<u8>,
+    rows: usize,
+    cols: usize,
+    at: impl Fn(usize) -> [u8; W],
+) {
     for c in 0..cols {
-        let runs = 1 + (1..rows).filter(|&r| at(r, c) != at(r - 1, c)).count();
+        let cell = |r: usize| at(r * cols + c);
+        let runs = 1 + (1..rows).filter(|&r| cell(r) != cell(r - 1)).count();
         if rows == 0 || runs * (4 + W) >= rows * W {
             body.push(COLUMN_RAW);
             body.reserve(rows * W);
-            (0..rows).for_each(|r| body.extend_from_slice(at(r, c)));
+            (0..rows).for_each(|r| body.extend_from_slice(&cell(r)));
             continue;
         }
         body.push(COLUMN_RUNS);
         body.extend_from_slice(&(runs as u32).to_le_bytes());
         let mut start = 0;
         for r in 1..=rows {
-            if r == rows || at(r, c) != at(start, c) {
+            if r == rows || cell(r) != cell(start) {
                 body.extend_from_slice(&((r - start) as u32).to_le_bytes());
-                body.extend_from_slice(at(start, c));
+                body.extend_from_slice(&cell(start));
                 start = r;
             }
         }
     }
 }
 
-/// The six columns (obs, next_obs, action, reward, terminal as little-endian f32 bytes,
-/// hindsight as 0/1 bytes) after the head.
-fn encode_columns(mut body: Vec<u8>, od: usize, ad: usize, cols: [&[u8]; 6]) -> Encoded {
-    let [obs, next_obs, action, reward, terminal, hindsight] = cols;
-    push_columns::<4>(&mut body, obs, od);
-    push_columns::<4>(&mut body, next_obs, od);
-    push_columns::<4>(&mut body, action, ad);
-    push_columns::<4>(&mut body, reward, 1);
-    push_columns::<4>(&mut body, terminal, 1);
-    push_columns::<1>(&mut body, hindsight, 1);
+fn encoded(body: Vec<u8>) -> Encoded {
     let mut crc = Hasher::new();
     crc.update(&body);
     Encoded { body, crc }
 }
 
-fn le_bytes(v: &[f32]) -> Vec<u8> {
-    v.iter().flat_map(|x| x.to_le_bytes()).collect()
-}
-
 /// Encodes an insert of `batch` into `table` by `writer` (empty: none) with `seq`.
 pub fn encode_insert(table: &str, writer: &str, seq: u64, batch: &TransitionBatch) -> Encoded {
-    let (od, ad) = (batch.obs_dim, batch.act_dim);
-    let head = encode_head(table, writer, seq, batch.len(), od, ad);
-    let hindsight: Vec<u8> = batch.hindsight.iter().map(|&h| h as u8).collect();
-    encode_columns(
-        head,
-        od,
-        ad,
-        [
-            &le_bytes(&batch.obs),
-            &le_bytes(&batch.next_obs),
-            &le_bytes(&batch.action),
-            &le_bytes(&batch.reward),
-            &le_bytes(&batch.terminal),
-            &hindsight,
-        ],
-    )
+    let (n, od, ad) = (batch.len(), batch.obs_dim, batch.act_dim);
+    let mut body = encode_head(table, writer, seq, n, od, ad);
+    for (col, dim) in [
+        (&batch.obs, od),
+        (&batch.next_obs, od),
+        (&batch.action, ad),
+        (&batch.reward, 1),
+        (&batch.terminal, 1),
+    ] {
+        push_columns::<4>(&mut body, n, dim, |k| col[k].to_le_bytes());
+    }
+    push_columns::<1>(&mut body, n, 1, |k| [u8::from(batch.hindsight[k])]);
+    encoded(body)
 }
 
 /// Like [`encode_insert`], straight from the wire columns (already little-endian f32 and 0/1
@@ -214,21 +203,26 @@ pub fn encode_insert_wire(
     seq: u64,
     wire: &proto::replay::v1::TransitionBatch,
 ) -> Encoded {
-    let (od, ad) = (wire.obs_dim as usize, wire.act_dim as usize);
-    let head = encode_head(table, writer, seq, wire.count as usize, od, ad);
-    encode_columns(
-        head,
-        od,
-        ad,
-        [
-            &wire.obs,
-            &wire.next_obs,
-            &wire.action,
-            &wire.reward,
-            &wire.terminal,
-            &wire.hindsight,
-        ],
-    )
+    let (n, od, ad) = (
+        wire.count as usize,
+        wire.obs_dim as usize,
+        wire.act_dim as usize,
+    );
+    let mut body = encode_head(table, writer, seq, n, od, ad);
+    for (col, dim) in [
+        (&wire.obs, od),
+        (&wire.next_obs, od),
+        (&wire.action, ad),
+        (&wire.reward, 1),
+        (&wire.terminal, 1),
+    ] {
+        push_columns::<4>(&mut body, n, dim, |k| {
+            let e = &col[4 * k..4 * k + 4];
+            [e[0], e[1], e[2], e[3]]
+        });
+    }
+    push_columns::<1>(&mut body, n, 1, |k| [wire.hindsight[k]]);
+    encoded(body)
 }
 
 /// One record read back.
