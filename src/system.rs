@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 
 use actor::{ActorSummary, Evaluation, SharedEncoder, runtime::ActorProgress};
 use learner::{LearnerState, LearnerSummary};
-use proto::learner::v1::learner_client::LearnerClient;
+use learner_client::{EvaluationReport, LearnerClient};
 use replay_client::ReplayClient;
 use replay_server::ReplayServer;
 use serde::Serialize;
@@ -385,7 +385,7 @@ pub fn progress_line(
     target: u64,
     env_steps_per_s: f64,
     updates_per_s: f64,
-    latest: Option<&proto::learner::v1::Evaluation>,
+    latest: Option<&EvaluationReport>,
 ) -> String {
     let success = match latest {
         Some(e) if !e.levels.is_empty() => e

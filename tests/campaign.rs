@@ -2,7 +2,8 @@
 //! stopped in the middle of its first run (SIGTERM: graceful, final checkpoints) and of its second
 //! (SIGKILL of the campaign process: the periodic checkpoints), resumed each time, and finished;
 //! `hwr campaign status` says what state each run is in; the results hold what they should; the
-//! shipped policy re-evaluates to its committed row with `hwr evaluate --policy`.
+//! shipped policy re-evaluates to its committed row with `hwr evaluate --policy`. And two
+//! `hwr campaign run` processes started at once share out the runs, each run done once.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -388,4 +389,38 @@ fn a_campaign_runs_stops_resumes_and_reports() {
         fig.display()
     );
     assert!(md.contains("figures/twoseeds-fig6.png"), "{md}");
+}
+
+#[test]
+fn two_campaign_processes_share_out_the_runs() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = write_campaign(dir.path());
+    let env = Env { dir, file };
+    let (a, b) = (env.start(), env.start());
+    let (ca, ea) = finish(a, Duration::from_secs(180));
+    let (cb, eb) = finish(b, Duration::from_secs(180));
+    assert_eq!((ca, cb), (Some(0), Some(0)), "{ea}\n-----\n{eb}");
+    for run in ["sl-seed1", "sl-seed2"] {
+        let started = format!("run {run}: starting");
+        let by = [&ea, &eb].iter().filter(|e| e.contains(&started)).count();
+        assert_eq!(
+            by, 1,
+            "{run} started by exactly one process:\n{ea}\n-----\n{eb}"
+        );
+    }
+    let s = env.status();
+    assert_eq!(states(&s), ["done", "done"], "{s}");
+    assert_eq!(s["runs"][0]["attempts"], 1, "{s}");
+    assert_eq!(s["runs"][1]["attempts"], 1, "{s}");
+    assert_eq!(s["runner_pids"], serde_json::json!([]), "{s}");
+    for run in ["sl-seed1", "sl-seed2"] {
+        assert!(
+            env.results()
+                .join("twoseeds")
+                .join(run)
+                .join("summary.json")
+                .is_file(),
+            "{run} exported"
+        );
+    }
 }

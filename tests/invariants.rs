@@ -1,6 +1,6 @@
 //! Architecture invariants that the compiler does not check by itself (ARCHITECTURE.md,
-//! "Architecture invariants"): which crates may depend on the replay server, and where the replay
-//! service's generated wire types may be named. (The one-serve-path, one-signal-listener and
+//! "Architecture invariants"): which crates may depend on the replay server and the learner, and
+//! where each service's generated wire types may be named. (The one-serve-path, one-signal-listener and
 //! one-file-writer rules are clippy's: `clippy.toml`, `scripts/lint`.)
 
 use std::path::{Path, PathBuf};
@@ -36,30 +36,58 @@ fn members() -> Vec<String> {
         .collect()
 }
 
-#[test]
-fn only_the_root_crate_depends_on_the_replay_server() {
+/// The members other than the root and `service` whose manifests name `service`.
+fn dependents_of(service: &str) -> Vec<String> {
     let mut offenders = Vec::new();
     for member in members() {
-        if member == "." || member == "replay-server" {
+        if member == "." || member == service {
             continue;
         }
         let path = root().join(&member).join("Cargo.toml");
         let text = std::fs::read_to_string(&path).expect("member manifest");
         let manifest: toml::Value = toml::from_str(&text).expect("manifest parses");
         for section in ["dependencies", "dev-dependencies", "build-dependencies"] {
-            if manifest
-                .get(section)
-                .and_then(|d| d.get("replay-server"))
-                .is_some()
-            {
+            if manifest.get(section).and_then(|d| d.get(service)).is_some() {
                 offenders.push(format!("{member} [{section}]"));
             }
         }
     }
+    offenders
+}
+
+#[test]
+fn only_the_root_crate_depends_on_the_services() {
+    let replay = dependents_of("replay-server");
     assert!(
-        offenders.is_empty(),
-        "these crates depend on replay-server; use replay-client instead: {offenders:?}"
+        replay.is_empty(),
+        "these crates depend on replay-server; use replay-client instead: {replay:?}"
     );
+    let learner = dependents_of("learner");
+    assert!(
+        learner.is_empty(),
+        "these crates depend on learner; use learner-client instead: {learner:?}"
+    );
+}
+
+/// The checkout's files (relative, `/`-separated) whose text contains any of `needles` and that
+/// are not in `allowed`.
+fn naming_outside(needles: &[&str], allowed: &[&str]) -> Vec<String> {
+    let mut files = Vec::new();
+    rust_files(&root(), &mut files);
+    assert!(files.len() > 50, "found only {} .rs files", files.len());
+    let mut offenders = Vec::new();
+    for f in files {
+        let rel = f
+            .strip_prefix(root())
+            .expect("inside the checkout")
+            .to_string_lossy()
+            .replace('\\', "/");
+        let text = std::fs::read_to_string(&f).expect("readable source");
+        if needles.iter().any(|n| text.contains(n)) && !allowed.contains(&rel.as_str()) {
+            offenders.push(rel);
+        }
+    }
+    offenders
 }
 
 #[test]
@@ -79,25 +107,28 @@ fn the_replay_wire_types_are_named_only_at_the_edges() {
         "replay-server/tests/grpc.rs",
         "tests/invariants.rs",
     ];
-    let mut files = Vec::new();
-    rust_files(&root(), &mut files);
-    assert!(files.len() > 50, "found only {} .rs files", files.len());
-    let mut offenders = Vec::new();
-    for f in files {
-        let rel = f
-            .strip_prefix(root())
-            .expect("inside the checkout")
-            .to_string_lossy()
-            .replace('\\', "/");
-        let text = std::fs::read_to_string(&f).expect("readable source");
-        if (text.contains("replay::v1") || text.contains("replay::{v1"))
-            && !allowed.contains(&rel.as_str())
-        {
-            offenders.push(rel);
-        }
-    }
+    let offenders = naming_outside(&["replay::v1", "replay::{v1"], &allowed);
     assert!(
         offenders.is_empty(),
         "these files name proto::replay::v1; convert to domain types at the edge instead: {offenders:?}"
+    );
+}
+
+#[test]
+fn the_learner_wire_types_are_named_only_at_the_edges() {
+    // The generated code's home with its domain types, the client, the service's gRPC edge; the
+    // service's gRPC tests speak the wire on purpose.
+    let allowed = [
+        "proto/src/lib.rs",
+        "proto/src/learner.rs",
+        "learner-client/src/lib.rs",
+        "learner/src/service.rs",
+        "learner/tests/report_evaluation.rs",
+        "tests/invariants.rs",
+    ];
+    let offenders = naming_outside(&["learner::v1", "learner::{v1"], &allowed);
+    assert!(
+        offenders.is_empty(),
+        "these files name proto::learner::v1; use learner-client's domain types instead: {offenders:?}"
     );
 }

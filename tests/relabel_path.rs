@@ -23,7 +23,7 @@ use actor::{ActorConfig, ActorCore, EpisodeRecord, Latents, RelabeledLatent, Wor
 use env::grid::{Rect, nearest_cell};
 use env::world::{REWARD_COLLISION, REWARD_GOAL, REWARD_STEP};
 use env::{Env, Episode, Grid, Method, Outcome};
-use proto::learner::v1::learner_client::LearnerClient;
+use learner_client::LearnerClient;
 use replay_client::ReplayClient;
 use replay_server::{RateLimiterConfig, ReplayConfig, TableConfig};
 

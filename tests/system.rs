@@ -10,7 +10,7 @@ use actor::{ActorConfig, WorldConfig};
 use common::{channel, in_memory_replay, silent_learner};
 use hwr::ExperimentConfig;
 use hwr::system::{TrainOptions, train};
-use proto::learner::v1::learner_client::LearnerClient;
+use learner_client::LearnerClient;
 use replay_client::ReplayClient;
 use replay_server::{RateLimiterConfig, ReplayConfig, TableConfig};
 use tokio::sync::watch;

@@ -10,16 +10,14 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use env::{Env, Episode, Level, Recorder, TestEpisode, TestLevel};
+use learner_client::{EvaluationReport, LearnerClient, LevelReport, Weights};
 use model::Policy;
-use proto::learner::v1 as wire;
-use proto::learner::v1::learner_client::LearnerClient;
 use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
-use transport::AuthChannel;
 
 use crate::config::{EvalConfig, WorldConfig};
 use crate::latent::{Latents, SharedEncoder};
-use crate::weights::{WeightsUpdate, watch_weights};
+use crate::weights::watch_weights;
 use crate::{ACT_DIM, ActorError, LATENT_DIM, OBS_DIM};
 
 /// Success split by one straight-line test. Fractions in [0, 1].
@@ -104,8 +102,9 @@ impl SlSplit {
         }
     }
 
-    pub fn to_wire(&self) -> wire::SlSplit {
-        wire::SlSplit {
+    /// As the learner is told it.
+    pub fn to_report(&self) -> learner_client::SlSplit {
+        learner_client::SlSplit {
             feasible_episodes: self.feasible_episodes as u32,
             feasible: self.feasible,
             success_sl: self.success_sl,
@@ -119,25 +118,27 @@ fn frac(a: usize, b: usize) -> Option<f64> {
 }
 
 impl LevelResult {
-    pub fn to_wire(&self) -> wire::LevelResult {
-        wire::LevelResult {
+    /// As the learner is told it (without the outcome counts).
+    pub fn to_report(&self) -> LevelReport {
+        LevelReport {
             level: self.level.name().to_string(),
             episodes: self.episodes as u32,
             success: self.success,
             mean_length: self.mean_length,
-            sl_box: Some(self.sl_box.to_wire()),
-            sl_physical: Some(self.sl_physical.to_wire()),
+            sl_box: self.sl_box.to_report(),
+            sl_physical: self.sl_physical.to_report(),
         }
     }
 }
 
 impl Evaluation {
-    pub fn to_wire(&self) -> wire::Evaluation {
-        wire::Evaluation {
+    /// As the learner is told it.
+    pub fn to_report(&self) -> EvaluationReport {
+        EvaluationReport {
             learner_step: self.learner_step,
             weights_version: self.weights_version,
-            levels: self.levels.iter().map(LevelResult::to_wire).collect(),
-            r#final: self.is_final,
+            levels: self.levels.iter().map(LevelResult::to_report).collect(),
+            is_final: self.is_final,
         }
     }
 
@@ -364,7 +365,7 @@ pub async fn run_evaluator(
     cfg: EvalConfig,
     world: WorldConfig,
     cae: SharedEncoder,
-    learner: LearnerClient<AuthChannel>,
+    learner: LearnerClient,
     dir: PathBuf,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<Option<Evaluation>, ActorError> {
@@ -381,15 +382,15 @@ pub async fn run_evaluator(
         Arc::new(t.await.map_err(|e| ActorError::Join(e.to_string()))??)
     };
     let (stop_tx, stop_rx) = watch::channel(false);
-    let (wtx, mut wrx) = watch::channel::<Option<WeightsUpdate>>(None);
+    let (wtx, mut wrx) = watch::channel::<Option<Weights>>(None);
     let watcher = tokio::spawn(watch_weights(learner.clone(), wtx, stop_rx));
-    let mut status_client = learner;
+    let mut status_client = learner.call_timeout(Duration::from_secs(5));
     let mut last_eval_step: Option<u64> = curve_last_step(&dir.join(CURVE_FILE));
     let done_final = curve_final(&dir.join(CURVE_FILE));
     let mut tick = tokio::time::interval(Duration::from_millis(500));
     tokio::pin!(shutdown);
 
-    let eval = |w: WeightsUpdate, episodes: usize, is_final: bool| {
+    let eval = |w: Weights, episodes: usize, is_final: bool| {
         let (tests, cfg) = (tests.clone(), cfg.clone());
         async move {
             tokio::task::spawn_blocking(move || -> Result<Evaluation, ActorError> {
@@ -427,10 +428,7 @@ pub async fn run_evaluator(
                 }
             }
             _ = tick.tick() => {
-                let mut req = tonic::Request::new(wire::GetStatusRequest {});
-                req.set_timeout(Duration::from_secs(5));
-                let Ok(status) = status_client.get_status(req).await else { continue };
-                let status = status.into_inner();
+                let Ok(status) = status_client.status().await else { continue };
                 let held = wrx.borrow().clone();
                 if status.finished
                     && let Some(w) = held
@@ -454,11 +452,9 @@ pub async fn run_evaluator(
     Ok(result)
 }
 
-async fn report(client: &mut LearnerClient<AuthChannel>, e: &Evaluation) {
-    let mut req = tonic::Request::new(e.to_wire());
-    req.set_timeout(Duration::from_secs(5));
-    if let Err(status) = client.report_evaluation(req).await {
-        tracing::warn!(%status, "could not report the evaluation to the learner");
+async fn report(client: &mut LearnerClient, e: &Evaluation) {
+    if let Err(e) = client.report_evaluation(e.to_report()).await {
+        tracing::warn!(error = %e, "could not report the evaluation to the learner");
     }
 }
 
@@ -521,7 +517,7 @@ mod tests {
         // No infeasible episodes: the no-SL success is absent, not 0.
         let all_open = summarise(Level::Medium, &[straight(Grid::empty(), s, g)]);
         assert_eq!(all_open.sl_box.success_no_sl, None);
-        assert_eq!(all_open.to_wire().sl_box.unwrap().success_no_sl, None);
+        assert_eq!(all_open.to_report().sl_box.success_no_sl, None);
 
         // The JSON names say which test each number is for.
         let v = serde_json::to_value(&r).unwrap();

@@ -35,7 +35,7 @@ pub use evaluate::{
 };
 pub use latent::{Encoder, Latents, SharedEncoder, load_encoder};
 pub use runtime::{ActorProgress, ActorRun, ActorSummary, run_actor, run_actor_core};
-pub use weights::{WeightsUpdate, watch_weights};
+pub use weights::watch_weights;
 
 /// Observation size: scaled position (2) + scaled goal (2) + CAE latent.
 pub const OBS_DIM: usize = 4 + LATENT_DIM;

@@ -5,19 +5,19 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
+use learner_client::{LearnerClient, Weights};
 use model::Policy;
-use proto::learner::v1::learner_client::LearnerClient;
 use proto::replay::TransitionBatch;
 use replay_client::{InsertStream, ReplayClient};
 use serde::Serialize;
 use tokio::sync::{mpsc, watch};
-use transport::{AuthChannel, Backoff, BackoffConfig};
+use transport::{Backoff, BackoffConfig};
 
 use crate::ActorError;
 use crate::config::{ActorConfig, WorldConfig};
 use crate::core::{ActorCore, ActorStats, empty_batch};
 use crate::latent::{Latents, SharedEncoder};
-use crate::weights::{WeightsUpdate, watch_weights};
+use crate::weights::watch_weights;
 
 /// How long a stopping actor waits for its last acknowledgements.
 const FLUSH_ON_SHUTDOWN: Duration = Duration::from_secs(2);
@@ -62,7 +62,7 @@ pub struct ActorRun {
     /// The frozen workspace encoder, shared by the process's tasks.
     pub cae: SharedEncoder,
     pub replay: ReplayClient,
-    pub learner: LearnerClient<AuthChannel>,
+    pub learner: LearnerClient,
     /// Live counters for whoever watches (progress bars, acks files, tests).
     pub progress: Option<watch::Sender<ActorProgress>>,
 }
@@ -97,7 +97,7 @@ pub async fn run_actor_core(
     id: u64,
     core: ActorCore,
     replay: ReplayClient,
-    learner: LearnerClient<AuthChannel>,
+    learner: LearnerClient,
     progress: Option<watch::Sender<ActorProgress>>,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<ActorSummary, ActorError> {
@@ -105,7 +105,7 @@ pub async fn run_actor_core(
     let progress = progress.unwrap_or_else(|| watch::channel(ActorProgress::default()).0);
 
     let (stop_tx, stop_rx) = watch::channel(false);
-    let (weights_tx, weights_rx) = watch::channel::<Option<WeightsUpdate>>(None);
+    let (weights_tx, weights_rx) = watch::channel::<Option<Weights>>(None);
     let watcher = tokio::spawn(watch_weights(learner, weights_tx, stop_rx.clone()));
 
     // Capacity 1: the core thread blocks as soon as the sender is behind, so backpressure from
@@ -196,7 +196,7 @@ pub const CORE_THREAD_NAME: &str = "hwr-actor";
 fn core_loop(
     cfg: ActorConfig,
     mut core: ActorCore,
-    mut weights: watch::Receiver<Option<WeightsUpdate>>,
+    mut weights: watch::Receiver<Option<Weights>>,
     tx: mpsc::Sender<TransitionBatch>,
     stop: watch::Receiver<bool>,
     progress: watch::Sender<ActorProgress>,

@@ -1,12 +1,11 @@
 //! Crash-safe file primitives: [`write_atomic`] for every whole file a process keeps, and the
 //! steps of the learner's and the replay server's checkpoints.
 //!
-//! Both write a checkpoint the same way: files into a temporary folder, each fsynced
-//! ([`write_synced`], [`fsync`]); the folder fsynced ([`fsync`] again); renamed into place and
-//! its parent fsynced; then a `DONE` marker written and fsynced. A crash at any step leaves either
-//! the previous complete checkpoint or a folder without `DONE`, which restores skip. The steps
-//! stay in each caller (the replay server injects failures between them in its tests); the
-//! primitives live here once.
+//! Both write a checkpoint the same way, through [`folder`]: files into a temporary folder, each
+//! fsynced ([`write_synced`], [`fsync`]); the folder fsynced; renamed into place and its parent
+//! fsynced; then a `DONE` marker written and fsynced. A crash at any step leaves either the
+//! previous complete checkpoint or a folder without `DONE`, which restores skip. The steps are
+//! separate calls, so the replay server's tests stop between them as a crash would.
 //!
 //! The replay server's write-ahead log appends instead: [`create_synced`] makes a new segment's
 //! name durable, [`append_synced`] makes appended bytes durable (group commit calls it once for
@@ -15,6 +14,8 @@
 use std::fs::File;
 use std::io::{self, Write};
 use std::path::Path;
+
+pub mod folder;
 
 /// Creates (or truncates) `path`, writes `bytes` and fsyncs the file.
 pub fn write_synced(path: &Path, bytes: &[u8]) -> io::Result<()> {

@@ -5,11 +5,13 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
+use durable::folder::{self, Staging};
 use serde::{Deserialize, Serialize};
 
 pub const STATE_FILE: &str = "ddpg.safetensors";
 pub const META_FILE: &str = "meta.json";
-pub const DONE_FILE: &str = "DONE";
+pub const DONE_FILE: &str = folder::DONE;
+const PREFIX: &str = "step-";
 
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
@@ -42,7 +44,7 @@ pub struct Meta {
 }
 
 fn step_dir_name(step: u64) -> String {
-    format!("step-{step:020}")
+    format!("{PREFIX}{step:020}")
 }
 
 /// Fsyncs a file or a folder.
@@ -62,18 +64,10 @@ pub fn write(
     meta: &Meta,
     keep: usize,
 ) -> Result<PathBuf, CheckpointError> {
-    fs::create_dir_all(dir).map_err(io("create", dir))?;
     let name = step_dir_name(meta.learner_step);
-    let tmp = dir.join(format!(".tmp-{name}"));
-    let done = dir.join(&name);
-    if tmp.exists() {
-        fs::remove_dir_all(&tmp).map_err(io("remove", &tmp))?;
-    }
-    if done.exists() {
-        // The same step written again (e.g. the final checkpoint right after a periodic one).
-        fs::remove_dir_all(&done).map_err(io("remove", &done))?;
-    }
-    fs::create_dir(&tmp).map_err(io("create", &tmp))?;
+    let target = dir.join(&name);
+    let staging = Staging::begin(dir, &name).map_err(io("create", &target))?;
+    let tmp = staging.path();
     let state = tmp.join(STATE_FILE);
     ddpg.save(&state)?;
     fsync(&state)?;
@@ -82,11 +76,13 @@ pub fn write(
         message: e.to_string(),
     })?;
     write_synced(&tmp.join(META_FILE), &meta_json)?;
-    fsync(&tmp)?;
-    fs::rename(&tmp, &done).map_err(io("rename", &tmp))?;
-    fsync(dir)?;
-    write_synced(&done.join(DONE_FILE), b"")?;
-    fsync(&done)?;
+    // The same step written again (e.g. the final checkpoint right after a periodic one)
+    // replaces the folder.
+    let done = staging
+        .rename()
+        .map_err(io("rename into place", &target))?
+        .finish(b"")
+        .map_err(io("mark complete", &target))?;
     prune(dir, keep)?;
     Ok(done)
 }
@@ -94,29 +90,13 @@ pub fn write(
 /// Complete checkpoints under `dir`, oldest first. Incomplete ones are logged and skipped.
 pub fn complete(dir: &Path) -> Result<Vec<(u64, PathBuf)>, CheckpointError> {
     let mut out = Vec::new();
-    let entries = match fs::read_dir(dir) {
-        Ok(e) => e,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(out),
-        Err(e) => return Err(io("read", dir)(e)),
-    };
-    for entry in entries {
-        let entry = entry.map_err(io("read", dir))?;
-        let name = entry.file_name();
-        let Some(step) = name
-            .to_str()
-            .and_then(|n| n.strip_prefix("step-"))
-            .and_then(|s| s.parse::<u64>().ok())
-        else {
-            continue;
-        };
-        let path = entry.path();
-        if path.join(DONE_FILE).is_file() {
-            out.push((step, path));
+    for f in folder::list(dir, PREFIX).map_err(io("read", dir))? {
+        if f.complete {
+            out.push((f.id, f.path));
         } else {
-            tracing::warn!(path = %path.display(), "skipping incomplete learner checkpoint (no DONE)");
+            tracing::warn!(path = %f.path.display(), "skipping incomplete learner checkpoint (no DONE)");
         }
     }
-    out.sort();
     Ok(out)
 }
 
@@ -127,7 +107,7 @@ pub fn latest(dir: &Path) -> Result<Option<PathBuf>, CheckpointError> {
 
 /// Reads a checkpoint folder: its meta and the DDPG state on `device`.
 pub fn load(path: &Path, device: model::Device) -> Result<(Meta, model::Ddpg), CheckpointError> {
-    if !path.join(DONE_FILE).is_file() {
+    if !folder::is_complete(path) {
         return Err(CheckpointError::Corrupt {
             path: path.to_path_buf(),
             message: "not a complete learner checkpoint (no DONE file)".into(),
@@ -153,13 +133,14 @@ pub fn load(path: &Path, device: model::Device) -> Result<(Meta, model::Ddpg), C
     Ok((meta, ddpg))
 }
 
+/// Keeps the newest `keep` complete checkpoints; removes older ones, incomplete ones older than
+/// those, and leftover temporary folders.
 fn prune(dir: &Path, keep: usize) -> Result<(), CheckpointError> {
-    let all = complete(dir)?;
-    let excess = all.len().saturating_sub(keep.max(1));
-    for (_, path) in all.into_iter().take(excess) {
-        fs::remove_dir_all(&path).map_err(io("remove", &path))?;
+    let failed = folder::prune(dir, PREFIX, keep).map_err(io("read", dir))?;
+    match failed.into_iter().next() {
+        Some((path, e)) => Err(io("remove", &path)(e)),
+        None => Ok(()),
     }
-    Ok(())
 }
 
 #[cfg(test)]

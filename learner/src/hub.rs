@@ -3,7 +3,7 @@
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use proto::learner::v1::Weights;
+use proto::learner::Weights;
 use tokio::sync::watch;
 
 /// Holds the newest published actor weights. Watchers see each new version as it is published,

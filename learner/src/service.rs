@@ -1,13 +1,12 @@
-//! The gRPC edge of the learner: weight broadcast, status and evaluation reports.
+//! The gRPC edge of the learner: weight broadcast, status and evaluation reports. The one file of
+//! the learner that speaks the wire (`proto::learner::v1`): the state holds domain types.
 
 use std::pin::Pin;
 use std::sync::{Arc, Mutex};
 
 use proto::learner::v1::learner_server::{Learner, LearnerServer};
-use proto::learner::v1::{
-    Evaluation, GetStatusRequest, LearnerStatus, ReportEvaluationResponse, WatchWeightsRequest,
-    Weights,
-};
+use proto::learner::v1::{self, GetStatusRequest, ReportEvaluationResponse, WatchWeightsRequest};
+use proto::learner::{EvaluationReport, LearnerStatus};
 use tokio::sync::{mpsc, watch};
 use tokio_stream::Stream;
 use tokio_stream::wrappers::ReceiverStream;
@@ -16,8 +15,7 @@ use tonic::{Request, Response, Status};
 
 use crate::hub::WeightsHub;
 
-/// Largest message the learner sends or accepts (actor weights are about 0.5 MB).
-pub const MAX_MESSAGE_BYTES: usize = 16 * 1024 * 1024;
+pub use proto::learner::MAX_MESSAGE_BYTES;
 
 /// What the learner reports about itself; updated by the training loop, read by `GetStatus`.
 #[derive(Clone, Debug, Default)]
@@ -36,7 +34,7 @@ pub struct Progress {
 pub struct LearnerState {
     pub hub: WeightsHub,
     progress: Arc<Mutex<Progress>>,
-    evaluation: Arc<Mutex<Option<Evaluation>>>,
+    evaluation: Arc<Mutex<Option<EvaluationReport>>>,
     /// The levels this run evaluates; an evaluation naming another is refused. None: any name.
     levels: Option<Arc<[String]>>,
     closing: watch::Receiver<bool>,
@@ -80,7 +78,7 @@ impl LearnerState {
             .clone()
     }
 
-    pub fn latest_evaluation(&self) -> Option<Evaluation> {
+    pub fn latest_evaluation(&self) -> Option<EvaluationReport> {
         self.evaluation
             .lock()
             .unwrap_or_else(|e| e.into_inner())
@@ -120,18 +118,27 @@ impl LearnerService {
     }
 }
 
+/// The learner's gRPC service, with its message limits.
+pub type Server = LearnerServer<LearnerService>;
+
+/// The learner's gRPC service over `state`, with its message limits, for routes that mount
+/// their own health service (`hwr learner` reports NOT_SERVING until the replay server is
+/// reached; mark it serving with `reporter.set_serving::<Server>()`).
+pub fn server(state: LearnerState) -> Server {
+    LearnerServer::new(LearnerService::new(state))
+        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES)
+}
+
 /// The learner service plus gRPC health, ready for `transport::serve`.
 pub fn routes(state: LearnerState) -> Routes {
     let (reporter, health) = tonic_health::server::health_reporter();
     // Serving from the start: WatchWeights waits for the first weights by itself.
     let r = reporter.clone();
     tokio::spawn(async move {
-        r.set_serving::<LearnerServer<LearnerService>>().await;
+        r.set_serving::<Server>().await;
     });
-    let svc = LearnerServer::new(LearnerService::new(state))
-        .max_decoding_message_size(MAX_MESSAGE_BYTES)
-        .max_encoding_message_size(MAX_MESSAGE_BYTES);
-    Routes::new(health).add_service(svc)
+    Routes::new(health).add_service(server(state))
 }
 
 /// Longest level name accepted.
@@ -155,11 +162,11 @@ fn whole_count(fraction: f64, of: u32) -> Option<u64> {
 
 /// Checks an evaluation against the run and against itself: known, distinct, bounded level
 /// names; episode counts in range; every fraction finite, in [0, 1] and a ratio of whole
-/// episodes; both straight-line splits present, each with feasible = feasible_episodes /
-/// episodes, a success on each side exactly when that side has episodes, and the same total
-/// success; weights the learner has published.
+/// episodes; each straight-line split with feasible = feasible_episodes / episodes, a success on
+/// each side exactly when that side has episodes, and the same total success; weights the
+/// learner has published. (That both splits are there is the domain type's shape.)
 fn check_evaluation(
-    e: &Evaluation,
+    e: &EvaluationReport,
     levels: Option<&[String]>,
     published: u64,
 ) -> Result<(), Status> {
@@ -222,9 +229,6 @@ fn check_evaluation(
             )));
         };
         for (test, split) in [("sl_box", &l.sl_box), ("sl_physical", &l.sl_physical)] {
-            let Some(split) = split else {
-                return Err(invalid(format!("level {}: {test} is missing", l.level)));
-            };
             let fe = split.feasible_episodes;
             if fe > n {
                 return Err(invalid(format!(
@@ -289,7 +293,7 @@ fn check_evaluation(
     Ok(())
 }
 
-type WeightsStream = Pin<Box<dyn Stream<Item = Result<Weights, Status>> + Send + 'static>>;
+type WeightsStream = Pin<Box<dyn Stream<Item = Result<v1::Weights, Status>> + Send + 'static>>;
 
 #[tonic::async_trait]
 impl Learner for LearnerService {
@@ -314,7 +318,7 @@ impl Learner for LearnerService {
                     && w.version > sent
                 {
                     sent = w.version;
-                    if tx.send(Ok((*w).clone())).await.is_err() {
+                    if tx.send(Ok(v1::Weights::from((*w).clone()))).await.is_err() {
                         return;
                     }
                     continue;
@@ -335,20 +339,21 @@ impl Learner for LearnerService {
     async fn get_status(
         &self,
         _request: Request<GetStatusRequest>,
-    ) -> Result<Response<LearnerStatus>, Status> {
-        Ok(Response::new(self.state.status()))
+    ) -> Result<Response<v1::LearnerStatus>, Status> {
+        Ok(Response::new(self.state.status().into()))
     }
 
     async fn report_evaluation(
         &self,
-        request: Request<Evaluation>,
+        request: Request<v1::Evaluation>,
     ) -> Result<Response<ReportEvaluationResponse>, Status> {
-        let e = request.into_inner();
+        let e =
+            EvaluationReport::try_from(request.into_inner()).map_err(|e| invalid(e.to_string()))?;
         check_evaluation(&e, self.state.levels.as_deref(), self.state.hub.version())?;
         tracing::info!(
             learner_step = e.learner_step,
             version = e.weights_version,
-            is_final = e.r#final,
+            is_final = e.is_final,
             success = ?e.levels.iter().map(|l| (l.level.as_str(), l.success)).collect::<Vec<_>>(),
             "evaluation reported"
         );
@@ -364,9 +369,9 @@ impl Learner for LearnerService {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use proto::learner::v1::{LevelResult, SlSplit};
+    use proto::learner::{LevelReport, SlSplit};
 
-    fn level() -> LevelResult {
+    fn level() -> LevelReport {
         // 10 episodes, 5 successes: 3 of the 4 straight-line feasible ones, 2 of the other 6.
         let split = SlSplit {
             feasible_episodes: 4,
@@ -374,23 +379,23 @@ mod tests {
             success_sl: Some(0.75),
             success_no_sl: Some(2.0 / 6.0),
         };
-        LevelResult {
+        LevelReport {
             level: "medium".into(),
             episodes: 10,
             success: 0.5,
             mean_length: 12.0,
-            sl_box: Some(split),
-            sl_physical: Some(split),
+            sl_box: split,
+            sl_physical: split,
         }
     }
 
-    fn check(l: LevelResult) -> Result<(), Status> {
+    fn check(l: LevelReport) -> Result<(), Status> {
         check_evaluation(
-            &Evaluation {
+            &EvaluationReport {
                 learner_step: 1,
                 weights_version: 1,
                 levels: vec![l],
-                r#final: false,
+                is_final: false,
             },
             None,
             1,
@@ -401,18 +406,14 @@ mod tests {
     fn evaluation_reports_are_checked_per_straight_line_test() {
         check(level()).unwrap();
         let mut l = level();
-        l.sl_physical = None;
-        let e = check(l).unwrap_err();
-        assert!(e.message().contains("sl_physical is missing"), "{e:?}");
-        let mut l = level();
-        l.sl_box.as_mut().unwrap().success_no_sl = Some(1.5);
+        l.sl_box.success_no_sl = Some(1.5);
         let e = check(l).unwrap_err();
         assert!(e.message().contains("sl_box.success_no_sl = 1.5"), "{e:?}");
         let mut l = level();
-        l.sl_box.as_mut().unwrap().feasible = f64::NAN;
+        l.sl_box.feasible = f64::NAN;
         assert!(check(l).unwrap_err().message().contains("sl_box.feasible"));
         let mut l = level();
-        l.sl_physical.as_mut().unwrap().feasible_episodes = 11;
+        l.sl_physical.feasible_episodes = 11;
         let e = check(l).unwrap_err();
         assert!(e.message().contains("exceeds its 10 episodes"), "{e:?}");
     }

@@ -9,7 +9,8 @@
 //! - [`replay_info`]: the replay service's counters (`TableInfo`, `CheckpointInfo`) in domain form,
 //!   re-exported from [`replay`].
 //! - [`learner`]: the learner service (weight broadcast, status, evaluation reports);
-//!   `learner::v1` is the generated code.
+//!   `learner::v1` is the generated code; [`learner::Weights`], [`learner::LearnerStatus`] and
+//!   [`learner::EvaluationReport`] are its domain types, with the conversions.
 
 pub mod learner;
 pub mod replay;

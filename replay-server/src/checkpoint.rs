@@ -13,7 +13,8 @@
 //!
 //! Steps: snapshot each table's row range and counters under its lock; copy rows out in chunks of
 //! `chunk_rows`, taking the lock once per chunk; write and fsync every file and the folder; rename
-//! the folder into place and fsync its parent; write `DONE` and fsync it. Then prune.
+//! the folder into place and fsync its parent; write `DONE` and fsync it (the folder protocol of
+//! [`durable::folder`], shared with the learner). Then prune.
 //!
 //! **Consistency without a copy.** Samples never change rows, and FIFO eviction overwrites the
 //! oldest rows first, which are also the ones copied first. So while a table is being copied,
@@ -33,6 +34,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+use durable::folder::{self, Staging};
 use proto::replay::TransitionBatch;
 use serde::{Deserialize, Serialize};
 
@@ -41,10 +43,8 @@ use crate::limiter::RateLimiter;
 use crate::table::{Store, Table};
 
 pub const FORMAT_VERSION: u32 = 1;
-const DONE: &str = "DONE";
 const META: &str = "meta.json";
 const PREFIX: &str = "ckpt-";
-const TMP_PREFIX: &str = ".tmp-ckpt-";
 
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
@@ -289,27 +289,11 @@ fn write_table(
     Ok(meta)
 }
 
-/// Lists `ckpt-<id>` folders, newest first.
-fn list(dir: &Path) -> Result<Vec<(u64, PathBuf)>, CheckpointError> {
-    let mut out = Vec::new();
-    let entries = match fs::read_dir(dir) {
-        Ok(e) => e,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(out),
-        Err(e) => return Err(io("listing", dir)(e)),
-    };
-    for entry in entries {
-        let entry = entry.map_err(io("listing", dir))?;
-        let name = entry.file_name();
-        let Some(name) = name.to_str() else { continue };
-        if let Some(id) = name
-            .strip_prefix(PREFIX)
-            .and_then(|s| s.parse::<u64>().ok())
-        {
-            out.push((id, entry.path()));
-        }
-    }
-    out.sort_by_key(|e| std::cmp::Reverse(e.0));
-    Ok(out)
+/// Lists `ckpt-<id>` folders, complete or not, newest first.
+fn list(dir: &Path) -> Result<Vec<folder::Found>, CheckpointError> {
+    let mut all = folder::list(dir, PREFIX).map_err(io("listing", dir))?;
+    all.reverse();
+    Ok(all)
 }
 
 /// Writes checkpoints into one folder. Callers serialise calls (the server holds it in a mutex).
@@ -325,7 +309,7 @@ pub struct Checkpointer {
 impl Checkpointer {
     pub fn new(dir: PathBuf, keep: usize, chunk_rows: usize) -> Result<Self, CheckpointError> {
         fs::create_dir_all(&dir).map_err(io("creating", &dir))?;
-        let last_id = list(&dir)?.first().map(|(id, _)| *id).unwrap_or(0);
+        let last_id = list(&dir)?.first().map_or(0, |f| f.id);
         Ok(Self {
             dir,
             keep: keep.max(1),
@@ -358,9 +342,10 @@ impl Checkpointer {
         let started = Instant::now();
         let id = now_ms().max(self.last_id + 1);
         self.last_id = id;
-        let tmp = self.dir.join(format!("{TMP_PREFIX}{id:020}"));
-        let fin = self.dir.join(format!("{PREFIX}{id:020}"));
-        fs::create_dir_all(&tmp).map_err(io("creating", &tmp))?;
+        let name = format!("{PREFIX}{id:020}");
+        let fin = self.dir.join(&name);
+        let staging = Staging::begin(&self.dir, &name).map_err(io("creating", &fin))?;
+        let tmp = staging.path().to_path_buf();
         // Every record below `wal_from` is in the old segments and in the snapshot below.
         let wal_from = match &self.wal {
             Some(w) => Some(w.rotate()?),
@@ -383,17 +368,16 @@ impl Checkpointer {
             reason: e.to_string(),
         })?;
         write_synced(&meta_path, &text)?;
-        fsync_dir(&tmp)?;
         if fail == Some(FailPoint::BeforeRename) {
             return Err(CheckpointError::Injected(FailPoint::BeforeRename));
         }
-        fs::rename(&tmp, &fin).map_err(io("renaming", &tmp))?;
-        fsync_dir(&self.dir)?;
+        let renamed = staging.rename().map_err(io("renaming", &tmp))?;
         if fail == Some(FailPoint::BeforeDone) {
             return Err(CheckpointError::Injected(FailPoint::BeforeDone));
         }
-        write_synced(&fin.join(DONE), format!("{id}\n").as_bytes())?;
-        fsync_dir(&fin)?;
+        renamed
+            .finish(format!("{id}\n").as_bytes())
+            .map_err(io("marking complete", &fin))?;
         let transitions = meta.tables.iter().map(|t| t.rows).sum();
         for (t, m) in tables.iter().zip(&meta.tables) {
             t.checkpointed_inserts
@@ -423,23 +407,14 @@ impl Checkpointer {
     /// Keeps the newest `keep` complete checkpoints; removes older ones, incomplete ones and
     /// leftover temporary folders. Failures are logged, not returned: the new checkpoint is done.
     fn prune(&self) {
-        let Ok(all) = list(&self.dir) else { return };
-        let mut complete = 0;
-        for (_, path) in all {
-            let done = path.join(DONE).exists();
-            if done && complete < self.keep {
-                complete += 1;
-                continue;
-            }
-            if let Err(e) = fs::remove_dir_all(&path) {
-                tracing::warn!(path = %path.display(), error = %e, "could not prune checkpoint");
-            }
-        }
-        if let Ok(entries) = fs::read_dir(&self.dir) {
-            for e in entries.flatten() {
-                if e.file_name().to_string_lossy().starts_with(TMP_PREFIX) {
-                    let _ = fs::remove_dir_all(e.path());
+        match folder::prune(&self.dir, PREFIX, self.keep) {
+            Ok(failed) => {
+                for (path, e) in failed {
+                    tracing::warn!(path = %path.display(), error = %e, "could not prune checkpoint");
                 }
+            }
+            Err(e) => {
+                tracing::warn!(dir = %self.dir.display(), error = %e, "could not list checkpoints to prune")
             }
         }
     }
@@ -474,16 +449,12 @@ pub fn restore_latest(
     configs: &[TableConfig],
     chunk_rows: usize,
 ) -> Result<Option<Restored>, CheckpointError> {
-    if let Ok(entries) = fs::read_dir(dir) {
-        for e in entries.flatten() {
-            if e.file_name().to_string_lossy().starts_with(TMP_PREFIX) {
-                tracing::warn!(path = %e.path().display(),
-                    "skipping incomplete checkpoint (never renamed into place); it will be removed after the next checkpoint");
-            }
-        }
+    for path in folder::leftovers(dir) {
+        tracing::warn!(path = %path.display(),
+            "skipping incomplete checkpoint (never renamed into place); it will be removed after the next checkpoint");
     }
-    for (id, path) in list(dir)? {
-        if !path.join(DONE).exists() {
+    for folder::Found { id, path, complete } in list(dir)? {
+        if !complete {
             tracing::warn!(path = %path.display(), "skipping incomplete checkpoint: no DONE marker");
             continue;
         }
@@ -662,6 +633,7 @@ mod tests {
     use super::*;
     use crate::config::RateLimiterConfig;
     use crate::table::tests::{cfg, rows};
+    use durable::folder::DONE;
 
     fn soon() -> Instant {
         Instant::now() + Duration::from_secs(5)
@@ -803,7 +775,10 @@ mod tests {
             .expect("ls")
             .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
             .collect();
-        assert!(names.iter().any(|n| n.starts_with(TMP_PREFIX)), "{names:?}");
+        assert!(
+            names.iter().any(|n| n.starts_with(folder::STAGING_PREFIX)),
+            "{names:?}"
+        );
         assert_eq!(
             names.iter().filter(|n| n.starts_with(PREFIX)).count(),
             3,
@@ -833,7 +808,7 @@ mod tests {
         let left: Vec<u64> = list(dir.path())
             .expect("ls")
             .into_iter()
-            .map(|(id, _)| id)
+            .map(|f| f.id)
             .collect();
         assert_eq!(left, vec![ids[3], ids[2]]);
         // Ids keep increasing across a restart of the checkpointer.

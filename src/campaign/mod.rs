@@ -4,7 +4,8 @@
 //! # Layout
 //! - this module: [`CampaignFile`] (the file's schema), [`Campaign::load`] (runs expanded over
 //!   their seeds, each with its effective [`ExperimentConfig`]), [`runs_root`] (where run folders
-//!   live: `$HWR_RUNS`, else `~/.cache/hwr/runs`), the campaign lock.
+//!   live: `$HWR_RUNS`, else `~/.cache/hwr/runs`), the per-run locks that let several
+//!   `hwr campaign run` processes share one campaign's runs.
 //! - [`status`]: what state each run is in (done, running, stopped, not started) with ETAs.
 //! - [`results`]: what `results/<campaign>/<run>/` holds and how it is exported from a run
 //!   folder (summary, curve, config, final policy weights; never checkpoints or logs).
@@ -308,8 +309,14 @@ impl Campaign {
         self.runs.iter().find(|r| r.name == name)
     }
 
-    /// The campaign's lock file (who is running it).
-    pub fn lock_path(&self) -> PathBuf {
+    /// The lock of one run (which process is running it): `.locks/<run>.lock`.
+    pub fn run_lock_path(&self, run: &str) -> PathBuf {
+        self.dir.join(".locks").join(format!("{run}.lock"))
+    }
+
+    /// The whole-campaign lock that binaries before per-run locks took (`campaign.lock`, naming
+    /// the run they were on). Still honoured for the run it names.
+    fn legacy_lock_path(&self) -> PathBuf {
         self.dir.join("campaign.lock")
     }
 
@@ -319,7 +326,7 @@ impl Campaign {
     }
 }
 
-/// `campaign.lock`: the process running a campaign and its current run.
+/// A lock file's content: the process holding it and its run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Lock {
     pub pid: u32,
@@ -337,40 +344,90 @@ pub fn process_alive(pid: u32) -> bool {
     }
 }
 
-/// The live holder of a campaign's lock, if any.
-pub fn lock_holder(c: &Campaign) -> Option<Lock> {
-    let bytes = std::fs::read(c.lock_path()).ok()?;
-    let lock: Lock = serde_json::from_slice(&bytes).ok()?;
-    process_alive(lock.pid).then_some(lock)
+fn read_lock(path: &Path) -> Option<Lock> {
+    serde_json::from_slice(&std::fs::read(path).ok()?).ok()
 }
 
-/// Takes the campaign's lock for this process. Refused while another live process holds it.
-pub fn take_lock(c: &Campaign, run: Option<&str>) -> Result<(), CampaignError> {
-    if let Some(l) = lock_holder(c)
-        && l.pid != std::process::id()
-    {
-        return Err(CampaignError::Other(format!(
-            "campaign {} is already being run by process {} ({})",
-            c.name,
-            l.pid,
-            c.lock_path().display()
-        )));
-    }
-    crate::files::write_json(
-        &c.lock_path(),
-        &Lock {
-            pid: std::process::id(),
-            run: run.map(str::to_string),
-        },
-    )
-    .map_err(CampaignError::from)
+/// The live process running `run`, if any: its run lock's holder, or a live legacy
+/// whole-campaign lock that names it.
+pub fn run_holder(c: &Campaign, run: &str) -> Option<u32> {
+    let own = read_lock(&c.run_lock_path(run)).filter(|l| process_alive(l.pid));
+    let legacy = || {
+        read_lock(&c.legacy_lock_path())
+            .filter(|l| l.run.as_deref() == Some(run) && process_alive(l.pid))
+    };
+    own.or_else(legacy).map(|l| l.pid)
 }
 
-/// Removes the lock if this process holds it.
-pub fn release_lock(c: &Campaign) {
-    if lock_holder(c).is_some_and(|l| l.pid == std::process::id()) {
-        let _ = std::fs::remove_file(c.lock_path());
+/// This process's hold on one run; dropping it releases the run.
+#[derive(Debug)]
+pub struct RunLock {
+    path: PathBuf,
+}
+
+impl Drop for RunLock {
+    fn drop(&mut self) {
+        if read_lock(&self.path).is_some_and(|l| l.pid == std::process::id()) {
+            let _ = std::fs::remove_file(&self.path);
+        }
     }
+}
+
+/// Takes the lock of `run` for this process, so that several `hwr campaign run` processes of
+/// one campaign (one per core) share out its runs. `Ok(None)`: another live process holds it.
+///
+/// The lock is a complete file hard-linked into place, which fails if the lock exists: two
+/// processes never both take a run, and nobody reads a half-written lock. A lock whose process
+/// is dead (or that does not parse) is stale and is removed, if it still names that process
+/// just before removal.
+pub fn lock_run(c: &Campaign, run: &str) -> Result<Option<RunLock>, CampaignError> {
+    let me = std::process::id();
+    let path = c.run_lock_path(run);
+    if run_holder(c, run).is_some_and(|p| p != me) {
+        return Ok(None);
+    }
+    let dir = c.dir.join(".locks");
+    std::fs::create_dir_all(&dir).map_err(|source| CampaignError::Io {
+        op: "creating",
+        path: dir.clone(),
+        source,
+    })?;
+    let lock = Lock {
+        pid: me,
+        run: Some(run.to_string()),
+    };
+    for _ in 0..3 {
+        let tmp = dir.join(format!(".{run}.{me}.tmp"));
+        crate::files::write_json(&tmp, &lock)?;
+        let linked = std::fs::hard_link(&tmp, &path);
+        let _ = std::fs::remove_file(&tmp);
+        match linked {
+            Ok(()) => return Ok(Some(RunLock { path })),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                let held = read_lock(&path);
+                match &held {
+                    Some(l) if l.pid == me => return Ok(Some(RunLock { path })),
+                    Some(l) if process_alive(l.pid) => return Ok(None),
+                    _ => {
+                        if read_lock(&path) == held {
+                            let _ = std::fs::remove_file(&path);
+                        }
+                    }
+                }
+            }
+            Err(source) => {
+                return Err(CampaignError::Io {
+                    op: "creating the run lock",
+                    path,
+                    source,
+                });
+            }
+        }
+    }
+    Err(CampaignError::Other(format!(
+        "could not take the lock {} (it kept changing hands)",
+        path.display()
+    )))
 }
 
 /// The attempts at one run: each start of its cluster, with its wall time.
@@ -511,5 +568,99 @@ mod tests {
     fn a_dead_process_does_not_hold_the_lock() {
         assert!(process_alive(std::process::id()));
         assert!(!process_alive(u32::MAX - 1));
+    }
+}
+
+#[cfg(test)]
+mod lock_tests {
+    use super::*;
+
+    fn campaign(dir: &Path) -> Campaign {
+        let base = dir.join("base.toml");
+        #[allow(clippy::disallowed_methods)] // a test fixture, written directly
+        std::fs::write(
+            &base,
+            "name = \"base\"\n[learner]\ntotal_updates = 10\ncheckpoint_every = 5\n\
+             [replay]\ncheckpoint_every = \"1m\"\n",
+        )
+        .unwrap();
+        let text = format!(
+            "[[runs]]\nname = \"a\"\nconfig = \"{b}\"\n\n[[runs]]\nname = \"b\"\nconfig = \"{b}\"\n",
+            b = base.display()
+        );
+        Campaign::from_toml(&text, Path::new("campaigns/q.toml"), &dir.join("runs")).unwrap()
+    }
+
+    fn place(c: &Campaign, run: &str, content: &str) {
+        let p = c.run_lock_path(run);
+        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+        #[allow(clippy::disallowed_methods)] // another process's lock, written as it would
+        std::fs::write(&p, content).unwrap();
+    }
+
+    #[test]
+    fn a_run_lock_excludes_other_live_processes_and_is_released_on_drop() {
+        let dir = tempfile::tempdir().unwrap();
+        let c = campaign(dir.path());
+        let held = lock_run(&c, "a").unwrap().expect("a free run is taken");
+        assert_eq!(run_holder(&c, "a"), Some(std::process::id()));
+        assert_eq!(run_holder(&c, "b"), None);
+        drop(held);
+        assert!(
+            !c.run_lock_path("a").exists(),
+            "dropping the lock removes it"
+        );
+        assert_eq!(run_holder(&c, "a"), None);
+
+        // Another live process holds b: skipped, and its lock is left as it was.
+        let mut other = std::process::Command::new("sleep")
+            .arg("30")
+            .spawn()
+            .unwrap();
+        let theirs = format!("{{\"pid\":{},\"run\":\"b\"}}", other.id());
+        place(&c, "b", &theirs);
+        assert!(lock_run(&c, "b").unwrap().is_none());
+        assert_eq!(run_holder(&c, "b"), Some(other.id()));
+        assert_eq!(
+            std::fs::read_to_string(c.run_lock_path("b")).unwrap(),
+            theirs
+        );
+
+        // Once it is dead, its lock is stale and taken over.
+        other.kill().unwrap();
+        other.wait().unwrap();
+        assert_eq!(run_holder(&c, "b"), None);
+        let mine = lock_run(&c, "b")
+            .unwrap()
+            .expect("a dead holder's lock is taken over");
+        assert_eq!(run_holder(&c, "b"), Some(std::process::id()));
+        drop(mine);
+
+        // A lock that does not parse is stale too.
+        place(&c, "a", "not json");
+        assert!(lock_run(&c, "a").unwrap().is_some());
+    }
+
+    #[test]
+    fn a_live_legacy_campaign_lock_holds_only_the_run_it_names() {
+        let dir = tempfile::tempdir().unwrap();
+        let c = campaign(dir.path());
+        std::fs::create_dir_all(&c.dir).unwrap();
+        let mut old = std::process::Command::new("sleep")
+            .arg("30")
+            .spawn()
+            .unwrap();
+        #[allow(clippy::disallowed_methods)] // an older binary's lock, written as it did
+        std::fs::write(
+            c.legacy_lock_path(),
+            format!("{{\"pid\":{},\"run\":\"a\"}}", old.id()),
+        )
+        .unwrap();
+        assert_eq!(run_holder(&c, "a"), Some(old.id()));
+        assert!(lock_run(&c, "a").unwrap().is_none());
+        assert!(lock_run(&c, "b").unwrap().is_some());
+        old.kill().unwrap();
+        old.wait().unwrap();
+        assert!(lock_run(&c, "a").unwrap().is_some());
     }
 }

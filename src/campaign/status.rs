@@ -1,6 +1,6 @@
 //! The state of every run of a campaign, read from its run folders: done (a final evaluation in
-//! `summary.json`), running (the campaign's lock names it and its process is alive), stopped (a
-//! run folder, not done, not running), not started. With progress, measured rate and an ETA.
+//! `summary.json`), running (a live process holds its run lock), stopped (a run folder, not
+//! done, not running), not started. With progress, measured rate and an ETA.
 //!
 //! Rates: a run with learner metrics uses the mean `updates_per_s` of its last few metric lines
 //! (the learner's own rate); a run without takes the wall-clock rate (learner steps per wall
@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use super::{Attempts, Campaign, PlannedRun, lock_holder};
+use super::{Attempts, Campaign, PlannedRun, run_holder};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -54,6 +54,8 @@ pub struct RunStatus {
     pub last_ending: Option<String>,
     /// The newest complete learner checkpoint's step (where a resume starts).
     pub checkpoint_step: Option<u64>,
+    /// The process running it, if one is.
+    pub runner_pid: Option<u32>,
 }
 
 /// The whole campaign's status.
@@ -61,8 +63,8 @@ pub struct RunStatus {
 pub struct CampaignStatus {
     pub campaign: String,
     pub dir: PathBuf,
-    /// The process running the campaign, if one is.
-    pub runner_pid: Option<u32>,
+    /// The processes running its runs (one per run at most; several share a campaign).
+    pub runner_pids: Vec<u32>,
     pub runs: Vec<RunStatus>,
     pub done: usize,
     /// Seconds until every run is done (sum of the runs' ETAs); none if any is unknown.
@@ -101,12 +103,7 @@ fn learner_progress(dir: &Path) -> (Option<u64>, Option<f64>) {
 
 /// Reads the status of every run.
 pub fn status(c: &Campaign) -> CampaignStatus {
-    let holder = lock_holder(c);
-    let mut runs: Vec<RunStatus> = c
-        .runs
-        .iter()
-        .map(|r| one(c, r, holder.as_ref().and_then(|l| l.run.as_deref())))
-        .collect();
+    let mut runs: Vec<RunStatus> = c.runs.iter().map(|r| one(c, r)).collect();
     // Wall-clock rates of finished runs, for runs that have none of their own.
     let finished: Vec<(&PlannedRun, f64)> = c
         .runs
@@ -152,21 +149,27 @@ pub fn status(c: &Campaign) -> CampaignStatus {
     CampaignStatus {
         campaign: c.name.clone(),
         dir: c.dir.clone(),
-        runner_pid: holder.map(|l| l.pid),
+        runner_pids: {
+            let mut p: Vec<u32> = runs.iter().filter_map(|r| r.runner_pid).collect();
+            p.sort_unstable();
+            p.dedup();
+            p
+        },
         done: runs.iter().filter(|r| r.state == RunState::Done).count(),
         runs: std::mem::take(&mut runs),
         eta_s,
     }
 }
 
-fn one(c: &Campaign, r: &PlannedRun, running: Option<&str>) -> RunStatus {
+fn one(c: &Campaign, r: &PlannedRun) -> RunStatus {
     let dir = r.dir();
+    let runner_pid = run_holder(c, &r.name);
     let attempts = Attempts::read(&c.attempts_path(&r.name));
     let (step, rate) = learner_progress(&dir);
     let done = finished_step(&dir);
     let state = if done.is_some() {
         RunState::Done
-    } else if running == Some(r.name.as_str()) {
+    } else if runner_pid.is_some() {
         RunState::Running
     } else if dir.join("config.toml").is_file() {
         RunState::Stopped
@@ -189,6 +192,7 @@ fn one(c: &Campaign, r: &PlannedRun, running: Option<&str>) -> RunStatus {
         attempts: attempts.attempts.len(),
         last_ending: attempts.attempts.last().and_then(|a| a.ending.clone()),
         checkpoint_step,
+        runner_pid,
         dir,
     }
 }
@@ -215,9 +219,13 @@ impl CampaignStatus {
             self.dir.display(),
             self.done,
             self.runs.len(),
-            match self.runner_pid {
-                Some(p) => format!(", being run by process {p}"),
-                None => String::new(),
+            match self.runner_pids.as_slice() {
+                [] => String::new(),
+                [p] => format!(", being run by process {p}"),
+                ps => format!(
+                    ", being run by processes {}",
+                    ps.iter().map(u32::to_string).collect::<Vec<_>>().join(", ")
+                ),
             }
         );
         s += &format!(
@@ -238,12 +246,17 @@ impl CampaignStatus {
                         .map(|e| format!("; last attempt {e}"))
                         .unwrap_or_default()
                 ),
-                _ => r
-                    .rate_source
-                    .as_deref()
-                    .filter(|s| *s != "this run")
-                    .map(|s| format!("rate from {s}"))
-                    .unwrap_or_default(),
+                _ => [
+                    r.runner_pid.map(|p| format!("process {p}")),
+                    r.rate_source
+                        .as_deref()
+                        .filter(|s| *s != "this run")
+                        .map(|s| format!("rate from {s}")),
+                ]
+                .into_iter()
+                .flatten()
+                .collect::<Vec<_>>()
+                .join("; "),
             };
             s += &format!(
                 "{:<28} {:<12} {:>19} {:>10} {:>10} {:>10}  {}\n",

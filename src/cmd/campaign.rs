@@ -28,7 +28,8 @@ pub struct CampaignArgs {
 
 #[derive(Subcommand, Debug)]
 pub enum CampaignCommand {
-    /// Run every run of a campaign file one after another; skip finished runs, resume stopped ones.
+    /// Run every run of a campaign file one after another; skip finished runs, resume stopped ones
+    /// (start it once per core: the processes share out the runs).
     Run(RunArgs),
     /// Which runs are done, running, stopped or not started, with ETAs.
     Status(StatusArgs),
@@ -47,12 +48,17 @@ its newest learner checkpoint and the replay server's newest checkpoint (`hwr cl
 Run folders live in $HWR_RUNS/<campaign>/<run> (default ~/.cache/hwr/runs), outside the
 checkout. Run it from the checkout's root (config paths are relative to it).
 
+Several processes may run one campaign at once (one per core: a run's learner uses one): each
+run is locked by the process running it (<campaign folder>/.locks/<run>.lock), and the others
+skip it and take the next. A lock whose process died is taken over.
+
 Ctrl-C/SIGTERM stops the current run's cluster gracefully (final checkpoints) and the campaign;
 run the same command again to continue. Exit status: 0 every run done, 1 a run failed (or bad
 input), 130 stopped on request.
 
 Example:
   hwr campaign run campaigns/report.toml
+  hwr campaign run campaigns/report.toml   # a second one, on the second core
   hwr campaign status campaigns/report.toml")]
 pub struct RunArgs {
     /// The campaign file (campaigns/*.toml).
@@ -231,12 +237,26 @@ fn run_campaign(args: RunArgs) -> anyhow::Result<()> {
         }
     }
     std::fs::create_dir_all(&c.dir).with_context(|| format!("creating {}", c.dir.display()))?;
-    campaign::take_lock(&c, None)?;
-    let result = run_all(&c, &args);
-    campaign::release_lock(&c);
-    match result? {
+    match run_all(&c, &args)? {
         Ended::Completed => {
-            eprintln!("campaign {}: every run is done", c.name);
+            let elsewhere: Vec<String> = c
+                .runs
+                .iter()
+                .filter(|r| args.only.is_empty() || args.only.contains(&r.name))
+                .filter(|r| campaign::status::finished_step(&r.dir()).is_none())
+                .filter_map(|r| {
+                    campaign::run_holder(&c, &r.name).map(|p| format!("{} (process {p})", r.name))
+                })
+                .collect();
+            if elsewhere.is_empty() {
+                eprintln!("campaign {}: every run is done", c.name);
+            } else {
+                eprintln!(
+                    "campaign {}: nothing left for this process; still running elsewhere: {}",
+                    c.name,
+                    elsewhere.join(", ")
+                );
+            }
             Ok(())
         }
         Ended::Stopped { code } => {
@@ -272,6 +292,17 @@ fn run_all(c: &Campaign, args: &RunArgs) -> anyhow::Result<Ended> {
             }
             continue;
         }
+        let Some(_lock) = campaign::lock_run(c, &run.name)? else {
+            let by = campaign::run_holder(c, &run.name)
+                .map(|p| format!(" by process {p}"))
+                .unwrap_or_default();
+            eprintln!("run {}: being run{by}; skipped", run.name);
+            continue;
+        };
+        // Another process may have finished it between the check above and the lock.
+        if campaign::status::finished_step(&dir).is_some() {
+            continue;
+        }
         let checkpoint = hwr::rundir::learner_checkpoint(&dir)?;
         let attempts_path = c.attempts_path(&run.name);
         let mut attempts = match checkpoint {
@@ -285,7 +316,6 @@ fn run_all(c: &Campaign, args: &RunArgs) -> anyhow::Result<Ended> {
             ending: None,
         });
         hwr::files::write_json(&attempts_path, &attempts)?;
-        campaign::take_lock(c, Some(&run.name))?;
         let cfg_path = configs.join(format!("{}.toml", run.name));
         hwr::files::write_bytes(&cfg_path, run.config.to_toml().as_bytes())?;
         match &checkpoint {
@@ -316,7 +346,6 @@ fn run_all(c: &Campaign, args: &RunArgs) -> anyhow::Result<Ended> {
             });
         }
         hwr::files::write_json(&attempts_path, &attempts)?;
-        campaign::take_lock(c, None)?;
         match ended.with_context(|| format!("run {} of campaign {}", run.name, c.name))? {
             Ended::Completed => {
                 let out = campaign::results::export(c, run, &args.results)?;
@@ -340,7 +369,7 @@ fn status(args: StatusArgs) -> anyhow::Result<()> {
         return crate::cmd::print_json(&s);
     }
     print!("{}", s.table());
-    if s.runs.iter().any(|r| r.state == RunState::Stopped) && s.runner_pid.is_none() {
+    if s.runs.iter().any(|r| r.state == RunState::Stopped) && s.runner_pids.is_empty() {
         println!("continue with: hwr campaign run {}", args.file.display());
     }
     Ok(())

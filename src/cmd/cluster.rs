@@ -57,8 +57,7 @@ use deploy::{
 };
 use hwr::ExperimentConfig;
 use hwr::system::{ReplaySummary, progress_line};
-use proto::learner::v1::LearnerStatus;
-use proto::learner::v1::learner_client::LearnerClient;
+use learner_client::{LearnerClient, LearnerStatus};
 use proto::replay::TableInfo;
 use replay_client::ReplayClient;
 use replay_server::config::parse_duration;
@@ -643,11 +642,7 @@ async fn progress_loop(
     let mut last_log = Instant::now();
     loop {
         tick.tick().await;
-        let status = learner
-            .get_status(proto::learner::v1::GetStatusRequest {})
-            .await
-            .map(|r| r.into_inner())
-            .ok();
+        let status = learner.status().await.ok();
         let tables = replay.info(None).await.ok();
         if let Some(t) = &tables {
             let real: u64 = t.iter().map(|t| t.inserted_real).sum();

@@ -29,8 +29,7 @@ use clap::Args;
 use env::Level;
 use hwr::ExperimentConfig;
 use hwr::files::{write_bytes, write_json};
-use proto::learner::v1::learner_client::LearnerClient;
-use proto::learner::v1::learner_server::LearnerServer;
+use learner_client::LearnerClient;
 use replay_client::ReplayClient;
 use replay_server::config::parse_duration;
 use serde::Serialize;
@@ -145,12 +144,6 @@ async fn connect_peer(
     transport::connect(Target::url(url), security, opts)
         .await
         .with_context(|| format!("{what} {url}"))
-}
-
-fn learner_client(ch: AuthChannel) -> LearnerClient<AuthChannel> {
-    LearnerClient::new(ch)
-        .max_decoding_message_size(learner::service::MAX_MESSAGE_BYTES)
-        .max_encoding_message_size(learner::service::MAX_MESSAGE_BYTES)
 }
 
 pub(crate) fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
@@ -299,10 +292,8 @@ pub fn run_learner(args: LearnerArgs) -> anyhow::Result<()> {
 
         let state = learner::LearnerState::new()
             .with_levels(cfg.eval.levels.iter().map(|l| l.name()));
-        let svc = LearnerServer::new(learner::LearnerService::new(state.clone()))
-            .max_decoding_message_size(learner::service::MAX_MESSAGE_BYTES)
-            .max_encoding_message_size(learner::service::MAX_MESSAGE_BYTES);
-        reporter.set_serving::<LearnerServer<learner::LearnerService>>().await;
+        let svc = learner::service::server(state.clone());
+        reporter.set_serving::<learner::service::Server>().await;
         let routes = Routes::new(health).add_service(svc);
         let (serve_stop_tx, serve_stop_rx) = watch::channel(false);
         let server = tokio::spawn({
@@ -485,7 +476,7 @@ pub fn run_actor(args: ActorArgs) -> anyhow::Result<()> {
                 seed,
                 cae: encoder,
                 replay: ReplayClient::new(replay),
-                learner: learner_client(learner),
+                learner: LearnerClient::new(learner),
                 progress: Some(progress),
             },
             transport::triggered(stop.clone()),
@@ -698,7 +689,7 @@ pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
             cfg.eval.clone(),
             cfg.world.clone(),
             encoder,
-            learner_client(learner),
+            LearnerClient::new(learner),
             dir.clone(),
             transport::triggered(stop.clone()),
         )
@@ -974,13 +965,10 @@ pub fn run_status(args: StatusArgs) -> anyhow::Result<()> {
         }
         if let Some(url) = &args.learner {
             let ch = connect_peer("--learner", url, &sec, &args.connect).await?;
-            let mut req = tonic::Request::new(proto::learner::v1::GetStatusRequest {});
-            req.set_timeout(Duration::from_secs(10));
-            let s = learner_client(ch)
-                .get_status(req)
+            let s = LearnerClient::new(ch)
+                .status()
                 .await
-                .with_context(|| format!("GetStatus from {url}"))?
-                .into_inner();
+                .with_context(|| format!("GetStatus from {url}"))?;
             out.learner = Some(LearnerOut {
                 learner_step: s.learner_step,
                 target_updates: s.target_updates,
