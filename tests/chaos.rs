@@ -91,6 +91,14 @@ rate_limiter = {{ samples_per_insert = 32.0, min_size_to_sample = 500 }}
 /// A small deterministic generator for the kill points (xorshift64*).
 struct Rng(u64);
 impl Rng {
+    /// Seeds through splitmix64, so that neighbouring seeds (run i of `HWR_CHAOS_RUNS` takes
+    /// base + i) give unrelated kill points; the state is never 0.
+    fn new(seed: u64) -> Rng {
+        let mut z = seed.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        Rng((z ^ (z >> 31)) | 1)
+    }
     fn below(&mut self, n: u64) -> u64 {
         self.0 ^= self.0 >> 12;
         self.0 ^= self.0 << 25;
@@ -267,7 +275,7 @@ fn processes_mentioning(needle: &str) -> Vec<(u32, String)> {
 
 /// One chaos run; returns the restarts each role saw.
 fn chaos_run(dir: &Path, cae: &Path, seed: u64) -> Vec<(String, u64)> {
-    let mut rng = Rng(seed | 1);
+    let mut rng = Rng::new(seed);
     let config = write_config(dir, cae);
     let runs = dir.join("runs");
     let run = runs.join("chaos");
