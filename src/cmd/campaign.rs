@@ -283,15 +283,7 @@ fn run_all(c: &Campaign, args: &RunArgs) -> anyhow::Result<Ended> {
         }
         let dir = run.dir();
         let results_dir = campaign::results::run_results_dir(&args.results, &c.name, &run.name);
-        if campaign::status::finished_step(&dir).is_some() {
-            if !results_dir.join(campaign::results::SUMMARY).is_file() {
-                let out = campaign::results::export(c, run, &args.results)?;
-                eprintln!("run {} was done; exported to {}", run.name, out.display());
-            } else {
-                eprintln!("run {}: done", run.name);
-            }
-            continue;
-        }
+        // Locked first, so that whether it is done is read once, by its only runner.
         let Some(_lock) = campaign::lock_run(c, &run.name)? else {
             let by = campaign::run_holder(c, &run.name)
                 .map(|p| format!(" by process {p}"))
@@ -299,8 +291,13 @@ fn run_all(c: &Campaign, args: &RunArgs) -> anyhow::Result<Ended> {
             eprintln!("run {}: being run{by}; skipped", run.name);
             continue;
         };
-        // Another process may have finished it between the check above and the lock.
         if campaign::status::finished_step(&dir).is_some() {
+            if !results_dir.join(campaign::results::SUMMARY).is_file() {
+                let out = campaign::results::export(c, run, &args.results)?;
+                eprintln!("run {} was done; exported to {}", run.name, out.display());
+            } else {
+                eprintln!("run {}: done", run.name);
+            }
             continue;
         }
         let checkpoint = hwr::rundir::learner_checkpoint(&dir)?;
