@@ -9,6 +9,8 @@
 //! - [`rundir`]: a run folder's checkpoints and what resuming a stopped run in it means.
 //! - [`system`]: [`system::train`], replay-server, learner, actors and evaluator as tasks of one
 //!   process, speaking gRPC over in-memory connections; the run folder and `summary.json`.
+//! - [`summary`]: `summary.json`, one schema for `hwr train`, `hwr cluster up` and the
+//!   evaluator.
 //! - [`tuning`]: what each role uses (threads, OpenMP environment, precision), for the cluster,
 //!   `hwr doctor` and the benches.
 //! - [`bench_system`]: `hwr bench system`'s window after the warm-up and CPU shares from `/proc`.
@@ -21,6 +23,7 @@ pub mod config;
 pub mod files;
 pub mod peer;
 pub mod rundir;
+pub mod summary;
 pub mod system;
 pub mod tuning;
 

@@ -9,23 +9,23 @@
 //! runs/<name>/config.toml         the configuration used
 //! runs/<name>/learner/            metrics.jsonl, checkpoints/step-…/
 //! runs/<name>/evaluations.jsonl   one evaluation per line (the learning curve; the last is final)
-//! runs/<name>/summary.json        TrainSummary
+//! runs/<name>/summary.json        crate::summary::RunSummary (no cluster section)
 //! ```
 
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use actor::{ActorSummary, Evaluation, SharedEncoder, runtime::ActorProgress};
+use actor::{Evaluation, SharedEncoder, runtime::ActorProgress};
 use learner::{LearnerState, LearnerSummary};
 use learner_client::{EvaluationReport, LearnerClient};
 use replay_client::ReplayClient;
 use replay_server::ReplayServer;
-use serde::Serialize;
 use tokio::sync::{mpsc, watch};
 use transport::{ClientSecurity, ConnectOptions, Listen, ServerSecurity, Target};
 
 use crate::config::ExperimentConfig;
+use crate::summary::{FinalEvaluation, RunSummary, RunTotals, SUMMARY_FILE};
 
 /// How a run failed.
 #[derive(Debug, thiserror::Error)]
@@ -86,50 +86,6 @@ impl std::fmt::Debug for SystemHandles {
     }
 }
 
-/// The replay table's counters at the end of a run.
-#[derive(Clone, Debug, Serialize)]
-pub struct ReplaySummary {
-    pub table: String,
-    pub size: u64,
-    pub inserted_real: u64,
-    pub inserted_hindsight: u64,
-    pub sampled: u64,
-    /// sampled / inserted_real: the learning-to-acting ratio the rate limiter held.
-    pub samples_per_real_insert: f64,
-    pub insert_blocked_s: f64,
-    pub sample_blocked_s: f64,
-}
-
-/// What `summary.json` holds.
-#[derive(Clone, Debug, Serialize)]
-pub struct TrainSummary {
-    pub name: String,
-    pub run_dir: PathBuf,
-    pub wall_s: f64,
-    pub env_steps: u64,
-    pub env_steps_per_s: f64,
-    pub updates_per_s: f64,
-    pub learner: LearnerSummary,
-    pub actors: Vec<ActorSummary>,
-    pub replay: Vec<ReplaySummary>,
-    pub evaluation: Evaluation,
-}
-
-impl ReplaySummary {
-    pub fn from_info(t: &proto::replay::TableInfo) -> Self {
-        ReplaySummary {
-            table: t.name.clone(),
-            size: t.size,
-            inserted_real: t.inserted_real,
-            inserted_hindsight: t.inserted_hindsight,
-            sampled: t.sampled,
-            samples_per_real_insert: t.sampled as f64 / (t.inserted_real.max(1)) as f64,
-            insert_blocked_s: t.insert_blocked_seconds,
-            sample_blocked_s: t.sample_blocked_seconds,
-        }
-    }
-}
-
 fn io<'a>(
     op: &'static str,
     path: &'a std::path::Path,
@@ -146,7 +102,7 @@ pub async fn train(
     cfg: &ExperimentConfig,
     encoder: SharedEncoder,
     opts: TrainOptions,
-) -> Result<TrainSummary, SystemError> {
+) -> Result<RunSummary, SystemError> {
     let started = Instant::now();
     let run_dir = cfg.run_dir();
     std::fs::create_dir_all(&run_dir).map_err(io("create", &run_dir))?;
@@ -265,6 +221,7 @@ pub async fn train(
 
     // The evaluator.
     let (eval_stop_tx, eval_stop_rx) = watch::channel(false);
+    let eval_started = Instant::now();
     let mut eval_task = {
         let (ecfg, world, enc, dir) = (
             cfg.eval.clone(),
@@ -348,8 +305,7 @@ pub async fn train(
         }
     }
     progress_task.abort();
-    let replay_info: Vec<ReplaySummary> =
-        replay.info().iter().map(ReplaySummary::from_info).collect();
+    let tables = replay.info();
     state.close_streams();
     let _ = servers_tx.send(true);
     if let Err(e) = replay.shutdown().await {
@@ -360,22 +316,22 @@ pub async fn train(
 
     let evaluation = outcome?;
     let learner = learner_summary.ok_or(SystemError::Task("learner", "no summary".into()))?;
-    let wall_s = started.elapsed().as_secs_f64();
-    let env_steps: u64 = actors.iter().map(|a| a.stats.env_steps).sum();
-    let summary = TrainSummary {
-        name: cfg.name.clone(),
-        run_dir: run_dir.clone(),
-        wall_s,
-        env_steps,
-        env_steps_per_s: env_steps as f64 / wall_s.max(1e-9),
-        updates_per_s: learner.updates_per_s,
-        learner,
-        actors,
-        replay: replay_info,
-        evaluation,
+    let summary = RunSummary {
+        final_evaluation: FinalEvaluation::new(
+            &cfg.name,
+            evaluation,
+            eval_started.elapsed().as_secs_f64(),
+        ),
+        totals: RunTotals::new(
+            run_dir.clone(),
+            started.elapsed().as_secs_f64(),
+            Some(learner),
+            actors,
+            &tables,
+        ),
+        cluster: None,
     };
-    let path = run_dir.join("summary.json");
-    crate::files::write_json(&path, &summary)?;
+    crate::files::write_json(&run_dir.join(SUMMARY_FILE), &summary)?;
     Ok(summary)
 }
 

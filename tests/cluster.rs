@@ -276,11 +276,11 @@ fn a_tiny_run_completes_with_a_summary_survives_an_actor_crash_and_leaves_no_pro
         summary["learner_step"].as_u64().unwrap_or(0) >= TINY_UPDATES,
         "{summary}"
     );
-    let cl = &summary["cluster"];
     assert!(
-        cl["env_steps"].as_u64().unwrap_or(0) >= 500,
-        "fewer env steps than the warm-up: {cl}"
+        summary["env_steps"].as_u64().unwrap_or(0) >= 500,
+        "fewer env steps than the warm-up: {summary}"
     );
+    let cl = &summary["cluster"];
     let roles = cl["roles"].as_array().expect("roles");
     let names: Vec<&str> = roles.iter().filter_map(|r| r["name"].as_str()).collect();
     assert_eq!(

@@ -41,27 +41,32 @@ async fn empty_workspace_with_sl_reaches_95_percent() {
     let s = train(&cfg, encoder(), TrainOptions::default())
         .await
         .expect("training runs");
-    eprintln!("{}", s.evaluation.table());
+    let (fe, t) = (&s.final_evaluation, &s.totals);
+    let learner = t
+        .learner
+        .as_ref()
+        .expect("hwr train records the learner's summary");
+    eprintln!("{}", fe.table);
     eprintln!(
         "wall {:.1} s, {} updates, {:.0} updates/s, {} env steps",
-        s.wall_s, s.learner.learner_step, s.updates_per_s, s.env_steps
+        t.wall_s, learner.learner_step, learner.updates_per_s, t.env_steps
     );
-    let empty = &s.evaluation.levels[0];
+    let empty = &fe.evaluation.levels[0];
     assert_eq!(empty.level, env::Level::Empty);
     assert_eq!(empty.episodes, cfg.eval.episodes);
     assert!(empty.success >= 0.95, "success {:.3} < 0.95", empty.success);
-    assert_eq!(s.learner.learner_step, cfg.learner.total_updates);
+    assert_eq!(learner.learner_step, cfg.learner.total_updates);
 
     // Weights reached every actor.
-    assert_eq!(s.actors.len(), cfg.actors);
-    for a in &s.actors {
+    assert_eq!(t.actors.len(), cfg.actors);
+    for a in &t.actors {
         assert!(a.weights_version >= 1, "actor {} never got weights", a.id);
         assert!(a.stats.relabeled > 0, "actor {} relabeled nothing", a.id);
     }
     // Backpressure: the replay server's own counters show the configured ratio of learning to
     // acting. With diff = real inserts x samples_per_insert - samples, the rate limiter keeps
     // diff within its error buffer (plus at most one insert batch) of the warm-up offset.
-    let t = &s.replay[0];
+    let t = &t.replay[0];
     let rl = &cfg.replay.tables[0].rate_limiter;
     let spi = rl.samples_per_insert;
     let diff = t.inserted_real as f64 * spi - t.sampled as f64;
@@ -253,8 +258,9 @@ async fn medium_ct_beats_the_untrained_policy() {
         .await
         .expect("training runs");
     eprintln!("untrained: medium success {:.3}", before.success);
-    eprintln!("{}", s.evaluation.table());
+    eprintln!("{}", s.final_evaluation.table);
     let after = s
+        .final_evaluation
         .evaluation
         .levels
         .iter()

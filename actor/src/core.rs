@@ -10,7 +10,7 @@ use proto::replay::TransitionBatch;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::config::{ActorConfig, RelabeledLatent};
 use crate::latent::Latents;
@@ -32,7 +32,7 @@ pub struct EpisodeRecord {
 }
 
 /// Counters of one actor.
-#[derive(Clone, Debug, Default, Serialize)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct ActorStats {
     /// Real environment steps.
     pub env_steps: u64,

@@ -9,7 +9,7 @@ use learner_client::{LearnerClient, Weights};
 use model::Policy;
 use proto::replay::TransitionBatch;
 use replay_client::{InsertStream, ReplayClient};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use tokio::sync::{mpsc, watch};
 use transport::{Backoff, BackoffConfig};
 
@@ -23,7 +23,7 @@ use crate::weights::watch_weights;
 const FLUSH_ON_SHUTDOWN: Duration = Duration::from_secs(2);
 
 /// How an actor run ended.
-#[derive(Clone, Debug, Default, Serialize)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct ActorSummary {
     pub id: u64,
     pub stats: ActorStats,

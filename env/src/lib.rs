@@ -1,7 +1,8 @@
 //! The point-robot world: a 32×32 occupancy grid, a disk robot of radius 1, sparse rewards,
 //! workspace generators per level, and hindsight relabeling.
 //!
-//! Pure and deterministic given a seed: no tokio, no tonic, no I/O.
+//! Pure and deterministic given a seed: no tokio, no tonic, no I/O (only [`measure`]'s speed
+//! benches read the clock).
 //!
 //! # Layout
 //! - [`grid`]: [`Grid`] (32×32 bit rows, `grid[y][x]`, `Copy`/`Hash`; `to_bytes`/`to_f32` give it
@@ -24,6 +25,10 @@
 //! - [`relabel`]: [`Strategy`] (`none`, `ct`, `ct+zigzag-filter`, `rp`, `rp+zigzag-filter`, `sl`),
 //!   [`relabel()`]`(episode, strategy, rng) -> Result<Episode, `[`Skip`]`>`.
 //!
+//! - [`measure`]: measurements over many episodes: [`measure::level_stats`],
+//!   [`measure::RelabelCounts`], and the speed benches [`measure::bench_env`] and
+//!   [`measure::bench_relabel`] (one thread each).
+//!
 //! Seeding: a workspace is a function of its `u64` seed ([`Level::generate`]); buffers derive
 //! their workspace seeds from one `u64`; episodes and relabeling take any `rand::Rng` (the
 //! commands use `rand_chacha::ChaCha8Rng`).
@@ -31,6 +36,7 @@
 pub mod episode;
 pub mod grid;
 pub mod level;
+pub mod measure;
 pub mod relabel;
 pub mod world;
 

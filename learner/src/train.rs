@@ -48,7 +48,7 @@ pub struct RunOptions {
 }
 
 /// How a learner run ended.
-#[derive(Clone, Debug, serde::Serialize)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct LearnerSummary {
     pub learner_step: u64,
     pub weights_version: u64,

@@ -155,8 +155,10 @@ pub fn read(dir: &Path) -> Result<RunResult, CampaignError> {
         #[serde(default)]
         stats: Stats,
     }
+    /// Before `hwr::summary` (2026-12-17), `hwr cluster up` kept the actors' summaries in
+    /// `cluster.actor_summaries`; the results committed then still do.
     #[derive(Deserialize, Default)]
-    struct Cluster {
+    struct LegacyCluster {
         #[serde(default)]
         actor_summaries: Vec<Actor>,
     }
@@ -166,7 +168,9 @@ pub fn read(dir: &Path) -> Result<RunResult, CampaignError> {
         evaluation: actor::Evaluation,
         campaign: CampaignSection,
         #[serde(default)]
-        cluster: Cluster,
+        actors: Vec<Actor>,
+        #[serde(default)]
+        cluster: LegacyCluster,
     }
     let p = dir.join(SUMMARY);
     let s: Summary = serde_json::from_slice(&std::fs::read(&p).map_err(io("read", &p))?)
@@ -183,7 +187,7 @@ pub fn read(dir: &Path) -> Result<RunResult, CampaignError> {
         })
         .collect::<Result<Vec<actor::Evaluation>, _>>()?;
     let mut train_outcomes = std::collections::BTreeMap::new();
-    for a in &s.cluster.actor_summaries {
+    for a in s.actors.iter().chain(&s.cluster.actor_summaries) {
         for (k, v) in &a.stats.outcomes {
             *train_outcomes.entry(k.clone()).or_default() += v;
         }
@@ -198,4 +202,36 @@ pub fn read(dir: &Path) -> Result<RunResult, CampaignError> {
         config,
         curve,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A committed result from before `hwr::summary` keeps the actors in
+    /// `cluster.actor_summaries`; today's keep them in `actors`. Both give the same outcomes.
+    #[test]
+    fn reads_training_outcomes_from_either_summary_layout() {
+        let legacy = Path::new(env!("CARGO_MANIFEST_DIR")).join("results/quick/bend-block-seed0");
+        let old = read(&legacy).expect("a committed result reads");
+        assert!(
+            !old.train_outcomes.is_empty(),
+            "the legacy layout has outcomes"
+        );
+
+        let dir = tempfile::tempdir().unwrap();
+        for f in [CONFIG, CURVE] {
+            std::fs::copy(legacy.join(f), dir.path().join(f)).unwrap();
+        }
+        let mut s: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(legacy.join(SUMMARY)).unwrap()).unwrap();
+        let actors = s["cluster"]["actor_summaries"].take();
+        assert!(actors.as_array().is_some_and(|a| !a.is_empty()));
+        s["actors"] = actors;
+        s.as_object_mut().unwrap().remove("cluster");
+        crate::files::write_json(&dir.path().join(SUMMARY), &s).unwrap();
+        let new = read(dir.path()).expect("today's layout reads");
+        assert_eq!(new.train_outcomes, old.train_outcomes);
+        assert_eq!(new.learner_step, old.learner_step);
+    }
 }

@@ -5,7 +5,8 @@
 //! Layout: [`ClusterUpArgs`] → [`up`]: prepare the run folder, build the role specs (three stages:
 //! replay-server; learner; evaluator + actors, each waited on through gRPC health), run the
 //! supervisor beside a progress task that polls the learner's `GetStatus` and the replay server's
-//! `Info`, then write `summary.json` ([`ClusterSummary`]) and print the table.
+//! `Info`, then write `summary.json` (`hwr::summary::RunSummary` with its cluster section) and print
+//! the table.
 //!
 //! How the run ends: the evaluator exits 0 after the final evaluation (it has written
 //! `summary.json`); the supervisor then stops every role (SIGTERM, grace, SIGKILL; actors and
@@ -36,7 +37,8 @@
 //! runs/<name>/replay/            the replay server's checkpoints and write-ahead log
 //! runs/<name>/evaluations.jsonl  the learning curve (the evaluator)
 //! runs/<name>/evaluation.txt     the final table (the evaluator)
-//! runs/<name>/summary.json       ClusterSummary (the evaluator's RunSummary, completed here)
+//! runs/<name>/summary.json       hwr::summary::RunSummary (the evaluator's FinalEvaluation, completed here)
+//! runs/<name>/cluster.json       hwr::summary::UnfinishedRun, when the run ended without a final evaluation
 //! ```
 //! A previous run folder of the same name is moved to `<name>.previous` first, unless `--resume`:
 //! then the folder is kept, the learner continues from its newest complete checkpoint
@@ -50,20 +52,25 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use actor::ActorSummary;
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 use deploy::{
     BackoffConfig, CleanExit, Ending, RoleSpec, Supervisor, SupervisorConfig, free_loopback_addr,
 };
 use hwr::ExperimentConfig;
-use hwr::system::{ReplaySummary, progress_line};
+use hwr::summary::{
+    ClusterSection, FinalEvaluation, RoleSummary, RunSummary, RunTotals, SUMMARY_FILE,
+    UNFINISHED_FILE, UnfinishedRun,
+};
+use hwr::system::progress_line;
+use learner::LearnerSummary;
 use learner_client::{LearnerClient, LearnerStatus};
 use proto::replay::TableInfo;
 use replay_client::ReplayClient;
 use replay_server::config::parse_duration;
-use serde::Serialize;
 
-use crate::cmd::roles::{RunSummary, SUMMARY_FILE, runtime};
+use crate::cmd::roles::runtime;
 use hwr::files::write_json;
 
 /// `hwr cluster …`
@@ -206,36 +213,6 @@ pub fn run(args: ClusterArgs) -> anyhow::Result<()> {
 pub(crate) struct Observer {
     pub stop: tokio::sync::watch::Receiver<bool>,
     pub seen: Arc<Mutex<Seen>>,
-}
-
-/// One role in `summary.json`.
-#[derive(Debug, Serialize)]
-pub struct RoleSummary {
-    pub name: String,
-    pub log: PathBuf,
-    pub restarts: u32,
-    pub last_pid: Option<u32>,
-    /// How its last process exited ("exit status 0", "killed by SIGKILL", …).
-    pub exit: Option<String>,
-}
-
-/// The `cluster` section of `summary.json`.
-#[derive(Debug, Serialize)]
-pub struct ClusterSummary {
-    pub wall_s: f64,
-    /// Start of the first role to all roles healthy.
-    pub startup_s: Option<f64>,
-    pub actors: usize,
-    pub ending: String,
-    /// Real env steps (transitions the replay server counted as real inserts).
-    pub env_steps: u64,
-    pub env_steps_per_s: f64,
-    pub updates_per_s: Option<f64>,
-    /// The replay tables, as last polled (at most about a second before the end).
-    pub replay: Vec<ReplaySummary>,
-    pub learner: Option<serde_json::Value>,
-    pub actor_summaries: Vec<serde_json::Value>,
-    pub roles: Vec<RoleSummary>,
 }
 
 /// What the progress task saw last.
@@ -469,30 +446,26 @@ pub(crate) fn up_observed(
     let wall_s = started.elapsed().as_secs_f64();
     let seen = seen.lock().unwrap_or_else(|e| e.into_inner());
 
-    // Summary: the evaluator's RunSummary (if it got that far) plus what the cluster knows.
+    // Summary: the evaluator's FinalEvaluation (if it got that far) plus what the cluster knows.
     let summary_path = run_dir.join(SUMMARY_FILE);
-    let eval_summary: Option<RunSummary> = std::fs::read(&summary_path)
-        .ok()
-        .and_then(|b| serde_json::from_slice(&b).ok());
-    let env_steps: u64 = seen.tables.iter().map(|t| t.inserted_real).sum();
-    let read_json = |p: PathBuf| -> Option<serde_json::Value> {
+    let final_evaluation = FinalEvaluation::read(&run_dir);
+    fn read_json<T: serde::de::DeserializeOwned>(p: PathBuf) -> Option<T> {
         std::fs::read(p)
             .ok()
             .and_then(|b| serde_json::from_slice(&b).ok())
-    };
-    let cluster = ClusterSummary {
-        wall_s,
+    }
+    let learner: Option<LearnerSummary> = read_json(run_dir.join("learner").join("learner.json"));
+    let actors: Vec<ActorSummary> = (0..cfg.actors)
+        .filter_map(|i| read_json(run_dir.join("actors").join(format!("actor-{i}.json"))))
+        .collect();
+    let mut totals = RunTotals::new(run_dir.clone(), wall_s, learner, actors, &seen.tables);
+    if totals.updates_per_s.is_none() {
+        totals.updates_per_s = seen.status.as_ref().map(|s| s.updates_per_s);
+    }
+    let cluster = ClusterSection {
         startup_s: seen.all_healthy_at.map(|t| (t - started).as_secs_f64()),
         actors: cfg.actors,
         ending: outcome.ending.to_string(),
-        env_steps,
-        env_steps_per_s: env_steps as f64 / wall_s.max(1e-9),
-        updates_per_s: seen.status.as_ref().map(|s| s.updates_per_s),
-        replay: seen.tables.iter().map(ReplaySummary::from_info).collect(),
-        learner: read_json(run_dir.join("learner").join("learner.json")),
-        actor_summaries: (0..cfg.actors)
-            .filter_map(|i| read_json(run_dir.join("actors").join(format!("actor-{i}.json"))))
-            .collect(),
         roles: outcome
             .roles
             .iter()
@@ -508,7 +481,10 @@ pub(crate) fn up_observed(
     eprint!("{outcome}");
     if !outcome.success() {
         // Keep whatever the roles wrote; record how the run ended beside it.
-        write_json(&run_dir.join("cluster.json"), &cluster)?;
+        write_json(
+            &run_dir.join(UNFINISHED_FILE),
+            &UnfinishedRun { totals, cluster },
+        )?;
         let code = outcome.exit_code();
         if matches!(outcome.ending, Ending::ShutdownRequested) {
             eprintln!(
@@ -520,25 +496,33 @@ pub(crate) fn up_observed(
         // The ending names the failed role and its log ("failed: learner … ; see …/learner.log").
         bail!("the run {}", outcome.ending);
     }
-    let Some(mut summary) = eval_summary else {
-        write_json(&run_dir.join("cluster.json"), &cluster)?;
+    let Some(final_evaluation) = final_evaluation else {
+        write_json(
+            &run_dir.join(UNFINISHED_FILE),
+            &UnfinishedRun { totals, cluster },
+        )?;
         bail!(
             "the evaluator finished but {} is missing or unreadable; see {}",
             summary_path.display(),
             run_dir.join("logs").join("evaluator.log").display()
         );
     };
-    summary.cluster = Some(serde_json::to_value(&cluster)?);
+    let summary = RunSummary {
+        final_evaluation,
+        totals,
+        cluster: Some(cluster),
+    };
     write_json(&summary_path, &summary)?;
     if args.json {
         crate::cmd::print_json(&summary)?;
         return Ok(Ended::Completed);
     }
+    let (fe, t) = (&summary.final_evaluation, &summary.totals);
     println!(
         "final evaluation at learner step {} ({:.0} s, {} env steps, {:.0} env steps/s):",
-        summary.learner_step, wall_s, env_steps, cluster.env_steps_per_s
+        fe.learner_step, t.wall_s, t.env_steps, t.env_steps_per_s
     );
-    print!("{}", summary.table);
+    print!("{}", fe.table);
     println!("summary: {}", summary_path.display());
     Ok(Ended::Completed)
 }

@@ -8,7 +8,7 @@
 //! - one `run_*` function per role: load the experiment, connect the peers, serve (with an
 //!   optional plaintext health port for Kubernetes probes), run the library loop, stop on
 //!   SIGTERM/Ctrl-C;
-//! - [`RunSummary`], the `summary.json` the evaluator writes when the final evaluation is done.
+//! - the evaluator writes `summary.json` ([`FinalEvaluation`]) when the final evaluation is done.
 //!
 //! How a run ends (what `hwr cluster up` and the Kubernetes manifests rely on):
 //! - the learner does `learner.total_updates` updates, publishes its final weights, reports
@@ -29,6 +29,7 @@ use clap::Args;
 use env::Level;
 use hwr::ExperimentConfig;
 use hwr::files::{write_bytes, write_json};
+use hwr::summary::{FinalEvaluation, SUMMARY_FILE};
 use learner_client::LearnerClient;
 use replay_client::ReplayClient;
 use replay_server::config::parse_duration;
@@ -638,22 +639,6 @@ pub struct EvaluateArgs {
     pub json: bool,
 }
 
-/// `summary.json`: the final evaluation of a run. `hwr cluster up` adds its `cluster` section.
-#[derive(Debug, Clone, Serialize, serde::Deserialize)]
-pub struct RunSummary {
-    pub name: String,
-    pub learner_step: u64,
-    pub weights_version: u64,
-    /// The final evaluation (eval.episodes per level).
-    pub evaluation: actor::Evaluation,
-    /// The same, as the report's table.
-    pub table: String,
-    /// Seconds from the evaluator's start to the end of the final evaluation.
-    pub evaluator_elapsed_s: f64,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub cluster: Option<serde_json::Value>,
-}
-
 pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
     if args.checkpoint.is_some() || args.policy.is_some() {
         return offline(args);
@@ -703,16 +688,8 @@ pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
             tracing::info!("stopped before the final evaluation");
             return Ok(());
         };
-        let table = e.table();
-        let summary = RunSummary {
-            name: cfg.name.clone(),
-            learner_step: e.learner_step,
-            weights_version: e.weights_version,
-            table: table.clone(),
-            evaluation: e,
-            evaluator_elapsed_s: started.elapsed().as_secs_f64(),
-            cluster: None,
-        };
+        let summary = FinalEvaluation::new(&cfg.name, e, started.elapsed().as_secs_f64());
+        let table = summary.table.clone();
         write_json(&dir.join(SUMMARY_FILE), &summary)?;
         write_bytes(&dir.join("evaluation.txt"), table.as_bytes())?;
         tracing::info!(path = %dir.join(SUMMARY_FILE).display(), step = summary.learner_step, "final evaluation written");
@@ -720,9 +697,6 @@ pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
         Ok(())
     })
 }
-
-/// The summary file of a run folder.
-pub const SUMMARY_FILE: &str = "summary.json";
 
 /// A checkpoint folder from what the user pointed at.
 fn resolve_checkpoint(p: &Path) -> anyhow::Result<PathBuf> {

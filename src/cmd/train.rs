@@ -63,19 +63,20 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     if args.json {
         crate::cmd::print_json(&summary)
     } else {
+        let (fe, t) = (&summary.final_evaluation, &summary.totals);
         println!(
             "{} finished: {} updates, {} env steps in {:.0} s ({:.0} updates/s, {:.0} env steps/s)",
-            summary.name,
-            summary.learner.learner_step,
-            summary.env_steps,
-            summary.wall_s,
-            summary.updates_per_s,
-            summary.env_steps_per_s
+            fe.name,
+            fe.learner_step,
+            t.env_steps,
+            t.wall_s,
+            t.updates_per_s.unwrap_or(f64::NAN),
+            t.env_steps_per_s
         );
-        print!("{}", summary.evaluation.table());
+        print!("{}", fe.table);
         println!(
             "summary: {}",
-            summary.run_dir.join("summary.json").display()
+            t.run_dir.join(hwr::summary::SUMMARY_FILE).display()
         );
         Ok(())
     }

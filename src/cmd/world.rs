@@ -3,23 +3,20 @@
 //!
 //! Seeding: one `--seed S` gives everything. The workspace buffer's seeds derive from S
 //! ([`WorkspaceBuffer::generate`]); the episodes draw from ChaCha8(S) on stream 1, relabeling
-//! from ChaCha8(S) on stream 2. `hwr workspaces stats` draws test episodes as the evaluator
+//! from ChaCha8(S) on stream 2 (`env::measure::stream`). The counting and timing live in
+//! `env::measure`; this file parses flags, writes files and prints. `hwr workspaces stats` draws test episodes as the evaluator
 //! does ([`env::TestLevel::episodes`] with evaluation seed S) on the bases of the same seeds.
 
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufRead, BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
-use env::relabel::{mean_turn_angle, path_clearance};
-use env::{
-    Env, Episode, Level, Method, Policy, Skip, Strategy, WorkspaceBuffer, relabel, run_episode,
-};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
+use env::measure::{RelabelCounts, run_episodes, stream};
+use env::relabel::mean_turn_angle;
+use env::{Env, Episode, Level, Method, Policy, Strategy, WorkspaceBuffer, relabel, run_episode};
 use serde::Serialize;
 
 use crate::render::{Panel, render_panels};
@@ -33,32 +30,6 @@ fn positive(s: &str) -> Result<usize, String> {
     }
 }
 
-fn stream(seed: u64, stream: u64) -> ChaCha8Rng {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    rng.set_stream(stream);
-    rng
-}
-
-/// Runs `count` episodes with `policy` in workspaces drawn from `buffer`, calling `each` on every
-/// one as it finishes.
-fn run_episodes(
-    buffer: &WorkspaceBuffer,
-    policy: Policy,
-    count: usize,
-    rng: &mut ChaCha8Rng,
-    mut each: impl FnMut(usize, Episode) -> anyhow::Result<()>,
-) -> anyhow::Result<()> {
-    for i in 0..count {
-        let (_, ws) = buffer.sample(rng);
-        let mut env = Env::in_workspace(ws, rng)?;
-        let mut act_rng = ChaCha8Rng::seed_from_u64(rng.random());
-        let ep = run_episode(&mut env, |e| policy.act(e, &mut act_rng))?;
-        each(i, ep)?;
-    }
-    Ok(())
-}
-
-/// Refuses to write into a directory that does not exist, before any work is done.
 fn check_out_path(path: &Path) -> anyhow::Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty())
         && !dir.is_dir()
@@ -125,26 +96,6 @@ fn goal_cap(s: &str) -> Result<f64, String> {
     }
 }
 
-#[derive(Serialize)]
-struct Stats {
-    level: Level,
-    count: usize,
-    episodes: usize,
-    seed: u64,
-    /// The goal cap the episodes were drawn with (cells per axis); null for none.
-    goal_cap: Option<f64>,
-    /// Fraction of episodes the report's clearance-box walk calls feasible.
-    sl_box_feasible: f64,
-    /// Fraction of episodes the straight policy solves under the collision rule.
-    sl_physical_feasible: f64,
-    /// Rectangles drawn per episode's workspace (hard: the base's and the passage pair).
-    mean_obstacles: f64,
-    /// 4-connected obstacle regions per episode's workspace (overlapping rectangles merge).
-    mean_obstacle_components: f64,
-    mean_free_fraction: f64,
-    mean_start_goal_distance: f64,
-}
-
 pub fn workspaces(args: WorkspacesArgs) -> anyhow::Result<()> {
     match args.which {
         WorkspacesCommand::Stats(a) => stats(a),
@@ -156,23 +107,7 @@ fn stats(args: StatsArgs) -> anyhow::Result<()> {
         Some(c) => (c > 0.0).then_some(c),
         None => args.level.default_goal_cap(),
     };
-    let test = env::TestLevel::generate(args.level, args.count, args.seed, cap);
-    let eps = test.episodes(args.episodes, args.seed)?;
-    let n = eps.len() as f64;
-    let mean = |f: &dyn Fn(&env::TestEpisode) -> f64| eps.iter().map(f).sum::<f64>() / n;
-    let s = Stats {
-        level: args.level,
-        count: args.count,
-        episodes: args.episodes,
-        seed: args.seed,
-        goal_cap: cap,
-        sl_box_feasible: mean(&|e| env::sl_box(&e.grid, e.start, e.goal) as u8 as f64),
-        sl_physical_feasible: mean(&|e| env::sl_physical(&e.grid, e.start, e.goal) as u8 as f64),
-        mean_obstacles: mean(&|e| e.rects.len() as f64),
-        mean_obstacle_components: mean(&|e| e.grid.obstacle_components() as f64),
-        mean_free_fraction: mean(&|e| e.grid.free_fraction()),
-        mean_start_goal_distance: mean(&|e| (e.goal[0] - e.start[0]).hypot(e.goal[1] - e.start[1])),
-    };
+    let s = env::measure::level_stats(args.level, args.count, args.episodes, args.seed, cap)?;
     if args.json {
         return crate::cmd::print_json(&s);
     }
@@ -352,33 +287,9 @@ struct RelabelSummary {
     level: String,
     policy: String,
     seed: u64,
-    episodes: usize,
-    failed: usize,
-    relabeled: usize,
-    skipped_zigzag: usize,
-    skipped_no_goal_fitted: usize,
-    skipped_too_short: usize,
-    skipped_collides: usize,
-    skipped_sl_infeasible: usize,
-    /// `bend` strategies: relabeled episodes whose path was bent (the rest were too short for
-    /// an arc and kept the flown path, as `rp` does).
-    bent: usize,
-    /// Relabeled episodes whose straight line from start to goal fails both straight-line
-    /// tests (the report's box test and our physical one): successes a straight line could not
-    /// have had. `+block` strategies aim for this; where it is not so, they fell back to the
-    /// plain strategy (the path left no room for a blocking obstacle).
-    straight_line_blocked: usize,
+    #[serde(flatten)]
+    counts: RelabelCounts,
     lines: usize,
-    /// Relabeled episodes: mean over episodes of the mean distance from path positions to the
-    /// nearest blocked cell centre (walls included; collision is < 1.5).
-    mean_path_clearance: Option<f64>,
-    /// Relabeled episodes: mean of each episode's smallest clearance.
-    mean_min_path_clearance: Option<f64>,
-    mean_obstacle_cells: Option<f64>,
-    mean_obstacle_components: Option<f64>,
-    /// Relabeled episodes whose workspace has no obstacle cell at all.
-    empty_workspaces: usize,
-    mean_relabeled_steps: Option<f64>,
     out: String,
 }
 
@@ -415,92 +326,65 @@ pub fn relabel_cmd(args: RelabelArgs) -> anyhow::Result<()> {
         out: args.out.display().to_string(),
         ..Default::default()
     };
-    let (mut clear, mut min_clear, mut cells, mut comps, mut steps) = (0.0, 0.0, 0.0, 0.0, 0.0);
-    let mut write = |ep: &Episode, s: &mut RelabelSummary| -> anyhow::Result<u64> {
+    let mut write = |ep: &Episode, lines: &mut usize| -> anyhow::Result<u64> {
         serde_json::to_writer(&mut out, ep)?;
         out.write_all(b"\n")?;
-        s.lines += 1;
-        Ok(s.lines as u64 - 1)
+        *lines += 1;
+        Ok(*lines as u64 - 1)
     };
     run_episodes(&buffer, args.policy, args.count, &mut rng, |i, ep| {
-        let line = write(&ep, &mut s)?;
+        let line = write(&ep, &mut s.lines)?;
         if ep.is_success() {
+            s.counts.add(&ep, None);
             return Ok(());
         }
-        s.failed += 1;
-        match relabel(&ep, &strategy, &mut relabel_rng) {
-            Ok(mut r) => {
+        let mut result = relabel(&ep, &strategy, &mut relabel_rng);
+        s.counts.add(&ep, Some(&result));
+        match &mut result {
+            Ok(r) => {
                 r.relabeled_from = Some(line);
-                s.relabeled += 1;
-                let (mean, min) = path_clearance(&r);
-                clear += mean;
-                min_clear += min;
-                cells += r.grid.obstacle_cells() as f64;
-                comps += r.grid.obstacle_components() as f64;
-                steps += r.len() as f64;
-                s.empty_workspaces += (r.grid.obstacle_cells() == 0) as usize;
-                if strategy.method == Method::Bend {
-                    s.bent += env::relabel::detour::is_bent(&ep, &r) as usize;
-                }
-                s.straight_line_blocked +=
-                    env::relabel::detour::straight_line_blocked(&r.grid, r.start, r.goal) as usize;
-                write(&r, &mut s)?;
+                write(r, &mut s.lines)?;
             }
-            Err(skip) => {
-                match skip {
-                    Skip::ZigZag { .. } => s.skipped_zigzag += 1,
-                    Skip::NoGoalFitted => s.skipped_no_goal_fitted += 1,
-                    Skip::TooShort { .. } => s.skipped_too_short += 1,
-                    Skip::Collides => s.skipped_collides += 1,
-                    Skip::SlInfeasible => s.skipped_sl_infeasible += 1,
-                    Skip::NotFailed | Skip::NoRelabeling | Skip::PerTransition => {}
-                }
-                if strategy.method != Method::None {
-                    tracing::info!(episode = i, line, outcome = %ep.outcome, reason = skip.name(), "not relabeled: {skip}");
-                }
+            Err(skip) if strategy.method != Method::None => {
+                tracing::info!(episode = i, line, outcome = %ep.outcome, reason = skip.name(), "not relabeled: {skip}");
             }
+            Err(_) => {}
         }
-        Ok(())
+        anyhow::Ok(())
     })?;
     out.flush()?;
-    s.episodes = args.count;
-    if s.relabeled > 0 {
-        let n = s.relabeled as f64;
-        s.mean_path_clearance = Some(clear / n);
-        s.mean_min_path_clearance = Some(min_clear / n);
-        s.mean_obstacle_cells = Some(cells / n);
-        s.mean_obstacle_components = Some(comps / n);
-        s.mean_relabeled_steps = Some(steps / n);
-    }
     if args.json {
         return crate::cmd::print_json(&s);
     }
     println!(
         "{} episodes ({} {}, seed {}), {} failed; strategy {}",
-        s.episodes, s.level, s.policy, s.seed, s.failed, s.strategy
+        s.counts.episodes, s.level, s.policy, s.seed, s.counts.failed, s.strategy
     );
-    println!("  relabeled: {}", s.relabeled);
-    println!("  skipped by zig-zag: {}", s.skipped_zigzag);
-    println!("  no goal fitted: {}", s.skipped_no_goal_fitted);
-    println!("  too short to cut: {}", s.skipped_too_short);
-    println!("  collides after the shift: {}", s.skipped_collides);
-    println!("  straight line infeasible: {}", s.skipped_sl_infeasible);
+    println!("  relabeled: {}", s.counts.relabeled);
+    println!("  skipped by zig-zag: {}", s.counts.skipped_zigzag);
+    println!("  no goal fitted: {}", s.counts.skipped_no_goal_fitted);
+    println!("  too short to cut: {}", s.counts.skipped_too_short);
+    println!("  collides after the shift: {}", s.counts.skipped_collides);
+    println!(
+        "  straight line infeasible: {}",
+        s.counts.skipped_sl_infeasible
+    );
     if strategy.method == Method::Bend {
-        println!("  relabeled with a bent path: {}", s.bent);
+        println!("  relabeled with a bent path: {}", s.counts.bent);
     }
     println!(
         "  relabeled with the straight line blocked (box and physical tests): {}",
-        s.straight_line_blocked
+        s.counts.straight_line_blocked
     );
     if let (Some(c), Some(m), Some(o), Some(k)) = (
-        s.mean_path_clearance,
-        s.mean_min_path_clearance,
-        s.mean_obstacle_cells,
-        s.mean_obstacle_components,
+        s.counts.mean_path_clearance,
+        s.counts.mean_min_path_clearance,
+        s.counts.mean_obstacle_cells,
+        s.counts.mean_obstacle_components,
     ) {
         println!(
             "  relabeled workspaces: mean path clearance {c:.2} (mean minimum {m:.2}), {o:.1} obstacle cells in {k:.2} regions, {} empty",
-            s.empty_workspaces
+            s.counts.empty_workspaces
         );
     }
     println!("{} lines written to {}", s.lines, s.out);
@@ -676,61 +560,8 @@ pub struct BenchEnvArgs {
     pub json: bool,
 }
 
-#[derive(Serialize)]
-struct EnvBench {
-    /// Steps per second, one thread, random unit actions, resets (workspace, start, goal) included.
-    env_steps_per_s: f64,
-    /// Peer figure: episodes per second in the same run.
-    episodes_per_s: f64,
-    /// Peer figure: collision checks alone per second, on the same positions' kind of points.
-    contact_checks_per_s: f64,
-    steps: usize,
-    episodes: usize,
-    level: Level,
-    seconds: f64,
-}
-
 pub fn bench_env(args: BenchEnvArgs) -> anyhow::Result<()> {
-    let buffer = WorkspaceBuffer::generate(args.level, 100, args.seed);
-    let mut rng = stream(args.seed, 1);
-    let mut env = Env::in_workspace(&buffer.workspaces[0], &mut rng)?;
-    let (mut steps, mut episodes) = (0usize, 0usize);
-    let t0 = Instant::now();
-    while steps < args.steps {
-        env.reset(&buffer, &mut rng)?;
-        episodes += 1;
-        loop {
-            let s = env.step(env::random_action(&mut rng))?;
-            steps += 1;
-            if s.outcome.is_some() {
-                break;
-            }
-        }
-    }
-    let seconds = t0.elapsed().as_secs_f64();
-    std::hint::black_box(env.position());
-    // Peer: Grid::contact alone, on random points of the grid's box.
-    let checks = args.steps;
-    let grids: Vec<_> = buffer.workspaces.iter().map(|w| w.grid).collect();
-    let t1 = Instant::now();
-    let mut hits = 0usize;
-    for i in 0..checks {
-        let p = [rng.random_range(0.0..31.0), rng.random_range(0.0..31.0)];
-        hits += grids[i % grids.len()]
-            .contact(std::hint::black_box(p))
-            .is_some() as usize;
-    }
-    let check_s = t1.elapsed().as_secs_f64();
-    std::hint::black_box(hits);
-    let b = EnvBench {
-        env_steps_per_s: steps as f64 / seconds,
-        episodes_per_s: episodes as f64 / seconds,
-        contact_checks_per_s: checks as f64 / check_s,
-        steps,
-        episodes,
-        level: args.level,
-        seconds,
-    };
+    let b = env::measure::bench_env(args.level, args.steps, args.seed)?;
     if args.json {
         return crate::cmd::print_json(&b);
     }
@@ -766,99 +597,14 @@ pub struct BenchRelabelArgs {
     pub json: bool,
 }
 
-#[derive(Serialize)]
-struct StrategyBench {
-    goal_retries: usize,
-    /// Relabeled episodes produced per second (skips not counted), one thread.
-    relabeled_per_s: f64,
-    /// relabel() calls per second, skips included.
-    calls_per_s: f64,
-    relabeled_fraction: f64,
-}
-
-#[derive(Serialize)]
-struct RelabelBench {
-    level: Level,
-    policy: Policy,
-    failed_episodes: usize,
-    passes: usize,
-    strategies: BTreeMap<String, StrategyBench>,
-    /// Peer figure: failed episodes generated per second (running the env), one thread.
-    episodes_generated_per_s: f64,
-}
-
 pub fn bench_relabel(args: BenchRelabelArgs) -> anyhow::Result<()> {
-    let buffer = WorkspaceBuffer::generate(args.level, 100, args.seed);
-    let mut rng = stream(args.seed, 1);
-    let mut pool = Vec::with_capacity(args.episodes);
-    let t0 = Instant::now();
-    let mut generated = 0usize;
-    while pool.len() < args.episodes {
-        let (_, ws) = buffer.sample(&mut rng);
-        let mut env = Env::in_workspace(ws, &mut rng)?;
-        let mut act_rng = ChaCha8Rng::seed_from_u64(rng.random());
-        let ep = run_episode(&mut env, |e| args.policy.act(e, &mut act_rng))?;
-        generated += 1;
-        if !ep.is_success() {
-            pool.push(ep);
-        }
-        if generated > 100 * args.episodes {
-            bail!(
-                "the {} policy almost never fails on {}: no pool to relabel",
-                args.policy,
-                args.level
-            );
-        }
-    }
-    let gen_s = t0.elapsed().as_secs_f64();
-    let mut strategies = BTreeMap::new();
-    let default = env::relabel::GOAL_RETRIES;
-    // Peer rows: ct and rp with the authors' 1000 goal retries.
-    let runs = [
-        ("ct", default),
-        ("ct+zigzag-filter", default),
-        ("rp", default),
-        ("rp+zigzag-filter", default),
-        ("sl", default),
-        ("ct", 1000),
-        ("rp", 1000),
-    ];
-    for (name, retries) in runs {
-        let strategy = name.parse::<Strategy>()?.with_goal_retries(retries);
-        let key = if retries == default || strategy.method == Method::Sl {
-            name.to_string()
-        } else {
-            format!("{name}@{retries}-retries")
-        };
-        let mut relabel_rng = stream(args.seed, 2);
-        let mut ok = 0usize;
-        let t = Instant::now();
-        for _ in 0..args.passes {
-            for ep in &pool {
-                ok +=
-                    relabel(std::hint::black_box(ep), &strategy, &mut relabel_rng).is_ok() as usize;
-            }
-        }
-        let secs = t.elapsed().as_secs_f64();
-        let calls = args.passes * pool.len();
-        strategies.insert(
-            key,
-            StrategyBench {
-                goal_retries: retries,
-                relabeled_per_s: ok as f64 / secs,
-                calls_per_s: calls as f64 / secs,
-                relabeled_fraction: ok as f64 / calls as f64,
-            },
-        );
-    }
-    let b = RelabelBench {
-        level: args.level,
-        policy: args.policy,
-        failed_episodes: pool.len(),
-        passes: args.passes,
-        strategies,
-        episodes_generated_per_s: generated as f64 / gen_s,
-    };
+    let b = env::measure::bench_relabel(
+        args.level,
+        args.policy,
+        args.episodes,
+        args.passes,
+        args.seed,
+    )?;
     if args.json {
         return crate::cmd::print_json(&b);
     }
