@@ -49,9 +49,9 @@ enum Command {
     Actor(cmd::roles::ActorArgs),
     /// Evaluate: the evaluator role of a run (--learner URL), or a checkpoint offline
     /// (--checkpoint DIR --level L).
-    Evaluate(cmd::roles::EvaluateArgs),
+    Evaluate(cmd::evaluate::EvaluateArgs),
     /// A running replay server's tables and learner's progress (Info, GetStatus).
-    Status(cmd::roles::StatusArgs),
+    Status(cmd::status::StatusArgs),
     /// The local multi-process cluster: `hwr cluster up --config FILE.toml --actors N`.
     Cluster(cmd::cluster::ClusterArgs),
     /// Train: replay-server, learner, actors and evaluator in one process (in-memory gRPC).
@@ -76,8 +76,8 @@ fn main() -> std::process::ExitCode {
         Command::ReplayServer(args) => cmd::replay::run_server(args),
         Command::Learner(args) => cmd::roles::run_learner(args),
         Command::Actor(args) => cmd::roles::run_actor(args),
-        Command::Evaluate(args) => cmd::roles::run_evaluate(args),
-        Command::Status(args) => cmd::roles::run_status(args),
+        Command::Evaluate(args) => cmd::evaluate::run_evaluate(args),
+        Command::Status(args) => cmd::status::run_status(args),
         Command::Cluster(args) => cmd::cluster::run(args),
         Command::Train(args) => cmd::train::run(args),
         Command::Plot(args) => cmd::plot::run(args),

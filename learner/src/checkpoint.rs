@@ -25,6 +25,13 @@ pub enum CheckpointError {
     Corrupt { path: PathBuf, message: String },
     #[error("saving the learner state: {0}")]
     Model(#[from] model::ModelError),
+    #[error("{}: no such folder", .0.display())]
+    NoSuchFolder(PathBuf),
+    #[error(
+        "{}: no complete learner checkpoint there (a step-*/ folder with DONE, or checkpoints/ holding some)",
+        .0.display()
+    )]
+    NoneThere(PathBuf),
 }
 
 fn io<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> CheckpointError + 'a {
@@ -103,6 +110,23 @@ pub fn complete(dir: &Path) -> Result<Vec<(u64, PathBuf)>, CheckpointError> {
 /// The newest complete checkpoint under `dir`, if any.
 pub fn latest(dir: &Path) -> Result<Option<PathBuf>, CheckpointError> {
     Ok(complete(dir)?.pop().map(|(_, p)| p))
+}
+
+/// The checkpoint a user pointed at: a complete checkpoint folder itself, else the newest complete
+/// one in `p/checkpoints/` (a learner's state folder), else in `p` (a checkpoints folder).
+pub fn resolve(p: &Path) -> Result<PathBuf, CheckpointError> {
+    if folder::is_complete(p) {
+        return Ok(p.to_path_buf());
+    }
+    for dir in [p.join("checkpoints"), p.to_path_buf()] {
+        if let Some(c) = latest(&dir)? {
+            return Ok(c);
+        }
+    }
+    if !p.exists() {
+        return Err(CheckpointError::NoSuchFolder(p.to_path_buf()));
+    }
+    Err(CheckpointError::NoneThere(p.to_path_buf()))
 }
 
 /// Reads a checkpoint folder: its meta and the DDPG state on `device`.
@@ -192,5 +216,42 @@ mod tests {
         assert_eq!(loaded.step(), 3);
         assert_eq!(loaded.actor_bytes().unwrap(), d.actor_bytes().unwrap());
         assert!(load(&torn, model::Device::Cpu).is_err());
+    }
+
+    #[test]
+    fn resolve_finds_the_newest_complete_checkpoint_from_any_level() {
+        let state = tempfile::tempdir().unwrap();
+        let ckpts = state.path().join("checkpoints");
+        let d = small();
+        for step in [5u64, 9] {
+            let meta = Meta {
+                learner_step: step,
+                weights_version: step,
+            };
+            write(&ckpts, &d, &meta, 3).unwrap();
+        }
+        let newest = ckpts.join(step_dir_name(9));
+        assert_eq!(
+            resolve(state.path()).unwrap(),
+            newest,
+            "a learner state folder"
+        );
+        assert_eq!(resolve(&ckpts).unwrap(), newest, "a checkpoints folder");
+        let older = ckpts.join(step_dir_name(5));
+        assert_eq!(resolve(&older).unwrap(), older, "a checkpoint itself");
+        // A torn checkpoint is never chosen, even when it is newer.
+        fs::create_dir(ckpts.join(step_dir_name(12))).unwrap();
+        assert_eq!(resolve(state.path()).unwrap(), newest);
+
+        let missing = state.path().join("nope");
+        let e = resolve(&missing).unwrap_err();
+        assert!(matches!(e, CheckpointError::NoSuchFolder(_)), "{e}");
+        assert!(e.to_string().contains("no such folder"), "{e}");
+        let empty = tempfile::tempdir().unwrap();
+        let e = resolve(empty.path()).unwrap_err();
+        assert!(
+            e.to_string().contains("no complete learner checkpoint"),
+            "{e}"
+        );
     }
 }

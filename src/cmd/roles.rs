@@ -1,6 +1,6 @@
-//! The roles as separate processes: `hwr learner`, `hwr actor`, `hwr evaluate` (online, following
-//! a learner; or offline, on a checkpoint), and `hwr status` (a peek at a running replay server
-//! and learner).
+//! The roles as separate processes: `hwr learner` and `hwr actor` here, `hwr evaluate` in
+//! `evaluate.rs`, and the flag groups and start-up helpers all three share (`hwr status` in
+//! `status.rs` uses the client ones).
 //!
 //! Layout:
 //! - the shared flag groups: [`ExperimentFlags`] (`--config`, `--run-dir`), [`ServerFlags`] /
@@ -8,7 +8,8 @@
 //! - one `run_*` function per role: load the experiment, connect the peers, serve (with an
 //!   optional plaintext health port for Kubernetes probes), run the library loop, stop on
 //!   SIGTERM/Ctrl-C;
-//! - the evaluator writes `summary.json` ([`FinalEvaluation`]) when the final evaluation is done.
+//! - the evaluator writes `summary.json` (`hwr::summary::FinalEvaluation`) when the final
+//!   evaluation is done.
 //!
 //! How a run ends (what `hwr cluster up` and the Kubernetes manifests rely on):
 //! - the learner does `learner.total_updates` updates, publishes its final weights, reports
@@ -21,19 +22,16 @@
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use actor::SharedEncoder;
 use anyhow::{Context, bail};
 use clap::Args;
-use env::Level;
 use hwr::ExperimentConfig;
-use hwr::files::{write_bytes, write_json};
-use hwr::summary::{FinalEvaluation, SUMMARY_FILE};
+use hwr::files::write_json;
 use learner_client::LearnerClient;
 use replay_client::ReplayClient;
 use replay_server::config::parse_duration;
-use serde::Serialize;
 use tokio::sync::watch;
 use tonic::service::Routes;
 use tonic_health::ServingStatus;
@@ -111,7 +109,7 @@ pub struct ConnectFlags {
 
 /// Client settings from the flags. A serving role passes its own certificate, which is then also
 /// shown to peers that require client certificates (mTLS).
-fn client_security(
+pub(crate) fn client_security(
     client: &ClientFlags,
     token_file: Option<&Path>,
     identity: Option<(&Path, &Path)>,
@@ -130,7 +128,7 @@ fn client_security(
 }
 
 /// Connects to `url` (the error names the flag the URL came from).
-async fn connect_peer(
+pub(crate) async fn connect_peer(
     what: &str,
     url: &str,
     security: &ClientSecurity,
@@ -156,7 +154,7 @@ pub(crate) fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
 
 /// A watch that turns true on the first SIGTERM or Ctrl-C (`transport::Shutdown`). Installed at
 /// once, so a signal that arrives during start-up is not lost.
-fn stop_on_signal() -> anyhow::Result<watch::Receiver<bool>> {
+pub(crate) fn stop_on_signal() -> anyhow::Result<watch::Receiver<bool>> {
     Ok(transport::Shutdown::on_signals()
         .context("listening for SIGTERM and SIGINT")?
         .receiver())
@@ -185,7 +183,7 @@ pub fn load_encoder(cfg: &ExperimentConfig) -> anyhow::Result<SharedEncoder> {
 }
 
 /// A plaintext, health-only port (`--health-listen`), serving until `stop`.
-async fn spawn_health(
+pub(crate) async fn spawn_health(
     addr: Option<&str>,
     health: tonic_health::pb::health_server::HealthServer<
         impl tonic_health::pb::health_server::Health,
@@ -545,444 +543,4 @@ fn log_acks(
             }
         }
     })
-}
-
-// ---------------------------------------------------------------------------------------------
-// hwr evaluate
-
-/// Flags of `hwr evaluate`.
-#[derive(Args, Debug)]
-#[command(after_long_help = "\
-Two forms.
-
-Online, the evaluator role of a run (--learner URL): follows the learner's weights, evaluates on
-the test workspaces every eval.every_updates updates (appending to <run-dir>/evaluations.jsonl and
-reporting to the learner), and when the learner reports `finished` evaluates the final weights
-with eval.episodes per level, writes <run-dir>/summary.json and <run-dir>/evaluation.txt, prints
-the table and exits 0 — which ends a `hwr cluster up` run.
-
-Offline (--checkpoint DIR --level L): loads a learner checkpoint (a step-* folder, a checkpoints/
-folder or a run folder: the newest complete checkpoint in it), runs --episodes deterministic
-test episodes of level L (the same ones the run's evaluator used: eval.seed, world settings) and
-prints the table (or one JSON object with --json).
-Without --config it uses the config.toml of the run folder the checkpoint is in, if any.
---policy FILE instead of --checkpoint evaluates a shipped policy (results/<campaign>/<run>/
-policy.safetensors), without a checkpoint folder; without --config it uses the config.toml
-beside the file (or above it), if any. The same config and eval.seed give the same episodes as
-the run's final evaluation.
-
-The table and JSON split success by two straight-line tests: the report's clearance-box walk
-(sl_box: the report's SL and No SL columns) and the straight policy under the collision rule
-(sl_physical, ours). docs/levels.md describes the test episodes.
-
-Examples:
-  hwr evaluate --config configs/empty-sl.toml --learner https://learner:50052 --tls-ca ca.pem
-  hwr evaluate --checkpoint runs/empty-sl --level medium --episodes 1000 --json \\
-    --episodes-out medium.jsonl
-  hwr evaluate --policy results/report/medium-rp/policy.safetensors --level hard \\
-    --episodes 1000 --episodes-out hard.jsonl")]
-pub struct EvaluateArgs {
-    /// The experiment's TOML file [offline: default the checkpoint's run folder's config.toml].
-    #[arg(long, value_name = "FILE.toml", env = "HWR_CONFIG_FILE")]
-    pub config: Option<PathBuf>,
-    /// The run folder [default: <runs_dir>/<name> from the config].
-    #[arg(long, value_name = "DIR", env = "HWR_RUN_DIR")]
-    pub run_dir: Option<PathBuf>,
-    /// Online: the learner's URL (https:// for TLS).
-    #[arg(
-        long,
-        value_name = "URL",
-        env = "HWR_LEARNER",
-        conflicts_with_all = ["checkpoint", "policy"],
-        required_unless_present_any = ["checkpoint", "policy"]
-    )]
-    pub learner: Option<String>,
-    /// Online: serve gRPC health alone, in plaintext, here (for Kubernetes probes).
-    #[arg(long, value_name = "ADDR", env = "HWR_HEALTH_LISTEN")]
-    pub health_listen: Option<String>,
-    /// File holding the bearer token [else $HWR_TOKEN].
-    #[arg(long, value_name = "FILE", env = "HWR_TOKEN_FILE")]
-    pub token_file: Option<PathBuf>,
-    #[command(flatten)]
-    pub client: ClientFlags,
-    /// Client certificate for servers that require mTLS (PEM).
-    #[arg(long, value_name = "PEM", env = "HWR_TLS_CERT", requires = "tls_key")]
-    pub tls_cert: Option<PathBuf>,
-    /// Its private key (PEM).
-    #[arg(long, value_name = "PEM", env = "HWR_TLS_KEY", requires = "tls_cert")]
-    pub tls_key: Option<PathBuf>,
-    #[command(flatten)]
-    pub connect: ConnectFlags,
-    /// Offline: a learner checkpoint folder, a checkpoints/ folder or a run folder.
-    #[arg(
-        long,
-        value_name = "DIR",
-        requires = "level",
-        conflicts_with = "policy"
-    )]
-    pub checkpoint: Option<PathBuf>,
-    /// Offline: a policy file (`model::Policy` bytes, e.g. results/<campaign>/<run>/policy.safetensors).
-    #[arg(long, value_name = "FILE", requires = "level")]
-    pub policy: Option<PathBuf>,
-    /// Offline: the level whose test episodes are evaluated (empty, easy, medium, hard).
-    #[arg(long)]
-    pub level: Option<Level>,
-    /// Offline: episodes [default: eval.episodes from the config].
-    #[arg(long, value_name = "N")]
-    pub episodes: Option<usize>,
-    /// Offline: write the evaluated episodes here (episode JSONL with the per-episode booleans
-    /// sl_box and sl_physical, docs/episode-jsonl.md).
-    #[arg(long, value_name = "FILE.jsonl")]
-    pub episodes_out: Option<PathBuf>,
-    /// Offline: print one JSON object on stdout instead of the table.
-    #[arg(long)]
-    pub json: bool,
-}
-
-pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
-    if args.checkpoint.is_some() || args.policy.is_some() {
-        return offline(args);
-    }
-    let Some(config) = args.config.clone() else {
-        bail!("the online evaluator needs --config FILE.toml (the experiment)");
-    };
-    let Some(url) = args.learner.clone() else {
-        bail!("give --learner URL (online) or --checkpoint DIR --level L (offline)");
-    };
-    let flags = ExperimentFlags {
-        config,
-        run_dir: args.run_dir.clone(),
-    };
-    let (cfg, dir) = flags.load()?;
-    let identity = args.tls_cert.as_deref().zip(args.tls_key.as_deref());
-    let sec = client_security(&args.client, args.token_file.as_deref(), identity)?;
-    let encoder = load_encoder(&cfg)?;
-    let started = Instant::now();
-    runtime()?.block_on(async move {
-        let stop = stop_on_signal()?;
-        let (reporter, health) = tonic_health::server::health_reporter();
-        reporter.set_service_status("", ServingStatus::NotServing).await;
-        let health_task = spawn_health(args.health_listen.as_deref(), health, stop.clone()).await?;
-        let learner = tokio::select! {
-            r = connect_peer("--learner", &url, &sec, &args.connect) => r?,
-            _ = transport::triggered(stop.clone()) => return Ok(()),
-        };
-        reporter.set_service_status("", ServingStatus::Serving).await;
-        tracing::info!(dir = %dir.display(), levels = ?cfg.eval.levels, episodes = cfg.eval.episodes,
-            every_updates = cfg.eval.every_updates, "evaluator running");
-        let result = actor::run_evaluator(
-            cfg.eval.clone(),
-            cfg.world.clone(),
-            encoder,
-            LearnerClient::new(learner),
-            dir.clone(),
-            transport::triggered(stop.clone()),
-        )
-        .await
-        .context("the evaluator failed")?;
-        reporter.set_service_status("", ServingStatus::NotServing).await;
-        if let Some(h) = health_task {
-            h.abort();
-        }
-        let Some(e) = result else {
-            tracing::info!("stopped before the final evaluation");
-            return Ok(());
-        };
-        let summary = FinalEvaluation::new(&cfg.name, e, started.elapsed().as_secs_f64());
-        let table = summary.table.clone();
-        write_json(&dir.join(SUMMARY_FILE), &summary)?;
-        write_bytes(&dir.join("evaluation.txt"), table.as_bytes())?;
-        tracing::info!(path = %dir.join(SUMMARY_FILE).display(), step = summary.learner_step, "final evaluation written");
-        println!("final evaluation at learner step {}:\n{table}", summary.learner_step);
-        Ok(())
-    })
-}
-
-/// A checkpoint folder from what the user pointed at.
-fn resolve_checkpoint(p: &Path) -> anyhow::Result<PathBuf> {
-    if p.join("DONE").is_file() {
-        return Ok(p.to_path_buf());
-    }
-    for dir in [p.join("checkpoints"), p.to_path_buf()] {
-        if let Some(c) = learner::checkpoint::latest(&dir)? {
-            return Ok(c);
-        }
-    }
-    if !p.exists() {
-        bail!("--checkpoint {}: no such folder", p.display());
-    }
-    bail!(
-        "--checkpoint {}: no complete learner checkpoint there (a step-*/ folder with DONE, \
-         or checkpoints/ holding some)",
-        p.display()
-    )
-}
-
-#[derive(Serialize)]
-struct OfflineResult<'a> {
-    /// The checkpoint folder or the policy file evaluated.
-    checkpoint: String,
-    learner_step: u64,
-    result: &'a actor::LevelResult,
-    seconds: f64,
-}
-
-/// What an offline evaluation evaluates.
-enum Offline {
-    Checkpoint(PathBuf),
-    Policy(PathBuf),
-}
-
-fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
-    let Some(level) = args.level else {
-        bail!("--level is required with --checkpoint or --policy");
-    };
-    let source = match (&args.checkpoint, &args.policy) {
-        (Some(c), None) => Offline::Checkpoint(resolve_checkpoint(c)?),
-        (None, Some(p)) => {
-            if !p.is_file() {
-                bail!("--policy {}: no such file", p.display());
-            }
-            Offline::Policy(p.clone())
-        }
-        _ => bail!("give one of --checkpoint DIR and --policy FILE"),
-    };
-    let origin = match &source {
-        Offline::Checkpoint(c) | Offline::Policy(c) => c.clone(),
-    };
-    let cfg = match &args.config {
-        Some(p) => ExperimentConfig::from_file(p)?,
-        None => match origin
-            .ancestors()
-            .skip(1)
-            .map(|a| a.join("config.toml"))
-            .find(|c| c.is_file())
-        {
-            Some(c) => {
-                tracing::info!(config = %c.display(), "using the config beside it");
-                ExperimentConfig::from_file(&c)?
-            }
-            None => {
-                tracing::warn!(
-                    "no --config and no config.toml beside or above it: using the defaults"
-                );
-                ExperimentConfig::default()
-            }
-        },
-    };
-    let episodes = args.episodes.unwrap_or(cfg.eval.episodes);
-    if episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
-    if let Some(out) = &args.episodes_out
-        && let Some(parent) = out.parent()
-        && !parent.as_os_str().is_empty()
-        && !parent.is_dir()
-    {
-        bail!(
-            "--episodes-out {}: the folder {} does not exist",
-            out.display(),
-            parent.display()
-        );
-    }
-    let started = Instant::now();
-    let (policy, meta) = match &source {
-        Offline::Checkpoint(ckpt) => {
-            let (meta, ddpg) = learner::checkpoint::load(ckpt, model::Device::Cpu)
-                .with_context(|| format!("loading the checkpoint {}", ckpt.display()))?;
-            (ddpg.policy(model::Device::Cpu)?, meta)
-        }
-        Offline::Policy(p) => {
-            let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
-            let policy = model::Policy::from_bytes(&bytes, model::Device::Cpu)
-                .with_context(|| format!("--policy {}: not policy weights", p.display()))?;
-            let meta = learner::checkpoint::Meta {
-                learner_step: policy.step(),
-                weights_version: 0,
-            };
-            (policy, meta)
-        }
-    };
-    let ckpt = origin;
-    let encoder = load_encoder(&cfg)?;
-    let test = cfg.world.test_level(level);
-    let latents = actor::Latents::for_buffer(encoder, test.bases())?;
-    tracing::info!(source = %ckpt.display(), step = meta.learner_step, %level, episodes, "evaluating");
-    let (result, eps) = actor::evaluate_level(
-        &policy,
-        &test,
-        &latents,
-        episodes,
-        cfg.eval.parallel_envs,
-        cfg.eval.seed,
-    )?;
-    if let Some(out) = &args.episodes_out {
-        use std::io::Write;
-        let f =
-            std::fs::File::create(out).with_context(|| format!("creating {}", out.display()))?;
-        let mut w = std::io::BufWriter::new(f);
-        for ep in &eps {
-            serde_json::to_writer(&mut w, ep)?;
-            w.write_all(b"\n")?;
-        }
-        w.flush()
-            .with_context(|| format!("writing {}", out.display()))?;
-        tracing::info!(out = %out.display(), episodes = eps.len(), "episodes written");
-    }
-    let seconds = started.elapsed().as_secs_f64();
-    if args.json {
-        return crate::cmd::print_json(&OfflineResult {
-            checkpoint: ckpt.display().to_string(),
-            learner_step: meta.learner_step,
-            result: &result,
-            seconds,
-        });
-    }
-    let e = actor::Evaluation {
-        learner_step: meta.learner_step,
-        weights_version: meta.weights_version,
-        levels: vec![result],
-        is_final: false,
-    };
-    println!(
-        "{} {} (learner step {}), test episodes:",
-        if args.policy.is_some() {
-            "policy"
-        } else {
-            "checkpoint"
-        },
-        ckpt.display(),
-        meta.learner_step
-    );
-    print!("{}", e.table());
-    Ok(())
-}
-
-// ---------------------------------------------------------------------------------------------
-// hwr status
-
-/// Flags of `hwr status`.
-#[derive(Args, Debug)]
-pub struct StatusArgs {
-    /// The replay server's URL; its tables' counters (Info).
-    #[arg(long, value_name = "URL", env = "HWR_REPLAY")]
-    pub replay: Option<String>,
-    /// The learner's URL; its step, progress and latest evaluation (GetStatus).
-    #[arg(long, value_name = "URL", env = "HWR_LEARNER")]
-    pub learner: Option<String>,
-    /// File holding the bearer token [else $HWR_TOKEN].
-    #[arg(long, value_name = "FILE", env = "HWR_TOKEN_FILE")]
-    pub token_file: Option<PathBuf>,
-    #[command(flatten)]
-    pub client: ClientFlags,
-    #[command(flatten)]
-    pub connect: ConnectFlags,
-    /// Print one JSON object on stdout.
-    #[arg(long)]
-    pub json: bool,
-}
-
-#[derive(Serialize, Default)]
-struct StatusOut {
-    #[serde(skip_serializing_if = "Option::is_none")]
-    replay: Option<Vec<TableOut>>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    learner: Option<LearnerOut>,
-}
-
-#[derive(Serialize)]
-struct TableOut {
-    name: String,
-    size: u64,
-    capacity: u64,
-    inserted_real: u64,
-    inserted_hindsight: u64,
-    sampled: u64,
-}
-
-#[derive(Serialize)]
-struct LearnerOut {
-    learner_step: u64,
-    target_updates: u64,
-    weights_version: u64,
-    finished: bool,
-    updates_per_s: f64,
-    latest_success: Option<Vec<(String, f64)>>,
-}
-
-pub fn run_status(args: StatusArgs) -> anyhow::Result<()> {
-    if args.replay.is_none() && args.learner.is_none() {
-        bail!("give --replay URL and/or --learner URL");
-    }
-    let sec = client_security(&args.client, args.token_file.as_deref(), None)?;
-    let out = runtime()?.block_on(async {
-        let mut out = StatusOut::default();
-        if let Some(url) = &args.replay {
-            let ch = connect_peer("--replay", url, &sec, &args.connect).await?;
-            let tables = ReplayClient::new(ch)
-                .info(None)
-                .await
-                .with_context(|| format!("Info from {url}"))?;
-            out.replay = Some(
-                tables
-                    .into_iter()
-                    .map(|t| TableOut {
-                        name: t.name,
-                        size: t.size,
-                        capacity: t.capacity,
-                        inserted_real: t.inserted_real,
-                        inserted_hindsight: t.inserted_hindsight,
-                        sampled: t.sampled,
-                    })
-                    .collect(),
-            );
-        }
-        if let Some(url) = &args.learner {
-            let ch = connect_peer("--learner", url, &sec, &args.connect).await?;
-            let s = LearnerClient::new(ch)
-                .status()
-                .await
-                .with_context(|| format!("GetStatus from {url}"))?;
-            out.learner = Some(LearnerOut {
-                learner_step: s.learner_step,
-                target_updates: s.target_updates,
-                weights_version: s.weights_version,
-                finished: s.finished,
-                updates_per_s: s.updates_per_s,
-                latest_success: s
-                    .latest_evaluation
-                    .map(|e| e.levels.into_iter().map(|l| (l.level, l.success)).collect()),
-            });
-        }
-        anyhow::Ok(out)
-    })?;
-    if args.json {
-        return crate::cmd::print_json(&out);
-    }
-    if let Some(tables) = &out.replay {
-        for t in tables {
-            println!(
-                "replay table {}: {} / {} stored, {} real + {} hindsight inserted, {} sampled",
-                t.name, t.size, t.capacity, t.inserted_real, t.inserted_hindsight, t.sampled
-            );
-        }
-    }
-    if let Some(l) = &out.learner {
-        println!(
-            "learner: step {} / {}{}, weights v{}, {:.1} updates/s",
-            l.learner_step,
-            l.target_updates,
-            if l.finished { " (finished)" } else { "" },
-            l.weights_version,
-            l.updates_per_s
-        );
-        if let Some(s) = &l.latest_success {
-            let parts: Vec<String> = s
-                .iter()
-                .map(|(n, v)| format!("{n} {:.1}%", 100.0 * v))
-                .collect();
-            println!("latest evaluation: {}", parts.join(", "));
-        }
-    }
-    Ok(())
 }

@@ -1,0 +1,311 @@
+//! `hwr evaluate`: the evaluator role (online: follows a learner, evaluates every
+//! `eval.every_updates` and the final weights, writes `summary.json`), or one offline evaluation
+//! of a checkpoint or a shipped policy file on one level.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, anyhow, bail};
+use clap::Args;
+use env::Level;
+use hwr::ExperimentConfig;
+use hwr::files::{write_bytes, write_json};
+use hwr::summary::{FinalEvaluation, SUMMARY_FILE};
+use learner_client::LearnerClient;
+use serde::Serialize;
+use tonic_health::ServingStatus;
+
+use crate::cmd::roles::{
+    ClientFlags, ConnectFlags, ExperimentFlags, client_security, connect_peer, load_encoder,
+    runtime, spawn_health, stop_on_signal,
+};
+
+/// Flags of `hwr evaluate`.
+#[derive(Args, Debug)]
+#[command(after_long_help = "\
+Two forms.
+
+Online, the evaluator role of a run (--learner URL): follows the learner's weights, evaluates on
+the test workspaces every eval.every_updates updates (appending to <run-dir>/evaluations.jsonl and
+reporting to the learner), and when the learner reports `finished` evaluates the final weights
+with eval.episodes per level, writes <run-dir>/summary.json and <run-dir>/evaluation.txt, prints
+the table and exits 0 — which ends a `hwr cluster up` run.
+
+Offline (--checkpoint DIR --level L): loads a learner checkpoint (a step-* folder, a checkpoints/
+folder or a run folder: the newest complete checkpoint in it), runs --episodes deterministic
+test episodes of level L (the same ones the run's evaluator used: eval.seed, world settings) and
+prints the table (or one JSON object with --json).
+Without --config it uses the config.toml of the run folder the checkpoint is in, if any.
+--policy FILE instead of --checkpoint evaluates a shipped policy (results/<campaign>/<run>/
+policy.safetensors), without a checkpoint folder; without --config it uses the config.toml
+beside the file (or above it), if any. The same config and eval.seed give the same episodes as
+the run's final evaluation.
+
+The table and JSON split success by two straight-line tests: the report's clearance-box walk
+(sl_box: the report's SL and No SL columns) and the straight policy under the collision rule
+(sl_physical, ours). docs/levels.md describes the test episodes.
+
+Examples:
+  hwr evaluate --config configs/empty-sl.toml --learner https://learner:50052 --tls-ca ca.pem
+  hwr evaluate --checkpoint runs/empty-sl --level medium --episodes 1000 --json \\
+    --episodes-out medium.jsonl
+  hwr evaluate --policy results/report/medium-rp/policy.safetensors --level hard \\
+    --episodes 1000 --episodes-out hard.jsonl")]
+pub struct EvaluateArgs {
+    /// The experiment's TOML file [offline: default the checkpoint's run folder's config.toml].
+    #[arg(long, value_name = "FILE.toml", env = "HWR_CONFIG_FILE")]
+    pub config: Option<PathBuf>,
+    /// The run folder [default: <runs_dir>/<name> from the config].
+    #[arg(long, value_name = "DIR", env = "HWR_RUN_DIR")]
+    pub run_dir: Option<PathBuf>,
+    /// Online: the learner's URL (https:// for TLS).
+    #[arg(
+        long,
+        value_name = "URL",
+        env = "HWR_LEARNER",
+        conflicts_with_all = ["checkpoint", "policy"],
+        required_unless_present_any = ["checkpoint", "policy"]
+    )]
+    pub learner: Option<String>,
+    /// Online: serve gRPC health alone, in plaintext, here (for Kubernetes probes).
+    #[arg(long, value_name = "ADDR", env = "HWR_HEALTH_LISTEN")]
+    pub health_listen: Option<String>,
+    /// File holding the bearer token [else $HWR_TOKEN].
+    #[arg(long, value_name = "FILE", env = "HWR_TOKEN_FILE")]
+    pub token_file: Option<PathBuf>,
+    #[command(flatten)]
+    pub client: ClientFlags,
+    /// Client certificate for servers that require mTLS (PEM).
+    #[arg(long, value_name = "PEM", env = "HWR_TLS_CERT", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// Its private key (PEM).
+    #[arg(long, value_name = "PEM", env = "HWR_TLS_KEY", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    #[command(flatten)]
+    pub connect: ConnectFlags,
+    /// Offline: a learner checkpoint folder, a checkpoints/ folder or a run folder.
+    #[arg(
+        long,
+        value_name = "DIR",
+        requires = "level",
+        conflicts_with = "policy"
+    )]
+    pub checkpoint: Option<PathBuf>,
+    /// Offline: a policy file (`model::Policy` bytes, e.g. results/<campaign>/<run>/policy.safetensors).
+    #[arg(long, value_name = "FILE", requires = "level")]
+    pub policy: Option<PathBuf>,
+    /// Offline: the level whose test episodes are evaluated (empty, easy, medium, hard).
+    #[arg(long)]
+    pub level: Option<Level>,
+    /// Offline: episodes [default: eval.episodes from the config].
+    #[arg(long, value_name = "N")]
+    pub episodes: Option<usize>,
+    /// Offline: write the evaluated episodes here (episode JSONL with the per-episode booleans
+    /// sl_box and sl_physical, docs/episode-jsonl.md).
+    #[arg(long, value_name = "FILE.jsonl")]
+    pub episodes_out: Option<PathBuf>,
+    /// Offline: print one JSON object on stdout instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
+    if args.checkpoint.is_some() || args.policy.is_some() {
+        return offline(args);
+    }
+    let Some(config) = args.config.clone() else {
+        bail!("the online evaluator needs --config FILE.toml (the experiment)");
+    };
+    let Some(url) = args.learner.clone() else {
+        bail!("give --learner URL (online) or --checkpoint DIR --level L (offline)");
+    };
+    let flags = ExperimentFlags {
+        config,
+        run_dir: args.run_dir.clone(),
+    };
+    let (cfg, dir) = flags.load()?;
+    let identity = args.tls_cert.as_deref().zip(args.tls_key.as_deref());
+    let sec = client_security(&args.client, args.token_file.as_deref(), identity)?;
+    let encoder = load_encoder(&cfg)?;
+    let started = Instant::now();
+    runtime()?.block_on(async move {
+        let stop = stop_on_signal()?;
+        let (reporter, health) = tonic_health::server::health_reporter();
+        reporter.set_service_status("", ServingStatus::NotServing).await;
+        let health_task = spawn_health(args.health_listen.as_deref(), health, stop.clone()).await?;
+        let learner = tokio::select! {
+            r = connect_peer("--learner", &url, &sec, &args.connect) => r?,
+            _ = transport::triggered(stop.clone()) => return Ok(()),
+        };
+        reporter.set_service_status("", ServingStatus::Serving).await;
+        tracing::info!(dir = %dir.display(), levels = ?cfg.eval.levels, episodes = cfg.eval.episodes,
+            every_updates = cfg.eval.every_updates, "evaluator running");
+        let result = actor::run_evaluator(
+            cfg.eval.clone(),
+            cfg.world.clone(),
+            encoder,
+            LearnerClient::new(learner),
+            dir.clone(),
+            transport::triggered(stop.clone()),
+        )
+        .await
+        .context("the evaluator failed")?;
+        reporter.set_service_status("", ServingStatus::NotServing).await;
+        if let Some(h) = health_task {
+            h.abort();
+        }
+        let Some(e) = result else {
+            tracing::info!("stopped before the final evaluation");
+            return Ok(());
+        };
+        let summary = FinalEvaluation::new(&cfg.name, e, started.elapsed().as_secs_f64());
+        let table = summary.table.clone();
+        write_json(&dir.join(SUMMARY_FILE), &summary)?;
+        write_bytes(&dir.join("evaluation.txt"), table.as_bytes())?;
+        tracing::info!(path = %dir.join(SUMMARY_FILE).display(), step = summary.learner_step, "final evaluation written");
+        println!("final evaluation at learner step {}:\n{table}", summary.learner_step);
+        Ok(())
+    })
+}
+
+#[derive(Serialize)]
+struct OfflineResult<'a> {
+    /// The checkpoint folder or the policy file evaluated.
+    checkpoint: String,
+    learner_step: u64,
+    result: &'a actor::LevelResult,
+    seconds: f64,
+}
+
+/// What an offline evaluation evaluates.
+enum Offline {
+    Checkpoint(PathBuf),
+    Policy(PathBuf),
+}
+
+fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
+    let Some(level) = args.level else {
+        bail!("--level is required with --checkpoint or --policy");
+    };
+    let source = match (&args.checkpoint, &args.policy) {
+        (Some(c), None) => Offline::Checkpoint(
+            learner::checkpoint::resolve(c).map_err(|e| anyhow!("--checkpoint {e}"))?,
+        ),
+        (None, Some(p)) => {
+            if !p.is_file() {
+                bail!("--policy {}: no such file", p.display());
+            }
+            Offline::Policy(p.clone())
+        }
+        _ => bail!("give one of --checkpoint DIR and --policy FILE"),
+    };
+    let origin = match &source {
+        Offline::Checkpoint(c) | Offline::Policy(c) => c.clone(),
+    };
+    let cfg = match &args.config {
+        Some(p) => ExperimentConfig::from_file(p)?,
+        None => match origin
+            .ancestors()
+            .skip(1)
+            .map(|a| a.join("config.toml"))
+            .find(|c| c.is_file())
+        {
+            Some(c) => {
+                tracing::info!(config = %c.display(), "using the config beside it");
+                ExperimentConfig::from_file(&c)?
+            }
+            None => {
+                tracing::warn!(
+                    "no --config and no config.toml beside or above it: using the defaults"
+                );
+                ExperimentConfig::default()
+            }
+        },
+    };
+    let episodes = args.episodes.unwrap_or(cfg.eval.episodes);
+    if episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    if let Some(out) = &args.episodes_out
+        && let Some(parent) = out.parent()
+        && !parent.as_os_str().is_empty()
+        && !parent.is_dir()
+    {
+        bail!(
+            "--episodes-out {}: the folder {} does not exist",
+            out.display(),
+            parent.display()
+        );
+    }
+    let started = Instant::now();
+    let (policy, meta) = match &source {
+        Offline::Checkpoint(ckpt) => {
+            let (meta, ddpg) = learner::checkpoint::load(ckpt, model::Device::Cpu)
+                .with_context(|| format!("loading the checkpoint {}", ckpt.display()))?;
+            (ddpg.policy(model::Device::Cpu)?, meta)
+        }
+        Offline::Policy(p) => {
+            let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
+            let policy = model::Policy::from_bytes(&bytes, model::Device::Cpu)
+                .with_context(|| format!("--policy {}: not policy weights", p.display()))?;
+            let meta = learner::checkpoint::Meta {
+                learner_step: policy.step(),
+                weights_version: 0,
+            };
+            (policy, meta)
+        }
+    };
+    let ckpt = origin;
+    let encoder = load_encoder(&cfg)?;
+    let test = cfg.world.test_level(level);
+    let latents = actor::Latents::for_buffer(encoder, test.bases())?;
+    tracing::info!(source = %ckpt.display(), step = meta.learner_step, %level, episodes, "evaluating");
+    let (result, eps) = actor::evaluate_level(
+        &policy,
+        &test,
+        &latents,
+        episodes,
+        cfg.eval.parallel_envs,
+        cfg.eval.seed,
+    )?;
+    if let Some(out) = &args.episodes_out {
+        use std::io::Write;
+        let f =
+            std::fs::File::create(out).with_context(|| format!("creating {}", out.display()))?;
+        let mut w = std::io::BufWriter::new(f);
+        for ep in &eps {
+            serde_json::to_writer(&mut w, ep)?;
+            w.write_all(b"\n")?;
+        }
+        w.flush()
+            .with_context(|| format!("writing {}", out.display()))?;
+        tracing::info!(out = %out.display(), episodes = eps.len(), "episodes written");
+    }
+    let seconds = started.elapsed().as_secs_f64();
+    if args.json {
+        return crate::cmd::print_json(&OfflineResult {
+            checkpoint: ckpt.display().to_string(),
+            learner_step: meta.learner_step,
+            result: &result,
+            seconds,
+        });
+    }
+    let e = actor::Evaluation {
+        learner_step: meta.learner_step,
+        weights_version: meta.weights_version,
+        levels: vec![result],
+        is_final: false,
+    };
+    println!(
+        "{} {} (learner step {}), test episodes:",
+        if args.policy.is_some() {
+            "policy"
+        } else {
+            "checkpoint"
+        },
+        ckpt.display(),
+        meta.learner_step
+    );
+    print!("{}", e.table());
+    Ok(())
+}
