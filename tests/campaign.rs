@@ -23,46 +23,15 @@ fn write_campaign(dir: &Path) -> PathBuf {
     #[allow(clippy::disallowed_methods)] // a test fixture, written directly
     std::fs::write(
         &base,
-        format!(
+        common::tiny_config(
+            &common::tiny_cae(dir),
             r#"
-name = "tiny"
-actors = 1
-
-[cae]
-weights = "{cae}"
-
-[world]
-train_level = "empty"
-buffer_size = 8
-
 [ddpg]
 hidden = [16, 16]
 
-[learner]
-batch_size = 32
-publish_every = 50
-metrics_every = 50
-threads = 1
-
-[actor]
-envs = 4
-flush_transitions = 64
-
 [eval]
-episodes = 20
-curve_episodes = 10
-levels = ["empty"]
 every_updates = 250
-parallel_envs = 20
-
-[[replay.tables]]
-name = "transitions"
-obs_dim = 20
-act_dim = 2
-capacity = 20000
-rate_limiter = {{ samples_per_insert = 32.0, min_size_to_sample = 500 }}
 "#,
-            cae = common::tiny_cae(dir).display()
         ),
     )
     .expect("write base config");

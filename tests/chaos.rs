@@ -35,53 +35,32 @@ fn write_config(dir: &Path, cae: &Path) -> PathBuf {
     #[allow(clippy::disallowed_methods)] // a test fixture, written directly
     std::fs::write(
         &file,
-        format!(
-            r#"
+        common::tiny_config(
+            cae,
+            &format!(
+                r#"
 name = "chaos"
 actors = 2
-
-[cae]
-weights = "{cae}"
-
-[world]
-train_level = "empty"
-buffer_size = 8
 
 [ddpg]
 hidden = [16, 16]
 
 [learner]
 total_updates = {UPDATES}
-batch_size = 32
-publish_every = 50
-metrics_every = 50
 checkpoint_every = {CKPT_EVERY}
-threads = 1
-
-[actor]
-envs = 4
-flush_transitions = 64
 
 [eval]
-episodes = 20
-curve_episodes = 10
-levels = ["empty"]
 every_updates = 500
-parallel_envs = 20
 
 [replay]
 checkpoint_dir = "{replay}"
 checkpoint_every = "2s"
 
 [[replay.tables]]
-name = "transitions"
-obs_dim = 20
-act_dim = 2
 capacity = 50000
-rate_limiter = {{ samples_per_insert = 32.0, min_size_to_sample = 500 }}
 "#,
-            cae = cae.display(),
-            replay = dir.join("runs").join("chaos").join("replay").display(),
+                replay = dir.join("runs").join("chaos").join("replay").display(),
+            ),
         ),
     )
     .expect("write the config");

@@ -27,49 +27,28 @@ fn cae() -> &'static Path {
 }
 
 fn config(dir: &Path, name: &str, total_updates: u64) -> PathBuf {
-    let text = format!(
-        r#"
+    let text = common::tiny_config(
+        cae(),
+        &format!(
+            r#"
 name = "{name}"
 runs_dir = "{runs}"
 seed = 7
 actors = 2
 
-[cae]
-weights = "{cae}"
-
-[world]
-train_level = "empty"
-buffer_size = 8
-
 [learner]
-batch_size = 32
 total_updates = {total_updates}
-publish_every = 50
 checkpoint_every = 0
 metrics_every = 100
-threads = 1
 
 [actor]
-envs = 4
 strategy = "sl"
-flush_transitions = 64
 
 [eval]
-episodes = 20
-curve_episodes = 10
-levels = ["empty"]
 every_updates = 0
-parallel_envs = 20
-
-[[replay.tables]]
-name = "transitions"
-obs_dim = 20
-act_dim = 2
-capacity = 20000
-rate_limiter = {{ samples_per_insert = 32.0, min_size_to_sample = 500 }}
 "#,
-        runs = dir.join("runs").display(),
-        cae = cae().display(),
+            runs = dir.join("runs").display(),
+        ),
     );
     let path = dir.join(format!("{name}.toml"));
     #[allow(clippy::disallowed_methods)] // a test fixture, written directly
@@ -624,4 +603,21 @@ fn bench_system_measures_a_window_in_both_modes() {
     );
     assert_eq!(code, Some(1), "{err}");
     assert!(err.contains("/nonexistent/x.toml"), "{err}");
+}
+
+/// The fixture helper the process tests share.
+#[test]
+fn tiny_config_merges_overrides() {
+    let text = common::tiny_config(
+        std::path::Path::new("/x/cae.safetensors"),
+        "actors = 2\n[learner]\nthreads = 2\n[[replay.tables]]\ncapacity = 5\n",
+    );
+    let t: toml::Table = toml::from_str(&text).unwrap();
+    assert_eq!(t["actors"].as_integer(), Some(2));
+    assert_eq!(t["learner"]["threads"].as_integer(), Some(2));
+    assert_eq!(t["learner"]["batch_size"].as_integer(), Some(32), "kept");
+    let table = &t["replay"]["tables"][0];
+    assert_eq!(table["capacity"].as_integer(), Some(5));
+    assert_eq!(table["name"].as_str(), Some("transitions"), "kept");
+    assert_eq!(t["cae"]["weights"].as_str(), Some("/x/cae.safetensors"));
 }

@@ -16,8 +16,7 @@ use serde::Serialize;
 use tonic_health::ServingStatus;
 
 use crate::cmd::roles::{
-    ClientFlags, ConnectFlags, ExperimentFlags, client_security, connect_peer, load_encoder,
-    runtime, spawn_health, stop_on_signal,
+    ExperimentFlags, PeerFlags, load_encoder, runtime, spawn_health, stop_on_signal,
 };
 
 /// Flags of `hwr evaluate`.
@@ -70,19 +69,8 @@ pub struct EvaluateArgs {
     /// Online: serve gRPC health alone, in plaintext, here (for Kubernetes probes).
     #[arg(long, value_name = "ADDR", env = "HWR_HEALTH_LISTEN")]
     pub health_listen: Option<String>,
-    /// File holding the bearer token [else $HWR_TOKEN].
-    #[arg(long, value_name = "FILE", env = "HWR_TOKEN_FILE")]
-    pub token_file: Option<PathBuf>,
     #[command(flatten)]
-    pub client: ClientFlags,
-    /// Client certificate for servers that require mTLS (PEM).
-    #[arg(long, value_name = "PEM", env = "HWR_TLS_CERT", requires = "tls_key")]
-    pub tls_cert: Option<PathBuf>,
-    /// Its private key (PEM).
-    #[arg(long, value_name = "PEM", env = "HWR_TLS_KEY", requires = "tls_cert")]
-    pub tls_key: Option<PathBuf>,
-    #[command(flatten)]
-    pub connect: ConnectFlags,
+    pub peers: PeerFlags,
     /// Offline: a learner checkpoint folder, a checkpoints/ folder or a run folder.
     #[arg(
         long,
@@ -124,8 +112,7 @@ pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
         run_dir: args.run_dir.clone(),
     };
     let (cfg, dir) = flags.load()?;
-    let identity = args.tls_cert.as_deref().zip(args.tls_key.as_deref());
-    let sec = client_security(&args.client, args.token_file.as_deref(), identity)?;
+    let sec = args.peers.security()?;
     let encoder = load_encoder(&cfg)?;
     let started = Instant::now();
     runtime()?.block_on(async move {
@@ -134,7 +121,7 @@ pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
         reporter.set_service_status("", ServingStatus::NotServing).await;
         let health_task = spawn_health(args.health_listen.as_deref(), health, stop.clone()).await?;
         let learner = tokio::select! {
-            r = connect_peer("--learner", &url, &sec, &args.connect) => r?,
+            r = args.peers.connect("--learner", &url, &sec) => r?,
             _ = transport::triggered(stop.clone()) => return Ok(()),
         };
         reporter.set_service_status("", ServingStatus::Serving).await;

@@ -107,9 +107,46 @@ pub struct ConnectFlags {
     pub connect_timeout: Duration,
 }
 
+/// A client role's security and patience with its peers (`hwr actor`, `hwr evaluate`, `hwr
+/// status`): the token, TLS to the peers and the certificate shown to servers that require mTLS,
+/// and how long to keep trying a peer at start-up.
+#[derive(Args, Debug, Clone)]
+pub struct PeerFlags {
+    /// File holding the bearer token [else $HWR_TOKEN].
+    #[arg(long, value_name = "FILE", env = "HWR_TOKEN_FILE")]
+    pub token_file: Option<PathBuf>,
+    #[command(flatten)]
+    pub client: ClientFlags,
+    /// Client certificate for servers that require mTLS (PEM).
+    #[arg(long, value_name = "PEM", env = "HWR_TLS_CERT", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// Its private key (PEM).
+    #[arg(long, value_name = "PEM", env = "HWR_TLS_KEY", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    #[command(flatten)]
+    pub connect: ConnectFlags,
+}
+
+impl PeerFlags {
+    pub fn security(&self) -> anyhow::Result<ClientSecurity> {
+        let identity = self.tls_cert.as_deref().zip(self.tls_key.as_deref());
+        client_security(&self.client, self.token_file.as_deref(), identity)
+    }
+
+    /// Connects to the peer `url` (the error names the flag `what` it came from).
+    pub async fn connect(
+        &self,
+        what: &str,
+        url: &str,
+        security: &ClientSecurity,
+    ) -> anyhow::Result<AuthChannel> {
+        connect_peer(what, url, security, &self.connect).await
+    }
+}
+
 /// Client settings from the flags. A serving role passes its own certificate, which is then also
 /// shown to peers that require client certificates (mTLS).
-pub(crate) fn client_security(
+fn client_security(
     client: &ClientFlags,
     token_file: Option<&Path>,
     identity: Option<(&Path, &Path)>,
@@ -128,7 +165,7 @@ pub(crate) fn client_security(
 }
 
 /// Connects to `url` (the error names the flag the URL came from).
-pub(crate) async fn connect_peer(
+async fn connect_peer(
     what: &str,
     url: &str,
     security: &ClientSecurity,
@@ -404,19 +441,8 @@ pub struct ActorArgs {
     /// it exits anyway; what was not acknowledged by then is not stored.
     #[arg(long, value_name = "DURATION", default_value = "5s", value_parser = parse_duration)]
     pub stop_grace: Duration,
-    /// File holding the bearer token [else $HWR_TOKEN].
-    #[arg(long, value_name = "FILE", env = "HWR_TOKEN_FILE")]
-    pub token_file: Option<PathBuf>,
     #[command(flatten)]
-    pub client: ClientFlags,
-    /// Client certificate for servers that require mTLS (PEM).
-    #[arg(long, value_name = "PEM", env = "HWR_TLS_CERT", requires = "tls_key")]
-    pub tls_cert: Option<PathBuf>,
-    /// Its private key (PEM).
-    #[arg(long, value_name = "PEM", env = "HWR_TLS_KEY", requires = "tls_cert")]
-    pub tls_key: Option<PathBuf>,
-    #[command(flatten)]
-    pub connect: ConnectFlags,
+    pub peers: PeerFlags,
 }
 
 fn os_seed() -> u64 {
@@ -443,8 +469,7 @@ pub fn run_actor(args: ActorArgs) -> anyhow::Result<()> {
         (None, Some(id)) => cfg.seed.wrapping_add(id),
         (None, None) => os_seed(),
     };
-    let identity = args.tls_cert.as_deref().zip(args.tls_key.as_deref());
-    let sec = client_security(&args.client, args.token_file.as_deref(), identity)?;
+    let sec = args.peers.security()?;
     let encoder = load_encoder(&cfg)?;
     runtime()?.block_on(async move {
         let stop = stop_on_signal()?;
@@ -452,8 +477,8 @@ pub fn run_actor(args: ActorArgs) -> anyhow::Result<()> {
         reporter.set_service_status("", ServingStatus::NotServing).await;
         let health_task = spawn_health(args.health_listen.as_deref(), health, stop.clone()).await?;
         let peers = async {
-            let replay = connect_peer("--replay", &args.replay, &sec, &args.connect).await?;
-            let learner = connect_peer("--learner", &args.learner, &sec, &args.connect).await?;
+            let replay = args.peers.connect("--replay", &args.replay, &sec).await?;
+            let learner = args.peers.connect("--learner", &args.learner, &sec).await?;
             anyhow::Ok((replay, learner))
         };
         let (replay, learner) = tokio::select! {

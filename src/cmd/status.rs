@@ -1,15 +1,12 @@
 //! `hwr status`: a peek at a running replay server (its tables' counters) and learner (its
 //! step, progress and latest evaluation).
-
-use std::path::PathBuf;
-
 use anyhow::{Context, bail};
 use clap::Args;
 use learner_client::LearnerClient;
 use replay_client::ReplayClient;
 use serde::Serialize;
 
-use crate::cmd::roles::{ClientFlags, ConnectFlags, client_security, connect_peer, runtime};
+use crate::cmd::roles::{PeerFlags, runtime};
 
 /// Flags of `hwr status`.
 #[derive(Args, Debug)]
@@ -20,13 +17,8 @@ pub struct StatusArgs {
     /// The learner's URL; its step, progress and latest evaluation (GetStatus).
     #[arg(long, value_name = "URL", env = "HWR_LEARNER")]
     pub learner: Option<String>,
-    /// File holding the bearer token [else $HWR_TOKEN].
-    #[arg(long, value_name = "FILE", env = "HWR_TOKEN_FILE")]
-    pub token_file: Option<PathBuf>,
     #[command(flatten)]
-    pub client: ClientFlags,
-    #[command(flatten)]
-    pub connect: ConnectFlags,
+    pub peers: PeerFlags,
     /// Print one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
@@ -64,11 +56,11 @@ pub fn run_status(args: StatusArgs) -> anyhow::Result<()> {
     if args.replay.is_none() && args.learner.is_none() {
         bail!("give --replay URL and/or --learner URL");
     }
-    let sec = client_security(&args.client, args.token_file.as_deref(), None)?;
+    let sec = args.peers.security()?;
     let out = runtime()?.block_on(async {
         let mut out = StatusOut::default();
         if let Some(url) = &args.replay {
-            let ch = connect_peer("--replay", url, &sec, &args.connect).await?;
+            let ch = args.peers.connect("--replay", url, &sec).await?;
             let tables = ReplayClient::new(ch)
                 .info(None)
                 .await
@@ -88,7 +80,7 @@ pub fn run_status(args: StatusArgs) -> anyhow::Result<()> {
             );
         }
         if let Some(url) = &args.learner {
-            let ch = connect_peer("--learner", url, &sec, &args.connect).await?;
+            let ch = args.peers.connect("--learner", url, &sec).await?;
             let s = LearnerClient::new(ch)
                 .status()
                 .await

@@ -80,3 +80,71 @@ pub fn tiny_cae(dir: &std::path::Path) -> std::path::PathBuf {
     );
     out
 }
+
+/// The tiny experiment the process tests run (empty workspace, 4 envs per actor, 20 test
+/// episodes, a 20k replay table), with `overrides` (TOML) merged over it: tables merge key by
+/// key, the replay tables element by element, anything else replaces.
+pub fn tiny_config(cae: &std::path::Path, overrides: &str) -> String {
+    let mut base: toml::Table = toml::from_str(&format!(
+        r#"
+name = "tiny"
+actors = 1
+
+[cae]
+weights = "{cae}"
+
+[world]
+train_level = "empty"
+buffer_size = 8
+
+[learner]
+batch_size = 32
+publish_every = 50
+metrics_every = 50
+threads = 1
+
+[actor]
+envs = 4
+flush_transitions = 64
+
+[eval]
+episodes = 20
+curve_episodes = 10
+levels = ["empty"]
+parallel_envs = 20
+
+[[replay.tables]]
+name = "transitions"
+obs_dim = 20
+act_dim = 2
+capacity = 20000
+rate_limiter = {{ samples_per_insert = 32.0, min_size_to_sample = 500 }}
+"#,
+        cae = cae.display()
+    ))
+    .expect("the tiny config parses");
+    let overrides: toml::Table = toml::from_str(overrides).expect("the overrides parse");
+    merge(&mut base, overrides);
+    toml::to_string(&base).expect("the tiny config serialises")
+}
+
+fn merge(into: &mut toml::Table, from: toml::Table) {
+    for (k, v) in from {
+        match (into.get_mut(&k), v) {
+            (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
+            (Some(toml::Value::Array(a)), toml::Value::Array(b))
+                if a.iter().chain(&b).all(toml::Value::is_table) =>
+            {
+                for (i, item) in b.into_iter().enumerate() {
+                    match (a.get_mut(i), item) {
+                        (Some(toml::Value::Table(x)), toml::Value::Table(y)) => merge(x, y),
+                        (_, item) => a.push(item),
+                    }
+                }
+            }
+            (_, v) => {
+                into.insert(k, v);
+            }
+        }
+    }
+}
