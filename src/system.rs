@@ -113,16 +113,18 @@ pub async fn train(
     let (servers_tx, servers_rx) = watch::channel(false);
     let replay = std::sync::Arc::new(ReplayServer::new(cfg.replay.clone()).await?);
     let (replay_listener, replay_connector) = transport::in_memory();
+    // The replay server serves as `hwr replay-server` does; when `servers_tx` fires it turns
+    // NOT_SERVING, ends its streams, drains and writes its final checkpoint.
     let replay_task = {
-        let (routes, stop) = (replay.routes(), servers_rx.clone());
+        let (replay, stop) = (replay.clone(), servers_rx.clone());
         tokio::spawn(async move {
-            transport::serve(
-                routes,
-                Listen::InMemory(replay_listener),
-                &ServerSecurity::insecure(),
-                transport::triggered(stop),
-            )
-            .await
+            replay
+                .serve(
+                    Listen::InMemory(replay_listener),
+                    &ServerSecurity::insecure(),
+                    transport::triggered(stop),
+                )
+                .await
         })
     };
     let state = LearnerState::new().with_levels(cfg.eval.levels.iter().map(|l| l.name()));
@@ -308,10 +310,11 @@ pub async fn train(
     let tables = replay.info();
     state.close_streams();
     let _ = servers_tx.send(true);
-    if let Err(e) = replay.shutdown().await {
-        tracing::warn!(error = %e, "replay server shutdown");
+    match replay_task.await {
+        Ok(Ok(_)) => {}
+        Ok(Err(e)) => tracing::warn!(error = %e, "replay server shutdown"),
+        Err(e) => tracing::warn!(error = %e, "replay server task failed"),
     }
-    let _ = replay_task.await;
     let _ = learner_server_task.await;
 
     let evaluation = outcome?;

@@ -16,9 +16,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         println!("LISTENING {}", listener.local_addr()?);
         let signal = transport::termination_signal()?;
         server
-            .serve(listener, async {
-                signal.await;
-            })
+            .serve(
+                listener.into(),
+                &transport::ServerSecurity::insecure(),
+                async {
+                    signal.await;
+                },
+            )
             .await?;
         Ok(())
     })

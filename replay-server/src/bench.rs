@@ -181,9 +181,13 @@ impl Running {
         let (stop, stop_rx) = tokio::sync::oneshot::channel::<()>();
         let srv = server.clone();
         let serving = tokio::spawn(async move {
-            srv.serve(listener, async move {
-                let _ = stop_rx.await;
-            })
+            srv.serve(
+                listener.into(),
+                &transport::ServerSecurity::insecure(),
+                async move {
+                    let _ = stop_rx.await;
+                },
+            )
             .await
         });
         Ok(Self {

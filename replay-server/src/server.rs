@@ -11,7 +11,6 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use proto::replay::v1::replay_service_server::ReplayServiceServer;
-use tokio::net::TcpListener;
 use tokio::sync::{Mutex as AsyncMutex, Notify, watch};
 use tonic::Status;
 use tonic::service::Routes;
@@ -452,27 +451,12 @@ impl ReplayServer {
         Ok(w)
     }
 
-    /// Serves over plain TCP, without a token, until `signal` resolves, then shuts down as
-    /// [`shutdown`](Self::shutdown): [`serve_with`](Self::serve_with) with no security.
-    pub async fn serve(
-        &self,
-        listener: TcpListener,
-        signal: impl Future<Output = ()> + Send,
-    ) -> Result<Option<Written>, ServerError> {
-        self.serve_with(
-            listener.into(),
-            &transport::ServerSecurity::insecure(),
-            signal,
-        )
-        .await
-    }
-
     /// Serves on `on` through `transport::serve` (the token check, TLS, keepalive, the
     /// non-loopback warning and the HTTP/2 windows every role gets) until `signal` resolves:
     /// health turns NOT_SERVING, streams end, new calls are refused; then in-flight calls drain
     /// and the final checkpoint is written ([`shutdown`](Self::shutdown)). The one way the
     /// replay server serves.
-    pub async fn serve_with(
+    pub async fn serve(
         &self,
         on: transport::Listen,
         security: &transport::ServerSecurity,

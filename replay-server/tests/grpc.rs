@@ -68,9 +68,13 @@ async fn start(cfg: ReplayConfig) -> Running {
     let (tx, rx) = oneshot::channel::<()>();
     let s = server.clone();
     let task = tokio::spawn(async move {
-        s.serve(listener, async move {
-            let _ = rx.await;
-        })
+        s.serve(
+            listener.into(),
+            &transport::ServerSecurity::insecure(),
+            async move {
+                let _ = rx.await;
+            },
+        )
         .await
     });
     Running {

@@ -286,7 +286,7 @@ pub fn run_server(args: ReplayServerArgs) -> anyhow::Result<()> {
         // checkpoint is written.
         let signal = transport::termination_signal().context("listening for SIGTERM and SIGINT")?;
         let done = server
-            .serve_with(listener.into(), &security, async move {
+            .serve(listener.into(), &security, async move {
                 let got = signal.await;
                 tracing::info!("{} received; stopping", got.name());
                 let _ = stop_tx.send(true);
