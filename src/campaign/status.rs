@@ -67,8 +67,18 @@ pub struct CampaignStatus {
     pub runner_pids: Vec<u32>,
     pub runs: Vec<RunStatus>,
     pub done: usize,
-    /// Seconds until every run is done (sum of the runs' ETAs); none if any is unknown.
+    /// Seconds until every run is done with as many runner processes as run now (at least one):
+    /// [`campaign_eta`]; none if any run's ETA is unknown.
     pub eta_s: Option<f64>,
+}
+
+/// The campaign's ETA from its runs' ETAs, with `runners` processes sharing the runs out: the
+/// remaining work spread over them, but never less than its longest run. A run's rate is
+/// measured while the others run beside it, so it already counts their share of the cores.
+pub fn campaign_eta(run_etas: &[Option<f64>], runners: usize) -> Option<f64> {
+    let total = run_etas.iter().copied().sum::<Option<f64>>()?;
+    let longest = run_etas.iter().flatten().copied().fold(0.0, f64::max);
+    Some((total / runners.max(1) as f64).max(longest))
 }
 
 /// The final evaluation's learner step if `dir` holds a finished run (`summary.json` with a
@@ -145,16 +155,18 @@ pub fn status(c: &Campaign) -> CampaignStatus {
             .updates_per_s
             .map(|v| s.total_updates.saturating_sub(start) as f64 / v);
     }
-    let eta_s = runs.iter().map(|r| r.eta_s).sum::<Option<f64>>();
+    let runner_pids = {
+        let mut p: Vec<u32> = runs.iter().filter_map(|r| r.runner_pid).collect();
+        p.sort_unstable();
+        p.dedup();
+        p
+    };
+    let etas: Vec<Option<f64>> = runs.iter().map(|r| r.eta_s).collect();
+    let eta_s = campaign_eta(&etas, runner_pids.len());
     CampaignStatus {
         campaign: c.name.clone(),
         dir: c.dir.clone(),
-        runner_pids: {
-            let mut p: Vec<u32> = runs.iter().filter_map(|r| r.runner_pid).collect();
-            p.sort_unstable();
-            p.dedup();
-            p
-        },
+        runner_pids,
         done: runs.iter().filter(|r| r.state == RunState::Done).count(),
         runs: std::mem::take(&mut runs),
         eta_s,
@@ -273,10 +285,15 @@ impl CampaignStatus {
                 note
             );
         }
+        let runners = self.runner_pids.len().max(1);
         s += &format!(
             "campaign ETA: {}\n",
             self.eta_s
-                .map_or("unknown (no measured rate yet)".into(), human_duration)
+                .map_or("unknown (no measured rate yet)".into(), |e| format!(
+                    "{} with {runners} runner process{}",
+                    human_duration(e),
+                    if runners == 1 { "" } else { "es" }
+                ))
         );
         s
     }
@@ -285,6 +302,25 @@ impl CampaignStatus {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_campaign_eta_shares_the_work_among_its_runners() {
+        let etas = [Some(100.0), Some(300.0), Some(0.0), Some(200.0)];
+        assert_eq!(
+            campaign_eta(&etas, 0),
+            Some(600.0),
+            "no runner now: one would do all"
+        );
+        assert_eq!(campaign_eta(&etas, 1), Some(600.0));
+        assert_eq!(campaign_eta(&etas, 2), Some(300.0));
+        assert_eq!(
+            campaign_eta(&etas, 4),
+            Some(300.0),
+            "never less than the longest run"
+        );
+        assert_eq!(campaign_eta(&[Some(1.0), None], 2), None);
+        assert_eq!(campaign_eta(&[], 2), Some(0.0));
+    }
 
     #[test]
     fn durations_read_well() {
