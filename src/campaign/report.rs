@@ -978,9 +978,10 @@ fn discussion(md: &mut String, loaded: &[Loaded]) {
         let total: f64 = runs.iter().map(|r| r.campaign.wall_s).sum();
         let _ = writeln!(
             md,
-            "- Wall time: {} over {} runs (each run's is in the runs table).\n",
+            "- Wall time: {} over {} run{} (each run's is in the runs table).\n",
             human_duration(total),
-            runs.len()
+            runs.len(),
+            if runs.len() == 1 { "" } else { "s" }
         );
     }
     if !any {
