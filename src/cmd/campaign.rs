@@ -14,7 +14,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
-use hwr::campaign::{self, Attempt, Attempts, Campaign, status::RunState};
+use hwr::campaign::{self, Attempt, Attempts, Campaign, PlannedRun, status::RunState};
 use replay_server::config::parse_duration;
 
 use crate::cmd::cluster::{self, ClusterUpArgs, Ended};
@@ -66,7 +66,7 @@ pub struct RunArgs {
     /// Where results/<campaign>/<run>/ is written.
     #[arg(long, value_name = "DIR", default_value = "results")]
     pub results: PathBuf,
-    /// Only these runs (repeat), in the file's order.
+    /// Only these runs (repeat), in the order given [default: every run, in the file's order].
     #[arg(long = "only", value_name = "RUN")]
     pub only: Vec<String>,
     /// Actor processes per run [default: each config's `actors`].
@@ -270,14 +270,26 @@ fn run_campaign(args: RunArgs) -> anyhow::Result<()> {
     }
 }
 
+/// The runs `--only` names, in the order given (each once), or every run in the file's order.
+/// The names were checked against the campaign before.
+fn chosen<'a>(c: &'a Campaign, only: &[String]) -> Vec<&'a PlannedRun> {
+    if only.is_empty() {
+        return c.runs.iter().collect();
+    }
+    let mut out: Vec<&PlannedRun> = Vec::new();
+    for run in only.iter().filter_map(|o| c.run(o)) {
+        if !out.iter().any(|r| r.name == run.name) {
+            out.push(run);
+        }
+    }
+    out
+}
+
 fn run_all(c: &Campaign, args: &RunArgs) -> anyhow::Result<Ended> {
     let stop = stop_flag()?;
     let configs = c.dir.join(".configs");
     std::fs::create_dir_all(&configs).with_context(|| format!("creating {}", configs.display()))?;
-    for run in &c.runs {
-        if !args.only.is_empty() && !args.only.contains(&run.name) {
-            continue;
-        }
+    for run in chosen(c, &args.only) {
         if stop.load(Ordering::SeqCst) {
             return Ok(Ended::Stopped { code: 130 });
         }
@@ -424,4 +436,26 @@ fn report(args: ReportArgs) -> anyhow::Result<()> {
         .with_context(|| format!("writing {}", args.out.display()))?;
     eprintln!("wrote {}", args.out.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_runs_in_the_order_given_each_once() {
+        let root = tempfile::tempdir().unwrap();
+        let c = Campaign::load(Path::new("campaigns/report.toml"), root.path()).unwrap();
+        let names = |only: &[&str]| -> Vec<String> {
+            let only: Vec<String> = only.iter().map(|s| s.to_string()).collect();
+            chosen(&c, &only).iter().map(|r| r.name.clone()).collect()
+        };
+        assert_eq!(
+            names(&["medium-ct", "empty-none", "medium-ct"]),
+            ["medium-ct", "empty-none"]
+        );
+        let all = names(&[]);
+        assert_eq!(all.len(), c.runs.len());
+        assert_eq!(all[0], c.runs[0].name, "the file's order");
+    }
 }
