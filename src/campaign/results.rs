@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 use super::{Attempts, Campaign, CampaignError, PlannedRun};
 use crate::ExperimentConfig;
 
-pub const SUMMARY: &str = "summary.json";
+pub const SUMMARY: &str = crate::summary::SUMMARY_FILE;
 pub const CURVE: &str = "evaluations.jsonl";
 pub const CONFIG: &str = "config.toml";
 pub const POLICY: &str = "policy.safetensors";
@@ -69,7 +69,7 @@ pub fn run_results_dir(results: &Path, campaign: &str, run: &str) -> PathBuf {
 pub fn export(c: &Campaign, run: &PlannedRun, results: &Path) -> Result<PathBuf, CampaignError> {
     let src = run.dir();
     let out = run_results_dir(results, &c.name, &run.name);
-    let summary_path = src.join("summary.json");
+    let summary_path = src.join(SUMMARY);
     let bytes = std::fs::read(&summary_path).map_err(io("read", &summary_path))?;
     let mut summary: serde_json::Value = serde_json::from_slice(&bytes)
         .map_err(|e| CampaignError::Other(format!("{}: {e}", summary_path.display())))?;

@@ -84,12 +84,9 @@ pub fn campaign_eta(run_etas: &[Option<f64>], runners: usize) -> Option<f64> {
 /// The final evaluation's learner step if `dir` holds a finished run (`summary.json` with a
 /// final evaluation).
 pub fn finished_step(dir: &Path) -> Option<u64> {
-    let bytes = std::fs::read(dir.join("summary.json")).ok()?;
-    let v: serde_json::Value = serde_json::from_slice(&bytes).ok()?;
-    v["evaluation"]["final"]
-        .as_bool()
-        .filter(|f| *f)
-        .and_then(|_| v["learner_step"].as_u64())
+    crate::summary::FinalEvaluation::read(dir)
+        .filter(|f| f.evaluation.is_final)
+        .map(|f| f.learner_step)
 }
 
 /// The learner's step and recent rate from its `metrics.jsonl` (update lines).
