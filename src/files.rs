@@ -1,6 +1,7 @@
 //! Whole files the CLI keeps (summaries, locks, configs, reports): one JSON writer, always through
 //! [`durable::write_atomic`], so a reader or a restart after a crash sees the old file or the new,
-//! never a torn one. (`clippy.toml` refuses `std::fs::write`; see ARCHITECTURE.md.)
+//! never a torn one. (`clippy.toml` refuses `std::fs::write`; see ARCHITECTURE.md.) And
+//! [`IoError`], the one error of a file operation that names it and its path.
 
 use std::path::{Path, PathBuf};
 
@@ -13,6 +14,25 @@ pub struct WriteError {
     pub path: PathBuf,
     #[source]
     pub source: std::io::Error,
+}
+
+/// A file operation that failed: what it was, the path, and the OS error.
+#[derive(Debug, thiserror::Error)]
+#[error("{op} {}: {source}", path.display())]
+pub struct IoError {
+    pub op: &'static str,
+    pub path: PathBuf,
+    #[source]
+    pub source: std::io::Error,
+}
+
+/// For `map_err`: `std::fs::create_dir_all(&d).map_err(files::io("create", &d))?`.
+pub fn io<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> IoError + 'a {
+    move |source| IoError {
+        op,
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 /// Writes `bytes` to `path` atomically and durably.
@@ -50,5 +70,14 @@ mod tests {
             e.to_string().contains(&dir.path().display().to_string()),
             "{e}"
         );
+    }
+
+    #[test]
+    fn an_io_error_names_the_operation_and_the_path() {
+        let e = io("reading", Path::new("/no/such"))(std::io::Error::from(
+            std::io::ErrorKind::NotFound,
+        ));
+        assert!(e.to_string().starts_with("reading /no/such: "), "{e}");
+        assert_eq!(e.source.kind(), std::io::ErrorKind::NotFound);
     }
 }

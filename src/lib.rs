@@ -6,6 +6,8 @@
 //!   settings struct of the crate that uses it.
 //! - [`campaign`]: campaign files (`campaigns/*.toml`), run status with ETAs, committed results
 //!   (`results/`) and the generated report (`docs/results.md`).
+//! - [`cluster`]: the local cluster's plan (the role specs `hwr cluster up` supervises) and
+//!   its accounts for `summary.json`.
 //! - [`rundir`]: a run folder's checkpoints and what resuming a stopped run in it means.
 //! - [`system`]: [`system::train`], replay-server, learner, actors and evaluator as tasks of one
 //!   process, speaking gRPC over in-memory connections; the run folder and `summary.json`.
@@ -19,6 +21,7 @@
 
 pub mod bench_system;
 pub mod campaign;
+pub mod cluster;
 pub mod config;
 pub mod files;
 pub mod peer;

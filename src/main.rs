@@ -40,7 +40,7 @@ enum Command {
     /// Measurements: `hwr bench env|relabel|learner|replay|system`.
     Bench(cmd::bench::BenchArgs),
     /// The convolutional autoencoder: `hwr cae train`, `hwr cae eval`.
-    Cae(cmd::models::CaeArgs),
+    Cae(cmd::cae::CaeArgs),
     /// The replay server: transition tables with a rate limiter and checkpoints, over gRPC.
     ReplayServer(cmd::replay::ReplayServerArgs),
     /// The learner role: samples from a replay server, trains, serves weights and status.
@@ -72,7 +72,7 @@ fn main() -> std::process::ExitCode {
         Command::Relabel(args) => cmd::world::relabel_cmd(args),
         Command::Render(args) => cmd::world::render(args),
         Command::Bench(args) => cmd::bench::run(args),
-        Command::Cae(args) => cmd::models::cae_run(args),
+        Command::Cae(args) => cmd::cae::cae_run(args),
         Command::ReplayServer(args) => cmd::replay::run_server(args),
         Command::Learner(args) => cmd::roles::run_learner(args),
         Command::Actor(args) => cmd::roles::run_actor(args),

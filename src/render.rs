@@ -149,3 +149,66 @@ pub fn render_panels(path: &Path, panels: &[Panel], panel_size: (u32, u32)) -> a
         .with_context(|| format!("rendering {}", path.display()))?;
     Ok(())
 }
+
+/// Rows of (original | the CAE's reconstruction probability) for `hwr cae eval --render`, like
+/// the report's Fig. 2.
+pub fn reconstructions(
+    cae: &model::Cae,
+    rows: &[(&str, env::Grid)],
+    path: &std::path::Path,
+) -> anyhow::Result<()> {
+    use plotters::prelude::*;
+    let grids: Vec<env::Grid> = rows.iter().map(|r| r.1).collect();
+    let probs = cae.reconstruct(&grids)?;
+    let probs: Vec<f32> = Vec::<f32>::try_from(&probs.reshape([-1]))?;
+    let (cell, pad, label) = (6i32, 12i32, 120i32);
+    let side = 32 * cell;
+    let width = (label + 2 * side + 3 * pad) as u32;
+    let height = (rows.len() as i32 * (side + pad) + pad + 20) as u32;
+    let root = png_root(path, (width, height))?;
+    let font = (FONT, 16).into_font();
+    let err = |e: DrawingAreaErrorKind<_>| anyhow::anyhow!("drawing: {e:?}");
+    root.draw(&Text::new("original", (label + pad, 4), font.clone()))
+        .map_err(err)?;
+    root.draw(&Text::new(
+        "reconstruction",
+        (label + 2 * pad + side, 4),
+        font.clone(),
+    ))
+    .map_err(err)?;
+    for (r, (name, grid)) in rows.iter().enumerate() {
+        let y0 = 20 + pad + r as i32 * (side + pad);
+        root.draw(&Text::new(
+            name.to_string(),
+            (8, y0 + side / 2),
+            font.clone(),
+        ))
+        .map_err(err)?;
+        for y in 0..32 {
+            for x in 0..32 {
+                let v = if grid.get(x, y) { 0u8 } else { 255 };
+                let p = probs[r * 1024 + y * 32 + x];
+                let q = (255.0 * (1.0 - p.clamp(0.0, 1.0))) as u8;
+                for (k, shade) in [(0, v), (1, q)] {
+                    let x0 = label + pad + k * (side + pad) + x as i32 * cell;
+                    let yy = y0 + y as i32 * cell;
+                    root.draw(&Rectangle::new(
+                        [(x0, yy), (x0 + cell, yy + cell)],
+                        RGBColor(shade, shade, shade).filled(),
+                    ))
+                    .map_err(err)?;
+                }
+            }
+        }
+        for k in 0..2 {
+            let x0 = label + pad + k * (side + pad);
+            root.draw(&Rectangle::new(
+                [(x0 - 1, y0 - 1), (x0 + side + 1, y0 + side + 1)],
+                RGBColor(120, 120, 120).stroke_width(1),
+            ))
+            .map_err(err)?;
+        }
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}

@@ -47,12 +47,8 @@ pub enum ResumeError {
     BadConfig(String),
     #[error("learner checkpoints: {0}")]
     Checkpoint(String),
-    #[error("{op} {path}: {source}")]
-    Io {
-        op: &'static str,
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Io(#[from] crate::files::IoError),
 }
 
 /// Where a resumed run continues.
@@ -117,11 +113,7 @@ pub fn cut_curve(path: &Path, step: u64) -> Result<usize, ResumeError> {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
         Err(source) => {
-            return Err(ResumeError::Io {
-                op: "read",
-                path: path.to_path_buf(),
-                source,
-            });
+            return Err(crate::files::io("read", path)(source).into());
         }
     };
     let mut kept = String::new();
@@ -137,11 +129,7 @@ pub fn cut_curve(path: &Path, step: u64) -> Result<usize, ResumeError> {
         }
     }
     if dropped > 0 {
-        durable::write_atomic(path, kept.as_bytes()).map_err(|source| ResumeError::Io {
-            op: "write",
-            path: path.to_path_buf(),
-            source,
-        })?;
+        durable::write_atomic(path, kept.as_bytes()).map_err(crate::files::io("write", path))?;
     }
     Ok(dropped)
 }

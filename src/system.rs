@@ -25,17 +25,14 @@ use tokio::sync::{mpsc, watch};
 use transport::{ClientSecurity, ConnectOptions, Listen, ServerSecurity, Target};
 
 use crate::config::ExperimentConfig;
+use crate::files::io;
 use crate::summary::{FinalEvaluation, RunSummary, RunTotals, SUMMARY_FILE};
 
 /// How a run failed.
 #[derive(Debug, thiserror::Error)]
 pub enum SystemError {
-    #[error("{op} {path}: {source}")]
-    Io {
-        op: &'static str,
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Io(#[from] crate::files::IoError),
     #[error(transparent)]
     Write(#[from] crate::files::WriteError),
     #[error("replay server: {0}")]
@@ -86,17 +83,6 @@ impl std::fmt::Debug for SystemHandles {
     }
 }
 
-fn io<'a>(
-    op: &'static str,
-    path: &'a std::path::Path,
-) -> impl FnOnce(std::io::Error) -> SystemError + 'a {
-    move |source| SystemError::Io {
-        op,
-        path: path.to_path_buf(),
-        source,
-    }
-}
-
 /// Runs the experiment in this process until the final evaluation; see the module header.
 pub async fn train(
     cfg: &ExperimentConfig,
@@ -135,16 +121,18 @@ pub async fn train(
         });
     }
     let (learner_listener, learner_connector) = transport::in_memory();
+    // The learner serves as `hwr learner` does: NOT_SERVING until its replay client is up.
+    let endpoint = std::sync::Arc::new(learner::LearnerEndpoint::new(state.clone()).await);
     let learner_server_task = {
-        let (routes, stop) = (learner::routes(state.clone()), servers_rx.clone());
+        let (endpoint, stop) = (endpoint.clone(), servers_rx.clone());
         tokio::spawn(async move {
-            transport::serve(
-                routes,
-                Listen::InMemory(learner_listener),
-                &ServerSecurity::insecure(),
-                transport::triggered(stop),
-            )
-            .await
+            endpoint
+                .serve(
+                    Listen::InMemory(learner_listener),
+                    &ServerSecurity::insecure(),
+                    transport::triggered(stop),
+                )
+                .await
         })
     };
     let insecure = ClientSecurity::insecure();
@@ -160,6 +148,7 @@ pub async fn train(
     let (learner_stop_tx, learner_stop_rx) = watch::channel(false);
     let mut learner_task = {
         let replay_client = ReplayClient::new(replay_channel(replay_connector.clone()).await?);
+        endpoint.ready().await;
         let opts = learner::train::RunOptions {
             dir: run_dir.join("learner"),
             resume: opts.resume,
@@ -308,7 +297,6 @@ pub async fn train(
     }
     progress_task.abort();
     let tables = replay.info();
-    state.close_streams();
     let _ = servers_tx.send(true);
     match replay_task.await {
         Ok(Ok(_)) => {}

@@ -21,10 +21,9 @@
 
 use env::Level;
 use model::cae::{self, Cae, Source};
+use model::cae_eval::{GOAL_OBSTACLE_IOU, GOAL_PIXEL_ACCURACY};
 use std::path::PathBuf;
 
-const GOAL_PIXEL_ACCURACY: f64 = 0.97;
-const GOAL_OBSTACLE_IOU: f64 = 0.80;
 const HELD_OUT: usize = 400;
 
 fn shipped() -> PathBuf {

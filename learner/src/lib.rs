@@ -5,7 +5,7 @@
 //! - [`config`]: [`LearnerConfig`] (serde; every field has a default and a TOML twin).
 //! - [`hub`]: [`WeightsHub`], the newest-wins weight broadcast behind `WatchWeights`.
 //! - [`service`]: the gRPC edge ([`LearnerService`]): `WatchWeights`, `GetStatus`,
-//!   `ReportEvaluation`; [`routes`] mounts it with health.
+//!   `ReportEvaluation`; [`LearnerEndpoint`] serves it with health, the one way it is served.
 //! - [`checkpoint`]: crash-safe learner checkpoints (temp folder, fsync, rename, `DONE`).
 //! - [`train`]: [`run`], the loop: sampler task → bounded prefetch queue → update thread.
 //!
@@ -25,5 +25,5 @@ pub mod train;
 
 pub use config::{LearnerConfig, Threads};
 pub use hub::WeightsHub;
-pub use service::{LearnerService, LearnerState, routes};
+pub use service::{LearnerEndpoint, LearnerService, LearnerState};
 pub use train::{LearnerError, LearnerSummary, run};

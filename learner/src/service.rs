@@ -119,26 +119,75 @@ impl LearnerService {
 }
 
 /// The learner's gRPC service, with its message limits.
-pub type Server = LearnerServer<LearnerService>;
+type Server = LearnerServer<LearnerService>;
 
-/// The learner's gRPC service over `state`, with its message limits, for routes that mount
-/// their own health service (`hwr learner` reports NOT_SERVING until the replay server is
-/// reached; mark it serving with `reporter.set_serving::<Server>()`).
-pub fn server(state: LearnerState) -> Server {
-    LearnerServer::new(LearnerService::new(state))
-        .max_decoding_message_size(MAX_MESSAGE_BYTES)
-        .max_encoding_message_size(MAX_MESSAGE_BYTES)
+/// The learner as every mode serves it (`hwr learner`, `hwr train`, the tests): its gRPC
+/// service and gRPC health on one listener, through `transport::serve` (the token check, TLS,
+/// keepalive, the non-loopback warning). Health is NOT_SERVING until [`ready`](Self::ready)
+/// (the learner has reached the replay server) and again once the stop signal fires; then the
+/// weight streams end and the server drains.
+pub struct LearnerEndpoint {
+    state: LearnerState,
+    health: tonic_health::server::HealthReporter,
+    routes: Routes,
 }
 
-/// The learner service plus gRPC health, ready for `transport::serve`.
-pub fn routes(state: LearnerState) -> Routes {
-    let (reporter, health) = tonic_health::server::health_reporter();
-    // Serving from the start: WatchWeights waits for the first weights by itself.
-    let r = reporter.clone();
-    tokio::spawn(async move {
-        r.set_serving::<Server>().await;
-    });
-    Routes::new(health).add_service(server(state))
+impl LearnerEndpoint {
+    /// The endpoint over `state`, NOT_SERVING.
+    pub async fn new(state: LearnerState) -> Self {
+        let (health, health_svc) = tonic_health::server::health_reporter();
+        health.set_not_serving::<Server>().await;
+        health
+            .set_service_status("", tonic_health::ServingStatus::NotServing)
+            .await;
+        let svc = LearnerServer::new(LearnerService::new(state.clone()))
+            .max_decoding_message_size(MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES);
+        let routes = Routes::new(health_svc).add_service(svc);
+        LearnerEndpoint {
+            state,
+            health,
+            routes,
+        }
+    }
+
+    /// Health turns SERVING (the service itself answers from the start: `WatchWeights` waits
+    /// for the first weights by itself).
+    pub async fn ready(&self) {
+        self.health.set_serving::<Server>().await;
+        self.health
+            .set_service_status("", tonic_health::ServingStatus::Serving)
+            .await;
+    }
+
+    /// Another health service backed by the same statuses, e.g. for a plaintext probe-only port.
+    pub fn health_service(
+        &self,
+    ) -> tonic_health::pb::health_server::HealthServer<tonic_health::server::HealthService> {
+        tonic_health::pb::health_server::HealthServer::new(
+            tonic_health::server::HealthService::from_health_reporter(self.health.clone()),
+        )
+    }
+
+    /// Serves on `on` until `signal` resolves: health turns NOT_SERVING, the weight streams
+    /// end, and in-flight calls finish. The one way the learner serves.
+    pub async fn serve(
+        &self,
+        on: transport::Listen,
+        security: &transport::ServerSecurity,
+        signal: impl Future<Output = ()> + Send,
+    ) -> Result<(), transport::ServeError> {
+        let (health, state) = (self.health.clone(), self.state.clone());
+        let signal = async move {
+            signal.await;
+            health.set_not_serving::<Server>().await;
+            health
+                .set_service_status("", tonic_health::ServingStatus::NotServing)
+                .await;
+            state.close_streams();
+        };
+        transport::serve(self.routes.clone(), on, security, signal).await
+    }
 }
 
 /// Longest level name accepted.

@@ -14,10 +14,13 @@ async fn serve(state: learner::LearnerState) -> LearnerClient<Channel> {
         .await
         .expect("bind");
     let addr = listener.local_addr().expect("addr");
-    let routes = learner::routes(state);
     tokio::spawn(async move {
+        let endpoint = learner::LearnerEndpoint::new(state).await;
+        endpoint.ready().await;
         let security = transport::ServerSecurity::insecure();
-        transport::serve(routes, listener, &security, std::future::pending()).await
+        endpoint
+            .serve(listener, &security, std::future::pending())
+            .await
     });
     let ch = Channel::from_shared(format!("http://{addr}"))
         .expect("uri")

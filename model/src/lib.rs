@@ -3,6 +3,7 @@
 //!
 //! Layout:
 //! - [`cae`]: [`Cae`] (batched `encode`), [`CaeConfig`], training and evaluation.
+//! - [`cae_eval`]: `hwr cae eval`'s report: metrics per source, the goal, the latent comparison.
 //! - [`ddpg`]: [`DdpgConfig`], [`Batch`], [`Ddpg`], [`UpdateMetrics`].
 //! - [`separability`]: how well the CAE's latent tells two workspace sets apart (a linear probe).
 //! - [`policy`]: [`Policy`], the actor alone for batched inference in actors.
@@ -16,6 +17,7 @@
 pub mod alloc;
 pub mod bench;
 pub mod cae;
+pub mod cae_eval;
 pub mod ddpg;
 pub mod device;
 pub mod error;

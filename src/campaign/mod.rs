@@ -67,12 +67,8 @@ pub enum CampaignError {
         run: String,
         message: String,
     },
-    #[error("{op} {path}: {source}")]
-    Io {
-        op: &'static str,
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Io(#[from] crate::files::IoError),
     #[error(transparent)]
     Write(#[from] crate::files::WriteError),
     #[error("{0}")]
@@ -387,11 +383,7 @@ pub fn lock_run(c: &Campaign, run: &str) -> Result<Option<RunLock>, CampaignErro
         return Ok(None);
     }
     let dir = c.dir.join(".locks");
-    std::fs::create_dir_all(&dir).map_err(|source| CampaignError::Io {
-        op: "creating",
-        path: dir.clone(),
-        source,
-    })?;
+    std::fs::create_dir_all(&dir).map_err(crate::files::io("creating", &dir))?;
     let lock = Lock {
         pid: me,
         run: Some(run.to_string()),
@@ -416,11 +408,7 @@ pub fn lock_run(c: &Campaign, run: &str) -> Result<Option<RunLock>, CampaignErro
                 }
             }
             Err(source) => {
-                return Err(CampaignError::Io {
-                    op: "creating the run lock",
-                    path,
-                    source,
-                });
+                return Err(crate::files::io("creating the run lock", &path)(source).into());
             }
         }
     }

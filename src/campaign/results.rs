@@ -17,6 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{Attempts, Campaign, CampaignError, PlannedRun};
 use crate::ExperimentConfig;
+use crate::files::io;
 
 pub const SUMMARY: &str = crate::summary::SUMMARY_FILE;
 pub const CURVE: &str = "evaluations.jsonl";
@@ -50,14 +51,6 @@ pub struct RunResult {
     /// Training episodes by outcome name (`goal`, `collision`, `wall`, `timeout`), summed over
     /// the run's actors; empty when the summary has no actor counters.
     pub train_outcomes: std::collections::BTreeMap<String, u64>,
-}
-
-fn io<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> CampaignError + 'a {
-    move |source| CampaignError::Io {
-        op,
-        path: path.to_path_buf(),
-        source,
-    }
 }
 
 /// The folder of a run's results.

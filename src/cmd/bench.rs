@@ -20,7 +20,7 @@ pub enum BenchCommand {
     /// config's with --config) on synthetic batches, with a per-phase profile, beside the
     /// stable-baselines3 peer where a Python has it. `--json` prints {"updates_per_s": …, "gflops": …, "precision": …,
     /// "peer_updates_per_s": …, …}.
-    Learner(crate::cmd::models::LearnerBenchArgs),
+    Learner(crate::cmd::learner_bench::LearnerBenchArgs),
     /// Replay server throughput over loopback TCP: concurrent insert streams of actor-shaped
     /// batches (an episode and its hindsight copy), with the write-ahead log on and off, then
     /// streamed sampling of batches of 256, and RSS at 1M stored transitions. `--json` prints
@@ -39,7 +39,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         BenchCommand::Env(a) => crate::cmd::world::bench_env(a),
         BenchCommand::Relabel(a) => crate::cmd::world::bench_relabel(a),
         BenchCommand::Replay(a) => crate::cmd::replay::bench(a),
-        BenchCommand::Learner(a) => crate::cmd::models::bench_learner_cmd(a),
+        BenchCommand::Learner(a) => crate::cmd::learner_bench::run(a),
         BenchCommand::System(a) => crate::cmd::sysbench::run(a),
     }
 }

@@ -48,23 +48,17 @@
 //! [`hwr::rundir`]). With no learner checkpoint yet, `--resume` starts the run afresh.
 
 use std::io::IsTerminal;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use actor::ActorSummary;
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
-use deploy::{
-    BackoffConfig, CleanExit, Ending, RoleSpec, Supervisor, SupervisorConfig, free_loopback_addr,
-};
+use deploy::{Ending, Supervisor, SupervisorConfig};
 use hwr::ExperimentConfig;
-use hwr::summary::{
-    ClusterSection, FinalEvaluation, RoleSummary, RunSummary, RunTotals, SUMMARY_FILE,
-    UNFINISHED_FILE, UnfinishedRun,
-};
+use hwr::cluster::{Observed, Plan, Ports, RoleKind};
+use hwr::summary::{FinalEvaluation, RunSummary, SUMMARY_FILE, UNFINISHED_FILE, UnfinishedRun};
 use hwr::system::progress_line;
-use learner::LearnerSummary;
 use learner_client::{LearnerClient, LearnerStatus};
 use proto::replay::TableInfo;
 use replay_client::ReplayClient;
@@ -135,7 +129,7 @@ pub struct ClusterUpArgs {
     /// Restarts for one kind of role: `replay-server=N`, `learner=N`, `evaluator=N` or
     /// `actor=N` (each actor). Repeatable. 0 makes a crash of that role end the run.
     #[arg(long, value_name = "ROLE=N", value_parser = parse_role_restarts)]
-    pub role_restarts: Vec<(RoleKindName, u32)>,
+    pub role_restarts: Vec<(RoleKind, u32)>,
     /// Continue a stopped run in its folder: the learner's and the replay server's newest
     /// checkpoints (the replay server's are in <run>/replay/ unless `[replay] checkpoint_dir`
     /// says otherwise), the same config (refused if it differs). Without a learner checkpoint
@@ -147,40 +141,20 @@ pub struct ClusterUpArgs {
     pub json: bool,
 }
 
-/// The kinds of role `--role-restarts` names.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum RoleKindName {
-    ReplayServer,
-    Learner,
-    Evaluator,
-    Actor,
-}
-
-fn parse_role_restarts(s: &str) -> Result<(RoleKindName, u32), String> {
+fn parse_role_restarts(s: &str) -> Result<(RoleKind, u32), String> {
     let (role, n) = s
         .split_once('=')
         .ok_or_else(|| format!("{s:?}: expected ROLE=N, e.g. learner=3"))?;
-    let role = match role.trim() {
-        "replay-server" => RoleKindName::ReplayServer,
-        "learner" => RoleKindName::Learner,
-        "evaluator" => RoleKindName::Evaluator,
-        "actor" => RoleKindName::Actor,
-        other => {
-            return Err(format!(
-                "{other:?} is not a role; expected replay-server, learner, evaluator or actor"
-            ));
-        }
-    };
     let n = n
         .trim()
         .parse()
         .map_err(|e| format!("{s:?}: the restart count: {e}"))?;
-    Ok((role, n))
+    Ok((role.parse()?, n))
 }
 
 impl ClusterUpArgs {
     /// How many restarts a role of this kind gets.
-    fn restarts_for(&self, kind: RoleKindName) -> u32 {
+    fn restarts_for(&self, kind: RoleKind) -> u32 {
         self.role_restarts
             .iter()
             .rev()
@@ -232,26 +206,6 @@ fn random_token() -> String {
         .take(40)
         .map(char::from)
         .collect()
-}
-
-/// Moves a previous run folder aside, so this run's files are its own.
-fn fresh_run_dir(dir: &Path) -> anyhow::Result<()> {
-    if dir.exists() {
-        let prev = PathBuf::from(format!("{}.previous", dir.display()));
-        if prev.exists() {
-            std::fs::remove_dir_all(&prev)
-                .with_context(|| format!("removing {}", prev.display()))?;
-        }
-        std::fs::rename(dir, &prev).with_context(|| {
-            format!(
-                "moving the previous run {} to {}",
-                dir.display(),
-                prev.display()
-            )
-        })?;
-        eprintln!("moved the previous run folder to {}", prev.display());
-    }
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))
 }
 
 /// Runs one experiment as a local cluster (what `hwr cluster up` does; `hwr campaign run` calls
@@ -307,7 +261,13 @@ pub(crate) fn up_observed(
             r.learner_checkpoint.display(),
             r.curve_points_dropped
         ),
-        None => fresh_run_dir(&run_dir)?,
+        None => {
+            let moved = hwr::cluster::fresh_run_dir(&run_dir)
+                .with_context(|| format!("preparing the run folder {}", run_dir.display()))?;
+            if let Some(prev) = moved {
+                eprintln!("moved the previous run folder to {}", prev.display());
+            }
+        }
     }
     let cfg_path = run_dir.join("config.toml");
     hwr::files::write_bytes(&cfg_path, cfg.to_toml().as_bytes())?;
@@ -316,80 +276,29 @@ pub(crate) fn up_observed(
     let started = Instant::now();
     let rt = runtime()?;
     let (outcome, seen) = rt.block_on(async {
-        let addr = || free_loopback_addr().context("finding a free loopback port");
-        let (replay, metrics, learner) = (addr()?, addr()?, addr()?);
-        let replay_url = format!("http://{replay}");
-        let learner_url = format!("http://{learner}");
-        let cfg_arg = cfg_path.display().to_string();
-        let run_arg = run_dir.display().to_string();
-        let log_dir = run_dir.join("logs");
-        let common = |spec: RoleSpec| spec.env("HWR_TOKEN", &token);
-        let backoff = ROLE_RESTART_BACKOFF;
-        let role = |name: String, kind: RoleKindName| {
-            common(RoleSpec::restartable(name, &hwr, backoff, args.restarts_for(kind)))
-        };
-
-        // Restarted on the same port; it restores its newest checkpoint and the log after it.
-        let replay_role = role("replay-server".into(), RoleKindName::ReplayServer)
-            .on_clean_exit(CleanExit::Unexpected)
-            .args(["replay-server", "--config", &cfg_arg])
-            .args(["--listen", &replay.to_string(), "--metrics-listen", &metrics.to_string()])
-            .health_grpc(replay, "");
-        let learner_env = hwr::tuning::learner(&cfg).env;
-        // Restarted with --resume: its newest checkpoint, weights versions above the last ones
-        // published. Without checkpoints a restart would start training over, so then a crash
-        // ends the run as before.
-        let learner_spec = if cfg.learner.checkpoint_every > 0 {
-            role("learner".into(), RoleKindName::Learner)
-                .on_clean_exit(CleanExit::Unexpected)
-                .restart_args(["--resume"])
-        } else {
+        let ports = Ports::free(cfg.actors).context("finding free loopback ports")?;
+        if cfg.learner.checkpoint_every == 0 {
             eprintln!(
                 "[learner] checkpoint_every = 0: a learner crash ends the run (set it to let the \
                  cluster restart the learner from its newest checkpoint)"
             );
-            common(RoleSpec::critical("learner", &hwr))
-        };
-        let mut learner_role = with_env(learner_spec, &learner_env)
-            .args(["learner", "--config", &cfg_arg, "--run-dir", &run_arg])
-            .args(["--listen", &learner.to_string(), "--replay", &replay_url])
-            .args(["--connect-timeout", "30s"])
-            .health_grpc(learner, "");
-        if resumed.is_some() {
-            learner_role = learner_role.args(["--resume"]);
         }
-        let mut last = Vec::new();
-        let eval_health = addr()?;
-        // Restarted, it continues the curve after its last line (and does not evaluate the
-        // final weights twice).
-        last.push(
-            one_thread(role("evaluator".into(), RoleKindName::Evaluator))
-                .args(["evaluate", "--config", &cfg_arg, "--run-dir", &run_arg])
-                .args(["--learner", &learner_url, "--health-listen", &eval_health.to_string()])
-                .args(["--connect-timeout", "30s"])
-                .health_grpc(eval_health, "")
-                .completes_run(),
-        );
-        for i in 0..cfg.actors {
-            let health = addr()?;
-            let actors_dir = run_dir.join("actors");
-            let summary = actors_dir.join(format!("actor-{i}.json"));
-            let acks = actors_dir.join(format!("actor-{i}.acks"));
-            let seed = hwr::rundir::actor_seed(cfg.seed, i as u64, resumed.as_ref().map(|r| r.learner_step));
-            last.push(
-                one_thread(role(format!("actor-{i}"), RoleKindName::Actor))
-                .args(["actor", "--config", &cfg_arg, "--id", &i.to_string()])
-                .args(["--seed", &seed.to_string()])
-                .args(["--replay", &replay_url, "--learner", &learner_url])
-                .args(["--health-listen", &health.to_string(), "--connect-timeout", "30s"])
-                .args(["--summary-out", &summary.display().to_string()])
-                .args(["--acks-out", &acks.display().to_string()])
-                .health_grpc(health, ""),
-            );
+        let stages = Plan {
+            hwr: &hwr,
+            cfg: &cfg,
+            cfg_path: &cfg_path,
+            run_dir: &run_dir,
+            token: &token,
+            ports: &ports,
+            restarts: &|kind| args.restarts_for(kind),
+            resumed_at: resumed.as_ref().map(|r| r.learner_step),
         }
+        .stages();
+        let (replay, learner) = (ports.replay, ports.learner);
+        let (replay_url, learner_url) = (ports.replay_url(), ports.learner_url());
+        let log_dir = run_dir.join("logs");
         std::fs::create_dir_all(run_dir.join("actors"))
             .with_context(|| format!("creating {}", run_dir.join("actors").display()))?;
-        let stages = vec![vec![replay_role], vec![learner_role], last];
         let n_roles: usize = stages.iter().map(Vec::len).sum();
 
         let supervisor = Supervisor::new(
@@ -449,35 +358,13 @@ pub(crate) fn up_observed(
     // Summary: the evaluator's FinalEvaluation (if it got that far) plus what the cluster knows.
     let summary_path = run_dir.join(SUMMARY_FILE);
     let final_evaluation = FinalEvaluation::read(&run_dir);
-    fn read_json<T: serde::de::DeserializeOwned>(p: PathBuf) -> Option<T> {
-        std::fs::read(p)
-            .ok()
-            .and_then(|b| serde_json::from_slice(&b).ok())
-    }
-    let learner: Option<LearnerSummary> = read_json(run_dir.join("learner").join("learner.json"));
-    let actors: Vec<ActorSummary> = (0..cfg.actors)
-        .filter_map(|i| read_json(run_dir.join("actors").join(format!("actor-{i}.json"))))
-        .collect();
-    let mut totals = RunTotals::new(run_dir.clone(), wall_s, learner, actors, &seen.tables);
-    if totals.updates_per_s.is_none() {
-        totals.updates_per_s = seen.status.as_ref().map(|s| s.updates_per_s);
-    }
-    let cluster = ClusterSection {
+    let observed = Observed {
+        wall_s,
         startup_s: seen.all_healthy_at.map(|t| (t - started).as_secs_f64()),
-        actors: cfg.actors,
-        ending: outcome.ending.to_string(),
-        roles: outcome
-            .roles
-            .iter()
-            .map(|r| RoleSummary {
-                name: r.name.clone(),
-                log: r.log.clone(),
-                restarts: r.restarts,
-                last_pid: r.last_pid,
-                exit: r.exit.map(deploy::status_text),
-            })
-            .collect(),
+        tables: &seen.tables,
+        updates_per_s: seen.status.as_ref().map(|s| s.updates_per_s),
     };
+    let (totals, cluster) = hwr::cluster::accounts(&run_dir, cfg.actors, &observed, &outcome);
     eprint!("{outcome}");
     if !outcome.success() {
         // Keep whatever the roles wrote; record how the run ended beside it.
@@ -525,21 +412,6 @@ pub(crate) fn up_observed(
     print!("{}", fe.table);
     println!("summary: {}", summary_path.display());
     Ok(Ended::Completed)
-}
-
-/// Delay before a crashed role's first restart, and the cap of its doubling.
-const ROLE_RESTART_BACKOFF: BackoffConfig =
-    BackoffConfig::new(Duration::from_secs(1), Duration::from_secs(30));
-
-/// Actors and the evaluator run one libtorch thread each unless the user chose otherwise, so
-/// that N processes don't oversubscribe the cores (`hwr::tuning`).
-fn one_thread(spec: RoleSpec) -> RoleSpec {
-    with_env(spec, &hwr::tuning::inference("actor").env)
-}
-
-/// A role's environment from its `hwr::tuning` plan.
-fn with_env(spec: RoleSpec, env: &[(String, String)]) -> RoleSpec {
-    env.iter().fold(spec, |spec, (k, v)| spec.env(k, v))
 }
 
 fn role_pids(s: &deploy::Snapshot) -> Vec<(String, u32)> {

@@ -13,10 +13,9 @@ use hwr::files::{write_bytes, write_json};
 use hwr::summary::{FinalEvaluation, SUMMARY_FILE};
 use learner_client::LearnerClient;
 use serde::Serialize;
-use tonic_health::ServingStatus;
 
 use crate::cmd::roles::{
-    ExperimentFlags, PeerFlags, load_encoder, runtime, spawn_health, stop_on_signal,
+    ExperimentFlags, PeerFlags, ProbePort, load_encoder, runtime, stop_on_signal, unless_stopped,
 };
 
 /// Flags of `hwr evaluate`.
@@ -117,14 +116,13 @@ pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
     let started = Instant::now();
     runtime()?.block_on(async move {
         let stop = stop_on_signal()?;
-        let (reporter, health) = tonic_health::server::health_reporter();
-        reporter.set_service_status("", ServingStatus::NotServing).await;
-        let health_task = spawn_health(args.health_listen.as_deref(), health, stop.clone()).await?;
-        let learner = tokio::select! {
-            r = args.peers.connect("--learner", &url, &sec) => r?,
-            _ = transport::triggered(stop.clone()) => return Ok(()),
+        let probe = ProbePort::start(args.health_listen.as_deref(), stop.clone()).await?;
+        let Some(learner) = unless_stopped(args.peers.connect("--learner", &url, &sec), &stop).await
+        else {
+            return Ok(());
         };
-        reporter.set_service_status("", ServingStatus::Serving).await;
+        let learner = learner?;
+        probe.serving().await;
         tracing::info!(dir = %dir.display(), levels = ?cfg.eval.levels, episodes = cfg.eval.episodes,
             every_updates = cfg.eval.every_updates, "evaluator running");
         let result = actor::run_evaluator(
@@ -137,10 +135,7 @@ pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
         )
         .await
         .context("the evaluator failed")?;
-        reporter.set_service_status("", ServingStatus::NotServing).await;
-        if let Some(h) = health_task {
-            h.abort();
-        }
+        probe.close().await;
         let Some(e) = result else {
             tracing::info!("stopped before the final evaluation");
             return Ok(());

@@ -33,7 +33,6 @@ use learner_client::LearnerClient;
 use replay_client::ReplayClient;
 use replay_server::config::parse_duration;
 use tokio::sync::watch;
-use tonic::service::Routes;
 use tonic_health::ServingStatus;
 use transport::{
     AuthChannel, ClientSecurity, ClientSecurityPaths, ConnectOptions, Listen, ServerSecurity,
@@ -220,7 +219,7 @@ pub fn load_encoder(cfg: &ExperimentConfig) -> anyhow::Result<SharedEncoder> {
 }
 
 /// A plaintext, health-only port (`--health-listen`), serving until `stop`.
-pub(crate) async fn spawn_health(
+async fn spawn_health(
     addr: Option<&str>,
     health: tonic_health::pb::health_server::HealthServer<
         impl tonic_health::pb::health_server::Health,
@@ -234,6 +233,56 @@ pub(crate) async fn spawn_health(
             tracing::error!(error = %e, "health port failed");
         }
     })))
+}
+
+/// The health of a role that serves nothing else (`hwr actor`, `hwr evaluate`), on its
+/// optional plaintext port (`--health-listen`, for Kubernetes probes): NOT_SERVING until the
+/// role has reached its peers ([`serving`](Self::serving)) and again once it stops.
+pub(crate) struct ProbePort {
+    reporter: tonic_health::server::HealthReporter,
+    task: Option<tokio::task::JoinHandle<()>>,
+}
+
+impl ProbePort {
+    pub(crate) async fn start(
+        addr: Option<&str>,
+        stop: watch::Receiver<bool>,
+    ) -> anyhow::Result<Self> {
+        let (reporter, health) = tonic_health::server::health_reporter();
+        reporter
+            .set_service_status("", ServingStatus::NotServing)
+            .await;
+        let task = spawn_health(addr, health, stop).await?;
+        Ok(ProbePort { reporter, task })
+    }
+
+    pub(crate) async fn serving(&self) {
+        self.reporter
+            .set_service_status("", ServingStatus::Serving)
+            .await;
+    }
+
+    /// NOT_SERVING, then the port closes.
+    pub(crate) async fn close(self) {
+        self.reporter
+            .set_service_status("", ServingStatus::NotServing)
+            .await;
+        if let Some(t) = self.task {
+            t.abort();
+        }
+    }
+}
+
+/// Runs `f` unless `stop` turns true first (then `None`): a role that is told to stop while it
+/// is still reaching its peers exits 0 at once.
+pub(crate) async fn unless_stopped<T>(
+    f: impl std::future::Future<Output = T>,
+    stop: &watch::Receiver<bool>,
+) -> Option<T> {
+    tokio::select! {
+        r = f => Some(r),
+        _ = transport::triggered(stop.clone()) => None,
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -316,27 +365,24 @@ pub fn run_learner(args: LearnerArgs) -> anyhow::Result<()> {
     runtime()?.block_on(async move {
         let stop = stop_on_signal()?;
         let on = bind("--listen", &args.listen).await?;
-        let (reporter, health) = tonic_health::server::health_reporter();
-        reporter.set_service_status("", ServingStatus::NotServing).await;
-        let health_task = spawn_health(args.health_listen.as_deref(), health.clone(), stop.clone()).await?;
-
-        let replay = tokio::select! {
-            r = connect_peer("--replay", &args.replay, &client_sec, &args.connect) => r?,
-            _ = transport::triggered(stop.clone()) => return Ok(()),
-        };
-        let replay = ReplayClient::new(replay);
-
         let state = learner::LearnerState::new()
             .with_levels(cfg.eval.levels.iter().map(|l| l.name()));
-        let svc = learner::service::server(state.clone());
-        reporter.set_serving::<learner::service::Server>().await;
-        let routes = Routes::new(health).add_service(svc);
+        let endpoint = std::sync::Arc::new(learner::LearnerEndpoint::new(state.clone()).await);
+        let health_task =
+            spawn_health(args.health_listen.as_deref(), endpoint.health_service(), stop.clone()).await?;
         let (serve_stop_tx, serve_stop_rx) = watch::channel(false);
         let server = tokio::spawn({
-            let rx = serve_stop_rx.clone();
-            async move { transport::serve(routes, on, &server_sec, transport::triggered(rx)).await }
+            let (endpoint, rx) = (endpoint.clone(), serve_stop_rx);
+            async move { endpoint.serve(on, &server_sec, transport::triggered(rx)).await }
         });
-        reporter.set_service_status("", ServingStatus::Serving).await;
+
+        let connecting = connect_peer("--replay", &args.replay, &client_sec, &args.connect);
+        let Some(replay) = unless_stopped(connecting, &stop).await else {
+            return Ok(());
+        };
+        let replay = replay?;
+        let replay = ReplayClient::new(replay);
+        endpoint.ready().await;
         tracing::info!(dir = %dir.display(), total_updates = cfg.learner.total_updates, "learner running");
 
         let summary = learner::run(
@@ -352,7 +398,6 @@ pub fn run_learner(args: LearnerArgs) -> anyhow::Result<()> {
             Ok(s) => s,
             Err(e) => {
                 let _ = serve_stop_tx.send(true);
-                state.close_streams();
                 return Err(e).context("the learner failed");
             }
         };
@@ -363,8 +408,6 @@ pub fn run_learner(args: LearnerArgs) -> anyhow::Result<()> {
             tracing::info!("final weights published; serving them until SIGTERM/Ctrl-C");
             transport::triggered(stop.clone()).await;
         }
-        reporter.set_service_status("", ServingStatus::NotServing).await;
-        state.close_streams();
         let _ = serve_stop_tx.send(true);
         match server.await {
             Ok(r) => r.context("serving the learner")?,
@@ -473,19 +516,17 @@ pub fn run_actor(args: ActorArgs) -> anyhow::Result<()> {
     let encoder = load_encoder(&cfg)?;
     runtime()?.block_on(async move {
         let stop = stop_on_signal()?;
-        let (reporter, health) = tonic_health::server::health_reporter();
-        reporter.set_service_status("", ServingStatus::NotServing).await;
-        let health_task = spawn_health(args.health_listen.as_deref(), health, stop.clone()).await?;
+        let probe = ProbePort::start(args.health_listen.as_deref(), stop.clone()).await?;
         let peers = async {
             let replay = args.peers.connect("--replay", &args.replay, &sec).await?;
             let learner = args.peers.connect("--learner", &args.learner, &sec).await?;
             anyhow::Ok((replay, learner))
         };
-        let (replay, learner) = tokio::select! {
-            p = peers => p?,
-            _ = transport::triggered(stop.clone()) => return Ok(()),
+        let Some(peers) = unless_stopped(peers, &stop).await else {
+            return Ok(());
         };
-        reporter.set_service_status("", ServingStatus::Serving).await;
+        let (replay, learner) = peers?;
+        probe.serving().await;
         tracing::info!(id, seed, envs = cfg.actor.envs, strategy = %cfg.actor.strategy, "actor running");
         let (progress, watched) = watch::channel(actor::ActorProgress::default());
         let acks_task = match &args.acks_out {
@@ -518,7 +559,7 @@ pub fn run_actor(args: ActorArgs) -> anyhow::Result<()> {
                 return Ok(());
             }
         };
-        reporter.set_service_status("", ServingStatus::NotServing).await;
+        probe.close().await;
         tracing::info!(id, env_steps = summary.stats.env_steps, transitions_acked = summary.transitions_acked,
             reconnects = summary.reconnects, weights_version = summary.weights_version, "actor stopped");
         println!("{}", serde_json::to_string(&summary)?);
@@ -526,9 +567,6 @@ pub fn run_actor(args: ActorArgs) -> anyhow::Result<()> {
             write_json(p, &summary)?;
         }
         drop(stop);
-        if let Some(h) = health_task {
-            h.abort();
-        }
         if let Some(t) = acks_task {
             // It ends when the progress sender (dropped with the actor) is gone.
             let _ = t.await;

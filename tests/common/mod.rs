@@ -40,15 +40,16 @@ pub async fn in_memory_replay(
 pub fn silent_learner() -> transport::InMemoryConnector {
     let state = learner::LearnerState::new();
     let (listener, connector) = transport::in_memory();
-    let routes = learner::routes(state);
     tokio::spawn(async move {
-        transport::serve(
-            routes,
-            Listen::InMemory(listener),
-            &ServerSecurity::insecure(),
-            std::future::pending(),
-        )
-        .await
+        let endpoint = learner::LearnerEndpoint::new(state).await;
+        endpoint.ready().await;
+        endpoint
+            .serve(
+                Listen::InMemory(listener),
+                &ServerSecurity::insecure(),
+                std::future::pending(),
+            )
+            .await
     });
     connector
 }

@@ -1,0 +1,107 @@
+//! `hwr episodes`: episodes of a policy (or synthetic detours) written as episode JSONL.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+use env::measure::{run_episodes, stream};
+use env::{Episode, Level, Policy, WorkspaceBuffer};
+use serde::Serialize;
+
+use super::{check_out_path, positive};
+
+#[derive(Args)]
+pub struct EpisodesArgs {
+    /// Workspace level: empty, train, medium, easy or hard.
+    #[arg(long, required_unless_present = "synthetic")]
+    pub level: Option<Level>,
+    /// Policy: straight (a = g − p) or random (a uniformly random direction every step).
+    #[arg(long, required_unless_present = "synthetic")]
+    pub policy: Option<Policy>,
+    /// Instead of running a policy: synthetic detour episodes, the ones `[actor] prefill`
+    /// inserts (a bent path in the empty workspace, a passage around it, the straight line
+    /// blocked), with the report's 7×7 passage.
+    #[arg(long, conflicts_with_all = ["level", "policy"])]
+    pub synthetic: bool,
+    /// Episodes to run.
+    #[arg(long, value_parser = positive)]
+    pub count: usize,
+    /// Seed of the workspace buffer and the episodes.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Workspaces in the buffer the episodes draw from.
+    #[arg(long, default_value = "100", value_parser = positive)]
+    pub workspaces: usize,
+    /// Output file: one JSON object per line (docs/episode-jsonl.md).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Print the summary as one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Serialize, Default)]
+struct EpisodesSummary {
+    episodes: usize,
+    lines: usize,
+    outcomes: BTreeMap<&'static str, usize>,
+    mean_steps: f64,
+    out: String,
+}
+
+pub fn episodes(args: EpisodesArgs) -> anyhow::Result<()> {
+    check_out_path(&args.out)?;
+    let mut rng = stream(args.seed, 1);
+    let file =
+        File::create(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let mut out = BufWriter::new(file);
+    let mut s = EpisodesSummary {
+        out: args.out.display().to_string(),
+        ..Default::default()
+    };
+    let mut steps = 0usize;
+    let mut write = |ep: Episode| -> anyhow::Result<()> {
+        *s.outcomes.entry(ep.outcome.name()).or_default() += 1;
+        steps += ep.len();
+        serde_json::to_writer(&mut out, &ep)?;
+        out.write_all(b"\n")?;
+        s.lines += 1;
+        Ok(())
+    };
+    match (args.level, args.policy) {
+        (Some(level), Some(policy)) => {
+            let buffer = WorkspaceBuffer::generate(level, args.workspaces, args.seed);
+            run_episodes(&buffer, policy, args.count, &mut rng, |_, ep| write(ep))?
+        }
+        _ => {
+            for _ in 0..args.count {
+                let ep = env::relabel::detour::synthetic(env::relabel::RP_CLEAR_HALF, &mut rng)
+                    .context("no synthetic episode within the tries (never seen; a bug)")?;
+                write(ep)?;
+            }
+        }
+    }
+    out.flush()?;
+    s.episodes = args.count;
+    s.mean_steps = steps as f64 / args.count as f64;
+    tracing::info!(episodes = s.episodes, out = %s.out, "episodes written");
+    if args.json {
+        return crate::cmd::print_json(&s);
+    }
+    let source = match (args.level, args.policy) {
+        (Some(l), Some(p)) => format!("{l} {p}"),
+        _ => "synthetic detours".to_string(),
+    };
+    println!(
+        "{} episodes ({source}, seed {}) written to {}",
+        s.episodes, args.seed, s.out
+    );
+    for (k, v) in &s.outcomes {
+        println!("  {k}: {v}");
+    }
+    println!("mean steps: {:.2}", s.mean_steps);
+    Ok(())
+}
