@@ -284,9 +284,11 @@ mod tests {
         resumed_at: Option<u64>,
         f: impl FnOnce(Vec<Vec<RoleSpec>>, &Ports),
     ) {
-        let mut cfg = ExperimentConfig::default();
-        cfg.actors = 2;
-        cfg.seed = 7;
+        let mut cfg = ExperimentConfig {
+            actors: 2,
+            seed: 7,
+            ..Default::default()
+        };
         cfg.learner.checkpoint_every = checkpoint_every;
         let ports = Ports::free(cfg.actors).unwrap();
         let restarts = |k: RoleKind| match k {

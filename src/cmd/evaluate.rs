@@ -15,7 +15,8 @@ use learner_client::LearnerClient;
 use serde::Serialize;
 
 use crate::cmd::roles::{
-    ExperimentFlags, PeerFlags, ProbePort, load_encoder, runtime, stop_on_signal, unless_stopped,
+    ExperimentFlags, HealthFlag, PeerFlags, ProbePort, load_encoder, runtime, stop_on_signal,
+    unless_stopped,
 };
 
 /// Flags of `hwr evaluate`.
@@ -65,9 +66,8 @@ pub struct EvaluateArgs {
         required_unless_present_any = ["checkpoint", "policy"]
     )]
     pub learner: Option<String>,
-    /// Online: serve gRPC health alone, in plaintext, here (for Kubernetes probes).
-    #[arg(long, value_name = "ADDR", env = "HWR_HEALTH_LISTEN")]
-    pub health_listen: Option<String>,
+    #[command(flatten)]
+    pub health: HealthFlag,
     #[command(flatten)]
     pub peers: PeerFlags,
     /// Offline: a learner checkpoint folder, a checkpoints/ folder or a run folder.
@@ -116,7 +116,7 @@ pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
     let started = Instant::now();
     runtime()?.block_on(async move {
         let stop = stop_on_signal()?;
-        let probe = ProbePort::start(args.health_listen.as_deref(), stop.clone()).await?;
+        let probe = ProbePort::start(args.health.addr.as_deref(), stop.clone()).await?;
         let Some(learner) = unless_stopped(args.peers.connect("--learner", &url, &sec), &stop).await
         else {
             return Ok(());

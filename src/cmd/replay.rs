@@ -76,9 +76,8 @@ pub struct ReplayServerArgs {
     /// Checkpoint (truncating the log) once the log has grown this many bytes [default: 1073741824].
     #[arg(long, value_name = "BYTES")]
     pub wal_checkpoint_bytes: Option<u64>,
-    /// Also serve gRPC health alone, in plaintext, here (for Kubernetes probes).
-    #[arg(long, value_name = "ADDR", env = "HWR_HEALTH_LISTEN")]
-    pub health_listen: Option<String>,
+    #[command(flatten)]
+    pub health: crate::cmd::roles::HealthFlag,
     /// Token and TLS (--token-file / $HWR_TOKEN, --tls-cert, --tls-key, --tls-client-ca).
     #[command(flatten)]
     pub security: crate::cmd::roles::ServerFlags,
@@ -268,7 +267,7 @@ pub fn run_server(args: ReplayServerArgs) -> anyhow::Result<()> {
             }));
         }
         tracing::info!(addr = %listener.local_addr()?, tables = cfg.tables.len(), "replay server listening");
-        let health_task = match args.health_listen.as_deref() {
+        let health_task = match args.health.addr.as_deref() {
             Some(addr) => {
                 let l = tokio::net::TcpListener::bind(addr)
                     .await

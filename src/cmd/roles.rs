@@ -58,6 +58,27 @@ impl ExperimentFlags {
     }
 }
 
+/// Where the replay server is (`hwr learner`, `hwr actor`).
+#[derive(Args, Debug, Clone)]
+pub struct ReplayFlag {
+    /// The replay server's URL (https:// for TLS).
+    #[arg(
+        long = "replay",
+        value_name = "URL",
+        env = "HWR_REPLAY",
+        default_value = "http://127.0.0.1:50051"
+    )]
+    pub url: String,
+}
+
+/// A role's plaintext health-only port (`hwr learner`, `hwr actor`, `hwr evaluate`).
+#[derive(Args, Debug, Clone, Default)]
+pub struct HealthFlag {
+    /// Serve gRPC health alone, in plaintext, here, too (for Kubernetes probes).
+    #[arg(long = "health-listen", value_name = "ADDR", env = "HWR_HEALTH_LISTEN")]
+    pub addr: Option<String>,
+}
+
 /// Security of a role that serves.
 #[derive(Args, Debug, Clone, Default)]
 pub struct ServerFlags {
@@ -314,17 +335,10 @@ pub struct LearnerArgs {
         default_value = "127.0.0.1:50052"
     )]
     pub listen: String,
-    /// Also serve gRPC health alone, in plaintext, here (for Kubernetes probes).
-    #[arg(long, value_name = "ADDR", env = "HWR_HEALTH_LISTEN")]
-    pub health_listen: Option<String>,
-    /// The replay server's URL (https:// for TLS).
-    #[arg(
-        long,
-        value_name = "URL",
-        env = "HWR_REPLAY",
-        default_value = "http://127.0.0.1:50051"
-    )]
-    pub replay: String,
+    #[command(flatten)]
+    pub health: HealthFlag,
+    #[command(flatten)]
+    pub replay: ReplayFlag,
     /// The learner's state folder: metrics.jsonl, checkpoints/, learner.json
     /// [default: <run-dir>/learner].
     #[arg(long, value_name = "DIR", env = "HWR_CHECKPOINT_DIR")]
@@ -369,14 +383,14 @@ pub fn run_learner(args: LearnerArgs) -> anyhow::Result<()> {
             .with_levels(cfg.eval.levels.iter().map(|l| l.name()));
         let endpoint = std::sync::Arc::new(learner::LearnerEndpoint::new(state.clone()).await);
         let health_task =
-            spawn_health(args.health_listen.as_deref(), endpoint.health_service(), stop.clone()).await?;
+            spawn_health(args.health.addr.as_deref(), endpoint.health_service(), stop.clone()).await?;
         let (serve_stop_tx, serve_stop_rx) = watch::channel(false);
         let server = tokio::spawn({
             let (endpoint, rx) = (endpoint.clone(), serve_stop_rx);
             async move { endpoint.serve(on, &server_sec, transport::triggered(rx)).await }
         });
 
-        let connecting = connect_peer("--replay", &args.replay, &client_sec, &args.connect);
+        let connecting = connect_peer("--replay", &args.replay.url, &client_sec, &args.connect);
         let Some(replay) = unless_stopped(connecting, &stop).await else {
             return Ok(());
         };
@@ -437,14 +451,8 @@ pub struct ActorArgs {
     /// The experiment's TOML file (see configs/); every role of a run reads the same one.
     #[arg(long, value_name = "FILE.toml", env = "HWR_CONFIG_FILE")]
     pub config: PathBuf,
-    /// The replay server's URL (https:// for TLS).
-    #[arg(
-        long,
-        value_name = "URL",
-        env = "HWR_REPLAY",
-        default_value = "http://127.0.0.1:50051"
-    )]
-    pub replay: String,
+    #[command(flatten)]
+    pub replay: ReplayFlag,
     /// The learner's URL (https:// for TLS).
     #[arg(
         long,
@@ -453,9 +461,8 @@ pub struct ActorArgs {
         default_value = "http://127.0.0.1:50052"
     )]
     pub learner: String,
-    /// Serve gRPC health alone, in plaintext, here (for Kubernetes probes).
-    #[arg(long, value_name = "ADDR", env = "HWR_HEALTH_LISTEN")]
-    pub health_listen: Option<String>,
+    #[command(flatten)]
+    pub health: HealthFlag,
     /// This actor's number in the run (logs; seeds the actor as config seed + id).
     #[arg(long, value_name = "N", env = "HWR_ACTOR_ID")]
     pub id: Option<u64>,
@@ -516,9 +523,9 @@ pub fn run_actor(args: ActorArgs) -> anyhow::Result<()> {
     let encoder = load_encoder(&cfg)?;
     runtime()?.block_on(async move {
         let stop = stop_on_signal()?;
-        let probe = ProbePort::start(args.health_listen.as_deref(), stop.clone()).await?;
+        let probe = ProbePort::start(args.health.addr.as_deref(), stop.clone()).await?;
         let peers = async {
-            let replay = args.peers.connect("--replay", &args.replay, &sec).await?;
+            let replay = args.peers.connect("--replay", &args.replay.url, &sec).await?;
             let learner = args.peers.connect("--learner", &args.learner, &sec).await?;
             anyhow::Ok((replay, learner))
         };

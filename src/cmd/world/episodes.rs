@@ -1,9 +1,6 @@
 //! `hwr episodes`: episodes of a policy (or synthetic detours) written as episode JSONL.
 
 use std::collections::BTreeMap;
-use std::fs::File;
-use std::io::{BufWriter, Write};
-use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Args;
@@ -11,7 +8,7 @@ use env::measure::{run_episodes, stream};
 use env::{Episode, Level, Policy, WorkspaceBuffer};
 use serde::Serialize;
 
-use super::{check_out_path, positive};
+use super::{EpisodeOut, positive};
 
 #[derive(Args)]
 pub struct EpisodesArgs {
@@ -32,15 +29,8 @@ pub struct EpisodesArgs {
     /// Seed of the workspace buffer and the episodes.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Workspaces in the buffer the episodes draw from.
-    #[arg(long, default_value = "100", value_parser = positive)]
-    pub workspaces: usize,
-    /// Output file: one JSON object per line (docs/episode-jsonl.md).
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Print the summary as one JSON object on stdout.
-    #[arg(long)]
-    pub json: bool,
+    #[command(flatten)]
+    pub output: EpisodeOut,
 }
 
 #[derive(Serialize, Default)]
@@ -53,27 +43,22 @@ struct EpisodesSummary {
 }
 
 pub fn episodes(args: EpisodesArgs) -> anyhow::Result<()> {
-    check_out_path(&args.out)?;
+    let mut out = args.output.create()?;
     let mut rng = stream(args.seed, 1);
-    let file =
-        File::create(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let mut out = BufWriter::new(file);
     let mut s = EpisodesSummary {
-        out: args.out.display().to_string(),
+        out: args.output.out.display().to_string(),
         ..Default::default()
     };
     let mut steps = 0usize;
     let mut write = |ep: Episode| -> anyhow::Result<()> {
         *s.outcomes.entry(ep.outcome.name()).or_default() += 1;
         steps += ep.len();
-        serde_json::to_writer(&mut out, &ep)?;
-        out.write_all(b"\n")?;
-        s.lines += 1;
+        out.write(&ep)?;
         Ok(())
     };
     match (args.level, args.policy) {
         (Some(level), Some(policy)) => {
-            let buffer = WorkspaceBuffer::generate(level, args.workspaces, args.seed);
+            let buffer = WorkspaceBuffer::generate(level, args.output.workspaces, args.seed);
             run_episodes(&buffer, policy, args.count, &mut rng, |_, ep| write(ep))?
         }
         _ => {
@@ -84,11 +69,11 @@ pub fn episodes(args: EpisodesArgs) -> anyhow::Result<()> {
             }
         }
     }
-    out.flush()?;
+    s.lines = out.finish()?;
     s.episodes = args.count;
     s.mean_steps = steps as f64 / args.count as f64;
     tracing::info!(episodes = s.episodes, out = %s.out, "episodes written");
-    if args.json {
+    if args.output.json {
         return crate::cmd::print_json(&s);
     }
     let source = match (args.level, args.policy) {

@@ -8,8 +8,8 @@
 //! test episodes as the evaluator does ([`env::TestLevel::episodes`] with evaluation seed S) on the bases of the same seeds.
 
 use std::fs::File;
-use std::io::{BufRead, BufReader};
-use std::path::Path;
+use std::io::{BufRead, BufReader, BufWriter, Write};
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use env::Episode;
@@ -25,6 +25,56 @@ pub use episodes::{EpisodesArgs, episodes};
 pub use relabel::{RelabelArgs, relabel_cmd};
 pub use render::{RenderArgs, render};
 pub use stats::{WorkspacesArgs, workspaces};
+
+/// Where `hwr episodes` and `hwr relabel` draw their workspaces and write their episodes.
+#[derive(clap::Args, Debug, Clone)]
+pub struct EpisodeOut {
+    /// Workspaces in the buffer the episodes draw from.
+    #[arg(long, default_value = "100", value_parser = positive)]
+    pub workspaces: usize,
+    /// Output file: episode JSONL, one episode per line (docs/episode-jsonl.md); relabeled
+    /// lines carry "strategy" and "relabeled_from".
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Print the summary as one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl EpisodeOut {
+    /// Creates `--out`, after refusing a missing folder or a directory (before any work).
+    fn create(&self) -> anyhow::Result<JsonlWriter> {
+        check_out_path(&self.out)?;
+        let file =
+            File::create(&self.out).with_context(|| format!("creating {}", self.out.display()))?;
+        Ok(JsonlWriter {
+            out: BufWriter::new(file),
+            lines: 0,
+        })
+    }
+}
+
+/// Episodes written one per line.
+struct JsonlWriter {
+    out: BufWriter<File>,
+    lines: usize,
+}
+
+impl JsonlWriter {
+    /// Writes `ep` as the next line; returns its line number (0-based).
+    fn write(&mut self, ep: &Episode) -> anyhow::Result<u64> {
+        serde_json::to_writer(&mut self.out, ep)?;
+        self.out.write_all(b"\n")?;
+        self.lines += 1;
+        Ok(self.lines as u64 - 1)
+    }
+
+    /// Flushes; returns the lines written.
+    fn finish(mut self) -> anyhow::Result<usize> {
+        self.out.flush()?;
+        Ok(self.lines)
+    }
+}
 
 /// A count that must be at least 1.
 fn positive(s: &str) -> Result<usize, String> {
@@ -64,7 +114,6 @@ fn parse_line(lines: &[String], i: usize, path: &Path) -> anyhow::Result<Episode
 mod tests {
     use super::*;
     use env::{Level, Policy};
-    use std::path::PathBuf;
 
     fn relabel_args(strategy: &str, out: PathBuf) -> RelabelArgs {
         RelabelArgs {
@@ -75,9 +124,11 @@ mod tests {
             seed: 3,
             zigzag_threshold: std::f64::consts::FRAC_PI_2,
             goal_retries: env::relabel::GOAL_RETRIES,
-            workspaces: 20,
-            out,
-            json: true,
+            output: EpisodeOut {
+                workspaces: 20,
+                out,
+                json: true,
+            },
         }
     }
 
@@ -150,9 +201,11 @@ mod tests {
             synthetic: false,
             count: 50,
             seed: 1,
-            workspaces: 10,
-            out: out.clone(),
-            json: true,
+            output: EpisodeOut {
+                workspaces: 10,
+                out: out.clone(),
+                json: true,
+            },
         })
         .unwrap();
         let eps = read(&out);
@@ -219,9 +272,11 @@ mod tests {
             synthetic: false,
             count: 5,
             seed: 1,
-            workspaces: 10,
-            out: PathBuf::from("/nonexistent-dir/e.jsonl"),
-            json: false,
+            output: EpisodeOut {
+                workspaces: 10,
+                out: PathBuf::from("/nonexistent-dir/e.jsonl"),
+                json: false,
+            },
         })
         .unwrap_err();
         assert!(err.to_string().contains("does not exist"), "{err}");

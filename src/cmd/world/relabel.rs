@@ -1,17 +1,13 @@
 //! `hwr relabel`: episodes and their relabeled copies as episode JSONL, with relabeling's counts
 //! (`env::measure::RelabelCounts`).
 
-use std::fs::File;
-use std::io::{BufWriter, Write};
-use std::path::PathBuf;
-
-use anyhow::{Context, bail};
+use anyhow::bail;
 use clap::Args;
 use env::measure::{RelabelCounts, run_episodes, stream};
-use env::{Episode, Level, Method, Policy, Strategy, WorkspaceBuffer, relabel};
+use env::{Level, Method, Policy, Strategy, WorkspaceBuffer, relabel};
 use serde::Serialize;
 
-use super::{check_out_path, positive};
+use super::{EpisodeOut, positive};
 
 #[derive(Args)]
 pub struct RelabelArgs {
@@ -38,15 +34,8 @@ pub struct RelabelArgs {
     /// Random retries for the new goal after its first candidate (ct, rp).
     #[arg(long, default_value_t = env::relabel::GOAL_RETRIES)]
     pub goal_retries: usize,
-    /// Workspaces in the buffer the episodes draw from.
-    #[arg(long, default_value = "100", value_parser = positive)]
-    pub workspaces: usize,
-    /// Output file: episode JSONL; relabeled lines carry "strategy" and "relabeled_from".
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Print the summary as one JSON object on stdout.
-    #[arg(long)]
-    pub json: bool,
+    #[command(flatten)]
+    pub output: EpisodeOut,
 }
 
 #[derive(Serialize, Default)]
@@ -75,17 +64,14 @@ pub fn relabel_cmd(args: RelabelArgs) -> anyhow::Result<()> {
             "her-future relabels each transition's goal, not whole episodes, so `hwr relabel` has no episodes to write; use it as [actor] strategy"
         );
     }
-    check_out_path(&args.out)?;
+    let mut out = args.output.create()?;
     let strategy = args
         .strategy
         .with_zigzag_threshold(args.zigzag_threshold)
         .with_goal_retries(args.goal_retries);
-    let buffer = WorkspaceBuffer::generate(args.level, args.workspaces, args.seed);
+    let buffer = WorkspaceBuffer::generate(args.level, args.output.workspaces, args.seed);
     let mut rng = stream(args.seed, 1);
     let mut relabel_rng = stream(args.seed, 2);
-    let file =
-        File::create(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let mut out = BufWriter::new(file);
     let mut s = RelabelSummary {
         strategy: strategy.to_string(),
         zigzag_threshold: strategy.zigzag_threshold,
@@ -93,17 +79,11 @@ pub fn relabel_cmd(args: RelabelArgs) -> anyhow::Result<()> {
         level: args.level.to_string(),
         policy: args.policy.to_string(),
         seed: args.seed,
-        out: args.out.display().to_string(),
+        out: args.output.out.display().to_string(),
         ..Default::default()
     };
-    let mut write = |ep: &Episode, lines: &mut usize| -> anyhow::Result<u64> {
-        serde_json::to_writer(&mut out, ep)?;
-        out.write_all(b"\n")?;
-        *lines += 1;
-        Ok(*lines as u64 - 1)
-    };
     run_episodes(&buffer, args.policy, args.count, &mut rng, |i, ep| {
-        let line = write(&ep, &mut s.lines)?;
+        let line = out.write(&ep)?;
         if ep.is_success() {
             s.counts.add(&ep, None);
             return Ok(());
@@ -113,7 +93,7 @@ pub fn relabel_cmd(args: RelabelArgs) -> anyhow::Result<()> {
         match &mut result {
             Ok(r) => {
                 r.relabeled_from = Some(line);
-                write(r, &mut s.lines)?;
+                out.write(r)?;
             }
             Err(skip) if strategy.method != Method::None => {
                 tracing::info!(episode = i, line, outcome = %ep.outcome, reason = skip.name(), "not relabeled: {skip}");
@@ -122,8 +102,8 @@ pub fn relabel_cmd(args: RelabelArgs) -> anyhow::Result<()> {
         }
         anyhow::Ok(())
     })?;
-    out.flush()?;
-    if args.json {
+    s.lines = out.finish()?;
+    if args.output.json {
         return crate::cmd::print_json(&s);
     }
     println!(
