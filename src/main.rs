@@ -44,9 +44,9 @@ enum Command {
     /// The replay server: transition tables with a rate limiter and checkpoints, over gRPC.
     ReplayServer(cmd::replay::ReplayServerArgs),
     /// The learner role: samples from a replay server, trains, serves weights and status.
-    Learner(cmd::roles::LearnerArgs),
+    Learner(cmd::learner::LearnerArgs),
     /// The actor role: runs environments with the newest policy, streams transitions to replay.
-    Actor(cmd::roles::ActorArgs),
+    Actor(cmd::actor::ActorArgs),
     /// Evaluate: the evaluator role of a run (--learner URL), or a checkpoint offline
     /// (--checkpoint DIR --level L).
     Evaluate(cmd::evaluate::EvaluateArgs),
@@ -74,8 +74,8 @@ fn main() -> std::process::ExitCode {
         Command::Bench(args) => cmd::bench::run(args),
         Command::Cae(args) => cmd::cae::cae_run(args),
         Command::ReplayServer(args) => cmd::replay::run_server(args),
-        Command::Learner(args) => cmd::roles::run_learner(args),
-        Command::Actor(args) => cmd::roles::run_actor(args),
+        Command::Learner(args) => cmd::learner::run_learner(args),
+        Command::Actor(args) => cmd::actor::run_actor(args),
         Command::Evaluate(args) => cmd::evaluate::run_evaluate(args),
         Command::Status(args) => cmd::status::run_status(args),
         Command::Cluster(args) => cmd::cluster::run(args),

@@ -1,11 +1,13 @@
 //! Subcommand implementations, one module per area. Each is thin: parse, call a library, print.
 
+pub mod actor;
 pub mod bench;
 pub mod cae;
 pub mod campaign;
 pub mod cluster;
 pub mod doctor;
 pub mod evaluate;
+pub mod learner;
 pub mod learner_bench;
 pub mod plot;
 pub mod replay;
