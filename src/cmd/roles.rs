@@ -71,7 +71,7 @@ pub struct ReplayFlag {
 /// A role's plaintext health-only port (`hwr learner`, `hwr actor`, `hwr evaluate`).
 #[derive(Args, Debug, Clone, Default)]
 pub struct HealthFlag {
-    /// Serve gRPC health alone, in plaintext, here, too (for Kubernetes probes).
+    /// Serve gRPC health alone, in plaintext, on this address as well (for Kubernetes probes).
     #[arg(long = "health-listen", value_name = "ADDR", env = "HWR_HEALTH_LISTEN")]
     pub addr: Option<String>,
 }
