@@ -8,14 +8,21 @@
 //! - [`measure`]: waits for the warm-up gate (the replay table holds `min_size_to_sample`
 //!   transitions and the learner has updated, i.e. the rate limiter is in force), then a settle
 //!   time, then takes the window; [`Window`] is the difference of its two ends.
-//! - `/proc` readers: [`process_cpu_s`], [`threads_cpu_s`], [`MachineCpu`], [`load_average`].
+//! - `/proc` readers: [`process_cpu_s`], [`threads_cpu_s`], [`MachineCpu`], [`load_average`];
+//!   the CPU groups of the table: [`role_group`] (cluster processes), [`thread_group`] (threads
+//!   of the in-process system).
+//! - [`LearnerBenchFigure`]: the learner bench's figure, read from `hwr bench learner --json`.
 //!
 //! Nothing here changes the system: the rate limiter, batch and networks are the config's.
 
 use std::collections::BTreeMap;
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
+
+use crate::peer::PeerReport;
+use crate::tuning::RolePlan;
 
 /// What a running system shows at one moment.
 #[derive(Clone, Debug, Default)]
@@ -30,6 +37,192 @@ pub struct Sample {
     /// CPU seconds (user + system) so far, per role.
     pub cpu_s: BTreeMap<String, f64>,
     pub machine: Option<MachineCpu>,
+}
+
+impl Sample {
+    /// A sample from the replay server's tables (`table` is the learner's) and the CPU seconds
+    /// per group; the machine's CPU counters are read now.
+    pub fn from_tables(
+        learner_step: u64,
+        tables: &[proto::replay::TableInfo],
+        table: &str,
+        cpu_s: BTreeMap<String, f64>,
+    ) -> Sample {
+        Sample {
+            learner_step,
+            inserted_real: tables.iter().map(|t| t.inserted_real).sum(),
+            sampled: tables.iter().map(|t| t.sampled).sum(),
+            table_size: tables
+                .iter()
+                .find(|t| t.name == table)
+                .map_or(0, |t| t.size),
+            cpu_s,
+            machine: MachineCpu::read(),
+        }
+    }
+}
+
+/// The CPU group of a cluster role: the actors together, every other role by its name.
+pub fn role_group(role: &str) -> String {
+    if role.starts_with("actor-") {
+        "actors".into()
+    } else {
+        role.into()
+    }
+}
+
+/// The CPU group of a thread of the in-process system, by the thread's name.
+pub fn thread_group(thread: &str) -> &'static str {
+    match thread {
+        learner::train::UPDATE_THREAD_NAME => "learner (update thread)",
+        actor::runtime::CORE_THREAD_NAME => "actors (env threads)",
+        n if n.starts_with("tokio-runtime") => "tokio workers (replay, gRPC, evaluator)",
+        _ => "other threads",
+    }
+}
+
+/// The learner bench's figure, run beside the system in the same invocation.
+#[derive(Clone, Debug, Serialize)]
+pub struct LearnerBenchFigure {
+    pub updates_per_s: f64,
+    pub updates_per_s_min: f64,
+    pub updates_per_s_max: f64,
+    pub threads: i64,
+    pub precision: String,
+    pub batch: i64,
+    /// The environment it ran with (the learner role's).
+    pub env: Vec<(String, String)>,
+}
+
+impl LearnerBenchFigure {
+    /// Reads what `hwr bench learner --json` printed; only `updates_per_s` is required.
+    pub fn from_json(stdout: &[u8], env: Vec<(String, String)>) -> Result<Self, String> {
+        let v: serde_json::Value = serde_json::from_slice(stdout)
+            .map_err(|e| format!("reading hwr bench learner's JSON: {e}"))?;
+        let num = |k: &str| v.get(k).and_then(serde_json::Value::as_f64);
+        let int = |k: &str| v.get(k).and_then(serde_json::Value::as_i64).unwrap_or(0);
+        Ok(LearnerBenchFigure {
+            updates_per_s: num("updates_per_s")
+                .ok_or("hwr bench learner's JSON has no updates_per_s")?,
+            updates_per_s_min: num("updates_per_s_min").unwrap_or(f64::NAN),
+            updates_per_s_max: num("updates_per_s_max").unwrap_or(f64::NAN),
+            threads: int("threads"),
+            precision: v
+                .get("precision")
+                .and_then(serde_json::Value::as_str)
+                .unwrap_or("?")
+                .to_string(),
+            batch: int("batch"),
+            env,
+        })
+    }
+}
+
+#[derive(Debug, Serialize)]
+/// What `hwr bench system` reports (`--json`), and as text (`Display`).
+pub struct SystemReport {
+    /// "cluster" or "in-process".
+    pub mode: &'static str,
+    pub config: PathBuf,
+    pub name: String,
+    pub actors: usize,
+    pub hidden: Vec<usize>,
+    pub batch: usize,
+    pub samples_per_insert: f64,
+    pub min_size_to_sample: u64,
+    /// What the learner ran with.
+    pub learner: RolePlan,
+    #[serde(flatten)]
+    pub window: Window,
+    pub minutes_for_800k_updates: f64,
+    /// The config's learner.total_updates at this rate.
+    pub minutes_for_config_updates: f64,
+    pub learner_bench: Option<LearnerBenchFigure>,
+    /// Why there is no learner bench figure, if it failed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub learner_bench_error: Option<String>,
+    /// System updates/s over the learner bench's.
+    pub system_vs_learner_bench: Option<f64>,
+    /// stable-baselines3 end to end (absent with --no-peer).
+    pub peer: Option<PeerReport>,
+    pub speedup_vs_peer: Option<f64>,
+    pub load_average_before: Option<[f64; 3]>,
+    pub load_average_after_window: Option<[f64; 3]>,
+    pub cores: usize,
+}
+
+impl std::fmt::Display for SystemReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let o = self;
+        let w = &o.window;
+        writeln!(
+            f,
+            "system ({}): {:.1} updates/s, {:.1} env steps/s ({:.3} updates per env step) over {:.0} s after a {:.0} s warm-up; {} actors, nets {:?}, batch {}",
+            o.mode,
+            w.updates_per_s,
+            w.env_steps_per_s,
+            w.updates_per_env_step,
+            w.seconds,
+            w.warmup_s,
+            o.actors,
+            o.hidden,
+            o.batch
+        )?;
+        writeln!(
+            f,
+            "800k updates would take {:.0} min ({:.1} h); this config's {} updates {:.0} min",
+            o.minutes_for_800k_updates,
+            o.minutes_for_800k_updates / 60.0,
+            (o.minutes_for_config_updates * 60.0 * w.updates_per_s).round(),
+            o.minutes_for_config_updates
+        )?;
+        match (&o.learner_bench, o.system_vs_learner_bench) {
+            (Some(l), Some(r)) => writeln!(
+                f,
+                "learner bench, same run: {:.1} updates/s ({:.0}–{:.0}; {} on {} threads); system / learner bench = {r:.2}",
+                l.updates_per_s, l.updates_per_s_min, l.updates_per_s_max, l.precision, l.threads
+            ),
+            _ => match &o.learner_bench_error {
+                Some(e) => writeln!(f, "learner bench: failed: {e}"),
+                None => writeln!(f, "learner bench: skipped"),
+            },
+        }?;
+        match (&o.peer, o.speedup_vs_peer) {
+            (Some(p), Some(x)) => {
+                writeln!(f, "peer, end to end: {}; ours is {x:.2}x", p.describe())
+            }
+            (Some(p), None) => writeln!(f, "peer, end to end: {}", p.describe()),
+            (None, _) => writeln!(f, "peer: skipped"),
+        }?;
+        let cpu: Vec<String> = w
+            .cpu
+            .iter()
+            .map(|r| format!("{} {:.2}", r.role, r.cores))
+            .collect();
+        writeln!(f, "CPU (cores): {}", cpu.join(", "))?;
+        if let Some(m) = w.machine_busy_cores {
+            let per: Vec<String> = w
+                .per_cpu_busy
+                .iter()
+                .map(|b| format!("{:.0}%", b * 100.0))
+                .collect();
+            writeln!(
+                f,
+                "machine: {m:.2} of {} cores busy (per CPU {}), {:.2} of them outside this system",
+                o.cores,
+                per.join(" "),
+                w.other_busy_cores.unwrap_or(0.0)
+            )?;
+        }
+        if let (Some(a), Some(b)) = (o.load_average_before, o.load_average_after_window) {
+            writeln!(
+                f,
+                "load average (1/5/15 min): {:.2} {:.2} {:.2} before, {:.2} {:.2} {:.2} after the window",
+                a[0], a[1], a[2], b[0], b[1], b[2]
+            )?;
+        }
+        Ok(())
+    }
 }
 
 /// How the window is taken.
@@ -305,6 +498,108 @@ pub fn load_average() -> Option<[f64; 3]> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_report_reads_as_text() {
+        let a = Sample {
+            table_size: 10,
+            ..Default::default()
+        };
+        let b = Sample {
+            learner_step: 4000,
+            inserted_real: 4000,
+            sampled: 4000 * 256,
+            table_size: 4010,
+            ..Default::default()
+        };
+        let window = Window::between(&a, &b, 100.0, 30.0);
+        let r = SystemReport {
+            mode: "cluster",
+            config: "c.toml".into(),
+            name: "x".into(),
+            actors: 2,
+            hidden: vec![400, 300],
+            batch: 256,
+            samples_per_insert: 256.0,
+            min_size_to_sample: 10_000,
+            learner: crate::tuning::learner(&crate::ExperimentConfig::default()),
+            minutes_for_800k_updates: 800_000.0 / window.updates_per_s / 60.0,
+            minutes_for_config_updates: 1.0,
+            window,
+            learner_bench: None,
+            learner_bench_error: Some("boom".into()),
+            system_vs_learner_bench: None,
+            peer: None,
+            speedup_vs_peer: None,
+            load_average_before: None,
+            load_average_after_window: None,
+            cores: 2,
+        };
+        let text = r.to_string();
+        for want in [
+            "system (cluster): 40.0 updates/s, 40.0 env steps/s",
+            "800k updates would take 333 min (5.6 h)",
+            "learner bench: failed: boom",
+            "peer: skipped",
+        ] {
+            assert!(text.contains(want), "{want:?} missing from:\n{text}");
+        }
+        assert!(
+            serde_json::to_value(&r).unwrap()["updates_per_s"].is_number(),
+            "the window is flat"
+        );
+    }
+
+    #[test]
+    fn samples_groups_and_the_learner_bench_figure() {
+        let table = |name: &str, size, inserted_real, sampled| proto::replay::TableInfo {
+            name: name.into(),
+            size,
+            inserted_real,
+            sampled,
+            ..Default::default()
+        };
+        let s = Sample::from_tables(
+            7,
+            &[table("a", 5, 10, 100), table("b", 3, 1, 2)],
+            "b",
+            BTreeMap::new(),
+        );
+        assert_eq!(
+            (s.learner_step, s.inserted_real, s.sampled, s.table_size),
+            (7, 11, 102, 3)
+        );
+        assert_eq!(
+            Sample::from_tables(0, &[], "b", BTreeMap::new()).table_size,
+            0
+        );
+
+        assert_eq!(role_group("actor-12"), "actors");
+        assert_eq!(role_group("learner"), "learner");
+        assert_eq!(
+            thread_group(learner::train::UPDATE_THREAD_NAME),
+            "learner (update thread)"
+        );
+        assert_eq!(
+            thread_group("tokio-runtime-worker"),
+            "tokio workers (replay, gRPC, evaluator)"
+        );
+        assert_eq!(thread_group("hwr"), "other threads");
+
+        let env = vec![("OMP_NUM_THREADS".to_string(), "1".to_string())];
+        let f = LearnerBenchFigure::from_json(
+            br#"{"updates_per_s": 41.5, "threads": 1, "precision": "f32", "batch": 256}"#,
+            env.clone(),
+        )
+        .unwrap();
+        assert_eq!((f.updates_per_s, f.threads, f.batch), (41.5, 1, 256));
+        assert_eq!(f.precision, "f32");
+        assert!(f.updates_per_s_min.is_nan());
+        assert_eq!(f.env, env);
+        let e = LearnerBenchFigure::from_json(br#"{"threads": 1}"#, vec![]).unwrap_err();
+        assert!(e.contains("updates_per_s"), "{e}");
+        assert!(LearnerBenchFigure::from_json(b"not json", vec![]).is_err());
+    }
 
     #[test]
     fn stat_fields_are_read_after_the_name() {

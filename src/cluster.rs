@@ -8,16 +8,22 @@
 //!   gRPC health check;
 //! - [`fresh_run_dir`]: a previous run folder of the same name is moved aside;
 //! - [`accounts`]: what the run's files and the supervisor's outcome say about it
-//!   (`RunTotals` and the `cluster` section of `summary.json`).
+//!   (`RunTotals` and the `cluster` section of `summary.json`);
+//! - [`watch`]: the running cluster's progress (roles healthy, then the learner's status and
+//!   the replay tables once a second into [`Seen`], the env-step rate over a [`RateWindow`]).
 
+use std::collections::VecDeque;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::time::Duration;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use actor::ActorSummary;
 use deploy::{BackoffConfig, CleanExit, RoleSpec, RunOutcome};
 use learner::LearnerSummary;
+use learner_client::{LearnerClient, LearnerStatus};
 use proto::replay::TableInfo;
+use replay_client::ReplayClient;
 
 use crate::config::ExperimentConfig;
 use crate::summary::{ClusterSection, RoleSummary, RunTotals};
@@ -274,6 +280,190 @@ pub fn accounts(
     (totals, cluster)
 }
 
+/// What a cluster's watcher saw last ([`watch`]).
+#[derive(Default)]
+pub struct Seen {
+    pub status: Option<LearnerStatus>,
+    pub tables: Vec<TableInfo>,
+    pub all_healthy_at: Option<Instant>,
+    /// Each role's current process id (from the supervisor).
+    pub pids: Vec<(String, u32)>,
+}
+
+/// What [`watch`] polls and shows.
+pub struct Watch {
+    /// Draw a progress bar (a terminal), else log a line every 10 s.
+    pub bar: bool,
+    pub replay_url: String,
+    pub learner_url: String,
+    pub token: String,
+    /// The learner's `total_updates`.
+    pub target: u64,
+    /// How many roles must be healthy before polling starts.
+    pub roles: usize,
+}
+
+/// The rate of a growing count over about the last `span`: readings older than `span` are
+/// dropped, but two are always kept.
+pub struct RateWindow {
+    span: Duration,
+    points: VecDeque<(Instant, u64)>,
+}
+
+impl RateWindow {
+    pub fn new(span: Duration) -> Self {
+        RateWindow {
+            span,
+            points: VecDeque::new(),
+        }
+    }
+
+    /// Adds a reading; the rate per second over the window, once there are two readings.
+    pub fn push(&mut self, now: Instant, count: u64) -> Option<f64> {
+        self.points.push_back((now, count));
+        while self.points.len() > 2 && now - self.points[0].0 > self.span {
+            self.points.pop_front();
+        }
+        let &(t0, c0) = self.points.front()?;
+        (self.points.len() > 1)
+            .then(|| count.saturating_sub(c0) as f64 / (now - t0).as_secs_f64().max(1e-9))
+    }
+}
+
+/// Each role's current process id.
+pub fn role_pids(s: &deploy::Snapshot) -> Vec<(String, u32)> {
+    s.roles
+        .iter()
+        .filter_map(|r| Some((r.name.clone(), r.pid?)))
+        .collect()
+}
+
+/// Watches a running cluster until the task is aborted: waits until every role is healthy,
+/// then polls the learner's status and the replay server's tables once a second into `seen`,
+/// and shows the progress line (a bar on a terminal, else a log line every 10 s).
+pub async fn watch(
+    w: Watch,
+    mut snapshots: tokio::sync::watch::Receiver<deploy::Snapshot>,
+    seen: Arc<Mutex<Seen>>,
+) {
+    let Watch {
+        bar,
+        replay_url,
+        learner_url,
+        token,
+        target,
+        roles: n_roles,
+    } = w;
+    let pb = bar.then(|| {
+        let pb = indicatif::ProgressBar::new(target);
+        pb.set_style(
+            indicatif::ProgressStyle::with_template("{elapsed_precise} {bar:30} {msg}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        pb.set_message("starting roles");
+        pb
+    });
+    // Wait until every role is up, reporting start-up as it goes.
+    loop {
+        let (healthy, total) = {
+            let s = snapshots.borrow_and_update();
+            let healthy = s
+                .roles
+                .iter()
+                .filter(|r| matches!(r.state, deploy::RoleState::Running))
+                .count();
+            (healthy, s.roles.len())
+        };
+        if let Some(pb) = &pb {
+            pb.set_message(format!("starting roles: {healthy}/{n_roles} healthy"));
+        }
+        if healthy == n_roles && total == n_roles {
+            break;
+        }
+        if snapshots.changed().await.is_err() {
+            return;
+        }
+    }
+    {
+        let mut s = seen.lock().unwrap_or_else(|e| e.into_inner());
+        s.all_healthy_at = Some(Instant::now());
+        s.pids = role_pids(&snapshots.borrow());
+    }
+    tracing::info!("every role is healthy");
+
+    let sec = transport::ClientSecurity {
+        tls: None,
+        token: transport::Secret::new(token).ok(),
+    };
+    let opts = transport::ConnectOptions {
+        deadline: Duration::from_secs(10),
+        request_timeout: Some(Duration::from_secs(5)),
+        ..Default::default()
+    };
+    let Ok(replay) = transport::connect(transport::Target::url(&replay_url), &sec, opts).await
+    else {
+        tracing::warn!("progress: cannot reach the replay server");
+        return;
+    };
+    let Ok(learner) = transport::connect(transport::Target::url(&learner_url), &sec, opts).await
+    else {
+        tracing::warn!("progress: cannot reach the learner");
+        return;
+    };
+    let replay = ReplayClient::new(replay);
+    let mut learner = LearnerClient::new(learner);
+    let mut tick = tokio::time::interval(Duration::from_secs(1));
+    // Actors insert in batches (and wait on the rate limiter), so the rate is taken over the last
+    // ~30 s, not the last tick.
+    let mut window = RateWindow::new(Duration::from_secs(30));
+    let mut rate = 0.0;
+    let mut last_log = Instant::now();
+    loop {
+        tick.tick().await;
+        let status = learner.status().await.ok();
+        let tables = replay.info(None).await.ok();
+        if let Some(t) = &tables {
+            let real: u64 = t.iter().map(|t| t.inserted_real).sum();
+            if let Some(r) = window.push(Instant::now(), real) {
+                rate = r;
+            }
+        }
+        let mut s = seen.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(st) = status {
+            s.status = Some(st);
+        }
+        if let Some(t) = tables {
+            s.tables = t;
+        }
+        s.pids = role_pids(&snapshots.borrow());
+        let Some(st) = s.status.clone() else { continue };
+        drop(s);
+        let line = crate::system::progress_line(
+            st.learner_step,
+            target,
+            rate,
+            st.updates_per_s,
+            st.latest_evaluation.as_ref(),
+        );
+        let line = if st.finished {
+            format!("{line} | learner finished; final evaluation running")
+        } else {
+            line
+        };
+        match &pb {
+            Some(pb) => {
+                pb.set_position(st.learner_step);
+                pb.set_message(line);
+            }
+            None if last_log.elapsed() >= Duration::from_secs(10) => {
+                last_log = Instant::now();
+                tracing::info!("{line}");
+            }
+            None => {}
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -405,6 +595,28 @@ mod tests {
         assert!(
             e.contains("\"leaner\"") && e.contains("replay-server"),
             "{e}"
+        );
+    }
+
+    #[test]
+    fn the_rate_is_taken_over_the_window() {
+        let t0 = Instant::now();
+        let at = |s: u64| t0 + Duration::from_secs(s);
+        let mut w = RateWindow::new(Duration::from_secs(30));
+        assert_eq!(w.push(at(0), 0), None, "one reading has no rate");
+        assert_eq!(w.push(at(10), 100), Some(10.0));
+        assert_eq!(w.push(at(20), 300), Some(15.0));
+        // At 50 s the readings from 0 and 10 s are older than the window: it spans 20 → 50 s.
+        assert_eq!(w.push(at(50), 900), Some(20.0));
+        assert_eq!(
+            w.push(at(50), 800),
+            Some(500.0 / 30.0),
+            "rates from the window's start"
+        );
+        assert_eq!(
+            w.push(at(200), 100),
+            Some(0.0),
+            "a count that went back is no negative rate"
         );
     }
 

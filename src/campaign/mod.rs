@@ -37,6 +37,7 @@
 //! **Checkpoint intervals bound what a stop loses:** a campaign run needs a learner
 //! `checkpoint_every` and a replay `checkpoint_every`; [`Campaign::load`] refuses runs without.
 
+pub mod heartbeat;
 pub mod report;
 pub mod results;
 pub mod stats;
@@ -305,6 +306,36 @@ impl Campaign {
         self.runs.iter().find(|r| r.name == name)
     }
 
+    /// The runs `only` names, in the order given (each once), or with `only` empty every run
+    /// in the file's order (`hwr campaign run --only`). A name that is not a run is an error
+    /// that lists the runs.
+    pub fn chosen(&self, only: &[String]) -> Result<Vec<&PlannedRun>, CampaignError> {
+        if only.is_empty() {
+            return Ok(self.runs.iter().collect());
+        }
+        let mut out: Vec<&PlannedRun> = Vec::new();
+        for name in only {
+            let Some(run) = self.run(name) else {
+                return Err(CampaignError::Run {
+                    path: self.file.clone(),
+                    run: name.clone(),
+                    message: format!(
+                        "no such run (runs: {})",
+                        self.runs
+                            .iter()
+                            .map(|r| r.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ),
+                });
+            };
+            if !out.iter().any(|r| r.name == run.name) {
+                out.push(run);
+            }
+        }
+        Ok(out)
+    }
+
     /// The lock of one run (which process is running it): `.locks/<run>.lock`.
     pub fn run_lock_path(&self, run: &str) -> PathBuf {
         self.dir.join(".locks").join(format!("{run}.lock"))
@@ -452,6 +483,64 @@ impl Attempts {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn only_runs_in_the_order_given_each_once_and_unknown_names_are_refused() {
+        let root = tempfile::tempdir().unwrap();
+        let c = Campaign::load(Path::new("campaigns/report.toml"), root.path()).unwrap();
+        let names = |only: &[&str]| -> Vec<String> {
+            let only: Vec<String> = only.iter().map(|s| s.to_string()).collect();
+            c.chosen(&only)
+                .unwrap()
+                .iter()
+                .map(|r| r.name.clone())
+                .collect()
+        };
+        assert_eq!(
+            names(&["medium-ct", "empty-none", "medium-ct"]),
+            ["medium-ct", "empty-none"]
+        );
+        let all = names(&[]);
+        assert_eq!(all.len(), c.runs.len());
+        assert_eq!(all[0], c.runs[0].name, "the file's order");
+        let e = c
+            .chosen(&["medium-ct".into(), "medium-cat".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("\"medium-cat\"") && e.contains("no such run") && e.contains("empty-sl"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn the_heartbeat_records_the_attempts_wall_time() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("attempts.json");
+        let attempts = Attempts {
+            attempts: vec![Attempt {
+                started_unix_s: 0,
+                wall_s: 0.0,
+                resumed_from_step: None,
+                ending: None,
+            }],
+        };
+        let started = std::time::Instant::now() - std::time::Duration::from_secs(5);
+        let beat = heartbeat::Heartbeat::start(
+            path.clone(),
+            attempts,
+            started,
+            std::time::Duration::from_millis(50),
+        );
+        std::thread::sleep(std::time::Duration::from_millis(400));
+        drop(beat);
+        let back: Attempts = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+        assert!(
+            back.attempts[0].wall_s >= 5.0,
+            "{:?}",
+            back.attempts[0].wall_s
+        );
+    }
 
     fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
         let p = dir.join(name);

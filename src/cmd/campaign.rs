@@ -14,7 +14,8 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
-use hwr::campaign::{self, Attempt, Attempts, Campaign, PlannedRun, status::RunState};
+use hwr::campaign::heartbeat::Heartbeat;
+use hwr::campaign::{self, Attempt, Attempts, Campaign, status::RunState};
 use replay_server::config::parse_duration;
 
 use crate::cmd::cluster::{self, ClusterUpArgs, Ended};
@@ -132,48 +133,6 @@ fn now_unix() -> u64 {
         .map_or(0, |d| d.as_secs())
 }
 
-/// Keeps the current attempt's wall time up to date in the attempts file (every 15 s), so a
-/// killed campaign still accounts for the time it ran.
-struct Heartbeat {
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-impl Heartbeat {
-    fn start(path: PathBuf, mut attempts: Attempts, started: Instant) -> Heartbeat {
-        let stop = Arc::new(AtomicBool::new(false));
-        let flag = stop.clone();
-        let thread = std::thread::spawn(move || {
-            let mut last = Instant::now();
-            while !flag.load(Ordering::SeqCst) {
-                std::thread::sleep(Duration::from_millis(200));
-                if last.elapsed() >= Duration::from_secs(15) {
-                    last = Instant::now();
-                    if let Some(a) = attempts.attempts.last_mut() {
-                        a.wall_s = started.elapsed().as_secs_f64();
-                    }
-                    if let Err(e) = hwr::files::write_json(&path, &attempts) {
-                        tracing::warn!(error = %e, "could not record the attempt's wall time");
-                    }
-                }
-            }
-        });
-        Heartbeat {
-            stop,
-            thread: Some(thread),
-        }
-    }
-}
-
-impl Drop for Heartbeat {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
-
 /// A flag that turns true on SIGTERM/Ctrl-C. Its listener lives on its own thread for the rest
 /// of the process, so a signal between two runs is not lost (each cluster also listens for the
 /// same signals while it runs, and stops its roles).
@@ -214,19 +173,7 @@ fn stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
 
 fn run_campaign(args: RunArgs) -> anyhow::Result<()> {
     let c = load(&args.file)?;
-    for o in &args.only {
-        if c.run(o).is_none() {
-            bail!(
-                "--only {o}: no such run in {} (runs: {})",
-                args.file.display(),
-                c.runs
-                    .iter()
-                    .map(|r| r.name.as_str())
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            );
-        }
-    }
+    c.chosen(&args.only)?;
     for r in &c.runs {
         if !r.config.cae.weights.is_file() {
             bail!(
@@ -270,26 +217,11 @@ fn run_campaign(args: RunArgs) -> anyhow::Result<()> {
     }
 }
 
-/// The runs `--only` names, in the order given (each once), or every run in the file's order.
-/// The names were checked against the campaign before.
-fn chosen<'a>(c: &'a Campaign, only: &[String]) -> Vec<&'a PlannedRun> {
-    if only.is_empty() {
-        return c.runs.iter().collect();
-    }
-    let mut out: Vec<&PlannedRun> = Vec::new();
-    for run in only.iter().filter_map(|o| c.run(o)) {
-        if !out.iter().any(|r| r.name == run.name) {
-            out.push(run);
-        }
-    }
-    out
-}
-
 fn run_all(c: &Campaign, args: &RunArgs) -> anyhow::Result<Ended> {
     let stop = stop_flag()?;
     let configs = c.dir.join(".configs");
     std::fs::create_dir_all(&configs).with_context(|| format!("creating {}", configs.display()))?;
-    for run in chosen(c, &args.only) {
+    for run in c.chosen(&args.only)? {
         if stop.load(Ordering::SeqCst) {
             return Ok(Ended::Stopped { code: 130 });
         }
@@ -332,7 +264,12 @@ fn run_all(c: &Campaign, args: &RunArgs) -> anyhow::Result<Ended> {
             None => eprintln!("run {}: starting", run.name),
         }
         let started = Instant::now();
-        let heartbeat = Heartbeat::start(attempts_path.clone(), attempts.clone(), started);
+        let heartbeat = Heartbeat::start(
+            attempts_path.clone(),
+            attempts.clone(),
+            started,
+            Duration::from_secs(15),
+        );
         let ended = cluster::up(ClusterUpArgs {
             config: cfg_path,
             actors: args.actors,
@@ -436,26 +373,4 @@ fn report(args: ReportArgs) -> anyhow::Result<()> {
         .with_context(|| format!("writing {}", args.out.display()))?;
     eprintln!("wrote {}", args.out.display());
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn only_runs_in_the_order_given_each_once() {
-        let root = tempfile::tempdir().unwrap();
-        let c = Campaign::load(Path::new("campaigns/report.toml"), root.path()).unwrap();
-        let names = |only: &[&str]| -> Vec<String> {
-            let only: Vec<String> = only.iter().map(|s| s.to_string()).collect();
-            chosen(&c, &only).iter().map(|r| r.name.clone()).collect()
-        };
-        assert_eq!(
-            names(&["medium-ct", "empty-none", "medium-ct"]),
-            ["medium-ct", "empty-none"]
-        );
-        let all = names(&[]);
-        assert_eq!(all.len(), c.runs.len());
-        assert_eq!(all[0], c.runs[0].name, "the file's order");
-    }
 }

@@ -2,11 +2,12 @@
 //! evaluator run as separate OS processes (this same `hwr` binary) on free loopback ports, under
 //! `deploy::Supervisor`.
 //!
-//! Layout: [`ClusterUpArgs`] → [`up`]: prepare the run folder, build the role specs (three stages:
-//! replay-server; learner; evaluator + actors, each waited on through gRPC health), run the
-//! supervisor beside a progress task that polls the learner's `GetStatus` and the replay server's
-//! `Info`, then write `summary.json` (`hwr::summary::RunSummary` with its cluster section) and print
-//! the table.
+//! Layout: [`ClusterUpArgs`] → [`up`]: prepare the run folder, build the role specs with
+//! `hwr::cluster::Plan` (three stages: replay-server; learner; evaluator + actors, each waited on
+//! through gRPC health), run the supervisor beside `hwr::cluster::watch` (it polls the learner's
+//! `GetStatus` and the replay server's `Info`), then write `summary.json`
+//! (`hwr::summary::RunSummary`, with the cluster section from `hwr::cluster::accounts`) and
+//! print the table.
 //!
 //! How the run ends: the evaluator exits 0 after the final evaluation (it has written
 //! `summary.json`); the supervisor then stops every role (SIGTERM, grace, SIGKILL; actors and
@@ -56,12 +57,8 @@ use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 use deploy::{Ending, Supervisor, SupervisorConfig};
 use hwr::ExperimentConfig;
-use hwr::cluster::{Observed, Plan, Ports, RoleKind};
+use hwr::cluster::{Observed, Plan, Ports, RoleKind, Seen, Watch};
 use hwr::summary::{FinalEvaluation, RunSummary, SUMMARY_FILE, UNFINISHED_FILE, UnfinishedRun};
-use hwr::system::progress_line;
-use learner_client::{LearnerClient, LearnerStatus};
-use proto::replay::TableInfo;
-use replay_client::ReplayClient;
 use replay_server::config::parse_duration;
 
 use crate::cmd::roles::runtime;
@@ -189,16 +186,6 @@ pub(crate) struct Observer {
     pub seen: Arc<Mutex<Seen>>,
 }
 
-/// What the progress task saw last.
-#[derive(Default)]
-pub(crate) struct Seen {
-    pub status: Option<LearnerStatus>,
-    pub tables: Vec<TableInfo>,
-    pub all_healthy_at: Option<Instant>,
-    /// Each role's current process id (from the supervisor).
-    pub pids: Vec<(String, u32)>,
-}
-
 fn random_token() -> String {
     use rand::Rng;
     rand::rng()
@@ -311,13 +298,15 @@ pub(crate) fn up_observed(
             Some(o) => (o.seen, Some(o.stop)),
             None => (Arc::new(Mutex::new(Seen::default())), None),
         };
-        let progress = tokio::spawn(progress_loop(
-            std::io::stdout().is_terminal() && !args.json,
-            replay_url.clone(),
-            learner_url.clone(),
-            token.clone(),
-            cfg.learner.total_updates,
-            n_roles,
+        let progress = tokio::spawn(hwr::cluster::watch(
+            Watch {
+                bar: std::io::stdout().is_terminal() && !args.json,
+                replay_url: replay_url.clone(),
+                learner_url: learner_url.clone(),
+                token: token.clone(),
+                target: cfg.learner.total_updates,
+                roles: n_roles,
+            },
             snapshots,
             seen.clone(),
         ));
@@ -412,137 +401,4 @@ pub(crate) fn up_observed(
     print!("{}", fe.table);
     println!("summary: {}", summary_path.display());
     Ok(Ended::Completed)
-}
-
-fn role_pids(s: &deploy::Snapshot) -> Vec<(String, u32)> {
-    s.roles
-        .iter()
-        .filter_map(|r| Some((r.name.clone(), r.pid?)))
-        .collect()
-}
-
-#[allow(clippy::too_many_arguments)]
-async fn progress_loop(
-    bar: bool,
-    replay_url: String,
-    learner_url: String,
-    token: String,
-    target: u64,
-    n_roles: usize,
-    mut snapshots: tokio::sync::watch::Receiver<deploy::Snapshot>,
-    seen: Arc<Mutex<Seen>>,
-) {
-    let pb = bar.then(|| {
-        let pb = indicatif::ProgressBar::new(target);
-        pb.set_style(
-            indicatif::ProgressStyle::with_template("{elapsed_precise} {bar:30} {msg}")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
-        pb.set_message("starting roles");
-        pb
-    });
-    // Wait until every role is up, reporting start-up as it goes.
-    loop {
-        let (healthy, total) = {
-            let s = snapshots.borrow_and_update();
-            let healthy = s
-                .roles
-                .iter()
-                .filter(|r| matches!(r.state, deploy::RoleState::Running))
-                .count();
-            (healthy, s.roles.len())
-        };
-        if let Some(pb) = &pb {
-            pb.set_message(format!("starting roles: {healthy}/{n_roles} healthy"));
-        }
-        if healthy == n_roles && total == n_roles {
-            break;
-        }
-        if snapshots.changed().await.is_err() {
-            return;
-        }
-    }
-    {
-        let mut s = seen.lock().unwrap_or_else(|e| e.into_inner());
-        s.all_healthy_at = Some(Instant::now());
-        s.pids = role_pids(&snapshots.borrow());
-    }
-    tracing::info!("every role is healthy");
-
-    let sec = transport::ClientSecurity {
-        tls: None,
-        token: transport::Secret::new(token).ok(),
-    };
-    let opts = transport::ConnectOptions {
-        deadline: Duration::from_secs(10),
-        request_timeout: Some(Duration::from_secs(5)),
-        ..Default::default()
-    };
-    let Ok(replay) = transport::connect(transport::Target::url(&replay_url), &sec, opts).await
-    else {
-        tracing::warn!("progress: cannot reach the replay server");
-        return;
-    };
-    let Ok(learner) = transport::connect(transport::Target::url(&learner_url), &sec, opts).await
-    else {
-        tracing::warn!("progress: cannot reach the learner");
-        return;
-    };
-    let replay = ReplayClient::new(replay);
-    let mut learner = LearnerClient::new(learner);
-    let mut tick = tokio::time::interval(Duration::from_secs(1));
-    // Actors insert in batches (and wait on the rate limiter), so the rate is taken over the last
-    // ~30 s, not the last tick.
-    let mut window: std::collections::VecDeque<(Instant, u64)> = Default::default();
-    let mut rate = 0.0;
-    let mut last_log = Instant::now();
-    loop {
-        tick.tick().await;
-        let status = learner.status().await.ok();
-        let tables = replay.info(None).await.ok();
-        if let Some(t) = &tables {
-            let real: u64 = t.iter().map(|t| t.inserted_real).sum();
-            let now = Instant::now();
-            window.push_back((now, real));
-            while window.len() > 2 && now - window[0].0 > Duration::from_secs(30) {
-                window.pop_front();
-            }
-            if let (Some(&(t0, r0)), true) = (window.front(), window.len() > 1) {
-                rate = real.saturating_sub(r0) as f64 / (now - t0).as_secs_f64().max(1e-9);
-            }
-        }
-        let mut s = seen.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some(st) = status {
-            s.status = Some(st);
-        }
-        if let Some(t) = tables {
-            s.tables = t;
-        }
-        s.pids = role_pids(&snapshots.borrow());
-        let Some(st) = s.status.clone() else { continue };
-        drop(s);
-        let line = progress_line(
-            st.learner_step,
-            target,
-            rate,
-            st.updates_per_s,
-            st.latest_evaluation.as_ref(),
-        );
-        let line = if st.finished {
-            format!("{line} | learner finished; final evaluation running")
-        } else {
-            line
-        };
-        match &pb {
-            Some(pb) => {
-                pb.set_position(st.learner_step);
-                pb.set_message(line);
-            }
-            None if last_log.elapsed() >= Duration::from_secs(10) => {
-                last_log = Instant::now();
-                tracing::info!("{line}");
-            }
-            None => {}
-        }
-    }
 }

@@ -9,6 +9,8 @@ use clap::Args;
 use replay_server::config::parse_duration;
 use replay_server::{ReplayConfig, ReplayServer, TableConfig};
 
+use crate::cmd::roles::{runtime, spawn_health};
+
 /// Flags of `hwr replay-server`. Each has a TOML twin (same name, `_` for `-`) in the config
 /// file's `[replay]` section; table flags have twins in `[[replay.tables]]`. Flags win.
 #[derive(Args, Debug, Default)]
@@ -224,13 +226,6 @@ impl ReplayServerArgs {
     }
 }
 
-fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .context("starting the async runtime")
-}
-
 pub fn run_server(args: ReplayServerArgs) -> anyhow::Result<()> {
     let cfg = args.resolve()?;
     if args.print_config {
@@ -267,19 +262,8 @@ pub fn run_server(args: ReplayServerArgs) -> anyhow::Result<()> {
             }));
         }
         tracing::info!(addr = %listener.local_addr()?, tables = cfg.tables.len(), "replay server listening");
-        let health_task = match args.health.addr.as_deref() {
-            Some(addr) => {
-                let l = tokio::net::TcpListener::bind(addr)
-                    .await
-                    .with_context(|| format!("binding --health-listen {addr}"))?;
-                Some(tokio::spawn(transport::serve_health(
-                    server.health_service(),
-                    l.into(),
-                    transport::triggered(stop_rx.clone()),
-                )))
-            }
-            None => None,
-        };
+        let health_task =
+            spawn_health(args.health.addr.as_deref(), server.health_service(), stop_rx.clone()).await?;
         // The one serve path (token, TLS, the non-loopback warning, the HTTP/2 windows); on
         // SIGTERM/Ctrl-C health goes NOT_SERVING, streams end, in-flight calls drain and the final
         // checkpoint is written.
@@ -295,7 +279,7 @@ pub fn run_server(args: ReplayServerArgs) -> anyhow::Result<()> {
             tracing::info!(path = %w.path.display(), transitions = w.transitions, "final checkpoint written");
         }
         if let Some(h) = health_task {
-            h.await.context("the health port's task")??;
+            h.await.context("the health port's task")?;
         }
         drop(stop_rx);
         Ok(())

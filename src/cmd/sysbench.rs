@@ -13,15 +13,16 @@ use anyhow::{Context, bail};
 use clap::Args;
 use hwr::ExperimentConfig;
 use hwr::bench_system::{
-    MachineCpu, Sample, Window, WindowSpec, load_average, measure, process_cpu_s, threads_cpu_s,
+    LearnerBenchFigure, Sample, SystemReport, Window, WindowSpec, load_average, measure,
+    process_cpu_s, role_group, thread_group, threads_cpu_s,
 };
-use hwr::peer::{PeerMode, PeerReport, PeerSpec};
+use hwr::peer::{PeerMode, PeerSpec};
 use hwr::tuning::RolePlan;
 use replay_server::config::parse_duration;
-use serde::Serialize;
 use tokio::sync::watch;
 
-use crate::cmd::cluster::{ClusterUpArgs, Observer, Seen, up_observed};
+use crate::cmd::cluster::{ClusterUpArgs, Observer, up_observed};
+use hwr::cluster::Seen;
 
 /// Flags of `hwr bench system`.
 #[derive(Args, Debug)]
@@ -89,60 +90,6 @@ pub struct BenchSystemArgs {
     /// Print one JSON object on stdout instead of text.
     #[arg(long)]
     pub json: bool,
-}
-
-/// The learner bench's figure, run beside the system in the same invocation.
-#[derive(Debug, Serialize)]
-struct LearnerBenchFigure {
-    updates_per_s: f64,
-    updates_per_s_min: f64,
-    updates_per_s_max: f64,
-    threads: i64,
-    precision: String,
-    batch: i64,
-    /// The environment it ran with (the learner role's).
-    env: Vec<(String, String)>,
-}
-
-#[derive(Debug, Serialize)]
-struct SystemBenchOut {
-    /// "cluster" or "in-process".
-    mode: &'static str,
-    config: PathBuf,
-    name: String,
-    actors: usize,
-    hidden: Vec<usize>,
-    batch: usize,
-    samples_per_insert: f64,
-    min_size_to_sample: u64,
-    /// What the learner ran with.
-    learner: RolePlan,
-    #[serde(flatten)]
-    window: Window,
-    minutes_for_800k_updates: f64,
-    /// The config's learner.total_updates at this rate.
-    minutes_for_config_updates: f64,
-    learner_bench: Option<LearnerBenchFigure>,
-    /// Why there is no learner bench figure, if it failed.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    learner_bench_error: Option<String>,
-    /// System updates/s over the learner bench's.
-    system_vs_learner_bench: Option<f64>,
-    /// stable-baselines3 end to end (absent with --no-peer).
-    peer: Option<PeerReport>,
-    speedup_vs_peer: Option<f64>,
-    load_average_before: Option<[f64; 3]>,
-    load_average_after_window: Option<[f64; 3]>,
-    cores: usize,
-}
-
-/// What the CLI's per-role grouping calls the roles.
-fn role_group(name: &str) -> String {
-    if name.starts_with("actor-") {
-        "actors".into()
-    } else {
-        name.into()
-    }
 }
 
 /// The learner's target in the bench's run: out of reach of any window.
@@ -245,7 +192,7 @@ pub fn run(args: BenchSystemArgs) -> anyhow::Result<()> {
         )
     });
     let ups = window.updates_per_s.max(1e-9);
-    let out = SystemBenchOut {
+    let out = SystemReport {
         mode: if args.in_process {
             "in-process"
         } else {
@@ -281,71 +228,8 @@ pub fn run(args: BenchSystemArgs) -> anyhow::Result<()> {
     if args.json {
         return crate::cmd::print_json(&out);
     }
-    print_text(&out);
+    print!("{out}");
     Ok(())
-}
-
-fn print_text(o: &SystemBenchOut) {
-    let w = &o.window;
-    println!(
-        "system ({}): {:.1} updates/s, {:.1} env steps/s ({:.3} updates per env step) over {:.0} s after a {:.0} s warm-up; {} actors, nets {:?}, batch {}",
-        o.mode,
-        w.updates_per_s,
-        w.env_steps_per_s,
-        w.updates_per_env_step,
-        w.seconds,
-        w.warmup_s,
-        o.actors,
-        o.hidden,
-        o.batch
-    );
-    println!(
-        "800k updates would take {:.0} min ({:.1} h); this config's {} updates {:.0} min",
-        o.minutes_for_800k_updates,
-        o.minutes_for_800k_updates / 60.0,
-        (o.minutes_for_config_updates * 60.0 * w.updates_per_s).round(),
-        o.minutes_for_config_updates
-    );
-    match (&o.learner_bench, o.system_vs_learner_bench) {
-        (Some(l), Some(r)) => println!(
-            "learner bench, same run: {:.1} updates/s ({:.0}–{:.0}; {} on {} threads); system / learner bench = {r:.2}",
-            l.updates_per_s, l.updates_per_s_min, l.updates_per_s_max, l.precision, l.threads
-        ),
-        _ => match &o.learner_bench_error {
-            Some(e) => println!("learner bench: failed: {e}"),
-            None => println!("learner bench: skipped"),
-        },
-    }
-    match (&o.peer, o.speedup_vs_peer) {
-        (Some(p), Some(x)) => println!("peer, end to end: {}; ours is {x:.2}x", p.describe()),
-        (Some(p), None) => println!("peer, end to end: {}", p.describe()),
-        (None, _) => println!("peer: skipped"),
-    }
-    let cpu: Vec<String> = w
-        .cpu
-        .iter()
-        .map(|r| format!("{} {:.2}", r.role, r.cores))
-        .collect();
-    println!("CPU (cores): {}", cpu.join(", "));
-    if let Some(m) = w.machine_busy_cores {
-        let per: Vec<String> = w
-            .per_cpu_busy
-            .iter()
-            .map(|b| format!("{:.0}%", b * 100.0))
-            .collect();
-        println!(
-            "machine: {m:.2} of {} cores busy (per CPU {}), {:.2} of them outside this system",
-            o.cores,
-            per.join(" "),
-            w.other_busy_cores.unwrap_or(0.0)
-        );
-    }
-    if let (Some(a), Some(b)) = (o.load_average_before, o.load_average_after_window) {
-        println!(
-            "load average (1/5/15 min): {:.2} {:.2} {:.2} before, {:.2} {:.2} {:.2} after the window",
-            a[0], a[1], a[2], b[0], b[1], b[2]
-        );
-    }
 }
 
 /// The local cluster, supervised by this process, watched through the cluster's own polls.
@@ -397,7 +281,7 @@ fn cluster(
         if let Some(t) = process_cpu_s(me) {
             cpu_s.insert("supervisor+bench".into(), t);
         }
-        Ok(Some(table_sample(
+        Ok(Some(Sample::from_tables(
             status.learner_step,
             &s.tables,
             &table,
@@ -414,25 +298,6 @@ fn cluster(
         Err(_) => bail!("the cluster thread panicked"),
     }
     Ok(result?)
-}
-
-fn table_sample(
-    learner_step: u64,
-    tables: &[proto::replay::TableInfo],
-    table: &str,
-    cpu_s: BTreeMap<String, f64>,
-) -> Sample {
-    Sample {
-        learner_step,
-        inserted_real: tables.iter().map(|t| t.inserted_real).sum(),
-        sampled: tables.iter().map(|t| t.sampled).sum(),
-        table_size: tables
-            .iter()
-            .find(|t| t.name == table)
-            .map_or(0, |t| t.size),
-        cpu_s,
-        machine: MachineCpu::read(),
-    }
 }
 
 /// `hwr train`'s system in this process; CPU per thread group.
@@ -459,16 +324,10 @@ fn in_process(cfg: &ExperimentConfig, spec: &WindowSpec) -> anyhow::Result<Windo
         };
         let mut cpu_s: BTreeMap<String, f64> = BTreeMap::new();
         for (name, t) in threads_cpu_s(me) {
-            let group = match name.as_str() {
-                learner::train::UPDATE_THREAD_NAME => "learner (update thread)",
-                actor::runtime::CORE_THREAD_NAME => "actors (env threads)",
-                n if n.starts_with("tokio-runtime") => "tokio workers (replay, gRPC, evaluator)",
-                _ => "other threads",
-            };
-            *cpu_s.entry(group.into()).or_insert(0.0) += t;
+            *cpu_s.entry(thread_group(&name).into()).or_insert(0.0) += t;
         }
         let tables = h.replay.info();
-        Ok(Some(table_sample(
+        Ok(Some(Sample::from_tables(
             h.learner.progress().learner_step,
             &tables,
             &table,
@@ -510,26 +369,5 @@ fn learner_bench(args: &BenchSystemArgs, plan: &RolePlan) -> anyhow::Result<Lear
             String::from_utf8_lossy(&out.stderr)
         );
     }
-    let v: serde_json::Value =
-        serde_json::from_slice(&out.stdout).context("reading hwr bench learner's JSON")?;
-    let num = |k: &str| v.get(k).and_then(serde_json::Value::as_f64);
-    Ok(LearnerBenchFigure {
-        updates_per_s: num("updates_per_s").context("learner bench: updates_per_s")?,
-        updates_per_s_min: num("updates_per_s_min").unwrap_or(f64::NAN),
-        updates_per_s_max: num("updates_per_s_max").unwrap_or(f64::NAN),
-        threads: v
-            .get("threads")
-            .and_then(serde_json::Value::as_i64)
-            .unwrap_or(0),
-        precision: v
-            .get("precision")
-            .and_then(serde_json::Value::as_str)
-            .unwrap_or("?")
-            .to_string(),
-        batch: v
-            .get("batch")
-            .and_then(serde_json::Value::as_i64)
-            .unwrap_or(0),
-        env: plan.env.clone(),
-    })
+    LearnerBenchFigure::from_json(&out.stdout, plan.env.clone()).map_err(anyhow::Error::msg)
 }
