@@ -92,8 +92,8 @@ fn naming_outside(needles: &[&str], allowed: &[&str]) -> Vec<String> {
 
 #[test]
 fn the_replay_wire_types_are_named_only_at_the_edges() {
-    // The generated code's home, the client, the server's gRPC edge, and the two places that
-    // keep the wire batch as received (stored and logged without a copy); the server's gRPC
+    // The generated code's home, the client, the server's gRPC edge (which hands the tables the
+    // received columns as a borrowed `WireColumns`, logged without decoding); the server's gRPC
     // tests speak the wire on purpose.
     let allowed = [
         "proto/src/lib.rs",
@@ -102,8 +102,6 @@ fn the_replay_wire_types_are_named_only_at_the_edges() {
         "replay-client/src/lib.rs",
         "replay-server/src/server.rs",
         "replay-server/src/service.rs",
-        "replay-server/src/table.rs",
-        "replay-server/src/wal.rs",
         "replay-server/tests/grpc.rs",
         "tests/invariants.rs",
     ];

@@ -430,6 +430,44 @@ pub fn decode_f32(
     Ok(values)
 }
 
+/// The columns of a wire batch as received, borrowed: what the replay server stores and logs
+/// without decoding them again. Take one only from a batch that passed
+/// [`TransitionBatch::from_wire`] (the lengths are then consistent).
+#[derive(Clone, Copy, Debug)]
+pub struct WireColumns<'a> {
+    pub count: usize,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    /// `count × obs_dim` little-endian f32, row-major.
+    pub obs: &'a [u8],
+    /// `count × act_dim` little-endian f32.
+    pub action: &'a [u8],
+    /// `count` little-endian f32.
+    pub reward: &'a [u8],
+    /// `count × obs_dim` little-endian f32.
+    pub next_obs: &'a [u8],
+    /// `count` little-endian f32 (0 or 1).
+    pub terminal: &'a [u8],
+    /// `count` bytes, 0 or 1.
+    pub hindsight: &'a [u8],
+}
+
+impl<'a> From<&'a v1::TransitionBatch> for WireColumns<'a> {
+    fn from(w: &'a v1::TransitionBatch) -> Self {
+        WireColumns {
+            count: w.count as usize,
+            obs_dim: w.obs_dim as usize,
+            act_dim: w.act_dim as usize,
+            obs: &w.obs,
+            action: &w.action,
+            reward: &w.reward,
+            next_obs: &w.next_obs,
+            terminal: &w.terminal,
+            hindsight: &w.hindsight,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -146,7 +146,7 @@ impl ReplayServiceImpl {
         let deadline = self.deadline(req.timeout_ms, None);
         let writer = (!req.writer.is_empty()).then_some((req.writer.as_str(), seq));
         let done = table
-            .insert_staged(&batch, Some(wire), writer, deadline)
+            .insert_staged(&batch, Some(wire.into()), writer, deadline)
             .await
             .map_err(|e| {
                 let s = table_status(e);

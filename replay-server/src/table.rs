@@ -437,7 +437,7 @@ impl Table {
     pub(crate) async fn insert_staged(
         &self,
         b: &TransitionBatch,
-        wire: Option<&proto::replay::v1::TransitionBatch>,
+        wire: Option<proto::replay::WireColumns<'_>>,
         writer: Option<(&str, u64)>,
         deadline: Instant,
     ) -> Result<Inserted, TableError> {
@@ -451,7 +451,7 @@ impl Table {
         let record = self.wal.as_ref().map(|_| {
             let (w, seq) = writer.unwrap_or(("", 0));
             match wire {
-                Some(wire) => crate::wal::encode_insert_wire(&self.cfg.name, w, seq, wire),
+                Some(wire) => crate::wal::encode_insert_wire(&self.cfg.name, w, seq, &wire),
                 None => crate::wal::encode_insert(&self.cfg.name, w, seq, b),
             }
         });

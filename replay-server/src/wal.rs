@@ -196,25 +196,21 @@ pub fn encode_insert(table: &str, writer: &str, seq: u64, batch: &TransitionBatc
 }
 
 /// Like [`encode_insert`], straight from the wire columns (already little-endian f32 and 0/1
-/// bytes). `wire` must have passed [`TransitionBatch::from_wire`].
+/// bytes), which `wire` borrows from the request.
 pub fn encode_insert_wire(
     table: &str,
     writer: &str,
     seq: u64,
-    wire: &proto::replay::v1::TransitionBatch,
+    wire: &proto::replay::WireColumns<'_>,
 ) -> Encoded {
-    let (n, od, ad) = (
-        wire.count as usize,
-        wire.obs_dim as usize,
-        wire.act_dim as usize,
-    );
+    let (n, od, ad) = (wire.count, wire.obs_dim, wire.act_dim);
     let mut body = encode_head(table, writer, seq, n, od, ad);
     for (col, dim) in [
-        (&wire.obs, od),
-        (&wire.next_obs, od),
-        (&wire.action, ad),
-        (&wire.reward, 1),
-        (&wire.terminal, 1),
+        (wire.obs, od),
+        (wire.next_obs, od),
+        (wire.action, ad),
+        (wire.reward, 1),
+        (wire.terminal, 1),
     ] {
         push_columns::<4>(&mut body, n, dim, |k| {
             let e = &col[4 * k..4 * k + 4];
@@ -1135,7 +1131,8 @@ mod tests {
         assert_eq!(back.hindsight, b.hindsight);
         assert!(back.obs[7] == 1e-40 && back.obs[5].to_bits() == (-0.0f32).to_bits());
         // The wire path writes the same bytes.
-        let w = encode_insert_wire("t", "w", 3, &b.to_wire().expect("valid"));
+        let wire = b.to_wire().expect("valid");
+        let w = encode_insert_wire("t", "w", 3, &(&wire).into());
         assert_eq!(w.body, e.body);
     }
 
@@ -1214,7 +1211,7 @@ mod tests {
         let b = rows(0..7, true);
         let wire = b.to_wire().expect("valid");
         let a = encode_insert("t", "w", 9, &b);
-        let c = encode_insert_wire("t", "w", 9, &wire);
+        let c = encode_insert_wire("t", "w", 9, &(&wire).into());
         assert_eq!(a.body, c.body);
         assert_eq!(a.crc.clone().finalize(), c.crc.clone().finalize());
         let (table, writer, seq, back) = decode_body(&a.body).expect("decodes");
