@@ -26,6 +26,7 @@ use proto::replay::TableInfo;
 use replay_client::ReplayClient;
 
 use crate::config::ExperimentConfig;
+use crate::files::read_json;
 use crate::summary::{ClusterSection, RoleSummary, RunTotals};
 
 /// The kinds of role, as `--role-restarts` names them.
@@ -242,14 +243,9 @@ pub fn accounts(
     seen: &Observed<'_>,
     outcome: &RunOutcome,
 ) -> (RunTotals, ClusterSection) {
-    fn read_json<T: serde::de::DeserializeOwned>(p: PathBuf) -> Option<T> {
-        std::fs::read(p)
-            .ok()
-            .and_then(|b| serde_json::from_slice(&b).ok())
-    }
-    let learner: Option<LearnerSummary> = read_json(run_dir.join("learner").join("learner.json"));
+    let learner: Option<LearnerSummary> = read_json(&run_dir.join("learner").join("learner.json"));
     let actor_summaries: Vec<ActorSummary> = (0..actors)
-        .filter_map(|i| read_json(Plan::actor_files(run_dir, i).0))
+        .filter_map(|i| read_json(&Plan::actor_files(run_dir, i).0))
         .collect();
     let mut totals = RunTotals::new(
         run_dir.to_path_buf(),

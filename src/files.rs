@@ -43,6 +43,12 @@ pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
     })
 }
 
+/// Reads a JSON file; `None` if it is missing or does not parse as `T` (a file a crashed or
+/// older process may have left, where absence is the answer).
+pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Option<T> {
+    serde_json::from_slice(&std::fs::read(path).ok()?).ok()
+}
+
 /// Writes `v` as pretty JSON with a final newline, atomically and durably.
 pub fn write_json(path: &Path, v: &impl Serialize) -> Result<(), WriteError> {
     let mut text = serde_json::to_vec_pretty(v).map_err(|e| WriteError {
@@ -62,8 +68,13 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("a").join("summary.json");
         write_json(&p, &serde_json::json!({"step": 3})).unwrap();
-        let back: serde_json::Value = serde_json::from_slice(&std::fs::read(&p).unwrap()).unwrap();
+        let back: serde_json::Value = read_json(&p).unwrap();
         assert_eq!(back["step"], 3);
+        assert!(
+            read_json::<u64>(&p).is_none(),
+            "another shape reads as none"
+        );
+        assert!(read_json::<serde_json::Value>(&dir.path().join("none.json")).is_none());
         assert!(std::fs::read_to_string(&p).unwrap().ends_with("}\n"));
         let e = write_json(dir.path(), &1).unwrap_err();
         assert!(

@@ -56,8 +56,7 @@ impl FinalEvaluation {
 
     /// The evaluator's `summary.json` in `run_dir`, if there is a readable one.
     pub fn read(run_dir: &Path) -> Option<Self> {
-        let bytes = std::fs::read(run_dir.join(SUMMARY_FILE)).ok()?;
-        serde_json::from_slice(&bytes).ok()
+        crate::files::read_json(&run_dir.join(SUMMARY_FILE))
     }
 }
 

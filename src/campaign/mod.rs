@@ -372,7 +372,7 @@ pub fn process_alive(pid: u32) -> bool {
 }
 
 fn read_lock(path: &Path) -> Option<Lock> {
-    serde_json::from_slice(&std::fs::read(path).ok()?).ok()
+    crate::files::read_json(path)
 }
 
 /// The live process running `run`, if any: its run lock's holder, or a live legacy
@@ -468,10 +468,7 @@ pub struct Attempt {
 
 impl Attempts {
     pub fn read(path: &Path) -> Attempts {
-        std::fs::read(path)
-            .ok()
-            .and_then(|b| serde_json::from_slice(&b).ok())
-            .unwrap_or_default()
+        crate::files::read_json(path).unwrap_or_default()
     }
 
     /// Wall seconds over every attempt.
