@@ -69,11 +69,8 @@ impl Default for ExperimentConfig {
 /// Why a configuration was refused.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("reading {path}: {source}")]
-    Read {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Read(#[from] durable::IoError),
     #[error("{path}: {message}")]
     Parse { path: PathBuf, message: String },
     #[error("{path}: {message}")]
@@ -83,10 +80,7 @@ pub enum ConfigError {
 impl ExperimentConfig {
     /// Reads and validates a TOML file. Unknown keys are errors, so typos don't pass silently.
     pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let text = std::fs::read_to_string(path).map_err(durable::io("reading", path))?;
         Self::from_toml(&text, path)
     }
 

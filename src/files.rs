@@ -16,24 +16,7 @@ pub struct WriteError {
     pub source: std::io::Error,
 }
 
-/// A file operation that failed: what it was, the path, and the OS error.
-#[derive(Debug, thiserror::Error)]
-#[error("{op} {}: {source}", path.display())]
-pub struct IoError {
-    pub op: &'static str,
-    pub path: PathBuf,
-    #[source]
-    pub source: std::io::Error,
-}
-
-/// For `map_err`: `std::fs::create_dir_all(&d).map_err(files::io("create", &d))?`.
-pub fn io<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> IoError + 'a {
-    move |source| IoError {
-        op,
-        path: path.to_path_buf(),
-        source,
-    }
-}
+pub use durable::{IoError, io};
 
 /// Writes `bytes` to `path` atomically and durably.
 pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {

@@ -319,18 +319,15 @@ impl TestSet {
 }
 
 fn append_jsonl(path: &Path, v: &impl Serialize) -> Result<(), ActorError> {
-    let io = |op, source| ActorError::Io {
-        op,
-        path: path.to_path_buf(),
-        source,
-    };
     let mut f = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
         .open(path)
-        .map_err(|e| io("open", e))?;
-    let line = serde_json::to_string(v).map_err(|e| io("encode", std::io::Error::other(e)))?;
-    writeln!(f, "{line}").map_err(|e| io("write", e))
+        .map_err(durable::io("open", path))?;
+    let line = serde_json::to_string(v)
+        .map_err(|e| durable::io("encode", path)(std::io::Error::other(e)))?;
+    writeln!(f, "{line}").map_err(durable::io("write", path))?;
+    Ok(())
 }
 
 /// The file the evaluator appends each evaluation to (the learning curve).
@@ -371,11 +368,7 @@ pub async fn run_evaluator(
 ) -> Result<Option<Evaluation>, ActorError> {
     cfg.validate().map_err(ActorError::Config)?;
     world.validate().map_err(ActorError::Config)?;
-    std::fs::create_dir_all(&dir).map_err(|source| ActorError::Io {
-        op: "create",
-        path: dir.clone(),
-        source,
-    })?;
+    std::fs::create_dir_all(&dir).map_err(durable::io("create", &dir))?;
     let tests = {
         let (cae, world, levels) = (cae.clone(), world.clone(), cfg.levels.clone());
         let t = tokio::task::spawn_blocking(move || TestSet::new(cae, &world, &levels));
@@ -465,27 +458,16 @@ mod tests {
 
     /// A straight-line episode (the straight policy) from `start` to `goal` in `grid`.
     fn straight(grid: Grid, start: [f64; 2], goal: [f64; 2]) -> EvaluatedEpisode {
-        EvaluatedEpisode::new(
-            env::straight_line_episode(grid, Level::Medium, 1, start, goal).expect("a valid start"),
-        )
+        let mut env = Env::new(grid, Level::Medium, 1, start, goal).expect("a valid start");
+        EvaluatedEpisode::new(env::run_episode(&mut env, env::straight_action).expect("runs"))
     }
 
     #[test]
     fn both_tests_split_success_on_their_own_episodes() {
         // A wall with a 6-cell gap: the straight line passes physically but not the box test.
         let mut gap = Grid::empty();
-        gap.fill_rect(Rect {
-            x: 15,
-            y: 0,
-            w: 1,
-            h: 32,
-        });
-        gap.clear_rect(Rect {
-            x: 15,
-            y: 12,
-            w: 1,
-            h: 6,
-        });
+        gap.fill_rect(Rect::new(15, 0, 1, 32));
+        gap.clear_rect(Rect::new(15, 12, 1, 6));
         let (s, g) = ([5.5, 15.5], [25.5, 15.5]);
         let through = straight(gap, s, g);
         assert!(through.episode.is_success() && through.sl_physical && !through.sl_box);

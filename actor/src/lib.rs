@@ -56,12 +56,8 @@ pub enum ActorError {
     Replay(#[from] replay_client::ClientError),
     #[error("learner: {0}")]
     Learner(#[from] tonic::Status),
-    #[error("{op} {path}: {source}")]
-    Io {
-        op: &'static str,
-        path: std::path::PathBuf,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Io(#[from] durable::IoError),
     #[error("a worker thread failed: {0}")]
     Join(String),
 }

@@ -13,7 +13,27 @@
 
 use std::fs::File;
 use std::io::{self, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// A file operation that failed: what it was, the path, and the OS error. Every checkpoint, log
+/// and CLI file error carries one.
+#[derive(Debug, thiserror::Error)]
+#[error("{op} {}: {source}", path.display())]
+pub struct IoError {
+    pub op: &'static str,
+    pub path: PathBuf,
+    #[source]
+    pub source: io::Error,
+}
+
+/// For `map_err`: `std::fs::create_dir_all(&d).map_err(durable::io("create", &d))?`.
+pub fn io<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(io::Error) -> IoError + 'a {
+    move |source| IoError {
+        op,
+        path: path.to_path_buf(),
+        source,
+    }
+}
 
 pub mod folder;
 

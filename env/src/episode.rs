@@ -303,18 +303,6 @@ impl FromStr for Policy {
     }
 }
 
-/// The straight-line episode from `start` to `goal` in `grid` (a = g − p every step).
-pub fn straight_line_episode(
-    grid: Grid,
-    level: Level,
-    seed: u64,
-    start: [f64; 2],
-    goal: [f64; 2],
-) -> Result<Episode, EnvError> {
-    let mut env = Env::new(grid, level, seed, start, goal)?;
-    run_episode(&mut env, straight_action)
-}
-
 /// Physical straight-line feasibility (ours): the straight policy a = g − p reaches the goal
 /// without collision within 50 steps, under the world's collision rule. `false` too when the
 /// start is in collision or the goal is already reached there.
@@ -373,12 +361,7 @@ pub(crate) fn box_walk(grid: &Grid, start: [f64; 2], goal: [f64; 2], last: i32) 
         let (y0, y1) = ((cy - SL_BOX_HALF).max(0), (cy + SL_BOX_HALF).min(last));
         if x0 <= x1
             && y0 <= y1
-            && grid.rect_has_obstacle(Rect {
-                x: x0,
-                y: y0,
-                w: x1 - x0 + 1,
-                h: y1 - y0 + 1,
-            })
+            && grid.rect_has_obstacle(Rect::new(x0, y0, x1 - x0 + 1, y1 - y0 + 1))
         {
             return false;
         }
@@ -397,12 +380,7 @@ mod tests {
     /// Column 15 blocked from top to bottom.
     fn column_15() -> Grid {
         let mut wall = Grid::empty();
-        wall.fill_rect(Rect {
-            x: 15,
-            y: 0,
-            w: 1,
-            h: 32,
-        });
+        wall.fill_rect(Rect::new(15, 0, 1, 32));
         wall
     }
 
@@ -414,12 +392,7 @@ mod tests {
         assert!(!sl_physical(&wall, [5.0, 5.0], [26.0, 26.0]));
         // A gap the straight line passes through: cells 12..=18 free in column 15, line at y = 15.
         let mut gap = wall;
-        gap.clear_rect(Rect {
-            x: 15,
-            y: 12,
-            w: 1,
-            h: 7,
-        });
+        gap.clear_rect(Rect::new(15, 12, 1, 7));
         assert!(sl_physical(&gap, [5.0, 15.0], [26.0, 15.0]));
         assert!(!sl_physical(&gap, [5.0, 5.0], [26.0, 10.0]));
         // Over 50 steps is a time-out: impossible in a 32×32 grid, longest diagonal ≈ 35.
@@ -450,19 +423,9 @@ mod tests {
         // window: the box test fails where the collision rule lets the line through.
         let wall = column_15();
         let mut gap7 = wall;
-        gap7.clear_rect(Rect {
-            x: 15,
-            y: 12,
-            w: 1,
-            h: 7,
-        });
+        gap7.clear_rect(Rect::new(15, 12, 1, 7));
         let mut gap6 = wall;
-        gap6.clear_rect(Rect {
-            x: 15,
-            y: 12,
-            w: 1,
-            h: 6,
-        });
+        gap6.clear_rect(Rect::new(15, 12, 1, 6));
         let (s15, g15) = ([5.5, 15.5], [25.5, 15.5]);
         assert!(sl_box(&gap7, s15, g15));
         assert!(!sl_box(&gap6, s15, g15));
@@ -524,12 +487,7 @@ mod tests {
     fn sl_box_tests_nothing_when_the_start_is_within_one_of_the_goal() {
         // Every cell an obstacle: no point is tested, so the line passes.
         let mut full = Grid::empty();
-        full.fill_rect(Rect {
-            x: 0,
-            y: 0,
-            w: 32,
-            h: 32,
-        });
+        full.fill_rect(Rect::new(0, 0, 32, 32));
         assert!(sl_box(&full, [10.0, 10.0], [10.5, 10.5]));
         assert!(sl_box(&full, [10.0, 10.0], [11.0, 10.0]));
         // Just over 1: the start itself is tested.

@@ -34,6 +34,11 @@ pub struct Rect {
 }
 
 impl Rect {
+    /// Columns `x..x+w`, rows `y..y+h`.
+    pub const fn new(x: i32, y: i32, w: i32, h: i32) -> Rect {
+        Rect { x, y, w, h }
+    }
+
     /// The rectangle's cells that lie inside the grid, as an (x0, y0, x1, y1) inclusive range, or
     /// `None` when it lies entirely outside.
     pub fn clipped(&self) -> Option<(usize, usize, usize, usize)> {
@@ -150,12 +155,7 @@ impl Grid {
     /// inside the grid and be free.
     pub fn block_is_free(&self, p: [f64; 2], k: i32) -> bool {
         let (cx, cy) = nearest_cell(p);
-        self.rect_is_free_inside(Rect {
-            x: cx - k,
-            y: cy - k,
-            w: 2 * k + 1,
-            h: 2 * k + 1,
-        })
+        self.rect_is_free_inside(Rect::new(cx - k, cy - k, 2 * k + 1, 2 * k + 1))
     }
 
     /// Number of obstacle cells.
@@ -575,12 +575,7 @@ mod tests {
     #[test]
     fn rectangles_are_clipped_and_shifts_fill_with_free_cells() {
         let mut g = Grid::empty();
-        g.fill_rect(Rect {
-            x: 28,
-            y: -2,
-            w: 8,
-            h: 4,
-        });
+        g.fill_rect(Rect::new(28, -2, 8, 4));
         assert_eq!(g.obstacle_cells(), 4 * 2);
         assert!(g.get(31, 0) && g.get(28, 1) && !g.get(27, 1) && !g.get(28, 2));
         let s = g.shifted(-3, 2);
@@ -590,19 +585,9 @@ mod tests {
         assert_eq!(s.obstacle_cells(), 4); // two columns moved out
         assert_eq!(g.obstacle_components(), 1);
         let mut h = g;
-        h.fill_rect(Rect {
-            x: 0,
-            y: 20,
-            w: 3,
-            h: 3,
-        });
+        h.fill_rect(Rect::new(0, 20, 3, 3));
         assert_eq!(h.obstacle_components(), 2);
-        h.clear_rect(Rect {
-            x: 0,
-            y: 0,
-            w: 32,
-            h: 32,
-        });
+        h.clear_rect(Rect::new(0, 0, 32, 32));
         assert_eq!(h, Grid::empty());
     }
 }

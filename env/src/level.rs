@@ -262,12 +262,7 @@ pub fn hard_episode<R: Rng + ?Sized>(base: &Workspace, rng: &mut R) -> Result<Wo
         if !grid.block_is_free(p, START_BLOCK_HALF) {
             let (cx, cy) = nearest_cell(p);
             let k = HARD_CLEAR_HALF;
-            grid.clear_rect(Rect {
-                x: cx - k,
-                y: cy - k,
-                w: 2 * k + 1,
-                h: 2 * k + 1,
-            });
+            grid.clear_rect(Rect::new(cx - k, cy - k, 2 * k + 1, 2 * k + 1));
         }
     }
     let mut rects = base.rects.clone();
@@ -627,12 +622,7 @@ mod tests {
                     for p in [sg.start, sg.goal] {
                         if !g.block_is_free(p, START_BLOCK_HALF) {
                             let (cx, cy) = nearest_cell(p);
-                            g.clear_rect(Rect {
-                                x: cx - 2,
-                                y: cy - 2,
-                                w: 5,
-                                h: 5,
-                            });
+                            g.clear_rect(Rect::new(cx - 2, cy - 2, 5, 5));
                         }
                     }
                     &ws.rects[..ws.rects.len() - 2]
@@ -904,12 +894,7 @@ mod tests {
             let brute: Vec<u16> = (0..1024u16)
                 .filter(|&c| {
                     let (x, y) = ((c % 32) as i32, (c / 32) as i32);
-                    ws.grid.rect_is_free_inside(Rect {
-                        x: x - 3,
-                        y: y - 3,
-                        w: 7,
-                        h: 7,
-                    })
+                    ws.grid.rect_is_free_inside(Rect::new(x - 3, y - 3, 7, 7))
                 })
                 .collect();
             assert_eq!(ws.start_cells(), &brute[..]);

@@ -42,7 +42,7 @@ pub mod world;
 
 pub use episode::{
     Episode, EpisodeError, Policy, Recorder, Transition, random_action, run_episode, sl_box,
-    sl_physical, straight_action, straight_line_episode,
+    sl_physical, straight_action,
 };
 pub use grid::{Contact, Grid, GridError, Rect};
 pub use level::{

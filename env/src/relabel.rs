@@ -46,7 +46,7 @@ use std::str::FromStr;
 use rand::Rng;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use crate::episode::{Episode, Recorder, straight_line_episode};
+use crate::episode::{Episode, Recorder, run_episode, straight_action};
 use crate::grid::{Grid, Rect, SIZE, nearest_cell};
 use crate::level::rect_side;
 use crate::world::{Env, Outcome, RADIUS, reached, unit_action};
@@ -324,7 +324,9 @@ pub fn relabel<R: Rng + ?Sized>(
         return Err(Skip::NotFailed);
     }
     if strategy.method == Method::Sl {
-        return match straight_line_episode(ep.grid, ep.level, ep.seed, ep.start, ep.goal) {
+        let sl = Env::new(ep.grid, ep.level, ep.seed, ep.start, ep.goal)
+            .and_then(|mut env| run_episode(&mut env, straight_action));
+        return match sl {
             Ok(sl) if sl.outcome == Outcome::Goal => Ok(Episode {
                 strategy: Some(*strategy),
                 relabeled_from: None,
@@ -538,12 +540,7 @@ pub fn goal_is_clear(grid: &Grid, g: [f64; 2]) -> bool {
     let side = 2 * GOAL_BLOCK_HALF + 1;
     (0.0..=max).contains(&g[0])
         && (0.0..=max).contains(&g[1])
-        && !grid.rect_has_obstacle(Rect {
-            x: cx - GOAL_BLOCK_HALF,
-            y: cy - GOAL_BLOCK_HALF,
-            w: side,
-            h: side,
-        })
+        && !grid.rect_has_obstacle(Rect::new(cx - GOAL_BLOCK_HALF, cy - GOAL_BLOCK_HALF, side, side))
 }
 
 /// The random-passage workspace around `positions`, with the `2·clear_half + 1` square around
@@ -579,21 +576,11 @@ fn random_passage<R: Rng + ?Sized>(
     let side = 2 * clear_half + 1;
     for &p in positions {
         let (cx, cy) = nearest_cell(p);
-        grid.clear_rect(Rect {
-            x: cx - clear_half,
-            y: cy - clear_half,
-            w: side,
-            h: side,
-        });
+        grid.clear_rect(Rect::new(cx - clear_half, cy - clear_half, side, side));
     }
     let (gx, gy) = nearest_cell(goal);
     let gs = 2 * GOAL_BLOCK_HALF + 1;
-    grid.clear_rect(Rect {
-        x: gx - GOAL_BLOCK_HALF,
-        y: gy - GOAL_BLOCK_HALF,
-        w: gs,
-        h: gs,
-    });
+    grid.clear_rect(Rect::new(gx - GOAL_BLOCK_HALF, gy - GOAL_BLOCK_HALF, gs, gs));
     grid
 }
 
@@ -678,12 +665,7 @@ mod tests {
     #[test]
     fn collision_cuts_the_last_three_steps() {
         let mut g = Grid::empty();
-        g.fill_rect(Rect {
-            x: 20,
-            y: 0,
-            w: 3,
-            h: 32,
-        });
+        g.fill_rect(Rect::new(20, 0, 3, 32));
         let ep = run(g, [8.0, 16.0], [28.0, 16.0], &[[1.0, 0.0]; 50]);
         assert_eq!(ep.outcome, Outcome::Collision);
         let n = ep.len(); // x = 8 + n, first x > 18.5 is 19: n = 11
@@ -709,12 +691,7 @@ mod tests {
     #[test]
     fn wall_hits_shift_everything_away_from_the_wall() {
         let mut g = Grid::empty();
-        g.fill_rect(Rect {
-            x: 10,
-            y: 2,
-            w: 2,
-            h: 2,
-        });
+        g.fill_rect(Rect::new(10, 2, 2, 2));
         let ep = run(g, [20.0, 16.0], [5.0, 5.0], &[[1.0, 0.0]; 50]);
         assert_eq!((ep.outcome, ep.len()), (Outcome::Wall, 11));
         let mut shifts = std::collections::HashSet::new();
@@ -850,12 +827,7 @@ mod tests {
         );
         r.validate().unwrap();
         let mut wall = Grid::empty();
-        wall.fill_rect(Rect {
-            x: 15,
-            y: 0,
-            w: 1,
-            h: 32,
-        });
+        wall.fill_rect(Rect::new(15, 0, 1, 32));
         let ep = run(wall, [5.0, 5.0], [25.0, 25.0], &[[0.0, 1.0]; 50]);
         assert_eq!(
             relabel(&ep, &sl, &mut ChaCha8Rng::seed_from_u64(0)),
@@ -924,12 +896,7 @@ mod tests {
         let narrow = rp.with_rp_clear_half(2);
         let block = |p: [f64; 2], half: i32| {
             let (cx, cy) = nearest_cell(p);
-            Rect {
-                x: cx - half,
-                y: cy - half,
-                w: 2 * half + 1,
-                h: 2 * half + 1,
-            }
+            Rect::new(cx - half, cy - half, 2 * half + 1, 2 * half + 1)
         };
         let (mut closer, mut narrower_mean) = (0, 0.0);
         for seed in 0..200 {

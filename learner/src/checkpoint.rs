@@ -15,12 +15,8 @@ const PREFIX: &str = "step-";
 
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
-    #[error("{op} {path}: {source}")]
-    Io {
-        op: &'static str,
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Io(#[from] durable::IoError),
     #[error("{path}: {message}")]
     Corrupt { path: PathBuf, message: String },
     #[error("saving the learner state: {0}")]
@@ -35,11 +31,7 @@ pub enum CheckpointError {
 }
 
 fn io<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> CheckpointError + 'a {
-    move |source| CheckpointError::Io {
-        op,
-        path: path.to_path_buf(),
-        source,
-    }
+    move |source| durable::io(op, path)(source).into()
 }
 
 /// What a checkpoint records beside the DDPG state.

@@ -28,12 +28,8 @@ pub enum LearnerError {
     Model(#[from] model::ModelError),
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
-    #[error("{op} {path}: {source}")]
-    Io {
-        op: &'static str,
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Io(#[from] durable::IoError),
     #[error("the update thread panicked: {0}")]
     Panicked(String),
 }
@@ -80,11 +76,7 @@ pub async fn run(
         tch::set_num_threads(n);
     }
     model::tune_allocator_for_updates();
-    fs::create_dir_all(&opts.dir).map_err(|source| LearnerError::Io {
-        op: "create",
-        path: opts.dir.clone(),
-        source,
-    })?;
+    fs::create_dir_all(&opts.dir).map_err(durable::io("create", &opts.dir))?;
     let ckpt_dir = opts.dir.join("checkpoints");
 
     let (ddpg, version) = match opts
@@ -313,11 +305,7 @@ impl MetricsFile {
             .create(true)
             .append(true)
             .open(&path)
-            .map_err(|source| LearnerError::Io {
-                op: "open",
-                path: path.clone(),
-                source,
-            })?;
+            .map_err(durable::io("open", &path))?;
         Ok(MetricsFile { path, file })
     }
 
@@ -326,11 +314,8 @@ impl MetricsFile {
     fn line(&mut self, v: &serde_json::Value) -> Result<(), LearnerError> {
         self.file
             .write_all(format!("{v}\n").as_bytes())
-            .map_err(|source| LearnerError::Io {
-                op: "write",
-                path: self.path.clone(),
-                source,
-            })
+            .map_err(durable::io("write", &self.path))?;
+        Ok(())
     }
 }
 

@@ -1,11 +1,9 @@
 //! Development probe: time CAE forward/backward per batch size and thread count.
 use std::time::Instant;
+
+mod common;
 fn main() {
-    let threads: i32 = std::env::args()
-        .nth(1)
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(2);
-    tch::set_num_threads(threads);
+    let threads = common::threads_from_args();
     let grids = model::cae::workspaces(model::cae::Source::Level(env::Level::Train), 512, 1);
     let cae = model::Cae::new(0, [32, 32, 16, 8], tch::Device::Cpu);
     for b in [32usize, 128, 512] {

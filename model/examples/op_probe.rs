@@ -3,6 +3,8 @@
 //! casts, masks, reductions, thin and folded products). Figures quoted in `model/src/mlp.rs`
 //! and the issue notes come from here. `op_probe [threads]` (microseconds, median of 7 rounds).
 use std::time::Instant;
+
+mod common;
 use tch::{Device, Kind, Tensor};
 
 fn time(f: &dyn Fn()) -> f64 {
@@ -22,12 +24,13 @@ fn time(f: &dyn Fn()) -> f64 {
     v[3] * 1e6
 }
 
+/// Prints `label` and the median time of `f`.
+fn show(label: &str, f: &dyn Fn()) {
+    println!("{label}{:7.1} us", time(f));
+}
+
 fn main() {
-    let threads: i32 = std::env::args()
-        .nth(1)
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(2);
-    tch::set_num_threads(threads);
+    common::threads_from_args();
     let _g = tch::no_grad_guard();
     println!(
         "mkl {} mkldnn {} openmp {} threads {}",
@@ -78,78 +81,45 @@ fn main() {
         let w = Tensor::randn([400, 300], (Kind::Float, Device::Cpu)).to_kind(kind);
         let h = Tensor::randn([256, 400], (Kind::Float, Device::Cpu)).to_kind(kind);
         println!("{kind:?} 256x300:");
-        println!(
-            "  add bias       {:7.1} us",
-            time(&|| {
-                let _ = &x + &b;
-            })
-        );
-        println!(
-            "  add_ bias      {:7.1} us",
-            time(&|| {
-                let mut y = x.copy();
-                let _ = y.g_add_(&b);
-            })
-        );
-        println!(
-            "  copy           {:7.1} us",
-            time(&|| {
-                let _ = x.copy();
-            })
-        );
-        println!(
-            "  relu           {:7.1} us",
-            time(&|| {
-                let _ = x.relu();
-            })
-        );
-        println!(
-            "  thresh_bwd     {:7.1} us",
-            time(&|| {
-                let _ = x.threshold_backward(&x, 0.0);
-            })
-        );
-        println!(
-            "  sum dim0 f32   {:7.1} us",
-            time(&|| {
-                let _ = x.sum_dim_intlist(&[0i64][..], false, Kind::Float);
-            })
-        );
-        println!(
-            "  to other kind  {:7.1} us",
-            time(&|| {
-                let _ = x.to_kind(if kind == Kind::Float {
-                    Kind::BFloat16
-                } else {
-                    Kind::Float
-                });
-            })
-        );
-        println!(
-            "  mm W^T (dX)    {:7.1} us",
-            time(&|| {
-                let _ = x.mm(&w.tr());
-            })
-        );
-        println!(
-            "  X^T mm (dW)    {:7.1} us",
-            time(&|| {
-                let _ = h.tr().mm(&x);
-            })
-        );
+        show("  add bias       ", &|| {
+            let _ = &x + &b;
+        });
+        show("  add_ bias      ", &|| {
+            let mut y = x.copy();
+            let _ = y.g_add_(&b);
+        });
+        show("  copy           ", &|| {
+            let _ = x.copy();
+        });
+        show("  relu           ", &|| {
+            let _ = x.relu();
+        });
+        show("  thresh_bwd     ", &|| {
+            let _ = x.threshold_backward(&x, 0.0);
+        });
+        show("  sum dim0 f32   ", &|| {
+            let _ = x.sum_dim_intlist(&[0i64][..], false, Kind::Float);
+        });
+        show("  to other kind  ", &|| {
+            let _ = x.to_kind(if kind == Kind::Float {
+                Kind::BFloat16
+            } else {
+                Kind::Float
+            });
+        });
+        show("  mm W^T (dX)    ", &|| {
+            let _ = x.mm(&w.tr());
+        });
+        show("  X^T mm (dW)    ", &|| {
+            let _ = h.tr().mm(&x);
+        });
         let out = x.zeros_like();
-        println!(
-            "  addmm_out      {:7.1} us",
-            time(&|| {
-                let _ = b.addmm_out(&out, &h, &w);
-            })
-        );
-        println!(
-            "  w cast 400x300 {:7.1} us",
-            time(&|| {
-                let _ = w.to_kind(Kind::Float);
-            })
-        );
+        show("  addmm_out      ", &|| {
+            let _ = b.addmm_out(&out, &h, &w);
+        });
+        show("  w cast 400x300 ", &|| {
+            let _ = w.to_kind(Kind::Float);
+        });
     }
     {
         let bf = Kind::BFloat16;
@@ -160,84 +130,51 @@ fn main() {
         let wa8 = Tensor::randn([408, 300], (Kind::Float, Device::Cpu)).to_kind(bf);
         let ha8 = Tensor::cat(&[&h, &Tensor::ones([256, 8], (bf, Device::Cpu))], 1);
         let dz = Tensor::randn([256, 300], (Kind::Float, Device::Cpu)).to_kind(bf);
-        println!(
-            "bf16 mm 256x401x300      {:7.1} us",
-            time(&|| {
-                let _ = ha.mm(&wa);
-            })
-        );
-        println!(
-            "bf16 mm 256x408x300      {:7.1} us",
-            time(&|| {
-                let _ = ha8.mm(&wa8);
-            })
-        );
-        println!(
-            "bf16 cat ones 256x400    {:7.1} us",
-            time(&|| {
-                let _ = Tensor::cat(&[&h, &ones], 1);
-            })
-        );
-        println!(
-            "bf16 dW aug 401x256x300  {:7.1} us",
-            time(&|| {
-                let _ = ha.tr().mm(&dz);
-            })
-        );
-        println!(
-            "bf16 relu_ in place      {:7.1} us",
-            time(&|| {
-                let mut y = h.shallow_clone();
-                let _ = y.relu_();
-            })
-        );
+        show("bf16 mm 256x401x300      ", &|| {
+            let _ = ha.mm(&wa);
+        });
+        show("bf16 mm 256x408x300      ", &|| {
+            let _ = ha8.mm(&wa8);
+        });
+        show("bf16 cat ones 256x400    ", &|| {
+            let _ = Tensor::cat(&[&h, &ones], 1);
+        });
+        show("bf16 dW aug 401x256x300  ", &|| {
+            let _ = ha.tr().mm(&dz);
+        });
+        show("bf16 relu_ in place      ", &|| {
+            let mut y = h.shallow_clone();
+            let _ = y.relu_();
+        });
         let h32 = h.to_kind(Kind::Float);
-        println!(
-            "f32 relu_ in place       {:7.1} us",
-            time(&|| {
-                let mut y = h32.shallow_clone();
-                let _ = y.relu_();
-            })
-        );
+        show("f32 relu_ in place       ", &|| {
+            let mut y = h32.shallow_clone();
+            let _ = y.relu_();
+        });
         let w2 = Tensor::randn([300, 2], (Kind::Float, Device::Cpu));
         let x32 = Tensor::randn([256, 300], (Kind::Float, Device::Cpu));
-        println!(
-            "f32 256x300x2 mm         {:7.1} us",
-            time(&|| {
-                let _ = x32.mm(&w2);
-            })
-        );
+        show("f32 256x300x2 mm         ", &|| {
+            let _ = x32.mm(&w2);
+        });
         let w2t = w2.tr().contiguous();
-        println!(
-            "f32 (W^T x^T)^T          {:7.1} us",
-            time(&|| {
-                let _ = w2t.mm(&x32.tr());
-            })
-        );
-        println!(
-            "f32 matmul via mul-sum   {:7.1} us",
-            time(&|| {
-                let _ = (x32.unsqueeze(1) * w2t.unsqueeze(0)).sum_dim_intlist(
-                    &[2i64][..],
-                    false,
-                    Kind::Float,
-                );
-            })
-        );
+        show("f32 (W^T x^T)^T          ", &|| {
+            let _ = w2t.mm(&x32.tr());
+        });
+        show("f32 matmul via mul-sum   ", &|| {
+            let _ = (x32.unsqueeze(1) * w2t.unsqueeze(0)).sum_dim_intlist(
+                &[2i64][..],
+                false,
+                Kind::Float,
+            );
+        });
         let x16 = x32.to_kind(bf);
         let w2b = w2.to_kind(bf);
-        println!(
-            "bf16 256x300x2 mm        {:7.1} us",
-            time(&|| {
-                let _ = x16.mm(&w2b);
-            })
-        );
-        println!(
-            "bf16->f32 then f32 mm N2 {:7.1} us",
-            time(&|| {
-                let _ = x16.to_kind(Kind::Float).mm(&w2);
-            })
-        );
+        show("bf16 256x300x2 mm        ", &|| {
+            let _ = x16.mm(&w2b);
+        });
+        show("bf16->f32 then f32 mm N2 ", &|| {
+            let _ = x16.to_kind(Kind::Float).mm(&w2);
+        });
     }
     {
         let bf = Kind::BFloat16;
@@ -245,51 +182,30 @@ fn main() {
         let w16 = Tensor::randn([400, 300], (Kind::Float, Device::Cpu)).to_kind(bf);
         let b32 = Tensor::randn([300], (Kind::Float, Device::Cpu));
         let z16 = h16.mm(&w16);
-        println!(
-            "mixed add bf16+f32 bias  {:7.1} us",
-            time(&|| {
-                let _ = &z16 + &b32;
-            })
-        );
-        println!(
-            "cast then add_ bias      {:7.1} us",
-            time(&|| {
-                let mut z = z16.to_kind(Kind::Float);
-                let _ = z.g_add_(&b32);
-            })
-        );
-        println!(
-            "cast then add bias       {:7.1} us",
-            time(&|| {
-                let _ = z16.to_kind(Kind::Float) + &b32;
-            })
-        );
+        show("mixed add bf16+f32 bias  ", &|| {
+            let _ = &z16 + &b32;
+        });
+        show("cast then add_ bias      ", &|| {
+            let mut z = z16.to_kind(Kind::Float);
+            let _ = z.g_add_(&b32);
+        });
+        show("cast then add bias       ", &|| {
+            let _ = z16.to_kind(Kind::Float) + &b32;
+        });
         let z32 = z16.to_kind(Kind::Float);
-        println!(
-            "relu f32 256x300         {:7.1} us",
-            time(&|| {
-                let _ = z32.relu();
-            })
-        );
-        println!(
-            "relu_ f32 (copy incl)    {:7.1} us",
-            time(&|| {
-                let mut z = z32.copy();
-                let _ = z.relu_();
-            })
-        );
-        println!(
-            "copy f32 256x300         {:7.1} us",
-            time(&|| {
-                let _ = z32.copy();
-            })
-        );
-        println!(
-            "cast f32->bf16 256x400   {:7.1} us",
-            time(&|| {
-                let _ = h16.to_kind(Kind::Float).to_kind(bf);
-            })
-        );
+        show("relu f32 256x300         ", &|| {
+            let _ = z32.relu();
+        });
+        show("relu_ f32 (copy incl)    ", &|| {
+            let mut z = z32.copy();
+            let _ = z.relu_();
+        });
+        show("copy f32 256x300         ", &|| {
+            let _ = z32.copy();
+        });
+        show("cast f32->bf16 256x400   ", &|| {
+            let _ = h16.to_kind(Kind::Float).to_kind(bf);
+        });
     }
     {
         // Backward through a thin output layer: dX = dz · Wᵀ with 1 or 2 outputs.
@@ -297,43 +213,25 @@ fn main() {
         let w2 = Tensor::randn([300, 2], (Kind::Float, Device::Cpu));
         let dz1 = Tensor::randn([256, 1], (Kind::Float, Device::Cpu));
         let dz2 = Tensor::randn([256, 2], (Kind::Float, Device::Cpu));
-        println!(
-            "dX K=1 mm                {:7.1} us",
-            time(&|| {
-                let _ = dz1.mm(&w1.tr());
-            })
-        );
-        println!(
-            "dX K=1 broadcast mul     {:7.1} us",
-            time(&|| {
-                let _ = &dz1 * w1.tr();
-            })
-        );
-        println!(
-            "dX K=2 mm                {:7.1} us",
-            time(&|| {
-                let _ = dz2.mm(&w2.tr());
-            })
-        );
-        println!(
-            "dX K=2 (W dzT)T          {:7.1} us",
-            time(&|| {
-                let _ = w2.mm(&dz2.tr()).tr();
-            })
-        );
+        show("dX K=1 mm                ", &|| {
+            let _ = dz1.mm(&w1.tr());
+        });
+        show("dX K=1 broadcast mul     ", &|| {
+            let _ = &dz1 * w1.tr();
+        });
+        show("dX K=2 mm                ", &|| {
+            let _ = dz2.mm(&w2.tr());
+        });
+        show("dX K=2 (W dzT)T          ", &|| {
+            let _ = w2.mm(&dz2.tr()).tr();
+        });
         let x = Tensor::randn([256, 300], (Kind::Float, Device::Cpu));
-        println!(
-            "dW N=1 xT dz             {:7.1} us",
-            time(&|| {
-                let _ = x.tr().mm(&dz1);
-            })
-        );
-        println!(
-            "dW N=2 (dzT x)T          {:7.1} us",
-            time(&|| {
-                let _ = dz2.tr().mm(&x).tr();
-            })
-        );
+        show("dW N=1 xT dz             ", &|| {
+            let _ = x.tr().mm(&dz1);
+        });
+        show("dW N=2 (dzT x)T          ", &|| {
+            let _ = dz2.tr().mm(&x).tr();
+        });
         let obs = Tensor::randn([256, 22], (Kind::Float, Device::Cpu));
         let w0 = Tensor::randn([22, 400], (Kind::Float, Device::Cpu));
         let b0 = Tensor::randn([400], (Kind::Float, Device::Cpu));
@@ -342,76 +240,43 @@ fn main() {
             1,
         );
         let w0b = Tensor::cat(&[&w0, &b0.view([1, 400])], 0);
-        println!(
-            "L0 addmm 256x22x400      {:7.1} us",
-            time(&|| {
-                let _ = b0.addmm(&obs, &w0);
-            })
-        );
-        println!(
-            "L0 mm folded 256x23x400  {:7.1} us",
-            time(&|| {
-                let _ = obs1.mm(&w0b);
-            })
-        );
-        println!(
-            "L0 cat ones 256x22       {:7.1} us",
-            time(&|| {
-                let _ = Tensor::cat(
-                    &[&obs, &Tensor::ones([256, 1], (Kind::Float, Device::Cpu))],
-                    1,
-                );
-            })
-        );
-        println!(
-            "L0 cat bias row          {:7.1} us",
-            time(&|| {
-                let _ = Tensor::cat(&[&w0, &b0.view([1, 400])], 0);
-            })
-        );
+        show("L0 addmm 256x22x400      ", &|| {
+            let _ = b0.addmm(&obs, &w0);
+        });
+        show("L0 mm folded 256x23x400  ", &|| {
+            let _ = obs1.mm(&w0b);
+        });
+        show("L0 cat ones 256x22       ", &|| {
+            let _ = Tensor::cat(
+                &[&obs, &Tensor::ones([256, 1], (Kind::Float, Device::Cpu))],
+                1,
+            );
+        });
+        show("L0 cat bias row          ", &|| {
+            let _ = Tensor::cat(&[&w0, &b0.view([1, 400])], 0);
+        });
         let dz0 = Tensor::randn([256, 400], (Kind::Float, Device::Cpu));
-        println!(
-            "L0 dW 22x256x400         {:7.1} us",
-            time(&|| {
-                let _ = obs.tr().mm(&dz0);
-            })
-        );
-        println!(
-            "L0 db sum                {:7.1} us",
-            time(&|| {
-                let _ = dz0.sum_dim_intlist(&[0i64][..], false, Kind::Float);
-            })
-        );
-        println!(
-            "huber (1 op)             {:7.1} us",
-            time(&|| {
-                let _ = dz1.huber_loss(&x.narrow(1, 0, 1), tch::Reduction::Mean, 1.0);
-            })
-        );
-        println!(
-            "norm dim1 [256,2]        {:7.1} us",
-            time(&|| {
-                let _ = dz2.norm_scalaropt_dim(2.0, &[1i64][..], true);
-            })
-        );
-        println!(
-            "tiny mul [256,2]         {:7.1} us",
-            time(&|| {
-                let _ = &dz2 * &dz2;
-            })
-        );
+        show("L0 dW 22x256x400         ", &|| {
+            let _ = obs.tr().mm(&dz0);
+        });
+        show("L0 db sum                ", &|| {
+            let _ = dz0.sum_dim_intlist(&[0i64][..], false, Kind::Float);
+        });
+        show("huber (1 op)             ", &|| {
+            let _ = dz1.huber_loss(&x.narrow(1, 0, 1), tch::Reduction::Mean, 1.0);
+        });
+        show("norm dim1 [256,2]        ", &|| {
+            let _ = dz2.norm_scalaropt_dim(2.0, &[1i64][..], true);
+        });
+        show("tiny mul [256,2]         ", &|| {
+            let _ = &dz2 * &dz2;
+        });
     }
     let w32 = Tensor::randn([400, 300], (Kind::Float, Device::Cpu));
-    println!(
-        "f32->bf16 400x300 {:7.1} us",
-        time(&|| {
-            let _ = w32.to_kind(Kind::BFloat16);
-        })
-    );
-    println!(
-        "empty op (zeros [1])  {:7.1} us",
-        time(&|| {
-            let _ = Tensor::zeros([1], (Kind::Float, Device::Cpu));
-        })
-    );
+    show("f32->bf16 400x300 ", &|| {
+        let _ = w32.to_kind(Kind::BFloat16);
+    });
+    show("empty op (zeros [1])  ", &|| {
+        let _ = Tensor::zeros([1], (Kind::Float, Device::Cpu));
+    });
 }

@@ -414,6 +414,13 @@ pub(crate) fn optimizer_step(
             }
         })
         .collect();
+    let tensors = StepTensors {
+        params: &params,
+        targets: &targets,
+        m,
+        v,
+        grads: &grads,
+    };
     let fusable =
         |t: &Tensor| t.device() == Device::Cpu && t.kind() == Kind::Float && t.is_contiguous();
     let all: Vec<&Tensor> = params
@@ -428,9 +435,9 @@ pub(crate) fn optimizer_step(
             .iter()
             .map(|g| g.to_kind(Kind::Float).contiguous())
             .collect();
-        Ok(fused_step(&params, &targets, m, v, &grads, hp))
+        Ok(fused_step(StepTensors { grads: &grads, ..tensors }, hp))
     } else {
-        tensor_step(&params, &targets, m, v, &grads, hp)
+        tensor_step(tensors, hp)
     }
 }
 
@@ -440,6 +447,17 @@ fn clip_scale(norm: f64, max: Option<f64>) -> f64 {
         Some(max) if norm > max => max / (norm + 1e-6),
         _ => 1.0,
     }
+}
+
+/// The tensors of one optimiser step, index-aligned: each parameter with its target copy, its
+/// Adam moments and its gradient.
+#[derive(Clone, Copy)]
+struct StepTensors<'a> {
+    params: &'a [&'a Tensor],
+    targets: &'a [&'a Tensor],
+    m: &'a [Tensor],
+    v: &'a [Tensor],
+    grads: &'a [Tensor],
 }
 
 /// Views a CPU f32 contiguous tensor as a mutable slice.
@@ -458,44 +476,30 @@ unsafe fn as_mut_slice(t: &Tensor) -> &mut [f32] {
 /// The fused step, compiled twice: with AVX2 + FMA for CPUs that have them (picked at run time,
 /// so the binary stays portable), and for the baseline x86-64 target. Rust does not contract
 /// `a * b + c` into FMAs, so both compute the same IEEE operations and give identical results.
-fn fused_step(
-    params: &[&Tensor],
-    targets: &[&Tensor],
-    m: &[Tensor],
-    v: &[Tensor],
-    grads: &[Tensor],
-    hp: StepParams,
-) -> f64 {
+fn fused_step(t: StepTensors<'_>, hp: StepParams) -> f64 {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
         // SAFETY: the CPU has AVX2 and FMA (checked just above).
-        return unsafe { fused_step_avx2(params, targets, m, v, grads, hp) };
+        return unsafe { fused_step_avx2(t, hp) };
     }
-    fused_step_body(params, targets, m, v, grads, hp)
+    fused_step_body(t, hp)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn fused_step_avx2(
-    params: &[&Tensor],
-    targets: &[&Tensor],
-    m: &[Tensor],
-    v: &[Tensor],
-    grads: &[Tensor],
-    hp: StepParams,
-) -> f64 {
-    fused_step_body(params, targets, m, v, grads, hp)
+unsafe fn fused_step_avx2(t: StepTensors<'_>, hp: StepParams) -> f64 {
+    fused_step_body(t, hp)
 }
 
 #[inline(always)]
-fn fused_step_body(
-    params: &[&Tensor],
-    targets: &[&Tensor],
-    m: &[Tensor],
-    v: &[Tensor],
-    grads: &[Tensor],
-    hp: StepParams,
-) -> f64 {
+fn fused_step_body(t: StepTensors<'_>, hp: StepParams) -> f64 {
+    let StepTensors {
+        params,
+        targets,
+        m,
+        v,
+        grads,
+    } = t;
     // Pass 1: global norm of the total gradient g + 2λW.
     let mut sumsq = 0f64;
     for (i, (p, g)) in params.iter().zip(grads).enumerate() {
@@ -582,14 +586,14 @@ fn fused_step_body(
     norm
 }
 
-fn tensor_step(
-    params: &[&Tensor],
-    targets: &[&Tensor],
-    m: &[Tensor],
-    v: &[Tensor],
-    grads: &[Tensor],
-    hp: StepParams,
-) -> Result<f64> {
+fn tensor_step(t: StepTensors<'_>, hp: StepParams) -> Result<f64> {
+    let StepTensors {
+        params,
+        targets,
+        m,
+        v,
+        grads,
+    } = t;
     tch::no_grad(|| {
         let total: Vec<Tensor> = params
             .iter()

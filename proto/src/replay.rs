@@ -108,12 +108,14 @@ impl TransitionBatch {
         terminal: bool,
         hindsight: bool,
     ) {
-        self.obs.extend_from_slice(obs);
-        self.action.extend_from_slice(action);
-        self.reward.push(reward);
-        self.next_obs.extend_from_slice(next_obs);
-        self.terminal.push(if terminal { 1.0 } else { 0.0 });
-        self.hindsight.push(hindsight);
+        self.push_row(Row {
+            obs,
+            action,
+            reward,
+            next_obs,
+            terminal: if terminal { 1.0 } else { 0.0 },
+            hindsight,
+        });
     }
 
     /// Checks the invariant in the module docs.
@@ -290,33 +292,28 @@ fn put_f32(out: &mut [u8], values: &[f32]) {
 /// Anything rows can be appended to: a [`TransitionBatch`], or a [`WireBatchBuilder`] that
 /// writes the wire columns directly.
 pub trait RowSink {
-    fn push_row(
-        &mut self,
-        obs: &[f32],
-        action: &[f32],
-        reward: f32,
-        next_obs: &[f32],
-        terminal: f32,
-        hindsight: bool,
-    );
+    fn push_row(&mut self, row: Row<'_>);
+}
+
+/// One transition, borrowed from wherever it is stored; `terminal` is 1.0 or 0.0.
+#[derive(Clone, Copy, Debug)]
+pub struct Row<'a> {
+    pub obs: &'a [f32],
+    pub action: &'a [f32],
+    pub reward: f32,
+    pub next_obs: &'a [f32],
+    pub terminal: f32,
+    pub hindsight: bool,
 }
 
 impl RowSink for TransitionBatch {
-    fn push_row(
-        &mut self,
-        obs: &[f32],
-        action: &[f32],
-        reward: f32,
-        next_obs: &[f32],
-        terminal: f32,
-        hindsight: bool,
-    ) {
-        self.obs.extend_from_slice(obs);
-        self.action.extend_from_slice(action);
-        self.reward.push(reward);
-        self.next_obs.extend_from_slice(next_obs);
-        self.terminal.push(terminal);
-        self.hindsight.push(hindsight);
+    fn push_row(&mut self, row: Row<'_>) {
+        self.obs.extend_from_slice(row.obs);
+        self.action.extend_from_slice(row.action);
+        self.reward.push(row.reward);
+        self.next_obs.extend_from_slice(row.next_obs);
+        self.terminal.push(row.terminal);
+        self.hindsight.push(row.hindsight);
     }
 }
 
@@ -381,21 +378,13 @@ fn append_f32(out: &mut Vec<u8>, values: &[f32]) {
 }
 
 impl RowSink for WireBatchBuilder {
-    fn push_row(
-        &mut self,
-        obs: &[f32],
-        action: &[f32],
-        reward: f32,
-        next_obs: &[f32],
-        terminal: f32,
-        hindsight: bool,
-    ) {
-        append_f32(&mut self.obs, obs);
-        append_f32(&mut self.action, action);
-        self.reward.extend_from_slice(&reward.to_le_bytes());
-        append_f32(&mut self.next_obs, next_obs);
-        self.terminal.extend_from_slice(&terminal.to_le_bytes());
-        self.hindsight.push(hindsight as u8);
+    fn push_row(&mut self, row: Row<'_>) {
+        append_f32(&mut self.obs, row.obs);
+        append_f32(&mut self.action, row.action);
+        self.reward.extend_from_slice(&row.reward.to_le_bytes());
+        append_f32(&mut self.next_obs, row.next_obs);
+        self.terminal.extend_from_slice(&row.terminal.to_le_bytes());
+        self.hindsight.push(row.hindsight as u8);
         self.rows += 1;
     }
 }
@@ -608,14 +597,14 @@ mod tests {
         let b = batch(9, 4, 2);
         let mut w = WireBatchBuilder::with_capacity(4, 2, 9);
         for i in 0..9 {
-            w.push_row(
-                &b.obs[i * 4..i * 4 + 4],
-                &b.action[i * 2..i * 2 + 2],
-                b.reward[i],
-                &b.next_obs[i * 4..i * 4 + 4],
-                b.terminal[i],
-                b.hindsight[i],
-            );
+            w.push_row(Row {
+                obs: &b.obs[i * 4..i * 4 + 4],
+                action: &b.action[i * 2..i * 2 + 2],
+                reward: b.reward[i],
+                next_obs: &b.next_obs[i * 4..i * 4 + 4],
+                terminal: b.terminal[i],
+                hindsight: b.hindsight[i],
+            });
         }
         assert_eq!(w.len(), 9);
         assert_eq!(w.finish(), b.to_wire().expect("valid"));

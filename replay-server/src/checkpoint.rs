@@ -48,12 +48,8 @@ const PREFIX: &str = "ckpt-";
 
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
-    #[error("{action} {path}: {source}")]
-    Io {
-        action: &'static str,
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Io(#[from] durable::IoError),
     #[error("checkpoint {path} is unreadable: {reason}")]
     Corrupt { path: PathBuf, reason: String },
     #[error(
@@ -73,15 +69,8 @@ pub enum CheckpointError {
     Wal(#[from] crate::wal::WalError),
 }
 
-fn io<'a>(
-    action: &'static str,
-    path: &'a Path,
-) -> impl FnOnce(std::io::Error) -> CheckpointError + 'a {
-    move |source| CheckpointError::Io {
-        action,
-        path: path.to_owned(),
-        source,
-    }
+fn io<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> CheckpointError + 'a {
+    move |source| durable::io(op, path)(source).into()
 }
 
 /// Where a test can make a checkpoint stop, as a crash would.
@@ -278,11 +267,9 @@ fn write_table(
         }
     }
     for (p, w) in files {
-        let f = w.into_inner().map_err(|e| CheckpointError::Io {
-            action: "flushing",
-            path: p.clone(),
-            source: e.into_error(),
-        })?;
+        let f = w
+            .into_inner()
+            .map_err(|e| durable::io("flushing", &p)(e.into_error()))?;
         f.sync_all().map_err(io("fsyncing", &p))?;
     }
     fsync_dir(dir)?;

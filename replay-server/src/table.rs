@@ -14,7 +14,7 @@ use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use proto::replay::{RateLimiterInfo, RowSink, TableInfo, TransitionBatch};
+use proto::replay::{RateLimiterInfo, Row, RowSink, TableInfo, TransitionBatch};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tokio::sync::Notify;
@@ -138,14 +138,14 @@ impl Store {
     /// Copies the row at `slot` onto the end of `out`.
     pub(crate) fn push_row<S: RowSink>(&self, slot: usize, out: &mut S) {
         let (od, ad) = (self.obs_dim, self.act_dim);
-        out.push_row(
-            &self.obs[slot * od..(slot + 1) * od],
-            &self.action[slot * ad..(slot + 1) * ad],
-            self.reward[slot],
-            &self.next_obs[slot * od..(slot + 1) * od],
-            (self.flags[slot] & 1) as f32,
-            self.flags[slot] & 2 != 0,
-        );
+        out.push_row(Row {
+            obs: &self.obs[slot * od..(slot + 1) * od],
+            action: &self.action[slot * ad..(slot + 1) * ad],
+            reward: self.reward[slot],
+            next_obs: &self.next_obs[slot * od..(slot + 1) * od],
+            terminal: (self.flags[slot] & 1) as f32,
+            hindsight: self.flags[slot] & 2 != 0,
+        });
     }
 }
 
@@ -234,6 +234,20 @@ pub struct Table {
 }
 
 /// Decrements a waiting counter and adds the time waited, however the wait ends.
+/// Which side of the table a call waits on.
+#[derive(Clone, Copy)]
+enum Waits {
+    Insert,
+    Sample,
+}
+
+/// What one look at the table, under its lock, decided.
+enum Attempt<T> {
+    Done(T),
+    /// Not now; the reason, for the deadline error.
+    Wait(String),
+}
+
 struct WaitGuard<'a> {
     started: Option<Instant>,
     waiting: &'a AtomicU32,
@@ -457,23 +471,9 @@ impl Table {
         });
         let real = b.real_count() as u64;
         let hindsight = b.len() as u64 - real;
-        let mut guard = WaitGuard {
-            started: None,
-            waiting: &self.inserts_waiting,
-            blocked_ns: &self.insert_blocked_ns,
-        };
         let mut gap_logged = false;
-        loop {
-            let notified = self.insert_ready.notified();
-            tokio::pin!(notified);
-            notified.as_mut().enable();
-            let reason = {
-                let mut st = self.lock();
-                if st.closed {
-                    return Err(TableError::Closed {
-                        table: self.cfg.name.clone(),
-                    });
-                }
+        let done = self
+            .wait_until(Waits::Insert, deadline, |st| {
                 if let Some((w, seq)) = writer {
                     match st.writers.get(w) {
                         Some(&last) if seq <= last => {
@@ -485,13 +485,13 @@ impl Table {
                                 None => None,
                             };
                             st.duplicates += 1;
-                            return Ok(Inserted {
+                            return Ok(Attempt::Done(Inserted {
                                 rows: 0,
                                 evicted: 0,
                                 size: st.store.size,
                                 duplicate: true,
                                 lsn,
-                            });
+                            }));
                         }
                         Some(&last) if seq > last + 1 && !gap_logged => {
                             gap_logged = true;
@@ -514,40 +514,90 @@ impl Table {
                     Some(c) => st.store.oldest() + evicts <= c,
                     None => true,
                 };
-                if ckpt_ok && st.limiter.can_insert(real) {
-                    // Logged first: if the log refuses, nothing is stored.
-                    let lsn = match (&self.wal, &record) {
-                        (Some(wal), Some(rec)) => {
-                            let lsn = wal
-                                .append(rec, st.limiter.samples(), st.duplicates)
-                                .map_err(|e| self.log_error(e))?;
-                            st.last_lsn = Some(lsn);
-                            Some(lsn)
-                        }
-                        _ => None,
-                    };
-                    let evicted = st.store.append(b);
-                    st.limiter.inserted(real);
-                    st.inserted_hindsight += hindsight;
-                    st.evicted += evicted as u64;
-                    if let Some((w, seq)) = writer {
-                        st.writers.insert(w.to_string(), seq);
+                if !ckpt_ok {
+                    return Ok(Attempt::Wait(
+                        "a checkpoint is still copying the rows this insert would evict".to_string(),
+                    ));
+                }
+                if !st.limiter.can_insert(real) {
+                    return Ok(Attempt::Wait(st.limiter.insert_wait_reason()));
+                }
+                // Logged first: if the log refuses, nothing is stored.
+                let lsn = match (&self.wal, &record) {
+                    (Some(wal), Some(rec)) => {
+                        let lsn = wal
+                            .append(rec, st.limiter.samples(), st.duplicates)
+                            .map_err(|e| self.log_error(e))?;
+                        st.last_lsn = Some(lsn);
+                        Some(lsn)
                     }
-                    let size = st.store.size;
-                    drop(st);
-                    self.sample_ready.notify_waiters();
-                    return Ok(Inserted {
-                        rows: b.len(),
-                        evicted,
-                        size,
-                        duplicate: false,
-                        lsn,
+                    _ => None,
+                };
+                let evicted = st.store.append(b);
+                st.limiter.inserted(real);
+                st.inserted_hindsight += hindsight;
+                st.evicted += evicted as u64;
+                if let Some((w, seq)) = writer {
+                    st.writers.insert(w.to_string(), seq);
+                }
+                Ok(Attempt::Done(Inserted {
+                    rows: b.len(),
+                    evicted,
+                    size: st.store.size,
+                    duplicate: false,
+                    lsn,
+                }))
+            })
+            .await?;
+        if !done.duplicate {
+            self.sample_ready.notify_waiters();
+        }
+        Ok(done)
+    }
+
+    /// The wait shared by inserts and samples. Under the table's lock, `attempt` either finishes
+    /// (its value is returned, once the lock is released) or says why it must wait; then this
+    /// waits for the other side's notification and tries again, until `deadline`. A closed table
+    /// ends the wait with [`TableError::Closed`].
+    async fn wait_until<T>(
+        &self,
+        kind: Waits,
+        deadline: Instant,
+        mut attempt: impl FnMut(&mut State) -> Result<Attempt<T>, TableError>,
+    ) -> Result<T, TableError> {
+        let (ready, waiting, blocked_ns, op) = match kind {
+            Waits::Insert => (
+                &self.insert_ready,
+                &self.inserts_waiting,
+                &self.insert_blocked_ns,
+                "insert",
+            ),
+            Waits::Sample => (
+                &self.sample_ready,
+                &self.samples_waiting,
+                &self.sample_blocked_ns,
+                "sample",
+            ),
+        };
+        let mut guard = WaitGuard {
+            started: None,
+            waiting,
+            blocked_ns,
+        };
+        loop {
+            let notified = ready.notified();
+            tokio::pin!(notified);
+            notified.as_mut().enable();
+            let reason = {
+                let mut st = self.lock();
+                if st.closed {
+                    return Err(TableError::Closed {
+                        table: self.cfg.name.clone(),
                     });
                 }
-                if ckpt_ok {
-                    st.limiter.insert_wait_reason()
-                } else {
-                    "a checkpoint is still copying the rows this insert would evict".to_string()
+                match attempt(&mut st)? {
+                    Attempt::Done(v) => return Ok(v),
+                    Attempt::Wait(reason) => reason,
                 }
             };
             guard.start();
@@ -557,7 +607,7 @@ impl Table {
             {
                 return Err(TableError::DeadlineExceeded {
                     table: self.cfg.name.clone(),
-                    op: "insert",
+                    op,
                     waited: guard.waited(),
                     reason,
                 });
@@ -604,56 +654,28 @@ impl Table {
         mut out: S,
     ) -> Result<S, TableError> {
         self.check_sample(batch_size)?;
-        let mut guard = WaitGuard {
-            started: None,
-            waiting: &self.samples_waiting,
-            blocked_ns: &self.sample_blocked_ns,
-        };
-        loop {
-            let notified = self.sample_ready.notified();
-            tokio::pin!(notified);
-            notified.as_mut().enable();
-            let reason = {
-                let mut st = self.lock();
-                if st.closed {
-                    return Err(TableError::Closed {
-                        table: self.cfg.name.clone(),
-                    });
-                }
+        self.wait_until(Waits::Sample, deadline, |st| {
                 let size = st.store.size;
-                if size >= batch_size && st.limiter.can_sample() {
-                    let State { store, rng, .. } = &mut *st;
-                    let oldest = store.oldest();
-                    for _ in 0..batch_size {
-                        let g = oldest + rng.random_range(0..size as u64);
-                        store.push_row(store.slot(g), &mut out);
-                    }
-                    st.limiter.sampled(batch_size as u64);
-                    drop(st);
-                    self.insert_ready.notify_waiters();
-                    return Ok(out);
-                }
                 if !st.limiter.can_sample() {
-                    st.limiter.sample_wait_reason()
-                } else {
-                    format!(
-                        "the table holds {size} transitions, fewer than batch_size {batch_size}"
-                    )
+                    return Ok(Attempt::Wait(st.limiter.sample_wait_reason()));
                 }
-            };
-            guard.start();
-            if tokio::time::timeout_at(deadline.into(), notified)
-                .await
-                .is_err()
-            {
-                return Err(TableError::DeadlineExceeded {
-                    table: self.cfg.name.clone(),
-                    op: "sample",
-                    waited: guard.waited(),
-                    reason,
-                });
-            }
-        }
+                if size < batch_size {
+                    return Ok(Attempt::Wait(format!(
+                        "the table holds {size} transitions, fewer than batch_size {batch_size}"
+                    )));
+                }
+                let State { store, rng, .. } = st;
+                let oldest = store.oldest();
+                for _ in 0..batch_size {
+                    let g = oldest + rng.random_range(0..size as u64);
+                    store.push_row(store.slot(g), &mut out);
+                }
+                st.limiter.sampled(batch_size as u64);
+                Ok(Attempt::Done(()))
+            })
+            .await?;
+        self.insert_ready.notify_waiters();
+        Ok(out)
     }
 
     /// Refuses new work and wakes every waiter, which returns [`TableError::Closed`].

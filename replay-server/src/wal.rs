@@ -73,12 +73,8 @@ const COLUMN_RUNS: u8 = 1;
 
 #[derive(Debug, thiserror::Error)]
 pub enum WalError {
-    #[error("write-ahead log: {action} {path}: {source}")]
-    Io {
-        action: &'static str,
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    #[error("write-ahead log: {0}")]
+    Io(#[source] durable::IoError),
     #[error(
         "write-ahead log {path} is damaged at byte {offset}: {reason}. Refusing to start: the \
          damaged part was fsynced, so it held acknowledged batches, and cutting it would lose \
@@ -101,11 +97,7 @@ pub enum WalError {
 }
 
 fn io<'a>(action: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> WalError + 'a {
-    move |source| WalError::Io {
-        action,
-        path: path.to_owned(),
-        source,
-    }
+    move |source| WalError::Io(durable::io(action, path)(source))
 }
 
 /// Where a test can make the flusher fail or stop, as a full disk or a crash would.

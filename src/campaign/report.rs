@@ -1,6 +1,6 @@
 //! `docs/results.md`, generated from `results/` by `hwr campaign report`: never edited by hand.
 //!
-//! Layout: [`PAPER`] (the report's published Tables I–III, the reference figures), [`build`]
+//! Layout: [`paper`] (the report's published Tables I–III, the reference figures), [`build`]
 //! (campaigns + their committed results → the markdown and the figures to draw), the sections it
 //! writes (runs and wall times; Fig. 6; Tables I–III beside the report's; the quick-settings
 //! table over seeds; Fig. 7; the discussion, every sentence of which is computed from the data).
@@ -39,82 +39,35 @@ pub struct PaperRow {
     pub no_sl: f64,
 }
 
-const fn row(method: &'static str, strategy: &'static str, level: Level, v: [f64; 4]) -> PaperRow {
-    PaperRow {
-        method,
-        strategy,
-        level,
-        sl_feasible: v[0],
-        total: v[1],
-        sl: v[2],
-        no_sl: v[3],
-    }
-}
+/// The report's name of each medium strategy, in [`MEDIUM_STRATEGIES`] order.
+const PAPER_METHODS: [&str; 5] = ["No relabeling", "CT-No-ZZ", "CT-ZZ", "RP-No-ZZ", "RP-ZZ"];
 
 /// The report's Tables I (easy), II (medium) and III (hard), agents trained on medium, 1000 test
-/// episodes per level; "SL" split by the box test. Copied from `hwr-report.txt`.
-pub const PAPER: [PaperRow; 15] = [
-    row(
-        "No relabeling",
-        "none",
-        Level::Easy,
-        [89.0, 88.0, 91.0, 62.0],
-    ),
-    row("CT-No-ZZ", "ct", Level::Easy, [90.0, 96.0, 99.0, 70.0]),
-    row(
-        "CT-ZZ",
-        "ct+zigzag-filter",
-        Level::Easy,
-        [87.0, 95.0, 99.0, 65.0],
-    ),
-    row("RP-No-ZZ", "rp", Level::Easy, [89.0, 94.0, 98.0, 61.0]),
-    row(
-        "RP-ZZ",
-        "rp+zigzag-filter",
-        Level::Easy,
-        [87.0, 90.0, 95.0, 60.0],
-    ),
-    row(
-        "No relabeling",
-        "none",
-        Level::Medium,
-        [55.0, 62.0, 91.0, 25.0],
-    ),
-    row("CT-No-ZZ", "ct", Level::Medium, [58.0, 64.0, 93.0, 23.0]),
-    row(
-        "CT-ZZ",
-        "ct+zigzag-filter",
-        Level::Medium,
-        [54.0, 63.0, 94.0, 27.0],
-    ),
-    row("RP-No-ZZ", "rp", Level::Medium, [59.0, 70.0, 97.0, 31.0]),
-    row(
-        "RP-ZZ",
-        "rp+zigzag-filter",
-        Level::Medium,
-        [59.0, 67.0, 93.0, 30.0],
-    ),
-    row(
-        "No relabeling",
-        "none",
-        Level::Hard,
-        [1.0, 31.0, 100.0, 30.0],
-    ),
-    row("CT-No-ZZ", "ct", Level::Hard, [1.0, 32.0, 75.0, 32.0]),
-    row(
-        "CT-ZZ",
-        "ct+zigzag-filter",
-        Level::Hard,
-        [1.0, 34.0, 100.0, 34.0],
-    ),
-    row("RP-No-ZZ", "rp", Level::Hard, [1.0, 40.0, 100.0, 40.0]),
-    row(
-        "RP-ZZ",
-        "rp+zigzag-filter",
-        Level::Hard,
-        [1.0, 38.0, 80.0, 38.0],
-    ),
+/// episodes per level; "SL" split by the box test. Copied from `hwr-report.txt`. One line per
+/// table, one `[SL feasible, total, SL, No SL]` per strategy in [`MEDIUM_STRATEGIES`] order.
+#[rustfmt::skip]
+const PAPER_TABLES: [[[f64; 4]; 5]; 3] = [
+    [[89.0, 88.0, 91.0, 62.0], [90.0, 96.0, 99.0, 70.0], [87.0, 95.0, 99.0, 65.0], [89.0, 94.0, 98.0, 61.0], [87.0, 90.0, 95.0, 60.0]],
+    [[55.0, 62.0, 91.0, 25.0], [58.0, 64.0, 93.0, 23.0], [54.0, 63.0, 94.0, 27.0], [59.0, 70.0, 97.0, 31.0], [59.0, 67.0, 93.0, 30.0]],
+    [[1.0, 31.0, 100.0, 30.0], [1.0, 32.0, 75.0, 32.0], [1.0, 34.0, 100.0, 34.0], [1.0, 40.0, 100.0, 40.0], [1.0, 38.0, 80.0, 38.0]],
 ];
+
+/// The report's row for `strategy` on `level`, if it has one (Tables I–III cover the five medium
+/// strategies on easy, medium and hard).
+pub fn paper(strategy: &str, level: Level) -> Option<PaperRow> {
+    let i = MEDIUM_STRATEGIES.iter().position(|s| *s == strategy)?;
+    let t = TABLE_LEVELS.iter().position(|l| *l == level)?;
+    let [sl_feasible, total, sl, no_sl] = PAPER_TABLES[t][i];
+    Some(PaperRow {
+        method: PAPER_METHODS[i],
+        strategy: MEDIUM_STRATEGIES[i],
+        level,
+        sl_feasible,
+        total,
+        sl,
+        no_sl,
+    })
+}
 
 /// The medium strategies in the report's row order.
 pub const MEDIUM_STRATEGIES: [&str; 5] =
@@ -147,10 +100,10 @@ pub fn colour(strategy: &str) -> (u8, u8, u8) {
 pub fn paper_method(strategy: &str) -> &'static str {
     match strategy {
         "sl" => "Straight line",
-        s => PAPER
+        s => MEDIUM_STRATEGIES
             .iter()
-            .find(|r| r.strategy == s)
-            .map_or("–", |r| r.method),
+            .position(|m| *m == s)
+            .map_or("–", |i| PAPER_METHODS[i]),
     }
 }
 
@@ -681,7 +634,7 @@ fn tables(md: &mut String, runs: &[&RunResult]) {
         let cols = if has_physical { 13 } else { 10 };
         let _ = writeln!(md, "|{}", " --- |".repeat(cols));
         for s in MEDIUM_STRATEGIES {
-            let Some(p) = PAPER.iter().find(|p| p.strategy == s && p.level == *level) else {
+            let Some(p) = paper(s, *level) else {
                 continue;
             };
             let ours = runs
@@ -760,7 +713,7 @@ fn seeds_table(md: &mut String, runs: &[&RunResult]) {
             let m = |f: &dyn Fn(&actor::LevelResult) -> Option<f64>| {
                 mean_ci(&ls.iter().filter_map(|l| f(l)).collect::<Vec<_>>())
             };
-            let p = PAPER.iter().find(|p| p.strategy == s && p.level == level);
+            let p = paper(s, level);
             let _ = write!(
                 md,
                 "| {} | {s} | {} | {} | {} | {} | {} | {} |",
@@ -1039,18 +992,8 @@ fn medium_claims(md: &mut String, runs: &[&RunResult]) {
                 md,
                 "- {}: rp vs ct (the report: rp {} vs ct {}): ours {:.1} vs {:.1}{overlap} — {}.",
                 lv.name(),
-                pct0(
-                    PAPER
-                        .iter()
-                        .find(|p| p.strategy == "rp" && p.level == lv)
-                        .map_or(0.0, |p| p.total)
-                ),
-                pct0(
-                    PAPER
-                        .iter()
-                        .find(|p| p.strategy == "ct" && p.level == lv)
-                        .map_or(0.0, |p| p.total)
-                ),
+                pct0(paper("rp", lv).map_or(0.0, |p| p.total)),
+                pct0(paper("ct", lv).map_or(0.0, |p| p.total)),
                 100.0 * rp.mean,
                 100.0 * ct.mean,
                 if rp.mean > ct.mean {

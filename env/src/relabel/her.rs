@@ -64,12 +64,7 @@ mod tests {
     #[test]
     fn goals_come_from_later_positions_and_rewards_follow_the_rules() {
         let mut g = Grid::empty();
-        g.fill_rect(Rect {
-            x: 20,
-            y: 0,
-            w: 2,
-            h: 32,
-        });
+        g.fill_rect(Rect::new(20, 0, 2, 32));
         let ep = straight(g, [8.0, 16.0], [8.0, 2.0]);
         assert_eq!(ep.outcome, Outcome::Collision);
         let n = ep.len();
