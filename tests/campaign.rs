@@ -195,13 +195,7 @@ fn a_campaign_runs_stops_resumes_and_reports() {
     // 1. Start; SIGTERM the campaign in the middle of its first run: graceful stop, exit 130.
     let mut c = env.start();
     wait_mid_run(&mut c, &r1);
-    assert!(
-        Command::new("kill")
-            .args(["-TERM", &c.id().to_string()])
-            .status()
-            .expect("kill")
-            .success()
-    );
+    common::send_signal(c.id(), "TERM");
     let (code, stderr) = finish(c, Duration::from_secs(60));
     assert_eq!(code, Some(130), "stopped on request:\n{stderr}");
     let s = env.status();
@@ -218,13 +212,7 @@ fn a_campaign_runs_stops_resumes_and_reports() {
     // 2. Run again: the first run resumes; SIGKILL the campaign in the middle of the second.
     let mut c = env.start();
     wait_mid_run(&mut c, &r2);
-    assert!(
-        Command::new("kill")
-            .args(["-KILL", &c.id().to_string()])
-            .status()
-            .expect("kill")
-            .success()
-    );
+    common::send_signal(c.id(), "KILL");
     let _ = finish(c, Duration::from_secs(30));
     // The killed campaign's clusters die with it (PR_SET_PDEATHSIG); give them a moment.
     std::thread::sleep(Duration::from_millis(500));
@@ -273,9 +261,7 @@ fn a_campaign_runs_stops_resumes_and_reports() {
                 "summary.json"
             ]
         );
-        let summary: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(res.join("summary.json")).expect("summary"))
-                .expect("JSON");
+        let summary = common::read_json(&res.join("summary.json"));
         assert_eq!(summary["learner_step"], UPDATES);
         assert_eq!(summary["campaign"]["attempts"], 2, "{summary}");
         assert!(summary["campaign"]["wall_s"].as_f64().unwrap_or(0.0) > 0.0);
@@ -322,16 +308,12 @@ fn a_campaign_runs_stops_resumes_and_reports() {
     );
     let mut successes = Vec::new();
     for name in ["sl-seed1", "sl-seed2"] {
-        let summary: serde_json::Value = serde_json::from_slice(
-            &std::fs::read(
-                env.results()
-                    .join("twoseeds")
-                    .join(name)
-                    .join("summary.json"),
-            )
-            .expect("summary"),
-        )
-        .expect("JSON");
+        let summary = common::read_json(
+            &env.results()
+                .join("twoseeds")
+                .join(name)
+                .join("summary.json"),
+        );
         let l = &summary["evaluation"]["levels"][0];
         successes.push(l["success"].as_f64().expect("success"));
         let row = format!("| {name} | {} | {} |", pct(&l["success"]), l["episodes"]);

@@ -185,11 +185,7 @@ fn wait_step(cluster: &mut Child, run: &Path, step: u64, started: Instant) {
 /// SIGKILLs the role's process and waits until the supervisor has started another.
 fn kill_and_wait_restart(cluster: &mut Child, role: &str, started: Instant) {
     let pid = pid_of(cluster.id(), role).unwrap_or_else(|| panic!("no {role} process"));
-    let ok = Command::new("kill")
-        .args(["-KILL", &pid.to_string()])
-        .status()
-        .expect("kill");
-    assert!(ok.success(), "kill -9 {role} ({pid})");
+    common::send_signal(pid, "KILL");
     loop {
         assert_running(cluster, &format!("after {role} was killed"));
         if pid_of(cluster.id(), role).is_some_and(|p| p != pid) {
@@ -284,23 +280,12 @@ fn chaos_run(dir: &Path, cae: &Path, seed: u64) -> Vec<(String, u64)> {
         wait_step(&mut cluster, &run, step, started);
         kill_and_wait_restart(&mut cluster, role, started);
     }
-    let status = loop {
-        if let Some(s) = cluster.try_wait().expect("try_wait") {
-            break s;
-        }
-        if started.elapsed() > RUN_LIMIT {
-            let _ = cluster.kill();
-            panic!("the run did not end within {RUN_LIMIT:?}");
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let status = common::wait_for_exit(&mut cluster, started, RUN_LIMIT, "the run", |_| {});
     let stderr = std::fs::read_to_string(dir.join("cluster.stderr")).unwrap_or_default();
     assert_eq!(status.code(), Some(0), "the run failed:\n{stderr}");
 
     // The final evaluation, of the last step.
-    let summary: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(run.join("summary.json")).expect("summary.json"))
-            .expect("JSON");
+    let summary = common::read_json(&run.join("summary.json"));
     assert_eq!(summary["learner_step"], UPDATES, "{summary}");
     assert_eq!(summary["evaluation"]["final"], true, "{summary}");
     let restarts: Vec<(String, u64)> = summary["cluster"]["roles"]

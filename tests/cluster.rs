@@ -98,18 +98,16 @@ fn wait_recording(
     seen: &mut BTreeSet<u32>,
     limit: Duration,
 ) -> std::process::ExitStatus {
-    let start = Instant::now();
-    loop {
-        seen.extend(children_of(child.id()));
-        if let Some(status) = child.try_wait().expect("try_wait") {
-            return status;
-        }
-        if start.elapsed() > limit {
-            let _ = child.kill();
-            panic!("the cluster did not finish within {limit:?}");
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    common::wait_for_exit(child, Instant::now(), limit, "the cluster", |c| {
+        seen.extend(children_of(c.id()))
+    })
+}
+
+/// The child of `cluster` whose command line passes `is_it`.
+fn child_where(cluster: &Child, is_it: impl Fn(&[u8]) -> bool) -> Option<u32> {
+    children_of(cluster.id())
+        .into_iter()
+        .find(|&p| std::fs::read(format!("/proc/{p}/cmdline")).is_ok_and(|c| is_it(&c)))
 }
 
 fn output_of(child: Child) -> (String, String) {
@@ -159,6 +157,20 @@ fn wait_until_learning(child: &mut Child, run: &Path, seen: &mut BTreeSet<u32>) 
         );
         std::thread::sleep(Duration::from_millis(100));
     }
+}
+
+/// Starts `hwr cluster up` with `actors` actors on a run `name` too long to end on its own, and
+/// waits until it is learning. Returns the cluster, its run folder, and its children so far.
+fn start_learning(dir: &Path, name: &str, actors: u32) -> (Child, PathBuf, BTreeSet<u32>) {
+    let cfg = config(dir, name, 1_000_000);
+    let run = dir.join("runs").join(name);
+    let mut child = cluster(&cfg)
+        .args(["--actors", &actors.to_string()])
+        .spawn()
+        .expect("spawn");
+    let mut seen = BTreeSet::new();
+    wait_until_learning(&mut child, &run, &mut seen);
+    (child, run, seen)
 }
 
 /// Updates of the tiny run.
@@ -212,16 +224,11 @@ fn a_tiny_run_completes_with_a_summary_survives_an_actor_crash_and_leaves_no_pro
         }
         if log_has(&actor_log, "actor running") {
             std::thread::sleep(Duration::from_millis(500));
-            let pid = children_of(child.id()).into_iter().find(|&p| {
-                std::fs::read(format!("/proc/{p}/cmdline"))
-                    .is_ok_and(|c| String::from_utf8_lossy(&c).contains("actor-0.json"))
+            let pid = child_where(&child, |c| {
+                String::from_utf8_lossy(c).contains("actor-0.json")
             });
             if let Some(pid) = pid {
-                let ok = Command::new("kill")
-                    .args(["-KILL", &pid.to_string()])
-                    .status()
-                    .expect("kill");
-                assert!(ok.success());
+                common::send_signal(pid, "KILL");
                 killed = Some(pid);
             }
         }
@@ -243,9 +250,7 @@ fn a_tiny_run_completes_with_a_summary_survives_an_actor_crash_and_leaves_no_pro
     );
     eprintln!("tiny cluster run: {secs:.1} s");
 
-    let summary: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(run.join("summary.json")).expect("summary.json"))
-            .expect("summary.json is JSON");
+    let summary = common::read_json(&run.join("summary.json"));
     let levels = summary["evaluation"]["levels"].as_array().expect("levels");
     assert_eq!(levels.len(), 1, "{summary}");
     assert_eq!(levels[0]["level"], "empty");
@@ -339,22 +344,11 @@ fn a_tiny_run_completes_with_a_summary_survives_an_actor_crash_and_leaves_no_pro
 #[test]
 fn sigterm_mid_run_stops_every_child_and_exits_130() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let cfg = config(dir.path(), "long", 1_000_000);
-    let run = dir.path().join("runs").join("long");
-    let mut child = cluster(&cfg)
-        .args(["--actors", "2"])
-        .spawn()
-        .expect("spawn");
-    let mut seen = BTreeSet::new();
-    wait_until_learning(&mut child, &run, &mut seen);
+    let (mut child, run, mut seen) = start_learning(dir.path(), "long", 2);
     seen.extend(children_of(child.id()));
     assert!(seen.len() >= 5, "expected 5 children, saw {seen:?}");
     let t = Instant::now();
-    let ok = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status()
-        .expect("kill");
-    assert!(ok.success());
+    common::send_signal(child.id(), "TERM");
     let status = wait_recording(&mut child, &mut seen, Duration::from_secs(60));
     let stop_s = t.elapsed().as_secs_f64();
     let (_, stderr) = output_of(child);
@@ -366,9 +360,7 @@ fn sigterm_mid_run_stops_every_child_and_exits_130() {
     assert!(stderr.contains("stopped on request"), "{stderr}");
     eprintln!("stopped {} children in {stop_s:.1} s", seen.len());
     assert_all_gone(&seen);
-    let cl: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(run.join("cluster.json")).expect("cluster.json"))
-            .expect("json");
+    let cl = common::read_json(&run.join("cluster.json"));
     assert!(
         cl["ending"]
             .as_str()
@@ -384,26 +376,20 @@ fn sigterm_mid_run_stops_every_child_and_exits_130() {
     assert!(run.join("learner").join("learner.json").is_file());
 }
 
-fn run_quick(args: &[&str], limit: Duration) -> (Option<i32>, String) {
-    let start = Instant::now();
+/// Runs `hwr args`, which must end within `limit` with exit status `code`; returns its stderr.
+fn exits_with(code: i32, args: &[&str], limit: Duration) -> String {
     let mut child = Command::new(HWR)
         .args(args)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .expect("spawn");
-    loop {
-        if child.try_wait().expect("try_wait").is_some() {
-            break;
-        }
-        if start.elapsed() > limit {
-            let _ = child.kill();
-            panic!("hwr {args:?} still running after {limit:?}");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let what = format!("hwr {args:?}");
+    common::wait_for_exit(&mut child, Instant::now(), limit, &what, |_| {});
     let o = child.wait_with_output().expect("output");
-    (o.status.code(), String::from_utf8_lossy(&o.stderr).into())
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(code), "{what}: {err}");
+    err
 }
 
 #[test]
@@ -411,27 +397,27 @@ fn bad_input_fails_fast_and_says_why() {
     let dir = tempfile::tempdir().expect("tempdir");
     let missing = dir.path().join("nope.toml");
     let missing = missing.to_str().expect("utf-8");
-    let (code, err) = run_quick(
+    let err = exits_with(
+        1,
         &["cluster", "up", "--config", missing],
         Duration::from_secs(10),
     );
-    assert_eq!(code, Some(1), "{err}");
     assert!(err.contains("nope.toml"), "{err}");
 
     let cfg = config(dir.path(), "bad", 300);
     let cfg = cfg.to_str().expect("utf-8");
-    let (code, err) = run_quick(
+    let err = exits_with(
+        2,
         &["cluster", "up", "--config", cfg, "--actors", "0"],
         Duration::from_secs(10),
     );
-    assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("--actors"), "{err}");
     for bad in ["replay=1", "learner", "learner=-1"] {
-        let (code, err) = run_quick(
+        let err = exits_with(
+            2,
             &["cluster", "up", "--config", cfg, "--role-restarts", bad],
             Duration::from_secs(10),
         );
-        assert_eq!(code, Some(2), "--role-restarts {bad}: {err}");
         assert!(err.contains("--role-restarts"), "{err}");
     }
     assert!(
@@ -440,90 +426,73 @@ fn bad_input_fails_fast_and_says_why() {
     );
 
     // A peer that is not there: a clear error within the connect timeout, not a hang.
-    let (code, err) = run_quick(
-        &[
-            "actor",
-            "--config",
-            cfg,
-            "--replay",
-            "http://127.0.0.1:9",
-            "--learner",
-            "http://127.0.0.1:9",
-            "--connect-timeout",
-            "1s",
-        ],
-        Duration::from_secs(20),
-    );
-    assert_eq!(code, Some(1), "{err}");
-    assert!(err.contains("--replay http://127.0.0.1:9"), "{err}");
-    let (code, err) = run_quick(
-        &[
-            "evaluate",
-            "--config",
-            cfg,
-            "--learner",
-            "http://127.0.0.1:9",
-            "--connect-timeout",
-            "1s",
-        ],
-        Duration::from_secs(20),
-    );
-    assert_eq!(code, Some(1), "{err}");
-    assert!(err.contains("--learner http://127.0.0.1:9"), "{err}");
-    let (code, err) = run_quick(
-        &[
-            "learner",
-            "--config",
-            cfg,
-            "--listen",
-            "127.0.0.1:0",
-            "--replay",
-            "https://127.0.0.1:9",
-        ],
-        Duration::from_secs(20),
-    );
-    assert_eq!(code, Some(1), "{err}");
-    assert!(
-        err.contains("--tls-ca"),
-        "https without a CA is refused: {err}"
-    );
-    let (code, err) = run_quick(
-        &[
-            "evaluate",
-            "--checkpoint",
-            dir.path().to_str().expect("utf-8"),
-            "--level",
-            "empty",
-        ],
-        Duration::from_secs(20),
-    );
-    assert_eq!(code, Some(1), "{err}");
-    assert!(err.contains("no complete learner checkpoint"), "{err}");
+    let cases: [(&[&str], &str); 4] = [
+        (
+            &[
+                "actor",
+                "--config",
+                cfg,
+                "--replay",
+                "http://127.0.0.1:9",
+                "--learner",
+                "http://127.0.0.1:9",
+                "--connect-timeout",
+                "1s",
+            ],
+            "--replay http://127.0.0.1:9",
+        ),
+        (
+            &[
+                "evaluate",
+                "--config",
+                cfg,
+                "--learner",
+                "http://127.0.0.1:9",
+                "--connect-timeout",
+                "1s",
+            ],
+            "--learner http://127.0.0.1:9",
+        ),
+        // https without a CA is refused.
+        (
+            &[
+                "learner",
+                "--config",
+                cfg,
+                "--listen",
+                "127.0.0.1:0",
+                "--replay",
+                "https://127.0.0.1:9",
+            ],
+            "--tls-ca",
+        ),
+        // A folder without a checkpoint.
+        (
+            &[
+                "evaluate",
+                "--checkpoint",
+                dir.path().to_str().expect("utf-8"),
+                "--level",
+                "empty",
+            ],
+            "no complete learner checkpoint",
+        ),
+    ];
+    for (args, needle) in cases {
+        let err = exits_with(1, args, Duration::from_secs(20));
+        assert!(err.contains(needle), "hwr {args:?}: {err}");
+    }
 }
 
 #[test]
 fn a_learner_crash_stops_the_run_naming_the_role_and_its_log() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let cfg = config(dir.path(), "crash", 1_000_000);
-    let run = dir.path().join("runs").join("crash");
-    let mut child = cluster(&cfg)
-        .args(["--actors", "1"])
-        .spawn()
-        .expect("spawn");
-    let mut seen = BTreeSet::new();
-    wait_until_learning(&mut child, &run, &mut seen);
-    let learner = children_of(child.id())
-        .into_iter()
-        .find(|&p| {
-            std::fs::read(format!("/proc/{p}/cmdline"))
-                .is_ok_and(|c| c.split(|&b| b == 0).nth(1) == Some(b"learner".as_slice()))
-        })
-        .expect("the learner process");
-    let ok = Command::new("kill")
-        .args(["-KILL", &learner.to_string()])
-        .status()
-        .expect("kill");
-    assert!(ok.success());
+    let (mut child, _run, mut seen) = start_learning(dir.path(), "crash", 1);
+    let learner = child_where(&child, |c| {
+        c.split(|&b| b == 0).nth(1) == Some(b"learner".as_slice())
+    })
+    .expect("the learner process");
+    common::send_signal(learner, "KILL");
     let status = wait_recording(&mut child, &mut seen, Duration::from_secs(60));
     let (_, stderr) = output_of(child);
     assert_eq!(status.code(), Some(1), "{stderr}");
@@ -584,25 +553,20 @@ fn bench_system_measures_a_window_in_both_modes() {
         assert_all_gone(&seen);
         eprintln!("{mode:?}: pid {pid}, {} updates", num("updates"));
     }
-    let (code, err) = run_quick(
-        &[
-            "bench",
-            "system",
-            "--config",
-            cfg.to_str().unwrap(),
+    let cfg = cfg.to_str().expect("utf-8");
+    for (args, needle) in [
+        (
+            &["bench", "system", "--config", cfg, "--duration", "0s"][..],
             "--duration",
-            "0s",
-        ],
-        Duration::from_secs(20),
-    );
-    assert_eq!(code, Some(1), "{err}");
-    assert!(err.contains("--duration"), "{err}");
-    let (code, err) = run_quick(
-        &["bench", "system", "--config", "/nonexistent/x.toml"],
-        Duration::from_secs(20),
-    );
-    assert_eq!(code, Some(1), "{err}");
-    assert!(err.contains("/nonexistent/x.toml"), "{err}");
+        ),
+        (
+            &["bench", "system", "--config", "/nonexistent/x.toml"],
+            "/nonexistent/x.toml",
+        ),
+    ] {
+        let err = exits_with(1, args, Duration::from_secs(20));
+        assert!(err.contains(needle), "{err}");
+    }
 }
 
 /// The fixture helper the process tests share.

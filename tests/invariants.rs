@@ -57,16 +57,16 @@ fn dependents_of(service: &str) -> Vec<String> {
 
 #[test]
 fn only_the_root_crate_depends_on_the_services() {
-    let replay = dependents_of("replay-server");
-    assert!(
-        replay.is_empty(),
-        "these crates depend on replay-server; use replay-client instead: {replay:?}"
-    );
-    let learner = dependents_of("learner");
-    assert!(
-        learner.is_empty(),
-        "these crates depend on learner; use learner-client instead: {learner:?}"
-    );
+    for (service, client) in [
+        ("replay-server", "replay-client"),
+        ("learner", "learner-client"),
+    ] {
+        let offenders = dependents_of(service);
+        assert!(
+            offenders.is_empty(),
+            "these crates depend on {service}; use {client} instead: {offenders:?}"
+        );
+    }
 }
 
 /// The checkout's files (relative, `/`-separated) whose text contains any of `needles` and that
@@ -90,6 +90,18 @@ fn naming_outside(needles: &[&str], allowed: &[&str]) -> Vec<String> {
     offenders
 }
 
+/// Fails, naming the files and what to do `instead`, if a file outside `allowed` names
+/// `proto::<service>::v1` (as `<service>::v1` or `<service>::{v1`).
+fn assert_wire_types_named_only_in(service: &str, allowed: &[&str], instead: &str) {
+    let needles = [format!("{service}::v1"), format!("{service}::{{v1")];
+    let needles: Vec<&str> = needles.iter().map(String::as_str).collect();
+    let offenders = naming_outside(&needles, allowed);
+    assert!(
+        offenders.is_empty(),
+        "these files name proto::{service}::v1; {instead}: {offenders:?}"
+    );
+}
+
 #[test]
 fn the_replay_wire_types_are_named_only_at_the_edges() {
     // The generated code's home, the client, the server's gRPC edge (which hands the tables the
@@ -105,10 +117,10 @@ fn the_replay_wire_types_are_named_only_at_the_edges() {
         "replay-server/tests/grpc.rs",
         "tests/invariants.rs",
     ];
-    let offenders = naming_outside(&["replay::v1", "replay::{v1"], &allowed);
-    assert!(
-        offenders.is_empty(),
-        "these files name proto::replay::v1; convert to domain types at the edge instead: {offenders:?}"
+    assert_wire_types_named_only_in(
+        "replay",
+        &allowed,
+        "convert to domain types at the edge instead",
     );
 }
 
@@ -124,9 +136,9 @@ fn the_learner_wire_types_are_named_only_at_the_edges() {
         "learner/tests/report_evaluation.rs",
         "tests/invariants.rs",
     ];
-    let offenders = naming_outside(&["learner::v1", "learner::{v1"], &allowed);
-    assert!(
-        offenders.is_empty(),
-        "these files name proto::learner::v1; use learner-client's domain types instead: {offenders:?}"
+    assert_wire_types_named_only_in(
+        "learner",
+        &allowed,
+        "use learner-client's domain types instead",
     );
 }

@@ -473,15 +473,22 @@ fn cae() -> model::Cae {
     model::Cae::load(repo("assets/cae.safetensors"), model::Device::Cpu).unwrap()
 }
 
-/// Streams with `cfg`, reconstructs expecting `expect_latent`, reads back; returns both.
-async fn check(
-    cfg: ActorConfig,
-    expect_latent: RelabeledLatent,
-) -> (Expected, Readback, actor::ActorSummary) {
+/// The default actor with `strategy`.
+fn with_strategy(strategy: &str) -> ActorConfig {
+    ActorConfig {
+        strategy: strategy.parse().unwrap(),
+        ..ActorConfig::default()
+    }
+}
+
+/// Streams with `cfg`, reconstructs expecting the relabeled latent, reads back, and asserts that
+/// everything agrees (`assert_clean`); returns the reconstruction and the actor's summary.
+async fn check_clean(cfg: ActorConfig) -> (Expected, actor::ActorSummary) {
     let method = cfg.strategy.method;
     let clear_half = (cfg.rp_clear / 2) as i32;
     let (records, buffer, client, summary, stop) = stream(cfg, 2400).await;
-    let e = expect(&records, &buffer, &cae(), method, clear_half, expect_latent);
+    let latent = RelabeledLatent::Relabeled;
+    let e = expect(&records, &buffer, &cae(), method, clear_half, latent);
     let r = read_back(&client, &e, 5 * e.rows.len()).await;
     let _ = stop.send(true);
     let st = &summary.stats;
@@ -497,7 +504,8 @@ async fn check(
         r.sampled_hindsight as f64 / r.sampled as f64,
         r.sampled
     );
-    (e, r, summary)
+    assert_clean(&e, &r, &summary);
+    (e, summary)
 }
 
 fn assert_clean(e: &Expected, r: &Readback, s: &actor::ActorSummary) {
@@ -539,12 +547,7 @@ fn assert_clean(e: &Expected, r: &Readback, s: &actor::ActorSummary) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn rp_transitions_reach_the_replay_server_in_the_relabeled_workspace() {
-    let cfg = ActorConfig {
-        strategy: "rp".parse().unwrap(),
-        ..ActorConfig::default()
-    };
-    let (e, r, s) = check(cfg, RelabeledLatent::Relabeled).await;
-    assert_clean(&e, &r, &s);
+    let (e, _) = check_clean(with_strategy("rp")).await;
     assert!(
         e.relabeled >= 30 && e.shifted >= 5,
         "{} relabeled, {} shifted",
@@ -562,12 +565,7 @@ async fn rp_transitions_reach_the_replay_server_in_the_relabeled_workspace() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn ct_transitions_reach_the_replay_server_shifted_only_after_a_wall_hit() {
-    let cfg = ActorConfig {
-        strategy: "ct".parse().unwrap(),
-        ..ActorConfig::default()
-    };
-    let (e, r, s) = check(cfg, RelabeledLatent::Relabeled).await;
-    assert_clean(&e, &r, &s);
+    let (e, _) = check_clean(with_strategy("ct")).await;
     // Both kinds occur: wall shifts (a new latent) and unshifted cuts (the original's).
     assert!(
         e.shifted >= 5 && e.relabeled > e.shifted,
@@ -584,9 +582,8 @@ async fn ct_transitions_reach_the_replay_server_shifted_only_after_a_wall_hit() 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_original_latent_ablation_is_what_the_checks_catch() {
     let cfg = ActorConfig {
-        strategy: "rp".parse().unwrap(),
         relabeled_latent: RelabeledLatent::Original,
-        ..ActorConfig::default()
+        ..with_strategy("rp")
     };
     let (records, buffer, client, summary, stop) = stream(cfg, 1200).await;
     let cae = cae();
@@ -628,13 +625,11 @@ async fn the_original_latent_ablation_is_what_the_checks_catch() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_narrow_corridor_and_a_relabeling_probability_reach_the_replay_server() {
     let cfg = ActorConfig {
-        strategy: "rp".parse().unwrap(),
         rp_clear: 5,
         relabel_probability: 0.6,
-        ..ActorConfig::default()
+        ..with_strategy("rp")
     };
-    let (e, r, s) = check(cfg, RelabeledLatent::Relabeled).await;
-    assert_clean(&e, &r, &s);
+    let (e, s) = check_clean(cfg).await;
     let dropped = s
         .stats
         .skipped

@@ -2,13 +2,15 @@
 //! or SIGKILL the supervisor itself, a supervisor in its own process (`hwr-test-supervisor`).
 //! Every test ends by checking that every pid it saw is gone.
 
-use std::path::Path;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use deploy::{
-    BackoffConfig, CleanExit, Ending, FailureReason, ParentDeathSignal, RESTART_BACKOFF, RoleSpec,
-    RoleState, StopKind, Supervisor, SupervisorConfig, SupervisorError, free_loopback_addr,
+    BackoffConfig, CleanExit, Ending, FailureReason, ParentDeathSignal, RESTART_BACKOFF,
+    RoleFailure, RoleSpec, RoleState, RunOutcome, StopKind, Supervisor, SupervisorConfig,
+    SupervisorError, free_loopback_addr,
 };
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 
@@ -28,8 +30,35 @@ fn config(dir: &Path) -> SupervisorConfig {
     }
 }
 
+/// A test's scratch folder, and the file in it where the children record their pids.
+fn scratch() -> std::io::Result<(tempfile::TempDir, PathBuf)> {
+    let dir = tempfile::tempdir()?;
+    let pids = dir.path().join("pids");
+    Ok((dir, pids))
+}
+
 fn child(name: &str, pid_file: &Path) -> RoleSpec {
-    RoleSpec::critical(name, CHILD).args(["--pid-file".to_string(), path_arg(pid_file)])
+    RoleSpec::critical(name, CHILD).pid_file(pid_file)
+}
+
+/// What a role's spec tells the test child, beyond its program.
+trait ChildSpec {
+    /// The child records its pid in `file`.
+    fn pid_file(self, file: &Path) -> Self;
+    /// The child serves gRPC health on `addr`, and the supervisor waits there until the whole
+    /// server is SERVING.
+    fn health_on(self, addr: SocketAddr) -> Self;
+}
+
+impl ChildSpec for RoleSpec {
+    fn pid_file(self, file: &Path) -> Self {
+        self.args(["--pid-file".to_string(), path_arg(file)])
+    }
+
+    fn health_on(self, addr: SocketAddr) -> Self {
+        self.args(["--health".to_string(), addr.to_string()])
+            .health_grpc(addr, "")
+    }
 }
 
 fn path_arg(path: &Path) -> String {
@@ -89,18 +118,56 @@ fn wait_all_dead(pids: &[u32], within: Duration) {
 }
 
 /// The last pid of every role, as the supervisor reports it.
-fn outcome_pids(outcome: &deploy::RunOutcome) -> Vec<u32> {
+fn outcome_pids(outcome: &RunOutcome) -> Vec<u32> {
     outcome.roles.iter().filter_map(|r| r.last_pid).collect()
 }
 
+/// Every pid the children recorded in `pid_file`, and every one the outcome reports, is gone.
+fn assert_all_dead_after(pid_file: &Path, outcome: &RunOutcome) {
+    assert_all_dead(&[pids_in(pid_file), outcome_pids(outcome)].concat());
+}
+
+/// Exactly `n` processes recorded their pids in `pid_file` (`which`), and every one is gone.
+fn assert_recorded_all_dead(pid_file: &Path, n: usize, which: &str) {
+    let all = pids_in(pid_file);
+    assert_eq!(all.len(), n, "{which}");
+    assert_all_dead(&all);
+}
+
+/// Supervises until the run ends on its own, for at most 5 s.
+async fn run_to_end(sup: Supervisor) -> Result<RunOutcome, tokio::time::error::Elapsed> {
+    tokio::time::timeout(
+        Duration::from_secs(5),
+        sup.run(std::future::pending::<()>()),
+    )
+    .await
+}
+
+/// Why the run failed; an error if it ended some other way.
+fn failure(outcome: &RunOutcome) -> Result<&RoleFailure, Box<dyn std::error::Error>> {
+    match &outcome.ending {
+        Ending::Failed(failure) => Ok(failure),
+        other => Err(format!("expected a failure, got {other}").into()),
+    }
+}
+
+/// How the role's last process was stopped.
+fn stop_of(outcome: &RunOutcome, role: &str) -> Option<StopKind> {
+    outcome.role(role).map(|r| r.stop)
+}
+
+/// Where the supervisor with `config(dir)` keeps `role`'s log.
+fn log_file(dir: &Path, role: &str) -> PathBuf {
+    dir.join("logs").join(format!("{role}.log"))
+}
+
 fn log_text(dir: &Path, role: &str) -> String {
-    std::fs::read_to_string(dir.join("logs").join(format!("{role}.log"))).unwrap_or_default()
+    std::fs::read_to_string(log_file(dir, role)).unwrap_or_default()
 }
 
 #[tokio::test]
 async fn health_wait_succeeds_and_output_goes_to_the_role_log() -> TestResult {
-    let dir = tempfile::tempdir()?;
-    let pids = dir.path().join("pids");
+    let (dir, pids) = scratch()?;
     let addr = free_loopback_addr()?;
     let mut sup = Supervisor::new(config(dir.path()))?;
     let started = Instant::now();
@@ -127,7 +194,7 @@ async fn health_wait_succeeds_and_output_goes_to_the_role_log() -> TestResult {
     let report = outcome.role("replay-server").ok_or("report missing")?;
     assert_eq!(report.stop, StopKind::Terminated);
     assert_eq!(report.exit.and_then(|s| s.code()), Some(0));
-    assert_eq!(report.log, dir.path().join("logs/replay-server.log"));
+    assert_eq!(report.log, log_file(dir.path(), "replay-server"));
 
     let log = log_text(dir.path(), "replay-server");
     for expected in [
@@ -140,22 +207,21 @@ async fn health_wait_succeeds_and_output_goes_to_the_role_log() -> TestResult {
     ] {
         assert!(log.contains(expected), "log lacks {expected:?}:\n{log}");
     }
-    assert_all_dead(&[pids_in(&pids), outcome_pids(&outcome)].concat());
+    assert_all_dead_after(&pids, &outcome);
     Ok(())
 }
 
 #[tokio::test]
 async fn never_healthy_role_times_out_naming_the_role_and_its_log() -> TestResult {
-    let dir = tempfile::tempdir()?;
-    let pids = dir.path().join("pids");
+    let (dir, pids) = scratch()?;
     let addr = free_loopback_addr()?;
     let mut sup = Supervisor::new(config(dir.path()).health_timeout(Duration::from_millis(1500)))?;
     let started = Instant::now();
     let err = sup
         .start_role(
             child("learner", &pids)
-                .args(["--health", &addr.to_string(), "--never-serving"])
-                .health_grpc(addr, ""),
+                .health_on(addr)
+                .args(["--never-serving"]),
         )
         .await
         .err()
@@ -167,7 +233,7 @@ async fn never_healthy_role_times_out_naming_the_role_and_its_log() -> TestResul
     );
     assert!(matches!(err, SupervisorError::NeverHealthy(_)), "{err:?}");
     let message = err.to_string();
-    let log = dir.path().join("logs/learner.log");
+    let log = log_file(dir.path(), "learner");
     assert!(
         message.starts_with("learner did not report SERVING"),
         "{message}"
@@ -175,14 +241,13 @@ async fn never_healthy_role_times_out_naming_the_role_and_its_log() -> TestResul
     assert!(message.contains("NOT_SERVING"), "{message}");
     assert!(message.contains(&log.display().to_string()), "{message}");
     let outcome = sup.shutdown().await;
-    assert_all_dead(&[pids_in(&pids), outcome_pids(&outcome)].concat());
+    assert_all_dead_after(&pids, &outcome);
     Ok(())
 }
 
 #[tokio::test]
 async fn unreachable_health_port_reports_what_the_probe_saw() -> TestResult {
-    let dir = tempfile::tempdir()?;
-    let pids = dir.path().join("pids");
+    let (dir, pids) = scratch()?;
     let addr = free_loopback_addr()?; // nobody listens here
     let mut sup = Supervisor::new(config(dir.path()).health_timeout(Duration::from_millis(400)))?;
     let err = sup
@@ -193,23 +258,22 @@ async fn unreachable_health_port_reports_what_the_probe_saw() -> TestResult {
     let message = err.to_string().to_lowercase();
     assert!(message.contains("refused"), "{message}");
     let outcome = sup.shutdown().await;
-    assert_all_dead(&[pids_in(&pids), outcome_pids(&outcome)].concat());
+    assert_all_dead_after(&pids, &outcome);
     Ok(())
 }
 
 #[tokio::test]
 async fn role_exiting_during_startup_is_reported_with_its_status() -> TestResult {
-    let dir = tempfile::tempdir()?;
-    let pids = dir.path().join("pids");
+    let (dir, pids) = scratch()?;
     let addr = free_loopback_addr()?;
     let mut sup = Supervisor::new(config(dir.path()))?;
     let started = Instant::now();
     let err = sup
         .start_role(
             child("learner", &pids)
-                .args(["--health", &addr.to_string(), "--never-serving"])
-                .args(["--exit-after-ms", "200", "--exit-code", "3"])
-                .health_grpc(addr, ""),
+                .health_on(addr)
+                .args(["--never-serving"])
+                .args(["--exit-after-ms", "200", "--exit-code", "3"]),
         )
         .await
         .err()
@@ -218,7 +282,7 @@ async fn role_exiting_during_startup_is_reported_with_its_status() -> TestResult
         started.elapsed() < Duration::from_secs(2),
         "waited for the timeout instead"
     );
-    let log = dir.path().join("logs/learner.log");
+    let log = log_file(dir.path(), "learner");
     assert_eq!(
         err.to_string(),
         format!(
@@ -228,14 +292,13 @@ async fn role_exiting_during_startup_is_reported_with_its_status() -> TestResult
     );
     let outcome = sup.run(std::future::pending::<()>()).await;
     assert_eq!(outcome.failed_role(), Some("learner"));
-    assert_all_dead(&[pids_in(&pids), outcome_pids(&outcome)].concat());
+    assert_all_dead_after(&pids, &outcome);
     Ok(())
 }
 
 #[tokio::test]
 async fn crashed_restartable_role_is_restarted_with_capped_backoff() -> TestResult {
-    let dir = tempfile::tempdir()?;
-    let pids = dir.path().join("pids");
+    let (dir, pids) = scratch()?;
     let starts = dir.path().join("starts");
     let mut sup = Supervisor::new(config(dir.path()))?;
     let mut progress = sup.subscribe();
@@ -247,12 +310,8 @@ async fn crashed_restartable_role_is_restarted_with_capped_backoff() -> TestResu
             BackoffConfig::new(Duration::from_millis(100), Duration::from_millis(120)),
             10,
         )
-        .args([
-            "--pid-file",
-            &path_arg(&pids),
-            "--count-file",
-            &path_arg(&starts),
-        ])
+        .pid_file(&pids)
+        .args(["--count-file", &path_arg(&starts)])
         .args([
             "--fail-first",
             "4",
@@ -334,33 +393,24 @@ async fn crashed_restartable_role_is_restarted_with_capped_backoff() -> TestResu
         "restart arguments missing on a restart: {log}"
     );
     assert!(log.contains("exited with status 1"), "{log}");
-    let all = pids_in(&pids);
-    assert_eq!(all.len(), 6, "replay-server + five actor processes");
-    assert_all_dead(&all);
+    assert_recorded_all_dead(&pids, 6, "replay-server + five actor processes");
     Ok(())
 }
 
 #[tokio::test]
 async fn restartable_role_out_of_restarts_fails_the_run() -> TestResult {
-    let dir = tempfile::tempdir()?;
-    let pids = dir.path().join("pids");
+    let (dir, pids) = scratch()?;
     let backoff = BackoffConfig::new(Duration::from_millis(20), Duration::from_millis(40));
     let mut sup = Supervisor::new(config(dir.path()))?;
     sup.start_stage(vec![
         RoleSpec::restartable("actor-0", CHILD, backoff, 2)
-            .args(["--pid-file", &path_arg(&pids)])
+            .pid_file(&pids)
             .args(["--exit-after-ms", "30", "--exit-code", "2"]),
-        RoleSpec::restartable("actor-1", CHILD, backoff, 2).args(["--pid-file", &path_arg(&pids)]),
+        RoleSpec::restartable("actor-1", CHILD, backoff, 2).pid_file(&pids),
     ])
     .await?;
-    let outcome = tokio::time::timeout(
-        Duration::from_secs(5),
-        sup.run(std::future::pending::<()>()),
-    )
-    .await?;
-    let Ending::Failed(failure) = &outcome.ending else {
-        return Err(format!("expected a failure, got {}", outcome.ending).into());
-    };
+    let outcome = run_to_end(sup).await?;
+    let failure = failure(&outcome)?;
     assert!(matches!(
         failure.reason,
         FailureReason::GaveUp { restarts: 2, .. }
@@ -369,61 +419,45 @@ async fn restartable_role_out_of_restarts_fails_the_run() -> TestResult {
         failure.to_string(),
         format!(
             "actor-0 exited with status 2 after 2 restarts, the most allowed; see {}",
-            dir.path().join("logs/actor-0.log").display()
+            log_file(dir.path(), "actor-0").display()
         )
     );
     assert_eq!(outcome.exit_code(), 1);
     assert_eq!(outcome.role("actor-0").map(|r| r.restarts), Some(2));
-    assert_eq!(
-        outcome.role("actor-1").map(|r| r.stop),
-        Some(StopKind::Terminated)
-    );
-    let all = pids_in(&pids);
-    assert_eq!(all.len(), 4, "three actor-0 processes and one actor-1");
-    assert_all_dead(&all);
+    assert_eq!(stop_of(&outcome, "actor-1"), Some(StopKind::Terminated));
+    assert_recorded_all_dead(&pids, 4, "three actor-0 processes and one actor-1");
     Ok(())
 }
 
 #[tokio::test]
 async fn crashed_critical_role_stops_the_run_and_every_child() -> TestResult {
-    let dir = tempfile::tempdir()?;
-    let pids = dir.path().join("pids");
+    let (dir, pids) = scratch()?;
     let addr = free_loopback_addr()?;
     let mut sup = Supervisor::new(config(dir.path()).grace(Duration::from_millis(300)))?;
-    sup.start_role(
-        child("replay-server", &pids)
-            .args(["--health", &addr.to_string()])
-            .args(["--exit-after-ms", "700", "--exit-code", "1"])
-            .health_grpc(addr, ""),
-    )
-    .await?;
+    let replay = child("replay-server", &pids)
+        .args(["--exit-after-ms", "700", "--exit-code", "1"])
+        .health_on(addr);
+    sup.start_role(replay).await?;
     sup.start_role(child("learner", &pids)).await?;
     let actor = |i: usize| {
-        RoleSpec::restartable(format!("actor-{i}"), CHILD, RESTART_BACKOFF, 5)
-            .args(["--pid-file", &path_arg(&pids)])
+        RoleSpec::restartable(format!("actor-{i}"), CHILD, RESTART_BACKOFF, 5).pid_file(&pids)
     };
     sup.start_stage(vec![actor(0), actor(1).args(["--ignore-sigterm"])])
         .await?;
     wait_pids(&pids, 4);
 
-    let outcome = tokio::time::timeout(
-        Duration::from_secs(5),
-        sup.run(std::future::pending::<()>()),
-    )
-    .await?;
-    let Ending::Failed(failure) = &outcome.ending else {
-        return Err(format!("expected a failure, got {}", outcome.ending).into());
-    };
+    let outcome = run_to_end(sup).await?;
+    let failure = failure(&outcome)?;
     assert_eq!(
         failure.to_string(),
         format!(
             "replay-server exited with status 1; see {}",
-            dir.path().join("logs/replay-server.log").display()
+            log_file(dir.path(), "replay-server").display()
         )
     );
     assert_eq!(outcome.failed_role(), Some("replay-server"));
     assert_eq!(outcome.exit_code(), 1);
-    let stop = |name: &str| outcome.role(name).map(|r| r.stop);
+    let stop = |name| stop_of(&outcome, name);
     assert_eq!(stop("replay-server"), Some(StopKind::ExitedOnItsOwn));
     assert_eq!(stop("learner"), Some(StopKind::Terminated));
     assert_eq!(stop("actor-0"), Some(StopKind::Terminated));
@@ -433,41 +467,33 @@ async fn crashed_critical_role_stops_the_run_and_every_child() -> TestResult {
             .to_string()
             .contains("replay-server exited with status 1")
     );
-    assert_all_dead(&[pids_in(&pids), outcome_pids(&outcome)].concat());
+    assert_all_dead_after(&pids, &outcome);
     Ok(())
 }
 
 #[tokio::test]
 async fn unexpected_clean_exit_of_a_critical_role_fails_the_run() -> TestResult {
-    let dir = tempfile::tempdir()?;
-    let pids = dir.path().join("pids");
+    let (dir, pids) = scratch()?;
     let mut sup = Supervisor::new(config(dir.path()))?;
     sup.start_role(child("replay-server", &pids).args(["--exit-after-ms", "100"]))
         .await?;
-    let outcome = tokio::time::timeout(
-        Duration::from_secs(5),
-        sup.run(std::future::pending::<()>()),
-    )
-    .await?;
+    let outcome = run_to_end(sup).await?;
     assert!(!outcome.success());
     assert_eq!(outcome.failed_role(), Some("replay-server"));
-    let Ending::Failed(failure) = &outcome.ending else {
-        return Err("expected a failure".into());
-    };
+    let failure = failure(&outcome)?;
     assert!(
         failure
             .to_string()
             .starts_with("replay-server exited unexpectedly with status 0; see "),
         "{failure}"
     );
-    assert_all_dead(&[pids_in(&pids), outcome_pids(&outcome)].concat());
+    assert_all_dead_after(&pids, &outcome);
     Ok(())
 }
 
 #[tokio::test]
 async fn sigterm_ignoring_child_is_killed_after_the_grace_period() -> TestResult {
-    let dir = tempfile::tempdir()?;
-    let pids = dir.path().join("pids");
+    let (dir, pids) = scratch()?;
     let grace = Duration::from_millis(400);
     let mut sup = Supervisor::new(config(dir.path()).grace(grace))?;
     sup.start_stage(vec![
@@ -501,14 +527,13 @@ async fn sigterm_ignoring_child_is_killed_after_the_grace_period() -> TestResult
         log.contains("killed with SIGKILL after the grace period"),
         "{log}"
     );
-    assert_all_dead(&[pids_in(&pids), outcome_pids(&outcome)].concat());
+    assert_all_dead_after(&pids, &outcome);
     Ok(())
 }
 
 #[tokio::test]
 async fn clean_exit_of_the_completing_role_ends_the_run() -> TestResult {
-    let dir = tempfile::tempdir()?;
-    let pids = dir.path().join("pids");
+    let (dir, pids) = scratch()?;
     let mut sup = Supervisor::new(config(dir.path()))?;
     let started = Instant::now();
     sup.start_stage(vec![
@@ -519,15 +544,10 @@ async fn clean_exit_of_the_completing_role_ends_the_run() -> TestResult {
         child("evaluator", &pids)
             .args(["--exit-after-ms", "500"])
             .completes_run(),
-        RoleSpec::restartable("actor-0", CHILD, RESTART_BACKOFF, 3)
-            .args(["--pid-file", &path_arg(&pids)]),
+        RoleSpec::restartable("actor-0", CHILD, RESTART_BACKOFF, 3).pid_file(&pids),
     ])
     .await?;
-    let outcome = tokio::time::timeout(
-        Duration::from_secs(5),
-        sup.run(std::future::pending::<()>()),
-    )
-    .await?;
+    let outcome = run_to_end(sup).await?;
     assert!(
         matches!(&outcome.ending, Ending::Completed { role } if role == "evaluator"),
         "{}",
@@ -543,38 +563,31 @@ async fn clean_exit_of_the_completing_role_ends_the_run() -> TestResult {
     let learner = outcome.role("learner").ok_or("report missing")?;
     assert_eq!(learner.exit.and_then(|s| s.code()), Some(0));
     assert_eq!(learner.stop, StopKind::ExitedOnItsOwn);
-    assert_eq!(
-        outcome.role("actor-0").map(|r| r.stop),
-        Some(StopKind::Terminated)
-    );
-    assert_all_dead(&[pids_in(&pids), outcome_pids(&outcome)].concat());
+    assert_eq!(stop_of(&outcome, "actor-0"), Some(StopKind::Terminated));
+    assert_all_dead_after(&pids, &outcome);
     Ok(())
 }
 
 #[tokio::test]
 async fn launch_starts_stages_in_order() -> TestResult {
-    let dir = tempfile::tempdir()?;
-    let pids = dir.path().join("pids");
+    let (dir, pids) = scratch()?;
     let (replay_starts, learner_starts) = (dir.path().join("r"), dir.path().join("l"));
     let (replay, learner) = (free_loopback_addr()?, free_loopback_addr()?);
     let stages = vec![
         vec![
             child("replay-server", &pids)
                 .args(["--count-file", &path_arg(&replay_starts)])
-                .args(["--health", &replay.to_string(), "--serving-after-ms", "300"])
-                .health_grpc(replay, ""),
+                .health_on(replay)
+                .args(["--serving-after-ms", "300"]),
         ],
         vec![
             child("learner", &pids)
                 .args(["--count-file", &path_arg(&learner_starts)])
-                .args(["--health", &learner.to_string(), "--exit-after-ms", "300"])
-                .health_grpc(learner, "")
+                .health_on(learner)
+                .args(["--exit-after-ms", "300"])
                 .completes_run(),
         ],
-        vec![
-            RoleSpec::restartable("actor-0", CHILD, RESTART_BACKOFF, 3)
-                .args(["--pid-file", &path_arg(&pids)]),
-        ],
+        vec![RoleSpec::restartable("actor-0", CHILD, RESTART_BACKOFF, 3).pid_file(&pids)],
     ];
     let sup = Supervisor::new(config(dir.path()))?;
     let outcome = tokio::time::timeout(
@@ -604,22 +617,17 @@ async fn launch_starts_stages_in_order() -> TestResult {
         ["replay-server", "learner", "actor-0"]
     );
     assert_eq!(outcome_pids(&outcome).len(), 3);
-    assert_all_dead(&[pids_in(&pids), outcome_pids(&outcome)].concat());
+    assert_all_dead_after(&pids, &outcome);
     Ok(())
 }
 
 #[tokio::test]
 async fn launch_reports_a_start_failure_and_stops_what_started() -> TestResult {
-    let dir = tempfile::tempdir()?;
-    let pids = dir.path().join("pids");
+    let (dir, pids) = scratch()?;
     let missing = dir.path().join("no-such-program");
     let replay = free_loopback_addr()?;
     let stages = vec![
-        vec![
-            child("replay-server", &pids)
-                .args(["--health", &replay.to_string()])
-                .health_grpc(replay, ""),
-        ],
+        vec![child("replay-server", &pids).health_on(replay)],
         vec![RoleSpec::critical("learner", &missing)],
     ];
     let sup = Supervisor::new(config(dir.path()))?;
@@ -639,17 +647,16 @@ async fn launch_reports_a_start_failure_and_stops_what_started() -> TestResult {
     assert_eq!(outcome.failed_role(), Some("learner"));
     assert_eq!(outcome.exit_code(), 1);
     assert_eq!(
-        outcome.role("replay-server").map(|r| r.stop),
+        stop_of(&outcome, "replay-server"),
         Some(StopKind::Terminated)
     );
-    assert_all_dead(&[pids_in(&pids), outcome_pids(&outcome)].concat());
+    assert_all_dead_after(&pids, &outcome);
     Ok(())
 }
 
 #[tokio::test]
 async fn bad_role_names_are_rejected_before_anything_starts() -> TestResult {
-    let dir = tempfile::tempdir()?;
-    let pids = dir.path().join("pids");
+    let (dir, pids) = scratch()?;
     let mut sup = Supervisor::new(config(dir.path()))?;
     for bad in ["../escape", "", "a b"] {
         let err = sup.start_role(child(bad, &pids)).await.err();
@@ -673,8 +680,7 @@ async fn bad_role_names_are_rejected_before_anything_starts() -> TestResult {
 
 #[tokio::test]
 async fn dropping_the_supervisor_kills_and_reaps_its_children() -> TestResult {
-    let dir = tempfile::tempdir()?;
-    let pids = dir.path().join("pids");
+    let (dir, pids) = scratch()?;
     let mut sup = Supervisor::new(config(dir.path()))?;
     sup.start_stage(vec![
         child("a", &pids),
@@ -772,17 +778,28 @@ fn sigkilled_supervisor_takes_its_children_along() -> TestResult {
     Ok(())
 }
 
-#[test]
-fn sigterm_to_the_supervisor_stops_children_gracefully() -> TestResult {
+/// Starts `hwr-test-supervisor`, sends it `signal_number` (with `to_group`, to the process group
+/// it leads, as a terminal does), and checks that it exits with 130 having reaped its children.
+/// Returns each role's log.
+fn signal_the_supervisor_process(
+    signal_number: libc::c_int,
+    to_group: bool,
+) -> Result<Vec<(&'static str, String)>, Box<dyn std::error::Error>> {
     let dir = tempfile::tempdir()?;
-    let (mut supervisor, pids) = start_supervisor_process(dir.path(), false)?;
-    signal(i32::try_from(supervisor.id())?, libc::SIGTERM)?;
+    let (mut supervisor, pids) = start_supervisor_process(dir.path(), to_group)?;
+    let pid = i32::try_from(supervisor.id())?;
+    signal(if to_group { -pid } else { pid }, signal_number)?;
     let status = wait_exit(&mut supervisor, Duration::from_secs(5))?;
     assert_eq!(status.code(), Some(130), "{status}");
     // Reaped by the supervisor before it exited: dead at once, no waiting.
     assert_all_dead(&pids);
-    for role in ["replay-server", "actor-0", "actor-1"] {
-        let log = log_text(dir.path(), role);
+    let roles = ["replay-server", "actor-0", "actor-1"];
+    Ok(roles.map(|role| (role, log_text(dir.path(), role))).into())
+}
+
+#[test]
+fn sigterm_to_the_supervisor_stops_children_gracefully() -> TestResult {
+    for (role, log) in signal_the_supervisor_process(libc::SIGTERM, false)? {
         assert!(log.contains("got SIGTERM"), "{role}:\n{log}");
     }
     Ok(())
@@ -790,15 +807,8 @@ fn sigterm_to_the_supervisor_stops_children_gracefully() -> TestResult {
 
 #[test]
 fn terminal_ctrl_c_reaches_only_the_supervisor() -> TestResult {
-    let dir = tempfile::tempdir()?;
     // Like a shell job: the supervisor leads a process group, and Ctrl-C signals that group.
-    let (mut supervisor, pids) = start_supervisor_process(dir.path(), true)?;
-    signal(-i32::try_from(supervisor.id())?, libc::SIGINT)?;
-    let status = wait_exit(&mut supervisor, Duration::from_secs(5))?;
-    assert_eq!(status.code(), Some(130), "{status}");
-    assert_all_dead(&pids);
-    for role in ["replay-server", "actor-0", "actor-1"] {
-        let log = log_text(dir.path(), role);
+    for (role, log) in signal_the_supervisor_process(libc::SIGINT, true)? {
         assert!(
             log.contains("got SIGTERM"),
             "{role} was not stopped in order:\n{log}"

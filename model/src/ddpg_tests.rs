@@ -14,6 +14,43 @@ fn small(cfg: DdpgConfig) -> DdpgConfig {
     }
 }
 
+/// A learner on the CPU.
+fn build(cfg: DdpgConfig) -> Ddpg {
+    Ddpg::new(cfg, Device::Cpu).unwrap()
+}
+
+/// A learner with the default config but for its seed.
+fn seeded(seed: u64) -> Ddpg {
+    build(DdpgConfig {
+        seed,
+        ..Default::default()
+    })
+}
+
+/// `small`, with the settings the convergence tests share: critic lr 1e-3, τ = 0.05, no weight
+/// decay, no gradient clipping.
+fn learner(cfg: DdpgConfig) -> Ddpg {
+    build(small(DdpgConfig {
+        critic_lr: 1e-3,
+        tau: 0.05,
+        weight_decay: 0.0,
+        max_grad_norm: None,
+        ..cfg
+    }))
+}
+
+/// `steps` updates on the same batch.
+fn train(ddpg: &mut Ddpg, batch: &Batch, steps: usize) {
+    for _ in 0..steps {
+        ddpg.update(batch).unwrap();
+    }
+}
+
+/// `n` random transitions with 20-wide observations and 2-wide actions.
+fn synthetic(n: usize, seed: u64) -> Batch {
+    Batch::synthetic(n, 20, 2, seed, Device::Cpu).unwrap()
+}
+
 fn batch(
     obs: &[f32],
     action: &[f32],
@@ -40,6 +77,16 @@ fn batch(
 fn to_vec(t: &Tensor) -> Vec<f32> {
     let t = t.detach().to_kind(Kind::Float).contiguous().view([-1]);
     Vec::<f32>::try_from(&t).unwrap()
+}
+
+/// The online critic's parameters.
+fn critic_params(ddpg: &Ddpg) -> Vec<Vec<f32>> {
+    ddpg.nets()[1]
+        .0
+        .params()
+        .iter()
+        .map(|p| to_vec(p))
+        .collect()
 }
 
 fn snapshot(ddpg: &Ddpg) -> Vec<Vec<Vec<f32>>> {
@@ -84,18 +131,13 @@ fn critic_converges_to_the_known_q_of_a_two_step_chain_in_bf16() {
 }
 
 fn chain(precision: crate::Precision) {
-    let cfg = small(DdpgConfig {
+    let mut ddpg = learner(DdpgConfig {
         precision,
-        critic_lr: 1e-3,
         actor_lr: 1e-4,
         gamma: 0.9,
-        tau: 0.05,
-        weight_decay: 0.0,
-        max_grad_norm: None,
         critic_loss: crate::CriticLoss::Mse,
         ..Default::default()
     });
-    let mut ddpg = Ddpg::new(cfg, Device::Cpu).unwrap();
     let (a, b, c) = ([0.5f32, -0.5], [-0.5f32, 0.5], [0.5f32, 0.5]);
     let (mut obs, mut act, mut rew, mut next, mut term) = (vec![], vec![], vec![], vec![], vec![]);
     for i in 0..24 {
@@ -110,10 +152,7 @@ fn chain(precision: crate::Precision) {
         next.extend(b);
         term.push(t);
     }
-    let batch = batch(&obs, &act, &rew, &next, &term, 2);
-    for _ in 0..2500 {
-        ddpg.update(&batch).unwrap();
-    }
+    train(&mut ddpg, &batch(&obs, &act, &rew, &next, &term, 2), 2500);
     let q = ddpg
         .q_value(
             &Tensor::from_slice(&obs).view([-1, 2]),
@@ -142,16 +181,11 @@ fn actor_moves_toward_the_better_action_in_bf16() {
 }
 
 fn bandit(precision: crate::Precision) {
-    let cfg = small(DdpgConfig {
+    let mut ddpg = learner(DdpgConfig {
         precision,
-        critic_lr: 1e-3,
         actor_lr: 1e-3,
-        tau: 0.05,
-        weight_decay: 0.0,
-        max_grad_norm: None,
         ..Default::default()
     });
-    let mut ddpg = Ddpg::new(cfg, Device::Cpu).unwrap();
     let d = [0.6f32, -0.8];
     let s = Tensor::from_slice(&[0.1f32, 0.2, -0.3, 0.4, 0.0, -0.7]).view([3, 2]);
     let cos = |ddpg: &Ddpg| -> Vec<f32> {
@@ -168,10 +202,11 @@ fn bandit(precision: crate::Precision) {
         act.extend(a);
         rew.push(a[0] * d[0] + a[1] * d[1]);
     }
-    let batch = batch(&obs, &act, &rew, &obs, &[1.0; 64], 2);
-    for _ in 0..1500 {
-        ddpg.update(&batch).unwrap();
-    }
+    train(
+        &mut ddpg,
+        &batch(&obs, &act, &rew, &obs, &[1.0; 64], 2),
+        1500,
+    );
     let after = cos(&ddpg);
     for (b, a) in before.iter().zip(&after) {
         assert!(
@@ -194,10 +229,10 @@ fn targets_move_by_exactly_tau_and_fused_matches_tensor_ops() {
         critic_lr: 1e-2,
         ..Default::default()
     };
-    let mut fused = Ddpg::new(cfg.clone(), Device::Cpu).unwrap();
-    let mut plain = Ddpg::new(cfg, Device::Cpu).unwrap();
+    let mut fused = build(cfg.clone());
+    let mut plain = build(cfg);
     plain.set_fused(false);
-    let batch = Batch::synthetic(64, 20, 2, 1, Device::Cpu).unwrap();
+    let batch = synthetic(64, 1);
     for step in 0..4 {
         let before = snapshot(&fused);
         let m1 = fused.update(&batch).unwrap();
@@ -261,18 +296,18 @@ fn applied_norm(ddpg: &Ddpg, net: usize) -> f64 {
 
 #[test]
 fn clipping_caps_the_global_norm() {
-    let batch = Batch::synthetic(64, 20, 2, 2, Device::Cpu).unwrap();
+    let batch = synthetic(64, 2);
     for fused in [true, false] {
-        let mut free = Ddpg::new(
-            DdpgConfig {
-                max_grad_norm: None,
+        let capped_at = |max_grad_norm| {
+            let mut ddpg = build(DdpgConfig {
+                max_grad_norm,
                 weight_decay: 0.0,
                 ..Default::default()
-            },
-            Device::Cpu,
-        )
-        .unwrap();
-        free.set_fused(fused);
+            });
+            ddpg.set_fused(fused);
+            ddpg
+        };
+        let mut free = capped_at(None);
         let m = free.update(&batch).unwrap();
         let applied = applied_norm(&free, 1);
         assert!(
@@ -281,16 +316,7 @@ fn clipping_caps_the_global_norm() {
             m.critic_grad_norm
         );
         let cap = m.critic_grad_norm / 10.0;
-        let mut clipped = Ddpg::new(
-            DdpgConfig {
-                max_grad_norm: Some(cap),
-                weight_decay: 0.0,
-                ..Default::default()
-            },
-            Device::Cpu,
-        )
-        .unwrap();
-        clipped.set_fused(fused);
+        let mut clipped = capped_at(Some(cap));
         let mc = clipped.update(&batch).unwrap();
         assert!(
             (mc.critic_grad_norm - m.critic_grad_norm).abs() < 1e-3 * m.critic_grad_norm,
@@ -306,45 +332,24 @@ fn clipping_caps_the_global_norm() {
 
 #[test]
 fn weight_decay_really_acts_in_both_modes() {
-    let batch = Batch::synthetic(64, 20, 2, 3, Device::Cpu).unwrap();
+    let batch = synthetic(64, 3);
     let lam = 0.5;
     let base = DdpgConfig {
         max_grad_norm: None,
         critic_lr: 1e-2,
         ..Default::default()
     };
-    let mut none = Ddpg::new(
-        DdpgConfig {
-            weight_decay: 0.0,
+    let decaying = |weight_decay, weight_decay_mode| {
+        build(DdpgConfig {
+            weight_decay,
+            weight_decay_mode,
             ..base.clone()
-        },
-        Device::Cpu,
-    )
-    .unwrap();
-    let mut l2 = Ddpg::new(
-        DdpgConfig {
-            weight_decay: lam,
-            weight_decay_mode: WeightDecayMode::L2,
-            ..base.clone()
-        },
-        Device::Cpu,
-    )
-    .unwrap();
-    let mut dec = Ddpg::new(
-        DdpgConfig {
-            weight_decay: lam,
-            weight_decay_mode: WeightDecayMode::Decoupled,
-            ..base.clone()
-        },
-        Device::Cpu,
-    )
-    .unwrap();
-    let w0: Vec<Vec<f32>> = none.nets()[1]
-        .0
-        .params()
-        .iter()
-        .map(|p| to_vec(p))
-        .collect();
+        })
+    };
+    let mut none = decaying(0.0, base.weight_decay_mode);
+    let mut l2 = decaying(lam, WeightDecayMode::L2);
+    let mut dec = decaying(lam, WeightDecayMode::Decoupled);
+    let w0 = critic_params(&none);
     none.update(&batch).unwrap();
     l2.update(&batch).unwrap();
     dec.update(&batch).unwrap();
@@ -366,20 +371,7 @@ fn weight_decay_really_acts_in_both_modes() {
         }
     }
     // Decoupled: same Adam moments as no decay, and weights shrunk by (1 − lr·λ) first.
-    let (p0, pd) = (
-        none.nets()[1]
-            .0
-            .params()
-            .iter()
-            .map(|p| to_vec(p))
-            .collect::<Vec<_>>(),
-        dec.nets()[1]
-            .0
-            .params()
-            .iter()
-            .map(|p| to_vec(p))
-            .collect::<Vec<_>>(),
-    );
+    let (p0, pd) = (critic_params(&none), critic_params(&dec));
     let shrink = (base.critic_lr * lam) as f32;
     for i in (0..w0.len()).step_by(2) {
         for k in 0..w0[i].len() {
@@ -391,19 +383,9 @@ fn weight_decay_really_acts_in_both_modes() {
 
 #[test]
 fn save_then_load_gives_identical_outputs_and_identical_next_updates() {
-    let mut a = Ddpg::new(
-        DdpgConfig {
-            seed: 7,
-            ..Default::default()
-        },
-        Device::Cpu,
-    )
-    .unwrap();
-    let b1 = Batch::synthetic(32, 20, 2, 4, Device::Cpu).unwrap();
-    let b2 = Batch::synthetic(32, 20, 2, 5, Device::Cpu).unwrap();
-    for _ in 0..3 {
-        a.update(&b1).unwrap();
-    }
+    let mut a = seeded(7);
+    let (b1, b2) = (synthetic(32, 4), synthetic(32, 5));
+    train(&mut a, &b1, 3);
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("state.safetensors");
     a.save(&path).unwrap();
@@ -424,14 +406,7 @@ fn save_then_load_gives_identical_outputs_and_identical_next_updates() {
     }
     assert_eq!(max_abs_diff(&snapshot(&a), &snapshot(&b)), 0.0);
     // A fresh model with another seed differs, so the comparison above can fail.
-    let c = Ddpg::new(
-        DdpgConfig {
-            seed: 8,
-            ..Default::default()
-        },
-        Device::Cpu,
-    )
-    .unwrap();
+    let c = seeded(8);
     assert!(!a.act(&obs).unwrap().equal(&c.act(&obs).unwrap()));
     // A garbage file is a typed error.
     #[allow(clippy::disallowed_methods)] // a test fixture, written directly
@@ -448,9 +423,8 @@ fn save_then_load_gives_identical_outputs_and_identical_next_updates() {
 
 #[test]
 fn actor_bytes_round_trip_exactly() {
-    let mut ddpg = Ddpg::new(DdpgConfig::default(), Device::Cpu).unwrap();
-    ddpg.update(&Batch::synthetic(16, 20, 2, 6, Device::Cpu).unwrap())
-        .unwrap();
+    let mut ddpg = build(DdpgConfig::default());
+    ddpg.update(&synthetic(16, 6)).unwrap();
     let bytes = ddpg.actor_bytes().unwrap();
     let policy = Policy::from_bytes(&bytes, Device::Cpu).unwrap();
     assert_eq!(policy.to_bytes().unwrap(), bytes);
@@ -458,39 +432,23 @@ fn actor_bytes_round_trip_exactly() {
     let obs: Vec<f32> = (0..20 * 5)
         .map(|i| ((i * 37 % 100) as f32 / 50.0) - 1.0)
         .collect();
-    let want = to_vec(&ddpg.act(&Tensor::from_slice(&obs).view([5, 20])).unwrap());
+    let act = |ddpg: &Ddpg| to_vec(&ddpg.act(&Tensor::from_slice(&obs).view([5, 20])).unwrap());
+    let want = act(&ddpg);
     assert_eq!(policy.act(&obs).unwrap(), want);
     // Into another learner: its actor then acts identically.
-    let mut other = Ddpg::new(
-        DdpgConfig {
-            seed: 99,
-            ..Default::default()
-        },
-        Device::Cpu,
-    )
-    .unwrap();
-    assert_ne!(
-        to_vec(&other.act(&Tensor::from_slice(&obs).view([5, 20])).unwrap()),
-        want
-    );
+    let mut other = seeded(99);
+    assert_ne!(act(&other), want);
     other.set_actor_bytes(&bytes).unwrap();
-    assert_eq!(
-        to_vec(&other.act(&Tensor::from_slice(&obs).view([5, 20])).unwrap()),
-        want
-    );
+    assert_eq!(act(&other), want);
     // Corruption and shape mismatches are typed errors.
     assert!(matches!(
         Policy::from_bytes(&bytes[..bytes.len() - 4], Device::Cpu),
         Err(ModelError::Weights(_))
     ));
-    let mut small = Ddpg::new(
-        DdpgConfig {
-            hidden: vec![8],
-            ..Default::default()
-        },
-        Device::Cpu,
-    )
-    .unwrap();
+    let mut small = build(DdpgConfig {
+        hidden: vec![8],
+        ..Default::default()
+    });
     assert!(matches!(
         small.set_actor_bytes(&bytes),
         Err(ModelError::Weights(_))
@@ -499,7 +457,7 @@ fn actor_bytes_round_trip_exactly() {
 
 #[test]
 fn each_action_is_normalised_on_its_own() {
-    let ddpg = Ddpg::new(DdpgConfig::default(), Device::Cpu).unwrap();
+    let ddpg = build(DdpgConfig::default());
     let policy = ddpg.policy(Device::Cpu).unwrap();
     let obs: Vec<f32> = (0..20 * 9)
         .map(|i| ((i * 53 % 97) as f32 / 48.0) - 1.0)
@@ -528,15 +486,11 @@ fn bad_input_is_a_typed_error_and_changes_nothing() {
         next_obs: &obs,
         terminal: &term,
     };
-    let e = Batch::from_columns(
-        Columns {
-            obs: &obs[1..],
-            ..cols
-        },
-        20,
-        2,
-        Device::Cpu,
-    )
+    let from = |cols| Batch::from_columns(cols, 20, 2, Device::Cpu);
+    let e = from(Columns {
+        obs: &obs[1..],
+        ..cols
+    })
     .err()
     .unwrap();
     assert!(
@@ -552,15 +506,10 @@ fn bad_input_is_a_typed_error_and_changes_nothing() {
     );
     let mut nan = act.clone();
     nan[3] = f32::NAN;
-    let e = Batch::from_columns(
-        Columns {
-            action: &nan,
-            ..cols
-        },
-        20,
-        2,
-        Device::Cpu,
-    )
+    let e = from(Columns {
+        action: &nan,
+        ..cols
+    })
     .err()
     .unwrap();
     assert!(
@@ -577,28 +526,18 @@ fn bad_input_is_a_typed_error_and_changes_nothing() {
     let mut inf = rew.clone();
     inf[0] = f32::INFINITY;
     assert!(matches!(
-        Batch::from_columns(
-            Columns {
-                reward: &inf,
-                ..cols
-            },
-            20,
-            2,
-            Device::Cpu
-        ),
+        from(Columns {
+            reward: &inf,
+            ..cols
+        }),
         Err(ModelError::NonFinite { what: "reward", .. })
     ));
     let bad_term = [0.0f32, 0.5, 0.0, 0.0];
     assert!(matches!(
-        Batch::from_columns(
-            Columns {
-                terminal: &bad_term,
-                ..cols
-            },
-            20,
-            2,
-            Device::Cpu
-        ),
+        from(Columns {
+            terminal: &bad_term,
+            ..cols
+        }),
         Err(ModelError::BadTerminal { index: 1, .. })
     ));
     let empty = Columns {
@@ -608,12 +547,9 @@ fn bad_input_is_a_typed_error_and_changes_nothing() {
         next_obs: &[],
         terminal: &[],
     };
-    assert!(matches!(
-        Batch::from_columns(empty, 20, 2, Device::Cpu),
-        Err(ModelError::EmptyBatch)
-    ));
+    assert!(matches!(from(empty), Err(ModelError::EmptyBatch)));
     // A valid batch of the wrong width is refused by the learner, and nothing changes.
-    let mut ddpg = Ddpg::new(DdpgConfig::default(), Device::Cpu).unwrap();
+    let mut ddpg = build(DdpgConfig::default());
     let before = snapshot(&ddpg);
     let wide = Batch::synthetic(8, 21, 2, 0, Device::Cpu).unwrap();
     assert!(matches!(
@@ -642,26 +578,18 @@ fn bad_input_is_a_typed_error_and_changes_nothing() {
         Err(ModelError::NonFinite { .. })
     ));
     // Bad configs are refused.
-    assert!(matches!(
-        Ddpg::new(
-            DdpgConfig {
-                tau: 0.0,
-                ..Default::default()
-            },
-            Device::Cpu
-        ),
-        Err(ModelError::Config(_))
-    ));
-    assert!(matches!(
-        Ddpg::new(
-            DdpgConfig {
-                max_grad_norm: Some(-1.0),
-                ..Default::default()
-            },
-            Device::Cpu
-        ),
-        Err(ModelError::Config(_))
-    ));
+    let zero_tau = DdpgConfig {
+        tau: 0.0,
+        ..Default::default()
+    };
+    let negative_cap = DdpgConfig {
+        max_grad_norm: Some(-1.0),
+        ..Default::default()
+    };
+    for bad in [zero_tau, negative_cap] {
+        let err = Ddpg::new(bad, Device::Cpu).err();
+        assert!(matches!(err, Some(ModelError::Config(_))), "{err:?}");
+    }
 }
 
 #[test]
@@ -711,15 +639,11 @@ fn unit_action_backward_matches_autograd() {
 #[test]
 fn critic_loss_and_gradient_match_libtorch() {
     for loss in [crate::CriticLoss::Huber, crate::CriticLoss::Mse] {
-        let ddpg = Ddpg::new(
-            small(DdpgConfig {
-                critic_loss: loss,
-                huber_delta: 0.7,
-                ..Default::default()
-            }),
-            Device::Cpu,
-        )
-        .unwrap();
+        let ddpg = build(small(DdpgConfig {
+            critic_loss: loss,
+            huber_delta: 0.7,
+            ..Default::default()
+        }));
         let q = Tensor::from_slice(&[0.1f32, -2.0, 3.0, 0.5, -0.2])
             .view([5, 1])
             .set_requires_grad(true);
@@ -755,7 +679,7 @@ fn auto_precision_resolves_once_and_names_parse() {
     assert_eq!(Precision::F32.resolve(Device::Cpu), Precision::F32);
     assert_eq!(Precision::Bf16.resolve(Device::Cpu), Precision::Bf16);
     assert_eq!(DdpgConfig::default().precision, Precision::Auto);
-    let ddpg = Ddpg::new(small(DdpgConfig::default()), Device::Cpu).unwrap();
+    let ddpg = build(small(DdpgConfig::default()));
     assert_eq!(ddpg.config().precision, want);
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("state.safetensors");
@@ -781,8 +705,8 @@ fn the_policy_copy_is_the_broadcast_weights_and_does_not_follow_later_updates() 
         hidden: vec![32, 32],
         ..DdpgConfig::default()
     };
-    let mut ddpg = Ddpg::new(cfg, Device::Cpu).unwrap();
-    let batch = Batch::synthetic(32, 20, 2, 3, Device::Cpu).unwrap();
+    let mut ddpg = build(cfg);
+    let batch = synthetic(32, 3);
     ddpg.update(&batch).unwrap();
     let copy = ddpg.policy(Device::Cpu).unwrap();
     let decoded = Policy::from_bytes(&ddpg.actor_bytes().unwrap(), Device::Cpu).unwrap();
@@ -794,9 +718,7 @@ fn the_policy_copy_is_the_broadcast_weights_and_does_not_follow_later_updates() 
     let before = copy.act(&obs).unwrap();
     assert_eq!(before, decoded.act(&obs).unwrap());
     // A copy, not a view: further updates leave it as it was.
-    for _ in 0..5 {
-        ddpg.update(&batch).unwrap();
-    }
+    train(&mut ddpg, &batch, 5);
     assert_eq!(copy.act(&obs).unwrap(), before);
     assert_ne!(ddpg.policy(Device::Cpu).unwrap().act(&obs).unwrap(), before);
 }

@@ -10,8 +10,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-use proto::replay::TransitionBatch;
-use replay_client::ReplayClient;
+use proto::replay::{TableInfo, TransitionBatch};
+use replay_client::{InsertStream, ReplayClient};
 
 /// The `serve` example, built by `cargo test` next to this test's executable.
 fn serve_exe() -> PathBuf {
@@ -22,6 +22,13 @@ fn serve_exe() -> PathBuf {
 }
 
 struct Proc(Child);
+impl Proc {
+    /// SIGKILL, and wait until the process is gone.
+    fn sigkill(&mut self) {
+        self.0.kill().expect("SIGKILL");
+        self.0.wait().expect("reaped");
+    }
+}
 impl Drop for Proc {
     fn drop(&mut self) {
         let _ = self.0.kill();
@@ -45,6 +52,38 @@ fn spawn(config: &Path) -> (Proc, String) {
         .trim()
         .to_string();
     (Proc(child), format!("http://{addr}"))
+}
+
+/// Starts a server on `config` and connects a client to it.
+async fn start(config: &Path) -> (Proc, ReplayClient) {
+    let (p, uri) = spawn(config);
+    let c = ReplayClient::connect(&uri, Duration::from_secs(5))
+        .await
+        .expect("connects");
+    (p, c)
+}
+
+/// Table `t`'s counters.
+async fn table_info(c: &ReplayClient) -> TableInfo {
+    let tables = c.info(Some("t")).await.expect("info");
+    tables.into_iter().next().expect("table t")
+}
+
+async fn sample(c: &ReplayClient, batch_size: usize, deadline: Duration) -> TransitionBatch {
+    c.sample("t", batch_size, deadline).await.expect("sample")
+}
+
+/// Whether every row is whole: each observation starts with its row's reward, the id it was
+/// made from.
+fn rows_intact(b: &TransitionBatch) -> bool {
+    b.obs.chunks(4).zip(&b.reward).all(|(o, r)| o[0] == *r)
+}
+
+/// An insert stream into `t` as `writer`, numbering batches from `first_seq`.
+async fn writer_stream(c: &ReplayClient, writer: &str, first_seq: u64) -> InsertStream {
+    c.insert_stream_as("t", writer, first_seq, Duration::from_secs(5), 4)
+        .await
+        .expect("writer stream")
 }
 
 fn batch(ids: std::ops::Range<u32>) -> TransitionBatch {
@@ -92,30 +131,29 @@ async fn insert(c: &ReplayClient, rows: std::ops::Range<u32>, per: u32) {
     s.finish().await.expect("acknowledged");
 }
 
+/// Rows 0..3000, a checkpoint, then rows 3000..3500 after it.
+async fn fill_past_a_checkpoint(c: &ReplayClient) {
+    insert(c, 0..3000, 50).await;
+    c.checkpoint().await.expect("checkpoint");
+    insert(c, 3000..3500, 50).await;
+}
+
 /// With the log off: SIGKILL keeps the newest checkpoint, and Info said beforehand what a crash
 /// would lose.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn without_the_log_sigkill_keeps_the_last_checkpoint_and_says_so() {
     let dir = tempfile::tempdir().expect("tempdir");
     let config = write_config(dir.path(), 10_000, 1024, false);
-    let (mut p, uri) = spawn(&config);
-    let c = ReplayClient::connect(&uri, Duration::from_secs(5))
-        .await
-        .expect("connects");
-    insert(&c, 0..3000, 50).await;
-    c.checkpoint().await.expect("checkpoint");
-    // Acknowledged, but after the checkpoint: a crash loses these, and Info says so beforehand.
-    insert(&c, 3000..3500, 50).await;
-    let info = &c.info(Some("t")).await.expect("info")[0];
+    let (mut p, c) = start(&config).await;
+    // The 500 rows after the checkpoint are acknowledged, but a crash loses them, and Info says
+    // so beforehand.
+    fill_past_a_checkpoint(&c).await;
+    let info = table_info(&c).await;
     assert_eq!((info.size, info.checkpointed_inserts), (3500, 3000));
-    p.0.kill().expect("SIGKILL");
-    p.0.wait().expect("reaped");
+    p.sigkill();
 
-    let (_p, uri) = spawn(&config);
-    let c = ReplayClient::connect(&uri, Duration::from_secs(5))
-        .await
-        .expect("connects");
-    let info = &c.info(Some("t")).await.expect("info")[0];
+    let (_p, c) = start(&config).await;
+    let info = table_info(&c).await;
     assert_eq!(
         (
             info.size,
@@ -125,12 +163,9 @@ async fn without_the_log_sigkill_keeps_the_last_checkpoint_and_says_so() {
         ),
         (3000, 1500, 1500, 3000)
     );
-    let b = c
-        .sample("t", 256, Duration::from_secs(2))
-        .await
-        .expect("sample");
+    let b = sample(&c, 256, Duration::from_secs(2)).await;
     assert!(b.reward.iter().all(|&id| id < 3000.0));
-    assert!(b.obs.chunks(4).zip(&b.reward).all(|(o, r)| o[0] == *r));
+    assert!(rows_intact(&b));
 }
 
 /// SIGKILL while a checkpoint is being written: the restart restores either the previous
@@ -140,10 +175,7 @@ async fn sigkill_during_a_checkpoint_restores_a_complete_one() {
     let dir = tempfile::tempdir().expect("tempdir");
     // 200k rows in chunks of 64 take a while to write.
     let config = write_config(dir.path(), 200_000, 64, false);
-    let (mut p, uri) = spawn(&config);
-    let c = ReplayClient::connect(&uri, Duration::from_secs(5))
-        .await
-        .expect("connects");
+    let (mut p, c) = start(&config).await;
     insert(&c, 0..1000, 100).await;
     c.checkpoint().await.expect("first checkpoint");
     insert(&c, 1000..200_000, 1000).await;
@@ -162,15 +194,11 @@ async fn sigkill_during_a_checkpoint_restores_a_complete_one() {
         }
         tokio::time::sleep(Duration::from_millis(1)).await;
     }
-    p.0.kill().expect("SIGKILL");
-    p.0.wait().expect("reaped");
+    p.sigkill();
     let _ = writing.await;
 
-    let (_p, uri) = spawn(&config);
-    let c = ReplayClient::connect(&uri, Duration::from_secs(5))
-        .await
-        .expect("connects");
-    let info = &c.info(Some("t")).await.expect("info")[0];
+    let (_p, c) = start(&config).await;
+    let info = table_info(&c).await;
     assert!(
         info.size == 1000 || info.size == 200_000,
         "restored a torn checkpoint: size {}",
@@ -181,10 +209,7 @@ async fn sigkill_during_a_checkpoint_restores_a_complete_one() {
         "restored {} rows after SIGKILL during a checkpoint",
         info.size
     );
-    let b = c
-        .sample("t", 64, Duration::from_secs(2))
-        .await
-        .expect("serves");
+    let b = sample(&c, 64, Duration::from_secs(2)).await;
     assert!(b.reward.iter().all(|&id| (id as u64) < info.size));
 }
 
@@ -194,42 +219,24 @@ async fn sigkill_during_a_checkpoint_restores_a_complete_one() {
 async fn with_the_log_sigkill_loses_nothing_acknowledged() {
     let dir = tempfile::tempdir().expect("tempdir");
     let config = write_config(dir.path(), 10_000, 1024, true);
-    let (mut p, uri) = spawn(&config);
-    let c = ReplayClient::connect(&uri, Duration::from_secs(5))
-        .await
-        .expect("connects");
-    insert(&c, 0..3000, 50).await;
-    c.checkpoint().await.expect("checkpoint");
-    insert(&c, 3000..3500, 50).await;
-    let mut w = c
-        .insert_stream_as("t", "actor-7", 1, Duration::from_secs(5), 4)
-        .await
-        .expect("writer stream");
+    let (mut p, c) = start(&config).await;
+    fill_past_a_checkpoint(&c).await;
+    let mut w = writer_stream(&c, "actor-7", 1).await;
     w.insert(&batch(3500..3510)).await.expect("acknowledged");
-    p.0.kill().expect("SIGKILL");
-    p.0.wait().expect("reaped");
+    p.sigkill();
 
-    let (_p, uri) = spawn(&config);
-    let c = ReplayClient::connect(&uri, Duration::from_secs(5))
-        .await
-        .expect("connects");
-    let info = &c.info(Some("t")).await.expect("info")[0];
+    let (_p, c) = start(&config).await;
+    let info = table_info(&c).await;
     assert_eq!(
         (info.size, info.inserted_real, info.inserted_hindsight),
         (3510, 1755, 1755)
     );
     // The writer's resend of its acknowledged batch is recognised after the crash.
-    let mut w = c
-        .insert_stream_as("t", "actor-7", 1, Duration::from_secs(5), 4)
-        .await
-        .expect("writer stream");
+    let mut w = writer_stream(&c, "actor-7", 1).await;
     let ack = w.insert(&batch(3500..3510)).await.expect("acknowledged");
     assert!(ack.duplicate, "{ack:?}");
-    let b = c
-        .sample("t", 256, Duration::from_secs(2))
-        .await
-        .expect("sample");
-    assert!(b.obs.chunks(4).zip(&b.reward).all(|(o, r)| o[0] == *r));
+    let b = sample(&c, 256, Duration::from_secs(2)).await;
+    assert!(rows_intact(&b));
 }
 
 /// SIGKILL while four writers stream as fast as they can: every batch any of them saw
@@ -238,10 +245,7 @@ async fn with_the_log_sigkill_loses_nothing_acknowledged() {
 async fn sigkill_mid_stream_loses_no_acknowledged_batch() {
     let dir = tempfile::tempdir().expect("tempdir");
     let config = write_config(dir.path(), 1_000_000, 4096, true);
-    let (mut p, uri) = spawn(&config);
-    let c = ReplayClient::connect(&uri, Duration::from_secs(5))
-        .await
-        .expect("connects");
+    let (mut p, c) = start(&config).await;
     let acked = std::sync::Arc::new(std::sync::Mutex::new(Vec::<u32>::new()));
     let mut writers = Vec::new();
     for k in 0..4u32 {
@@ -267,8 +271,7 @@ async fn sigkill_mid_stream_loses_no_acknowledged_batch() {
         }));
     }
     tokio::time::sleep(Duration::from_millis(400)).await;
-    p.0.kill().expect("SIGKILL");
-    p.0.wait().expect("reaped");
+    p.sigkill();
     for w in writers {
         let _ = w.await;
     }
@@ -278,11 +281,8 @@ async fn sigkill_mid_stream_loses_no_acknowledged_batch() {
         "nothing was acknowledged before the kill"
     );
 
-    let (_p, uri) = spawn(&config);
-    let c = ReplayClient::connect(&uri, Duration::from_secs(5))
-        .await
-        .expect("connects");
-    let info = &c.info(Some("t")).await.expect("info")[0];
+    let (_p, c) = start(&config).await;
+    let info = table_info(&c).await;
     assert!(
         info.size >= 20 * acked.len() as u64,
         "{} rows restored, {} batches were acknowledged",
@@ -300,10 +300,7 @@ async fn sigkill_mid_stream_loses_no_acknowledged_batch() {
             continue;
         };
         let seq = u64::from((last - k * 100_000) / 20 + 1);
-        let mut s = c
-            .insert_stream_as("t", &format!("w{k}"), seq, Duration::from_secs(5), 4)
-            .await
-            .expect("stream");
+        let mut s = writer_stream(&c, &format!("w{k}"), seq).await;
         let ack = s
             .insert(&batch(last..last + 20))
             .await
@@ -314,11 +311,8 @@ async fn sigkill_mid_stream_loses_no_acknowledged_batch() {
         );
     }
     // Rows are intact.
-    let all = c
-        .sample("t", 256, Duration::from_secs(5))
-        .await
-        .expect("sample");
-    assert!(all.obs.chunks(4).zip(&all.reward).all(|(o, r)| o[0] == *r));
+    let all = sample(&c, 256, Duration::from_secs(5)).await;
+    assert!(rows_intact(&all));
     eprintln!(
         "SIGKILL mid-stream: {} batches acknowledged, {} rows restored",
         acked.len(),

@@ -1,15 +1,17 @@
 //! The replay service over real gRPC on loopback TCP: the happy path, every bad input, deadlines,
 //! dead servers, graceful shutdown with a final checkpoint, and restore.
 
+use std::ops::Range;
+use std::path::Path;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use proto::replay::TransitionBatch;
 use proto::replay::v1::{
     self, InsertRequest, SampleRequest, SampleStreamRequest,
     replay_service_client::ReplayServiceClient,
 };
-use replay_client::{ClientError, ReplayClient};
+use proto::replay::{TableInfo, TransitionBatch};
+use replay_client::{ClientError, InsertStream, ReplayClient};
 use replay_server::{RateLimiterConfig, ReplayConfig, ReplayServer, TableConfig};
 use tokio::net::TcpListener;
 use tokio::sync::oneshot;
@@ -61,6 +63,14 @@ fn config(tables: Vec<TableConfig>) -> ReplayConfig {
     }
 }
 
+/// `config(tables)`, checkpointing into `dir`.
+fn checkpointed(dir: &Path, tables: Vec<TableConfig>) -> ReplayConfig {
+    ReplayConfig {
+        checkpoint_dir: Some(dir.to_owned()),
+        ..config(tables)
+    }
+}
+
 async fn start(cfg: ReplayConfig) -> Running {
     let server = Arc::new(ReplayServer::new(cfg).await.expect("server starts"));
     let listener = TcpListener::bind("127.0.0.1:0").await.expect("bind");
@@ -86,7 +96,7 @@ async fn start(cfg: ReplayConfig) -> Running {
 }
 
 /// A batch whose rows carry their id in `reward`.
-fn batch(ids: std::ops::Range<u32>, obs_dim: usize, hindsight: bool) -> TransitionBatch {
+fn batch(ids: Range<u32>, obs_dim: usize, hindsight: bool) -> TransitionBatch {
     let mut b = TransitionBatch::with_capacity(obs_dim, 2, ids.len());
     for id in ids {
         let v = id as f32;
@@ -102,13 +112,63 @@ async fn client(uri: &str) -> ReplayClient {
         .expect("connects")
 }
 
-async fn raw(uri: &str) -> ReplayServiceClient<Channel> {
-    let ch = Channel::from_shared(uri.to_string())
+/// The wire form of `batch(ids, obs_dim, false)`.
+fn wire(ids: Range<u32>, obs_dim: usize) -> v1::TransitionBatch {
+    batch(ids, obs_dim, false).to_wire().expect("valid")
+}
+
+/// An insert stream into `table` that may keep `window` batches unacknowledged.
+async fn insert_stream(
+    c: &ReplayClient,
+    table: &str,
+    batch_timeout: Duration,
+    window: usize,
+) -> InsertStream {
+    c.insert_stream(table, batch_timeout, window)
+        .await
+        .expect("stream")
+}
+
+/// An insert stream into `t` as `writer`, numbering batches from `first_seq`.
+async fn writer_stream(
+    c: &ReplayClient,
+    writer: &str,
+    first_seq: u64,
+    batch_timeout: Duration,
+) -> InsertStream {
+    c.insert_stream_as("t", writer, first_seq, batch_timeout, 4)
+        .await
+        .expect("stream")
+}
+
+/// Sends `count` batches of ten rows, ids 0..10, 10..20, …; batch `k` is hindsight when
+/// `hindsight(k)`. Acknowledgements are not awaited.
+async fn send_tens(s: &mut InsertStream, count: u32, hindsight: impl Fn(u32) -> bool) {
+    for k in 0..count {
+        s.send(&batch(k * 10..k * 10 + 10, 4, hindsight(k)))
+            .await
+            .expect("sent");
+    }
+}
+
+/// Inserts the real rows `ids` and says whether the server had stored them already.
+async fn is_duplicate(s: &mut InsertStream, ids: Range<u32>) -> bool {
+    s.insert(&batch(ids, 4, false))
+        .await
+        .expect("ack")
+        .duplicate
+}
+
+async fn channel(uri: &str) -> Channel {
+    Channel::from_shared(uri.to_string())
         .expect("uri")
         .connect()
         .await
-        .expect("connects");
-    ReplayServiceClient::new(ch)
+        .expect("connects")
+}
+
+async fn raw(uri: &str) -> ReplayServiceClient<Channel> {
+    ReplayServiceClient::new(channel(uri).await)
         .max_encoding_message_size(8 << 20)
         .max_decoding_message_size(8 << 20)
 }
@@ -133,23 +193,21 @@ async fn health(server: &ReplayServer) -> ServingStatus {
     }
 }
 
+async fn table_info(c: &ReplayClient, table: &str) -> TableInfo {
+    let tables = c.info(Some(table)).await.expect("info");
+    tables.into_iter().next().expect("the table")
+}
+
 async fn size(c: &ReplayClient, table: &str) -> u64 {
-    c.info(Some(table)).await.expect("info")[0].size
+    table_info(c, table).await.size
 }
 
 #[tokio::test]
 async fn insert_sample_info_over_grpc() {
     let run = start(config(vec![table("t", 100, RateLimiterConfig::disabled())])).await;
     let c = client(&run.uri).await;
-    let mut s = c
-        .insert_stream("t", Duration::from_secs(2), 4)
-        .await
-        .expect("stream");
-    for k in 0..6u32 {
-        s.send(&batch(k * 10..k * 10 + 10, 4, k % 2 == 1))
-            .await
-            .expect("sent");
-    }
+    let mut s = insert_stream(&c, "t", Duration::from_secs(2), 4).await;
+    send_tens(&mut s, 6, |k| k % 2 == 1).await;
     let acks = s.finish().await.expect("all acknowledged");
     assert_eq!(
         acks.iter().map(|a| a.sequence).collect::<Vec<_>>(),
@@ -158,7 +216,7 @@ async fn insert_sample_info_over_grpc() {
     assert!(acks.iter().all(|a| a.stored == 10));
     assert_eq!(acks[5].table_size, 60);
 
-    let info = &c.info(Some("t")).await.expect("info")[0];
+    let info = table_info(&c, "t").await;
     assert_eq!((info.size, info.capacity), (60, 100));
     assert_eq!((info.inserted_real, info.inserted_hindsight), (30, 30));
 
@@ -188,12 +246,7 @@ async fn insert_sample_info_over_grpc() {
     assert!(info.sampled >= 32 + 5 * 16);
 
     // Health says SERVING; metrics show the counters.
-    let ch = Channel::from_shared(run.uri.clone())
-        .expect("uri")
-        .connect()
-        .await
-        .expect("connects");
-    let mut h = tonic_health::pb::health_client::HealthClient::new(ch);
+    let mut h = tonic_health::pb::health_client::HealthClient::new(channel(&run.uri).await);
     let r = h
         .check(tonic_health::pb::HealthCheckRequest {
             service: "hwr.replay.v1.ReplayService".into(),
@@ -239,6 +292,23 @@ async fn insert_status(
     }
 }
 
+/// `wire` with `change` applied, in a request to table `t`.
+fn changed(
+    wire: &v1::TransitionBatch,
+    change: impl FnOnce(&mut v1::TransitionBatch),
+) -> InsertRequest {
+    let mut w = wire.clone();
+    change(&mut w);
+    req("t", 1, w)
+}
+
+/// `column` with its `index`-th f32 replaced by `value`.
+fn with_f32(column: &bytes::Bytes, index: usize, value: f32) -> bytes::Bytes {
+    let mut c = column.to_vec();
+    c[index * 4..index * 4 + 4].copy_from_slice(&value.to_le_bytes());
+    c.into()
+}
+
 fn req(table: &str, seq: u64, wire: v1::TransitionBatch) -> InsertRequest {
     InsertRequest {
         table: table.into(),
@@ -254,110 +324,98 @@ async fn every_bad_input_gets_a_precise_error_and_stores_nothing() {
     let run = start(config(vec![table("t", 100, RateLimiterConfig::disabled())])).await;
     let c = client(&run.uri).await;
     let mut r = raw(&run.uri).await;
-    c.insert_stream("t", Duration::from_secs(2), 1)
+    insert_stream(&c, "t", Duration::from_secs(2), 1)
         .await
-        .expect("stream")
         .insert(&batch(0..10, 4, false))
         .await
         .expect("seed rows");
-    let good = batch(0..5, 4, false).to_wire().expect("valid");
+    let good = wire(0..5, 4);
     let before = c.info(Some("t")).await.expect("info");
 
-    let mut cases: Vec<(&str, InsertRequest, Code, &str)> = Vec::new();
-    cases.push((
-        "wrong obs_dim",
-        req("t", 1, batch(0..5, 3, false).to_wire().expect("valid")),
-        Code::InvalidArgument,
-        "table `t` has obs_dim 4, the batch has 3",
-    ));
-    let mut w = good.clone();
-    w.act_dim = 3;
-    w.action = vec![0u8; 5 * 3 * 4].into();
-    cases.push((
-        "wrong act_dim",
-        req("t", 1, w),
-        Code::InvalidArgument,
-        "act_dim 2, the batch has 3",
-    ));
-    let mut w = good.clone();
-    w.next_obs = w.next_obs.slice(..w.next_obs.len() - 4);
-    cases.push((
-        "lengths disagree",
-        req("t", 1, w),
-        Code::InvalidArgument,
-        "column `next_obs` has 76 bytes, expected 80",
-    ));
-    let mut w = good.clone();
-    w.count = 6;
-    cases.push((
-        "count disagrees",
-        req("t", 1, w),
-        Code::InvalidArgument,
-        "column `obs` has 80 bytes, expected 96",
-    ));
-    let mut w = good.clone();
-    let mut o = w.obs.to_vec();
-    o[8..12].copy_from_slice(&f32::NAN.to_le_bytes());
-    w.obs = o.into();
-    cases.push((
-        "NaN",
-        req("t", 1, w),
-        Code::InvalidArgument,
-        "column `obs` row 0 element 2 is NaN",
-    ));
-    let mut w = good.clone();
-    let mut o = w.reward.to_vec();
-    o[12..16].copy_from_slice(&f32::NEG_INFINITY.to_le_bytes());
-    w.reward = o.into();
-    cases.push((
-        "inf",
-        req("t", 1, w),
-        Code::InvalidArgument,
-        "column `reward` row 3 element 0 is -inf",
-    ));
     let empty = v1::TransitionBatch {
         count: 0,
         obs_dim: 4,
         act_dim: 2,
         ..Default::default()
     };
-    cases.push((
-        "empty batch",
-        req("t", 1, empty),
-        Code::InvalidArgument,
-        "empty batch",
-    ));
-    cases.push((
-        "no batch",
-        InsertRequest {
-            table: "t".into(),
-            sequence: 1,
-            batch: None,
-            timeout_ms: 0,
-            writer: String::new(),
-        },
-        Code::InvalidArgument,
-        "no batch",
-    ));
-    cases.push((
-        "unknown table",
-        req("nope", 1, good.clone()),
-        Code::NotFound,
-        "unknown table `nope`; this server has: t",
-    ));
-    cases.push((
-        "over capacity",
-        req("t", 1, batch(0..101, 4, false).to_wire().expect("valid")),
-        Code::InvalidArgument,
-        "batch of 101 transitions exceeds table `t`'s capacity of 100",
-    ));
-    // 1000 rows x 4 obs: about 48 KB of columns fits under 64 KiB; 2000 rows does not.
-    cases.push((
-        "oversize message",
-        req("t", 1, batch(0..2000, 4, false).to_wire().expect("valid")),
-        Code::ResourceExhausted,
-        "exceeds the server's message limit of 65536 bytes",
-    ));
+    let no_batch = InsertRequest {
+        table: "t".into(),
+        sequence: 1,
+        batch: None,
+        timeout_ms: 0,
+        writer: String::new(),
+    };
+    let cases: Vec<(&str, InsertRequest, Code, &str)> = vec![
+        (
+            "wrong obs_dim",
+            req("t", 1, wire(0..5, 3)),
+            Code::InvalidArgument,
+            "table `t` has obs_dim 4, the batch has 3",
+        ),
+        (
+            "wrong act_dim",
+            changed(&good, |w| {
+                w.act_dim = 3;
+                w.action = vec![0u8; 5 * 3 * 4].into();
+            }),
+            Code::InvalidArgument,
+            "act_dim 2, the batch has 3",
+        ),
+        (
+            "lengths disagree",
+            changed(&good, |w| {
+                w.next_obs = w.next_obs.slice(..w.next_obs.len() - 4)
+            }),
+            Code::InvalidArgument,
+            "column `next_obs` has 76 bytes, expected 80",
+        ),
+        (
+            "count disagrees",
+            changed(&good, |w| w.count = 6),
+            Code::InvalidArgument,
+            "column `obs` has 80 bytes, expected 96",
+        ),
+        (
+            "NaN",
+            changed(&good, |w| w.obs = with_f32(&w.obs, 2, f32::NAN)),
+            Code::InvalidArgument,
+            "column `obs` row 0 element 2 is NaN",
+        ),
+        (
+            "inf",
+            changed(&good, |w| {
+                w.reward = with_f32(&w.reward, 3, f32::NEG_INFINITY)
+            }),
+            Code::InvalidArgument,
+            "column `reward` row 3 element 0 is -inf",
+        ),
+        (
+            "empty batch",
+            req("t", 1, empty),
+            Code::InvalidArgument,
+            "empty batch",
+        ),
+        ("no batch", no_batch, Code::InvalidArgument, "no batch"),
+        (
+            "unknown table",
+            req("nope", 1, good.clone()),
+            Code::NotFound,
+            "unknown table `nope`; this server has: t",
+        ),
+        (
+            "over capacity",
+            req("t", 1, wire(0..101, 4)),
+            Code::InvalidArgument,
+            "batch of 101 transitions exceeds table `t`'s capacity of 100",
+        ),
+        // 1000 rows x 4 obs: about 48 KB of columns fits under 64 KiB; 2000 rows does not.
+        (
+            "oversize message",
+            req("t", 1, wire(0..2000, 4)),
+            Code::ResourceExhausted,
+            "exceeds the server's message limit of 65536 bytes",
+        ),
+    ];
     for (what, request, code, needle) in cases {
         let s = insert_status(&mut r, request).await;
         assert_eq!(s.code(), code, "{what}: {s:?}");
@@ -496,10 +554,7 @@ async fn blocked_calls_end_with_deadline_exceeded() {
     assert_eq!(e.code(), Code::DeadlineExceeded, "{e}");
 
     // Fill past the ratio: the next real insert waits for the learner, then gives up.
-    let mut s = c
-        .insert_stream("t", Duration::from_millis(300), 4)
-        .await
-        .expect("stream");
+    let mut s = insert_stream(&c, "t", Duration::from_millis(300), 4).await;
     s.insert(&batch(0..4, 4, false)).await.expect("warm-up");
     s.insert(&batch(4..5, 4, false))
         .await
@@ -516,7 +571,7 @@ async fn blocked_calls_end_with_deadline_exceeded() {
     assert_eq!(e.code(), Code::DeadlineExceeded, "{e}");
     assert!(e.to_string().contains("the learner is behind"), "{e}");
     assert!(t0.elapsed() < Duration::from_secs(3));
-    let info = &c.info(Some("t")).await.expect("info")[0];
+    let info = table_info(&c, "t").await;
     assert_eq!((info.inserted_real, info.inserted_hindsight), (5, 10));
     assert!(
         info.insert_blocked_seconds > 0.2 && info.sample_blocked_seconds > 0.5,
@@ -527,10 +582,7 @@ async fn blocked_calls_end_with_deadline_exceeded() {
     c.sample("t", 1, Duration::from_secs(1))
         .await
         .expect("admitted");
-    let mut s = c
-        .insert_stream("t", Duration::from_secs(1), 1)
-        .await
-        .expect("stream");
+    let mut s = insert_stream(&c, "t", Duration::from_secs(1), 1).await;
     s.insert(&batch(5..6, 4, false))
         .await
         .expect("admitted after the sample");
@@ -580,10 +632,7 @@ async fn a_dead_server_gives_errors_not_hangs() {
     // A server that goes away under an open stream and a waiting sample.
     let run = start(config(vec![table("t", 100, RateLimiterConfig::default())])).await;
     let c = client(&run.uri).await;
-    let mut s = c
-        .insert_stream("t", Duration::from_secs(2), 2)
-        .await
-        .expect("stream");
+    let mut s = insert_stream(&c, "t", Duration::from_secs(2), 2).await;
     s.insert(&batch(0..3, 4, false)).await.expect("stored");
     let c2 = c.clone();
     let waiting = tokio::spawn(async move { c2.sample("t", 1, Duration::from_secs(30)).await });
@@ -616,30 +665,22 @@ async fn a_dead_server_gives_errors_not_hangs() {
 #[tokio::test]
 async fn shutdown_checkpoints_and_restart_restores() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let mut cfg = config(vec![
-        table("a", 50, RateLimiterConfig::disabled()),
-        table("b", 50, RateLimiterConfig::disabled()),
-    ]);
-    cfg.checkpoint_dir = Some(dir.path().to_owned());
+    let cfg = checkpointed(
+        dir.path(),
+        vec![
+            table("a", 50, RateLimiterConfig::disabled()),
+            table("b", 50, RateLimiterConfig::disabled()),
+        ],
+    );
     let run = start(cfg.clone()).await;
     let c = client(&run.uri).await;
-    let mut s = c
-        .insert_stream("a", Duration::from_secs(2), 8)
-        .await
-        .expect("stream");
-    for k in 0..8u32 {
-        s.send(&batch(k * 10..k * 10 + 10, 4, k % 3 == 0))
-            .await
-            .expect("sent");
-    }
+    let mut s = insert_stream(&c, "a", Duration::from_secs(2), 8).await;
+    send_tens(&mut s, 8, |k| k % 3 == 0).await;
     s.flush().await.expect("acknowledged");
     // An explicit checkpoint, then more data that only the final checkpoint holds.
     let ck = c.checkpoint().await.expect("checkpoint");
     assert_eq!(ck.transitions, 50);
-    let mut s2 = c
-        .insert_stream("b", Duration::from_secs(2), 1)
-        .await
-        .expect("stream");
+    let mut s2 = insert_stream(&c, "b", Duration::from_secs(2), 1).await;
     s2.insert(&batch(0..7, 4, true)).await.expect("stored");
     c.sample("a", 20, Duration::from_secs(1))
         .await
@@ -704,22 +745,23 @@ async fn shutdown_checkpoints_and_restart_restores() {
 async fn periodic_checkpoints_and_the_metrics_endpoint() {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
     let dir = tempfile::tempdir().expect("tempdir");
-    let mut cfg = config(vec![table("t", 100, RateLimiterConfig::disabled())]);
-    cfg.checkpoint_dir = Some(dir.path().to_owned());
+    let mut cfg = checkpointed(
+        dir.path(),
+        vec![table("t", 100, RateLimiterConfig::disabled())],
+    );
     cfg.checkpoint_every = Some(Duration::from_millis(150));
     cfg.checkpoint_keep = 3;
     let run = start(cfg).await;
     let c = client(&run.uri).await;
-    c.insert_stream("t", Duration::from_secs(1), 1)
+    insert_stream(&c, "t", Duration::from_secs(1), 1)
         .await
-        .expect("stream")
         .insert(&batch(0..9, 4, false))
         .await
         .expect("stored");
     // Within a few periods a checkpoint holds the 9 rows, without anyone asking.
     let t0 = Instant::now();
     loop {
-        let info = &c.info(Some("t")).await.expect("info")[0];
+        let info = table_info(&c, "t").await;
         if info.checkpointed_inserts == 9 {
             break;
         }
@@ -807,26 +849,18 @@ async fn periodic_checkpoints_and_the_metrics_endpoint() {
 #[tokio::test]
 async fn writer_resends_are_stored_once() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let mut cfg = config(vec![table("t", 1000, RateLimiterConfig::disabled())]);
-    cfg.checkpoint_dir = Some(dir.path().to_owned());
+    let cfg = checkpointed(
+        dir.path(),
+        vec![table("t", 1000, RateLimiterConfig::disabled())],
+    );
     let run = start(cfg.clone()).await;
     let c = client(&run.uri).await;
-    let mut s = c
-        .insert_stream_as("t", "actor-7", 1, Duration::from_secs(1), 4)
-        .await
-        .expect("stream");
-    for k in 0..4u32 {
-        s.send(&batch(k * 10..k * 10 + 10, 4, false))
-            .await
-            .expect("sent");
-    }
+    let mut s = writer_stream(&c, "actor-7", 1, Duration::from_secs(1)).await;
+    send_tens(&mut s, 4, |_| false).await;
     s.flush().await.expect("acknowledged");
     assert_eq!(s.next_sequence(), 5);
     // Pretend the acks of 3 and 4 were lost: a new stream resends them, then sends 5.
-    let mut s2 = c
-        .insert_stream_as("t", "actor-7", 3, Duration::from_secs(1), 4)
-        .await
-        .expect("stream");
+    let mut s2 = writer_stream(&c, "actor-7", 3, Duration::from_secs(1)).await;
     let a3 = s2.insert(&batch(20..30, 4, false)).await.expect("ack");
     let a4 = s2.insert(&batch(30..40, 4, false)).await.expect("ack");
     let a5 = s2.insert(&batch(40..50, 4, false)).await.expect("ack");
@@ -835,7 +869,7 @@ async fn writer_resends_are_stored_once() {
         "{a3:?} {a4:?} {a5:?}"
     );
     assert_eq!((a3.stored, a5.stored), (0, 10));
-    let info = &c.info(Some("t")).await.expect("info")[0];
+    let info = table_info(&c, "t").await;
     assert_eq!(
         (info.size, info.inserted_real, info.duplicates, info.writers),
         (50, 50, 2, 1)
@@ -845,26 +879,13 @@ async fn writer_resends_are_stored_once() {
 
     let run = start(cfg).await;
     let c = client(&run.uri).await;
-    let mut s = c
-        .insert_stream_as("t", "actor-7", 5, Duration::from_secs(1), 4)
-        .await
-        .expect("stream");
-    assert!(
-        s.insert(&batch(40..50, 4, false))
-            .await
-            .expect("ack")
-            .duplicate
-    );
-    assert!(
-        !s.insert(&batch(50..60, 4, false))
-            .await
-            .expect("ack")
-            .duplicate
-    );
+    let mut s = writer_stream(&c, "actor-7", 5, Duration::from_secs(1)).await;
+    assert!(is_duplicate(&mut s, 40..50).await);
+    assert!(!is_duplicate(&mut s, 50..60).await);
     assert_eq!(size(&c, "t").await, 60);
     // An oversize writer id is refused.
     let mut r = raw(&run.uri).await;
-    let mut rq = req("t", 1, batch(0..1, 4, false).to_wire().expect("valid"));
+    let mut rq = req("t", 1, wire(0..1, 4));
     rq.writer = "w".repeat(300);
     let st = insert_status(&mut r, rq).await;
     assert_eq!(st.code(), Code::InvalidArgument, "{st:?}");
@@ -878,14 +899,13 @@ async fn writer_resends_are_stored_once() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_full_disk_fails_inserts_with_a_clear_status() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let mut cfg = config(vec![table("t", 1000, RateLimiterConfig::disabled())]);
-    cfg.checkpoint_dir = Some(dir.path().to_owned());
+    let cfg = checkpointed(
+        dir.path(),
+        vec![table("t", 1000, RateLimiterConfig::disabled())],
+    );
     let run = start(cfg).await;
     let c = client(&run.uri).await;
-    let mut s = c
-        .insert_stream_as("t", "a", 1, Duration::from_secs(2), 4)
-        .await
-        .expect("stream");
+    let mut s = writer_stream(&c, "a", 1, Duration::from_secs(2)).await;
     s.insert(&batch(0..10, 4, false)).await.expect("durable");
     let wal = run.server.wal().expect("the log is on by default").clone();
     wal.inject(replay_server::wal::WalFailPoint::DiskFull);
@@ -899,32 +919,16 @@ async fn a_full_disk_fails_inserts_with_a_clear_status() {
     assert_eq!(st.code(), Code::Unavailable, "{st:?}");
     assert!(st.message().contains("No space left on device"), "{st:?}");
     assert!(st.message().contains("not acknowledged"), "{st:?}");
-    let mut s = c
-        .insert_stream_as("t", "a", 3, Duration::from_secs(2), 4)
-        .await
-        .expect("stream");
+    let mut s = writer_stream(&c, "a", 3, Duration::from_secs(2)).await;
     let err = s
         .insert(&batch(20..30, 4, false))
         .await
         .expect_err("refused");
     assert!(err.to_string().contains("No space left on device"), "{err}");
     c.checkpoint().await.expect("a checkpoint resets the log");
-    let mut s = c
-        .insert_stream_as("t", "a", 2, Duration::from_secs(2), 4)
-        .await
-        .expect("stream");
-    assert!(
-        s.insert(&batch(10..20, 4, false))
-            .await
-            .expect("ack")
-            .duplicate
-    );
-    assert!(
-        !s.insert(&batch(20..30, 4, false))
-            .await
-            .expect("ack")
-            .duplicate
-    );
+    let mut s = writer_stream(&c, "a", 2, Duration::from_secs(2)).await;
+    assert!(is_duplicate(&mut s, 10..20).await);
+    assert!(!is_duplicate(&mut s, 20..30).await);
     assert_eq!(size(&c, "t").await, 30);
     run.stop().await;
 }

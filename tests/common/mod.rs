@@ -149,3 +149,40 @@ fn merge(into: &mut toml::Table, from: toml::Table) {
         }
     }
 }
+
+/// Waits for `child` to exit, calling `poll` about every 50 ms meanwhile. Kills it and panics,
+/// naming `what`, once `limit` has passed since `since`.
+pub fn wait_for_exit(
+    child: &mut std::process::Child,
+    since: std::time::Instant,
+    limit: std::time::Duration,
+    what: &str,
+    mut poll: impl FnMut(&std::process::Child),
+) -> std::process::ExitStatus {
+    loop {
+        poll(child);
+        if let Some(status) = child.try_wait().expect("try_wait") {
+            return status;
+        }
+        if since.elapsed() > limit {
+            let _ = child.kill();
+            panic!("{what} did not finish within {limit:?}");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+}
+
+/// Sends `signal` (`KILL`, `TERM`, …) to process `pid` with kill(1).
+pub fn send_signal(pid: u32, signal: &str) {
+    let ok = std::process::Command::new("kill")
+        .args([format!("-{signal}"), pid.to_string()])
+        .status()
+        .expect("kill");
+    assert!(ok.success(), "kill -{signal} {pid}");
+}
+
+/// A JSON file the test needs.
+pub fn read_json(path: &std::path::Path) -> serde_json::Value {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_slice(&bytes).unwrap_or_else(|e| panic!("{} is not JSON: {e}", path.display()))
+}

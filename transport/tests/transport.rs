@@ -8,11 +8,11 @@ use std::time::{Duration, Instant};
 use common::*;
 use tonic::Code;
 use tonic_health::ServingStatus;
-use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_client::HealthClient;
+use tonic_health::pb::{HealthCheckRequest, HealthCheckResponse};
 use transport::{
-    ConnectError, ConnectOptions, Listen, ServeError, ServeOptions, ServerSecurity, Target,
-    connect, in_memory,
+    AuthChannel, ClientSecurity, ConnectError, ConnectOptions, Listen, ServeError, ServeOptions,
+    ServerSecurity, Target, connect, in_memory,
 };
 
 /// A bound on anything that must not hang.
@@ -23,16 +23,73 @@ async fn within<T>(limit: Duration, what: &str, fut: impl Future<Output = T>) ->
     }
 }
 
+/// Asserts that less than `limit` has passed since `started`.
+fn assert_quick(started: Instant, limit: Duration) {
+    let elapsed = started.elapsed();
+    assert!(elapsed < limit, "took {elapsed:?}, not under {limit:?}");
+}
+
+/// Connects with the short test timeouts (`fast_opts`); failing to connect fails the test.
+async fn connect_ok(target: Target, sec: &ClientSecurity) -> AuthChannel {
+    let shown = target.to_string();
+    match connect(target, sec, fast_opts()).await {
+        Ok(ch) => ch,
+        Err(e) => panic!("connecting to {shown}: {e}"),
+    }
+}
+
+/// A connect (with `fast_opts`) that must fail, and within 5 s.
+async fn connect_err(target: Target, sec: &ClientSecurity, what: &str) -> ConnectError {
+    within(
+        Duration::from_secs(5),
+        what,
+        connect(target, sec, fast_opts()),
+    )
+    .await
+    .expect_err(what)
+}
+
+/// `fast_opts`, but retrying with no attempt budget until `deadline`.
+fn retrying_until(deadline: Duration) -> ConnectOptions {
+    ConnectOptions {
+        max_attempts: None,
+        deadline,
+        ..fast_opts()
+    }
+}
+
+/// For a client that must not get through: where it was stopped, `connect: …` or `call: …`.
+/// A call that succeeds fails the test.
+async fn refusal(target: Target, sec: &ClientSecurity, opts: ConnectOptions, what: &str) -> String {
+    match connect(target, sec, opts).await {
+        Err(e) => format!("connect: {e}"),
+        Ok(ch) => match put(ch).await {
+            Err(status) => {
+                assert_ne!(status.code(), Code::Ok);
+                format!("call: {status}")
+            }
+            Ok(()) => panic!("{what}: the call got through"),
+        },
+    }
+}
+
+/// A health watch stream; it sets its own deadline, longer than the 2 s default.
+async fn watch(ch: AuthChannel) -> tonic::Streaming<HealthCheckResponse> {
+    let mut req = tonic::Request::new(HealthCheckRequest {
+        service: String::new(),
+    });
+    req.set_timeout(Duration::from_secs(60));
+    HealthClient::new(ch)
+        .watch(req)
+        .await
+        .expect("watch")
+        .into_inner()
+}
+
 #[tokio::test]
 async fn plaintext_over_tcp() {
     let server = start_tcp(ServerSecurity::insecure()).await;
-    let ch = connect(
-        Target::url(server.url("http")),
-        &client_sec(None, None),
-        fast_opts(),
-    )
-    .await
-    .expect("connects");
+    let ch = connect_ok(Target::url(server.url("http")), &client_sec(None, None)).await;
     assert_eq!(check(ch.clone()).await.expect("health"), SERVING);
     put(ch).await.expect("put");
     assert_eq!(server.stored(), 1);
@@ -45,22 +102,15 @@ async fn tls_over_tcp_by_name_and_by_ip() {
     let server = start_tcp(server_sec(Some(server_tls(false)), None)).await;
 
     let by_name = client_sec(Some(client_tls(&p.ca, None)), None);
-    let ch = connect(Target::url(server.url("https")), &by_name, fast_opts())
-        .await
-        .expect("TLS connects with domain=localhost");
+    let ch = connect_ok(Target::url(server.url("https")), &by_name).await;
     assert_eq!(check(ch.clone()).await.expect("health"), SERVING);
     put(ch).await.expect("put");
 
     // No domain: the name checked is the URL's host, here the IP SAN 127.0.0.1.
     let mut by_ip = client_tls(&p.ca, None);
     by_ip.domain = None;
-    let ch = connect(
-        Target::url(server.url("https")),
-        &client_sec(Some(by_ip), None),
-        fast_opts(),
-    )
-    .await
-    .expect("TLS connects to the IP SAN");
+    let by_ip = client_sec(Some(by_ip), None);
+    let ch = connect_ok(Target::url(server.url("https")), &by_ip).await;
     put(ch).await.expect("put");
     assert_eq!(server.stored(), 2);
     server.stop().await.expect("clean stop");
@@ -72,16 +122,8 @@ async fn tls_with_the_wrong_name_is_rejected() {
     let server = start_tcp(server_sec(Some(server_tls(false)), None)).await;
     let mut tls = client_tls(&p.ca, None);
     tls.domain = Some("replay.example".into());
-    let err = within(Duration::from_secs(5), "connect", async {
-        connect(
-            Target::url(server.url("https")),
-            &client_sec(Some(tls), None),
-            fast_opts(),
-        )
-        .await
-    })
-    .await
-    .expect_err("name mismatch must fail");
+    let tls = client_sec(Some(tls), None);
+    let err = connect_err(Target::url(server.url("https")), &tls, "name mismatch").await;
     assert!(matches!(err, ConnectError::Tls { .. }), "{err}");
 }
 
@@ -94,26 +136,19 @@ async fn mtls_accepts_a_client_certificate_and_rejects_clients_without_one() {
         Some(client_tls(&p.ca, Some((&p.client_cert, &p.client_key)))),
         None,
     );
-    let ch = connect(Target::url(server.url("https")), &with_cert, fast_opts())
-        .await
-        .expect("mTLS connects");
+    let ch = connect_ok(Target::url(server.url("https")), &with_cert).await;
     put(ch).await.expect("put with a client certificate");
     assert_eq!(server.stored(), 1);
 
     // In TLS 1.3 the client may finish its side of the handshake before the server checks the
     // certificate, so the refusal shows either at connect or on the first call. Either way it
     // must be a clean, quick error, and nothing is stored.
-    let refused = |sec: transport::ClientSecurity| {
+    let refused = |sec: ClientSecurity| {
         let url = server.url("https");
         async move {
             within(Duration::from_secs(5), "mTLS refusal", async {
-                match connect(Target::url(url), &sec, fast_opts()).await {
-                    Err(e) => format!("connect: {e}"),
-                    Ok(ch) => match put(ch).await {
-                        Err(status) => format!("call: {status}"),
-                        Ok(()) => panic!("a client without a valid certificate got through"),
-                    },
-                }
+                let what = "a client without a valid certificate";
+                refusal(Target::url(url), &sec, fast_opts(), what).await
             })
             .await
         }
@@ -142,14 +177,11 @@ async fn mtls_accepts_a_client_certificate_and_rejects_clients_without_one() {
 async fn a_server_from_another_ca_is_rejected_without_retrying() {
     let p = pki();
     let server = start_tcp(server_sec(Some(server_tls(false)), None)).await;
-    let mut opts = fast_opts();
-    opts.max_attempts = None;
-    opts.deadline = Duration::from_secs(20);
     let started = Instant::now();
     let err = connect(
         Target::url(server.url("https")),
         &client_sec(Some(client_tls(&p.other_ca, None)), None),
-        opts,
+        retrying_until(Duration::from_secs(20)),
     )
     .await
     .expect_err("unknown CA must fail");
@@ -159,11 +191,7 @@ async fn a_server_from_another_ca_is_rejected_without_retrying() {
         "the error should say why: {err}"
     );
     // Not retried until the 20 s deadline: a certificate error won't fix itself.
-    assert!(
-        started.elapsed() < Duration::from_secs(2),
-        "{:?}",
-        started.elapsed()
-    );
+    assert_quick(started, Duration::from_secs(2));
     assert_eq!(server.stored(), 0);
 }
 
@@ -171,50 +199,24 @@ async fn a_server_from_another_ca_is_rejected_without_retrying() {
 async fn plaintext_client_to_a_tls_server_fails_cleanly() {
     let server = start_tcp(server_sec(Some(server_tls(false)), None)).await;
     let outcome = within(Duration::from_secs(5), "plaintext to TLS", async {
-        match connect(
-            Target::url(server.url("http")),
-            &client_sec(None, None),
-            fast_opts(),
-        )
-        .await
-        {
-            Err(e) => format!("connect: {e}"),
-            Ok(ch) => match put(ch).await {
-                Err(status) => {
-                    assert_ne!(status.code(), Code::Ok);
-                    format!("call: {status}")
-                }
-                Ok(()) => panic!("a plaintext call reached a TLS server"),
-            },
-        }
+        let target = Target::url(server.url("http"));
+        let what = "a plaintext call to a TLS server";
+        refusal(target, &client_sec(None, None), fast_opts(), what).await
     })
     .await;
     eprintln!("{outcome}");
     assert_eq!(server.stored(), 0);
     // The server survives the garbage and still serves TLS clients.
-    let ch = connect(
-        Target::url(server.url("https")),
-        &client_sec(Some(client_tls(&pki().ca, None)), None),
-        fast_opts(),
-    )
-    .await
-    .expect("TLS still works");
+    let tls = client_sec(Some(client_tls(&pki().ca, None)), None);
+    let ch = connect_ok(Target::url(server.url("https")), &tls).await;
     put(ch).await.expect("put");
 }
 
 #[tokio::test]
 async fn tls_client_to_a_plaintext_server_fails_cleanly() {
     let server = start_tcp(ServerSecurity::insecure()).await;
-    let err = within(Duration::from_secs(5), "TLS to plaintext", async {
-        connect(
-            Target::url(server.url("https")),
-            &client_sec(Some(client_tls(&pki().ca, None)), None),
-            fast_opts(),
-        )
-        .await
-    })
-    .await
-    .expect_err("TLS to a plaintext server must fail");
+    let tls = client_sec(Some(client_tls(&pki().ca, None)), None);
+    let err = connect_err(Target::url(server.url("https")), &tls, "TLS to plaintext").await;
     eprintln!("{err}");
 }
 
@@ -224,12 +226,8 @@ async fn the_token_is_checked_on_every_call_and_rejected_data_is_not_stored() {
     let url = server.url("http");
     let call = |tok: Option<&'static str>| {
         let url = url.clone();
-        async move {
-            let ch = connect(Target::url(url), &client_sec(None, tok), fast_opts())
-                .await
-                .expect("connects (the token is checked per call)");
-            put(ch).await
-        }
+        // It connects whatever the token: the token is checked per call.
+        async move { put(connect_ok(Target::url(url), &client_sec(None, tok)).await).await }
     };
 
     call(Some("right-token")).await.expect("right token passes");
@@ -252,13 +250,7 @@ async fn the_token_is_checked_on_every_call_and_rejected_data_is_not_stored() {
 #[tokio::test]
 async fn health_is_exempt_from_the_token_unless_configured_otherwise() {
     let exempt = start_tcp(server_sec(None, Some("tok"))).await;
-    let ch = connect(
-        Target::url(exempt.url("http")),
-        &client_sec(None, None),
-        fast_opts(),
-    )
-    .await
-    .expect("connects");
+    let ch = connect_ok(Target::url(exempt.url("http")), &client_sec(None, None)).await;
     assert_eq!(
         check(ch.clone()).await.expect("health without token"),
         SERVING
@@ -269,22 +261,11 @@ async fn health_is_exempt_from_the_token_unless_configured_otherwise() {
     let mut strict = server_sec(None, Some("tok"));
     strict.exempt_health = false;
     let strict = start_tcp(strict).await;
-    let ch = connect(
-        Target::url(strict.url("http")),
-        &client_sec(None, None),
-        fast_opts(),
-    )
-    .await
-    .expect("connects");
+    let ch = connect_ok(Target::url(strict.url("http")), &client_sec(None, None)).await;
     let status = check(ch).await.expect_err("health needs the token now");
     assert_eq!(status.code(), Code::Unauthenticated);
-    let ch = connect(
-        Target::url(strict.url("http")),
-        &client_sec(None, Some("tok")),
-        fast_opts(),
-    )
-    .await
-    .expect("connects");
+    let with_token = client_sec(None, Some("tok"));
+    let ch = connect_ok(Target::url(strict.url("http")), &with_token).await;
     assert_eq!(check(ch).await.expect("health with token"), SERVING);
 }
 
@@ -293,21 +274,11 @@ async fn token_over_mtls_both_checked() {
     let p = pki();
     let server = start_tcp(server_sec(Some(server_tls(true)), Some("tok"))).await;
     let tls = client_tls(&p.ca, Some((&p.client_cert, &p.client_key)));
-    let ch = connect(
-        Target::url(server.url("https")),
-        &client_sec(Some(tls.clone()), Some("tok")),
-        fast_opts(),
-    )
-    .await
-    .expect("connects");
+    let right = client_sec(Some(tls.clone()), Some("tok"));
+    let ch = connect_ok(Target::url(server.url("https")), &right).await;
     put(ch).await.expect("cert and token");
-    let ch = connect(
-        Target::url(server.url("https")),
-        &client_sec(Some(tls), Some("nope")),
-        fast_opts(),
-    )
-    .await
-    .expect("connects");
+    let wrong = client_sec(Some(tls), Some("nope"));
+    let ch = connect_ok(Target::url(server.url("https")), &wrong).await;
     assert_eq!(
         put(ch).await.expect_err("cert but wrong token").code(),
         Code::Unauthenticated
@@ -319,13 +290,7 @@ async fn token_over_mtls_both_checked() {
 async fn in_memory_without_and_with_token() {
     let (listener, connector) = in_memory();
     let server = start(Listen::InMemory(listener), ServerSecurity::insecure()).await;
-    let ch = connect(
-        Target::InMemory(connector.clone()),
-        &client_sec(None, None),
-        fast_opts(),
-    )
-    .await
-    .expect("in-memory connects");
+    let ch = connect_ok(Target::InMemory(connector.clone()), &client_sec(None, None)).await;
     assert_eq!(check(ch.clone()).await.expect("health"), SERVING);
     put(ch).await.expect("put");
     assert_eq!(server.stored(), 1);
@@ -333,36 +298,15 @@ async fn in_memory_without_and_with_token() {
 
     let (listener, connector) = in_memory();
     let server = start(Listen::InMemory(listener), server_sec(None, Some("tok"))).await;
-    let good = connect(
-        Target::InMemory(connector.clone()),
-        &client_sec(None, Some("tok")),
-        fast_opts(),
-    )
-    .await
-    .expect("connects");
-    put(good).await.expect("right token");
-    let bad = connect(
-        Target::InMemory(connector.clone()),
-        &client_sec(None, Some("bad")),
-        fast_opts(),
-    )
-    .await
-    .expect("connects");
-    assert_eq!(
-        put(bad).await.expect_err("wrong").code(),
-        Code::Unauthenticated
-    );
-    let none = connect(
-        Target::InMemory(connector),
-        &client_sec(None, None),
-        fast_opts(),
-    )
-    .await
-    .expect("connects");
-    assert_eq!(
-        put(none).await.expect_err("none").code(),
-        Code::Unauthenticated
-    );
+    let call = |tok| {
+        let target = Target::InMemory(connector.clone());
+        async move { put(connect_ok(target, &client_sec(None, tok)).await).await }
+    };
+    call(Some("tok")).await.expect("right token");
+    for (tok, what) in [(Some("bad"), "wrong"), (None, "none")] {
+        let status = call(tok).await.expect_err(what);
+        assert_eq!(status.code(), Code::Unauthenticated, "{status}");
+    }
     assert_eq!(server.stored(), 1);
 }
 
@@ -376,21 +320,14 @@ async fn in_memory_with_mtls() {
     )
     .await;
     let tls = client_tls(&p.ca, Some((&p.client_cert, &p.client_key)));
-    let ch = connect(
+    let ch = connect_ok(
         Target::InMemory(connector.clone()),
         &client_sec(Some(tls), Some("tok")),
-        fast_opts(),
     )
-    .await
-    .expect("in-memory mTLS connects");
+    .await;
     put(ch).await.expect("put");
-    let err = connect(
-        Target::InMemory(connector),
-        &client_sec(Some(client_tls(&p.other_ca, None)), Some("tok")),
-        fast_opts(),
-    )
-    .await
-    .expect_err("wrong CA in memory");
+    let wrong_ca = client_sec(Some(client_tls(&p.other_ca, None)), Some("tok"));
+    let err = connect_err(Target::InMemory(connector), &wrong_ca, "wrong CA in memory").await;
     assert!(matches!(err, ConnectError::Tls { .. }), "{err}");
     assert_eq!(server.stored(), 1);
 }
@@ -399,23 +336,19 @@ async fn in_memory_with_mtls() {
 async fn a_dropped_in_memory_server_fails_fast() {
     let (listener, connector) = in_memory();
     drop(listener);
-    let mut opts = fast_opts();
-    opts.max_attempts = None;
-    opts.deadline = Duration::from_secs(20);
+    let opts = retrying_until(Duration::from_secs(20));
     let started = Instant::now();
     let err = connect(Target::InMemory(connector), &client_sec(None, None), opts)
         .await
         .expect_err("nobody listens");
     assert!(matches!(err, ConnectError::InMemoryClosed { .. }), "{err}");
-    assert!(started.elapsed() < Duration::from_secs(1));
+    assert_quick(started, Duration::from_secs(1));
 }
 
 #[tokio::test]
 async fn a_dead_address_gives_up_within_the_deadline() {
     let dead = free_port().await;
-    let mut opts = fast_opts();
-    opts.max_attempts = None;
-    opts.deadline = Duration::from_millis(800);
+    let opts = retrying_until(Duration::from_millis(800));
     let started = Instant::now();
     let err = within(Duration::from_secs(5), "connect to a dead port", async {
         connect(
@@ -458,9 +391,7 @@ async fn the_attempt_budget_is_respected() {
 #[tokio::test]
 async fn a_peer_that_accepts_but_never_answers_is_bounded() {
     let silent = silent_server().await;
-    let mut opts = fast_opts();
-    opts.max_attempts = None;
-    opts.deadline = Duration::from_millis(1200);
+    let mut opts = retrying_until(Duration::from_millis(1200));
     opts.request_timeout = Some(Duration::from_millis(500));
 
     // TLS: the handshake never finishes; each attempt times out, then connect gives up.
@@ -472,11 +403,7 @@ async fn a_peer_that_accepts_but_never_answers_is_bounded() {
     .await
     .expect_err("a silent peer can't complete TLS");
     assert!(matches!(err, ConnectError::GaveUp { .. }), "{err}");
-    assert!(
-        started.elapsed() < Duration::from_millis(2500),
-        "{:?}",
-        started.elapsed()
-    );
+    assert_quick(started, Duration::from_millis(2500));
 
     // Plaintext: whether connect or the call notices first, the call's deadline bounds it.
     let started = Instant::now();
@@ -484,33 +411,19 @@ async fn a_peer_that_accepts_but_never_answers_is_bounded() {
         Duration::from_secs(5),
         "plaintext to a silent peer",
         async {
-            match connect(
-                Target::url(format!("http://{silent}")),
-                &client_sec(None, None),
-                opts,
-            )
-            .await
-            {
-                Err(e) => format!("connect: {e}"),
-                Ok(ch) => format!("call: {}", put(ch).await.expect_err("no answer")),
-            }
+            let target = Target::url(format!("http://{silent}"));
+            refusal(target, &client_sec(None, None), opts, "no answer").await
         },
     )
     .await;
     eprintln!("{outcome}");
-    assert!(
-        started.elapsed() < Duration::from_millis(4000),
-        "{:?}",
-        started.elapsed()
-    );
+    assert_quick(started, Duration::from_millis(4000));
 }
 
 #[tokio::test]
 async fn backoff_retries_until_a_late_server_comes_up() {
     let addr = free_port().await;
-    let mut opts = fast_opts();
-    opts.max_attempts = None;
-    opts.deadline = Duration::from_secs(10);
+    let opts = retrying_until(Duration::from_secs(10));
     let client = tokio::spawn(async move {
         let started = Instant::now();
         let ch = connect(
@@ -537,24 +450,10 @@ async fn backoff_retries_until_a_late_server_comes_up() {
 async fn a_frozen_peer_is_noticed_by_keepalive_on_an_open_stream() {
     let server = start_tcp(ServerSecurity::insecure()).await;
     let (proxy, frozen) = freezable_proxy(server.addr.expect("tcp")).await;
-    let ch = connect(
-        Target::url(format!("http://{proxy}")),
-        &client_sec(None, None),
-        fast_opts(),
-    )
-    .await
-    .expect("connects through the proxy");
+    let through_proxy = Target::url(format!("http://{proxy}"));
+    let ch = connect_ok(through_proxy, &client_sec(None, None)).await;
 
-    // A long-lived stream sets its own deadline, longer than the 2 s default.
-    let mut req = tonic::Request::new(HealthCheckRequest {
-        service: String::new(),
-    });
-    req.set_timeout(Duration::from_secs(60));
-    let mut stream = HealthClient::new(ch)
-        .watch(req)
-        .await
-        .expect("watch")
-        .into_inner();
+    let mut stream = watch(ch).await;
     assert_eq!(
         stream.message().await.expect("first").map(|m| m.status),
         Some(SERVING)
@@ -585,45 +484,24 @@ async fn a_frozen_peer_is_noticed_by_keepalive_on_an_open_stream() {
         end.is_err(),
         "expected an error once the peer froze, got {end:?}"
     );
-    assert!(
-        started.elapsed() < Duration::from_secs(3),
-        "{:?}",
-        started.elapsed()
-    );
+    assert_quick(started, Duration::from_secs(3));
 }
 
 #[tokio::test]
 async fn shutdown_stops_even_with_an_open_stream() {
-    let listen = Listen::bind("127.0.0.1:0".parse().expect("addr"))
-        .await
-        .expect("bind");
     let opts = ServeOptions {
         drain_grace: Duration::from_millis(300),
         ..ServeOptions::default()
     };
-    let server = start_with(listen, ServerSecurity::insecure(), opts).await;
-    let ch = connect(
-        Target::url(server.url("http")),
-        &client_sec(None, None),
-        fast_opts(),
-    )
-    .await
-    .expect("connects");
-    let mut req = tonic::Request::new(HealthCheckRequest {
-        service: String::new(),
-    });
-    req.set_timeout(Duration::from_secs(60));
-    let mut stream = HealthClient::new(ch)
-        .watch(req)
-        .await
-        .expect("watch")
-        .into_inner();
+    let server = start_with(bind_loopback().await, ServerSecurity::insecure(), opts).await;
+    let ch = connect_ok(Target::url(server.url("http")), &client_sec(None, None)).await;
+    let mut stream = watch(ch).await;
     stream.message().await.expect("first");
     let started = Instant::now();
     within(Duration::from_secs(3), "shutdown", server.stop())
         .await
         .expect("clean stop");
-    assert!(started.elapsed() < Duration::from_secs(2));
+    assert_quick(started, Duration::from_secs(2));
 }
 
 #[tokio::test]
@@ -635,10 +513,7 @@ async fn bad_server_key_material_is_an_error_not_a_panic() {
         "-----BEGIN CERTIFICATE-----\nAAAA\n-----END CERTIFICATE-----\n",
         "junk.crt",
     );
-    let listen = Listen::bind("127.0.0.1:0".parse().expect("addr"))
-        .await
-        .expect("bind");
-    let server = start(listen, server_sec(Some(tls), None)).await;
+    let server = start(bind_loopback().await, server_sec(Some(tls), None)).await;
     let err = within(Duration::from_secs(3), "serve to fail", server.join())
         .await
         .expect_err("bad TLS material");
@@ -648,41 +523,33 @@ async fn bad_server_key_material_is_an_error_not_a_panic() {
 #[tokio::test]
 async fn mismatched_scheme_and_tls_settings_are_config_errors() {
     let tls = client_sec(Some(client_tls(&pki().ca, None)), None);
-    let err = connect(
-        Target::url("http://127.0.0.1:1"),
-        &tls,
-        ConnectOptions::default(),
-    )
-    .await
-    .expect_err("http with TLS");
-    assert!(matches!(err, ConnectError::Config { .. }), "{err}");
-    let err = connect(
-        Target::url("https://127.0.0.1:1"),
-        &client_sec(None, None),
-        ConnectOptions::default(),
-    )
-    .await
-    .expect_err("https without TLS");
-    assert!(matches!(err, ConnectError::Config { .. }), "{err}");
-    let err = connect(
-        Target::url("ftp://127.0.0.1:1"),
-        &client_sec(None, None),
-        ConnectOptions::default(),
-    )
-    .await
-    .expect_err("ftp");
-    assert!(matches!(err, ConnectError::Config { .. }), "{err}");
     let (_l, c) = in_memory();
     let mut no_domain = client_tls(&pki().ca, None);
     no_domain.domain = None;
-    let err = connect(
-        Target::InMemory(c),
-        &client_sec(Some(no_domain), None),
-        ConnectOptions::default(),
-    )
-    .await
-    .expect_err("in-memory TLS needs a domain");
-    assert!(matches!(err, ConnectError::Config { .. }), "{err}");
+    let cases = [
+        (Target::url("http://127.0.0.1:1"), tls, "http with TLS"),
+        (
+            Target::url("https://127.0.0.1:1"),
+            client_sec(None, None),
+            "https without TLS",
+        ),
+        (
+            Target::url("ftp://127.0.0.1:1"),
+            client_sec(None, None),
+            "ftp",
+        ),
+        (
+            Target::InMemory(c),
+            client_sec(Some(no_domain), None),
+            "in-memory TLS needs a domain",
+        ),
+    ];
+    for (target, sec, what) in cases {
+        let err = connect(target, &sec, ConnectOptions::default())
+            .await
+            .expect_err(what);
+        assert!(matches!(err, ConnectError::Config { .. }), "{what}: {err}");
+    }
 }
 
 #[tokio::test]
@@ -695,22 +562,15 @@ async fn the_health_only_port_answers_probes_in_plaintext_and_serves_nothing_els
 
     // The probe port shares the main port's health statuses.
     let (reporter, health) = tonic_health::server::health_reporter();
-    let probe_listener = Listen::bind("127.0.0.1:0".parse().expect("addr"))
-        .await
-        .expect("bind");
+    let probe_listener = bind_loopback().await;
     let probe_addr = probe_listener.local_addr().expect("tcp");
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let probe = tokio::spawn(transport::serve_health(health, probe_listener, async {
         let _ = stop_rx.await;
     }));
 
-    let plain = connect(
-        Target::url(format!("http://{probe_addr}")),
-        &client_sec(None, None),
-        fast_opts(),
-    )
-    .await
-    .expect("probe port connects in plaintext");
+    let probe_url = Target::url(format!("http://{probe_addr}"));
+    let plain = connect_ok(probe_url, &client_sec(None, None)).await;
     assert_eq!(check(plain.clone()).await.expect("probe check"), SERVING);
     reporter
         .set_service_status("", ServingStatus::NotServing)
@@ -721,13 +581,8 @@ async fn the_health_only_port_answers_probes_in_plaintext_and_serves_nothing_els
 
     // The main port still wants its certificate and token for health too.
     let tls = client_tls(&p.ca, Some((&p.client_cert, &p.client_key)));
-    let ch = connect(
-        Target::url(main.url("https")),
-        &client_sec(Some(tls), None),
-        fast_opts(),
-    )
-    .await
-    .expect("connects");
+    let no_token = client_sec(Some(tls), None);
+    let ch = connect_ok(Target::url(main.url("https")), &no_token).await;
     assert_eq!(
         check(ch).await.expect_err("no token").code(),
         Code::Unauthenticated

@@ -294,11 +294,15 @@ pub async fn start_with(listen: Listen, security: ServerSecurity, opts: ServeOpt
     }
 }
 
-pub async fn start_tcp(security: ServerSecurity) -> Running {
-    let listen = Listen::bind("127.0.0.1:0".parse().expect("addr"))
+/// A listener on a free loopback port.
+pub async fn bind_loopback() -> Listen {
+    Listen::bind("127.0.0.1:0".parse().expect("addr"))
         .await
-        .expect("bind");
-    start(listen, security).await
+        .expect("bind")
+}
+
+pub async fn start_tcp(security: ServerSecurity) -> Running {
+    start(bind_loopback().await, security).await
 }
 
 /// A loopback port that nothing listens on (bound, then released).
