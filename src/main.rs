@@ -58,6 +58,8 @@ enum Command {
     Train(cmd::train::TrainArgs),
     /// Campaigns of runs: `hwr campaign run|status FILE` (campaigns/*.toml).
     Campaign(cmd::campaign::CampaignArgs),
+    /// How far the observation can take a policy: clone a planner (DAgger) and evaluate both.
+    Imitate(cmd::imitate::ImitateArgs),
     /// Learning curves (success vs learner updates) of one or more runs, as a PNG.
     Plot(cmd::plot::PlotArgs),
 }
@@ -81,6 +83,7 @@ fn main() -> std::process::ExitCode {
         Command::Cluster(args) => cmd::cluster::run(args),
         Command::Train(args) => cmd::train::run(args),
         Command::Plot(args) => cmd::plot::run(args),
+        Command::Imitate(args) => cmd::imitate::run(args),
         Command::Campaign(args) => cmd::campaign::run(args),
     };
     match result {

@@ -24,6 +24,7 @@
 pub mod config;
 pub mod core;
 pub mod evaluate;
+pub mod imitate;
 pub mod latent;
 pub mod runtime;
 pub mod weights;

@@ -25,6 +25,8 @@
 //! - [`relabel`]: [`Strategy`] (`none`, `ct`, `ct+zigzag-filter`, `rp`, `rp+zigzag-filter`, `sl`),
 //!   [`relabel()`]`(episode, strategy, rng) -> Result<Episode, `[`Skip`]`>`.
 //!
+//! - [`plan`]: [`plan()`]`(grid, from, goal, max_steps)`, the fewest unit steps to the goal
+//!   under the world's rules (A* over real positions): the expert `hwr imitate` clones.
 //! - [`measure`]: measurements over many episodes: [`measure::level_stats`],
 //!   [`measure::RelabelCounts`], and the speed benches [`measure::bench_env`] and
 //!   [`measure::bench_relabel`] (one thread each).
@@ -37,6 +39,7 @@ pub mod episode;
 pub mod grid;
 pub mod level;
 pub mod measure;
+pub mod plan;
 pub mod relabel;
 pub mod world;
 
@@ -49,5 +52,6 @@ pub use level::{
     EASY_GOAL_CAP, Level, StartGoal, TestEpisode, TestLevel, UnknownLevel, Workspace,
     WorkspaceBuffer,
 };
+pub use plan::plan;
 pub use relabel::{Method, Skip, Strategy, UnknownStrategy, relabel};
 pub use world::{Env, EnvError, Outcome, Step};

@@ -540,7 +540,12 @@ pub fn goal_is_clear(grid: &Grid, g: [f64; 2]) -> bool {
     let side = 2 * GOAL_BLOCK_HALF + 1;
     (0.0..=max).contains(&g[0])
         && (0.0..=max).contains(&g[1])
-        && !grid.rect_has_obstacle(Rect::new(cx - GOAL_BLOCK_HALF, cy - GOAL_BLOCK_HALF, side, side))
+        && !grid.rect_has_obstacle(Rect::new(
+            cx - GOAL_BLOCK_HALF,
+            cy - GOAL_BLOCK_HALF,
+            side,
+            side,
+        ))
 }
 
 /// The random-passage workspace around `positions`, with the `2·clear_half + 1` square around
@@ -580,7 +585,12 @@ fn random_passage<R: Rng + ?Sized>(
     }
     let (gx, gy) = nearest_cell(goal);
     let gs = 2 * GOAL_BLOCK_HALF + 1;
-    grid.clear_rect(Rect::new(gx - GOAL_BLOCK_HALF, gy - GOAL_BLOCK_HALF, gs, gs));
+    grid.clear_rect(Rect::new(
+        gx - GOAL_BLOCK_HALF,
+        gy - GOAL_BLOCK_HALF,
+        gs,
+        gs,
+    ));
     grid
 }
 

@@ -494,19 +494,13 @@ impl Cae {
 
     pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
         let path = path.as_ref();
-        let io = |source| ModelError::Io {
-            path: path.display().to_string(),
-            source,
-        };
-        durable::write_atomic(path, &self.to_bytes()?).map_err(io)
+        durable::write_atomic(path, &self.to_bytes()?).map_err(durable::io("writing", path))?;
+        Ok(())
     }
 
     pub fn load(path: impl AsRef<Path>, device: Device) -> Result<Cae> {
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|source| ModelError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
+        let bytes = std::fs::read(path).map_err(durable::io("reading", path))?;
         Cae::from_bytes(&bytes, device)
     }
 }

@@ -444,6 +444,20 @@ struct Net {
 }
 
 impl Net {
+    /// One optimiser step of the online network with `grads`, then the soft update of its
+    /// target; the global gradient norm before clipping.
+    fn step(&self, grads: &[Tensor], hp: StepParams, fused: bool) -> Result<f64> {
+        optimizer_step(
+            &self.online,
+            &self.target,
+            &self.adam_m,
+            &self.adam_v,
+            grads,
+            hp,
+            fused,
+        )
+    }
+
     fn new(sizes: &[usize], out_init: f64, seed: u64, device: Device) -> Net {
         let online = Mlp::new(sizes, out_init, seed, device);
         let target = online.deep_copy(false);
@@ -674,15 +688,7 @@ impl Ddpg {
         drop((critic, trace));
         lap(|p| &mut p.critic_backward_ms);
         let hp = self.step_params(self.cfg.critic_lr);
-        let critic_grad_norm = optimizer_step(
-            &self.critic.online,
-            &self.critic.target,
-            &self.critic.adam_m,
-            &self.critic.adam_v,
-            &grads,
-            hp,
-            self.fused,
-        )?;
+        let critic_grad_norm = self.critic.step(&grads, hp, self.fused)?;
         drop(grads);
         lap(|p| &mut p.critic_optimizer_ms);
         // 3. Actor, through the updated critic: dQ/da only, no critic weight gradients.
@@ -703,15 +709,7 @@ impl Ddpg {
         let grads = actor.param_grads(&actor_trace, &unit.backward(&da));
         lap(|p| &mut p.actor_backward_ms);
         let hp = self.step_params(self.cfg.actor_lr);
-        let actor_grad_norm = optimizer_step(
-            &self.actor.online,
-            &self.actor.target,
-            &self.actor.adam_m,
-            &self.actor.adam_v,
-            &grads,
-            hp,
-            self.fused,
-        )?;
+        let actor_grad_norm = self.actor.step(&grads, hp, self.fused)?;
         lap(|p| &mut p.actor_optimizer_ms);
         self.step += 1;
         let scalars = Tensor::stack(&[critic_loss, actor_loss, q.mean(Kind::Float)], 0)
@@ -735,6 +733,39 @@ impl Ddpg {
         Ok(tch::no_grad(|| {
             self.actor_forward(&self.actor.online, &obs, Precision::F32)
         }))
+    }
+
+    /// One supervised step of the online actor towards the unit actions `target` (`[n, act_dim]`
+    /// for `obs`, `[n, obs_dim]`): Adam at learning rate `lr` on the mean over rows of
+    /// ‖π(s) − a*‖², through the same hand-written backward as the DDPG update. The critic is
+    /// not involved; the target actor follows by the soft update, and the step counts as an
+    /// update ([`step`](Self::step) increases). Behaviour cloning (`actor::imitate`). Returns the
+    /// loss before the step.
+    pub fn imitate(&mut self, obs: &Tensor, target: &Tensor, lr: f64) -> Result<f64> {
+        let obs = check_obs_tensor(obs, self.cfg.obs_dim)?.f_to_device(self.device)?;
+        let target = target.f_to_kind(Kind::Float)?.f_to_device(self.device)?;
+        let n = obs.size()[0];
+        if target.size() != [n, self.cfg.act_dim as i64] {
+            return Err(ModelError::Dimension {
+                what: "target action columns",
+                expected: self.cfg.act_dim,
+                got: *target.size().last().unwrap_or(&0) as usize,
+            });
+        }
+        if n == 0 {
+            return Err(ModelError::Config("imitate needs at least one row".into()));
+        }
+        let _no_grad = tch::no_grad_guard();
+        let actor = self.actor.online.weights(Precision::F32);
+        let (z, trace) = actor.forward_traced(&obs);
+        let unit = UnitActions::new(&z, self.cfg.action_eps);
+        let diff = &unit.a - &target;
+        let loss = (diff.square().sum(Kind::Float) / n as f64).f_double_value(&[])?;
+        let grads = actor.param_grads(&trace, &unit.backward(&(diff * (2.0 / n as f64))));
+        let hp = self.step_params(lr);
+        self.actor.step(&grads, hp, self.fused)?;
+        self.step += 1;
+        Ok(loss)
     }
 
     /// `Q(s, a)` from the online critic, `[n, 1]`, without autograd.
@@ -810,20 +841,14 @@ impl Ddpg {
         let mut named = self.actor.named("actor");
         named.extend(self.critic.named("critic"));
         let bytes = st::encode(&named, &meta)?;
-        let io = |source| ModelError::Io {
-            path: path.display().to_string(),
-            source,
-        };
-        durable::write_atomic(path, &bytes).map_err(io)
+        durable::write_atomic(path, &bytes).map_err(durable::io("writing", path))?;
+        Ok(())
     }
 
     /// Reads a state written by [`Ddpg::save`] onto `device`.
     pub fn load(path: impl AsRef<Path>, device: Device) -> Result<Ddpg> {
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|source| ModelError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
+        let bytes = std::fs::read(path).map_err(durable::io("reading", path))?;
         let mut d = st::decode(&bytes, device)?;
         if d.meta("format")? != STATE_FORMAT {
             return Err(ModelError::Weights(format!(

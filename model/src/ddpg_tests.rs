@@ -417,7 +417,7 @@ fn save_then_load_gives_identical_outputs_and_identical_next_updates() {
     ));
     assert!(matches!(
         Ddpg::load(dir.path().join("missing"), Device::Cpu),
-        Err(ModelError::Io { .. })
+        Err(ModelError::Io(_))
     ));
 }
 

@@ -34,11 +34,8 @@ pub enum ModelError {
     #[error("device {requested:?} requested, but {reason}")]
     Device { requested: String, reason: String },
     /// A file could not be read or written.
-    #[error("{path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Io(#[from] durable::IoError),
     /// libtorch reported an error.
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),

@@ -435,7 +435,13 @@ pub(crate) fn optimizer_step(
             .iter()
             .map(|g| g.to_kind(Kind::Float).contiguous())
             .collect();
-        Ok(fused_step(StepTensors { grads: &grads, ..tensors }, hp))
+        Ok(fused_step(
+            StepTensors {
+                grads: &grads,
+                ..tensors
+            },
+            hp,
+        ))
     } else {
         tensor_step(tensors, hp)
     }

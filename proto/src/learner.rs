@@ -189,39 +189,39 @@ impl From<EvaluationReport> for v1::Evaluation {
     }
 }
 
+/// `$to { … }` with the scalar fields [`LearnerStatus`] and its wire twin share copied from
+/// `$from`, then the fields given.
+macro_rules! status_with_scalars {
+    ($from:ident => $($to:ident)::+ { $($rest:tt)* }) => {
+        $($to)::+ {
+            learner_step: $from.learner_step,
+            target_updates: $from.target_updates,
+            weights_version: $from.weights_version,
+            finished: $from.finished,
+            updates_per_s: $from.updates_per_s,
+            critic_loss: $from.critic_loss,
+            actor_loss: $from.actor_loss,
+            mean_q: $from.mean_q,
+            $($rest)*
+        }
+    };
+}
+
 impl TryFrom<v1::LearnerStatus> for LearnerStatus {
     type Error = ShapeError;
     fn try_from(s: v1::LearnerStatus) -> Result<Self, ShapeError> {
-        Ok(LearnerStatus {
-            learner_step: s.learner_step,
-            target_updates: s.target_updates,
-            weights_version: s.weights_version,
-            finished: s.finished,
-            updates_per_s: s.updates_per_s,
-            critic_loss: s.critic_loss,
-            actor_loss: s.actor_loss,
-            mean_q: s.mean_q,
-            latest_evaluation: s
-                .latest_evaluation
-                .map(EvaluationReport::try_from)
-                .transpose()?,
-        })
+        let latest_evaluation = s
+            .latest_evaluation
+            .map(EvaluationReport::try_from)
+            .transpose()?;
+        Ok(status_with_scalars!(s => LearnerStatus { latest_evaluation }))
     }
 }
 
 impl From<LearnerStatus> for v1::LearnerStatus {
     fn from(s: LearnerStatus) -> Self {
-        v1::LearnerStatus {
-            learner_step: s.learner_step,
-            target_updates: s.target_updates,
-            weights_version: s.weights_version,
-            finished: s.finished,
-            updates_per_s: s.updates_per_s,
-            critic_loss: s.critic_loss,
-            actor_loss: s.actor_loss,
-            mean_q: s.mean_q,
-            latest_evaluation: s.latest_evaluation.map(Into::into),
-        }
+        let latest_evaluation = s.latest_evaluation.map(Into::into);
+        status_with_scalars!(s => v1::LearnerStatus { latest_evaluation })
     }
 }
 

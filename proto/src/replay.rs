@@ -178,18 +178,24 @@ impl TransitionBatch {
     /// Decodes and checks a wire batch: byte lengths against `count` and the dimensions, finite
     /// floats, terminal and hindsight flags.
     pub fn from_wire(wire: &v1::TransitionBatch) -> Result<Self, BatchError> {
-        let n = wire.count as usize;
+        Self::from_columns(WireColumns::from(wire))
+    }
+
+    /// [`from_wire`](Self::from_wire) for columns in the wire layout wherever they are (a
+    /// message, or a write-ahead log record).
+    pub fn from_columns(wire: WireColumns<'_>) -> Result<Self, BatchError> {
+        let n = wire.count;
         if n == 0 {
             return Err(BatchError::Empty);
         }
-        let obs_dim = wire.obs_dim as usize;
-        let act_dim = wire.act_dim as usize;
+        let obs_dim = wire.obs_dim;
+        let act_dim = wire.act_dim;
         check_dims(obs_dim, act_dim)?;
-        let obs = decode_f32("obs", &wire.obs, n, obs_dim)?;
-        let action = decode_f32("action", &wire.action, n, act_dim)?;
-        let reward = decode_f32("reward", &wire.reward, n, 1)?;
-        let next_obs = decode_f32("next_obs", &wire.next_obs, n, obs_dim)?;
-        let terminal = decode_f32("terminal", &wire.terminal, n, 1)?;
+        let obs = decode_f32("obs", wire.obs, n, obs_dim)?;
+        let action = decode_f32("action", wire.action, n, act_dim)?;
+        let reward = decode_f32("reward", wire.reward, n, 1)?;
+        let next_obs = decode_f32("next_obs", wire.next_obs, n, obs_dim)?;
+        let terminal = decode_f32("terminal", wire.terminal, n, 1)?;
         check_terminal(&terminal)?;
         if wire.hindsight.len() != n {
             return Err(BatchError::Length {

@@ -655,25 +655,25 @@ impl Table {
     ) -> Result<S, TableError> {
         self.check_sample(batch_size)?;
         self.wait_until(Waits::Sample, deadline, |st| {
-                let size = st.store.size;
-                if !st.limiter.can_sample() {
-                    return Ok(Attempt::Wait(st.limiter.sample_wait_reason()));
-                }
-                if size < batch_size {
-                    return Ok(Attempt::Wait(format!(
-                        "the table holds {size} transitions, fewer than batch_size {batch_size}"
-                    )));
-                }
-                let State { store, rng, .. } = st;
-                let oldest = store.oldest();
-                for _ in 0..batch_size {
-                    let g = oldest + rng.random_range(0..size as u64);
-                    store.push_row(store.slot(g), &mut out);
-                }
-                st.limiter.sampled(batch_size as u64);
-                Ok(Attempt::Done(()))
-            })
-            .await?;
+            let size = st.store.size;
+            if !st.limiter.can_sample() {
+                return Ok(Attempt::Wait(st.limiter.sample_wait_reason()));
+            }
+            if size < batch_size {
+                return Ok(Attempt::Wait(format!(
+                    "the table holds {size} transitions, fewer than batch_size {batch_size}"
+                )));
+            }
+            let State { store, rng, .. } = st;
+            let oldest = store.oldest();
+            for _ in 0..batch_size {
+                let g = oldest + rng.random_range(0..size as u64);
+                store.push_row(store.slot(g), &mut out);
+            }
+            st.limiter.sampled(batch_size as u64);
+            Ok(Attempt::Done(()))
+        })
+        .await?;
         self.insert_ready.notify_waiters();
         Ok(out)
     }
@@ -978,27 +978,18 @@ pub(crate) mod tests {
     #[tokio::test]
     async fn a_writer_resend_is_stored_once() {
         let t = Table::new(cfg(100, RateLimiterConfig::disabled()));
+        // Writer "a"'s batch `seq`: five rows numbered from seq·10.
+        let send = |seq: u32| {
+            let (t, b) = (&t, rows(seq * 10..seq * 10 + 5, false));
+            async move { t.insert_as(&b, Some(("a", seq as u64)), soon()).await }
+        };
         for seq in 1..=3 {
-            let r = t
-                .insert_as(
-                    &rows(seq * 10..seq * 10 + 5, false),
-                    Some(("a", seq as u64)),
-                    soon(),
-                )
-                .await
-                .expect("stored");
+            let r = send(seq).await.expect("stored");
             assert!(!r.duplicate);
         }
         // Reconnected, resending 2 and 3, then new work as 4; another writer is independent.
         for seq in [2u32, 3] {
-            let r = t
-                .insert_as(
-                    &rows(seq * 10..seq * 10 + 5, false),
-                    Some(("a", seq as u64)),
-                    soon(),
-                )
-                .await
-                .expect("acknowledged");
+            let r = send(seq).await.expect("acknowledged");
             assert!(r.duplicate && r.rows == 0, "{r:?}");
         }
         t.insert_as(&rows(40..45, false), Some(("a", 4)), soon())

@@ -303,35 +303,27 @@ fn decode_body(b: &[u8]) -> Option<(String, String, u64, TransitionBatch)> {
     let n = u32::from_le_bytes(take(&mut r, 4)?.try_into().ok()?) as usize;
     let od = u32::from_le_bytes(take(&mut r, 4)?.try_into().ok()?) as usize;
     let ad = u32::from_le_bytes(take(&mut r, 4)?.try_into().ok()?) as usize;
-    let f32s = |bytes: Vec<u8>| -> Vec<f32> {
-        bytes
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect()
-    };
-    let obs = f32s(take_columns::<4>(&mut r, n, od, raw)?);
-    let next_obs = f32s(take_columns::<4>(&mut r, n, od, raw)?);
-    let action = f32s(take_columns::<4>(&mut r, n, ad, raw)?);
-    let reward = f32s(take_columns::<4>(&mut r, n, 1, raw)?);
-    let terminal = f32s(take_columns::<4>(&mut r, n, 1, raw)?);
-    let hindsight = take_columns::<1>(&mut r, n, 1, raw)?
-        .iter()
-        .map(|&h| h != 0)
-        .collect();
+    let obs = take_columns::<4>(&mut r, n, od, raw)?;
+    let next_obs = take_columns::<4>(&mut r, n, od, raw)?;
+    let action = take_columns::<4>(&mut r, n, ad, raw)?;
+    let reward = take_columns::<4>(&mut r, n, 1, raw)?;
+    let terminal = take_columns::<4>(&mut r, n, 1, raw)?;
+    let hindsight = take_columns::<1>(&mut r, n, 1, raw)?;
     if !r.is_empty() {
         return None;
     }
-    let batch = TransitionBatch {
+    let batch = TransitionBatch::from_columns(proto::replay::WireColumns {
+        count: n,
         obs_dim: od,
         act_dim: ad,
-        obs,
-        action,
-        reward,
-        next_obs,
-        terminal,
-        hindsight,
-    };
-    batch.validate().ok()?;
+        obs: &obs,
+        action: &action,
+        reward: &reward,
+        next_obs: &next_obs,
+        terminal: &terminal,
+        hindsight: &hindsight,
+    })
+    .ok()?;
     Some((table, writer, seq, batch))
 }
 

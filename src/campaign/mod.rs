@@ -11,6 +11,8 @@
 //!   folder (summary, curve, config, final policy weights; never checkpoints or logs).
 //! - [`report`]: `docs/results.md` from `results/`, with the report's published figures beside.
 //! - [`stats`]: mean and Student-t 95% interval over seeds.
+//! - [`imitation`]: the report's section on `hwr imitate` results (`results/imitate/`): the
+//!   planner and its clone on the agent's observation, beside the best RL run.
 //!
 //! A campaign file:
 //! ```toml
@@ -38,6 +40,7 @@
 //! `checkpoint_every` and a replay `checkpoint_every`; [`Campaign::load`] refuses runs without.
 
 pub mod heartbeat;
+pub mod imitation;
 pub mod report;
 pub mod results;
 pub mod stats;

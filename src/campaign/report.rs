@@ -245,7 +245,13 @@ pub fn load<'a>(
 
 /// Builds the report. `command` is the command line that generates it (quoted in the file);
 /// `out_dir` is the markdown file's folder (figure paths are relative to it).
-pub fn build(loaded: &[Loaded], cae: &[CaeEval], results_root: &Path, command: &str) -> Report {
+pub fn build(
+    loaded: &[Loaded],
+    cae: &[CaeEval],
+    imitations: &[super::imitation::Imitation],
+    results_root: &Path,
+    command: &str,
+) -> Report {
     let mut md = String::new();
     let mut figures = Vec::new();
     let _ = writeln!(md, "# Results\n");
@@ -271,6 +277,11 @@ pub fn build(loaded: &[Loaded], cae: &[CaeEval], results_root: &Path, command: &
         campaign_section(&mut md, &mut figures, l, command);
     }
     cae_section(&mut md, cae, results_root);
+    let runs: Vec<&RunResult> = loaded
+        .iter()
+        .flat_map(|l| l.runs.iter().filter_map(|(_, r)| r.as_ref()))
+        .collect();
+    super::imitation::section(&mut md, imitations, &runs, results_root);
     discussion(&mut md, loaded);
     Report {
         markdown: md,
@@ -1189,7 +1200,13 @@ mod tests {
             .map(|(i, s)| (s.to_string(), Some(run(s, 0, 0.5 + 0.05 * i as f64))))
             .collect();
         let loaded = [Loaded { campaign: &c, runs }];
-        let r = build(&loaded, &[], Path::new("results"), "hwr campaign report x");
+        let r = build(
+            &loaded,
+            &[],
+            &[],
+            Path::new("results"),
+            "hwr campaign report x",
+        );
         // Table II (medium), rp: the report's 59/70/97/31, ours box 50.0, total 65.0 (0.5 + 3 *
         // 0.05 - 0.1 on medium), SL 90.0, No SL 13.3; physical 75.0 / 80.0 / 25.0.
         let row = "| RP-No-ZZ (`rp`) | 59 | 50.0 | 70 | 55.0 | 97 | 90.0 | 31 | 13.3 | 75.0 | 80.0 | 25.0 | 1000 |";
@@ -1221,7 +1238,7 @@ mod tests {
         crate::files::write_bytes(&cae.join("notes.txt"), "not read".as_bytes()).unwrap();
         let evals = load_cae(dir.path()).unwrap();
         assert_eq!(evals.len(), 2);
-        let md = build(&[], &evals, dir.path(), "cmd").markdown;
+        let md = build(&[], &evals, &[], dir.path(), "cmd").markdown;
         assert!(md.contains("| CAE | weights | medium | rp |"), "{md}");
         assert!(
             md.contains("| a-shipped | `assets/cae.safetensors` | 0.950 / 0.790 | 0.960 / 0.650 |"),
@@ -1253,7 +1270,7 @@ mod tests {
             .chain(std::iter::once(("none-seed0".to_string(), None)))
             .collect();
         let loaded = [Loaded { campaign: &c, runs }];
-        let r = build(&loaded, &[], Path::new("results"), "cmd");
+        let r = build(&loaded, &[], &[], Path::new("results"), "cmd");
         // easy: 60.0 ± 4.303 * 0.1 / sqrt(3) = 24.8; No SL (box) is the same on every seed.
         let row = "| easy | ct | 3 | 60.0 ± 24.8 | 90.0 ± 0.0 | 12.3 ± 0.0 | 96 | 70 | 80.0 ± 0.0 | 25.0 ± 0.0 |";
         assert!(r.markdown.contains(row), "{}", r.markdown);
@@ -1288,7 +1305,7 @@ mod tests {
             ("rp-prefill-seed0".into(), Some(prefill)),
         ];
         let loaded = [Loaded { campaign: &c, runs }];
-        let md = build(&loaded, &[], Path::new("results"), "cmd").markdown;
+        let md = build(&loaded, &[], &[], Path::new("results"), "cmd").markdown;
         let at = |needle: &str| {
             md.find(needle)
                 .unwrap_or_else(|| panic!("{needle:?} missing:\n{md}"))

@@ -339,7 +339,8 @@ fn report(args: ReportArgs) -> anyhow::Result<()> {
         command += &format!(" --out {}", args.out.display());
     }
     let cae = campaign::report::load_cae(&args.results)?;
-    let report = campaign::report::build(&loaded, &cae, &args.results, &command);
+    let imitations = campaign::imitation::load(&args.results)?;
+    let report = campaign::report::build(&loaded, &cae, &imitations, &args.results, &command);
     let out_dir = args
         .out
         .parent()

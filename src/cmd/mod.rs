@@ -7,6 +7,7 @@ pub mod campaign;
 pub mod cluster;
 pub mod doctor;
 pub mod evaluate;
+pub mod imitate;
 pub mod learner;
 pub mod learner_bench;
 pub mod plot;
