@@ -115,12 +115,18 @@ pub fn export(c: &Campaign, run: &PlannedRun, results: &Path) -> Result<PathBuf,
     Ok(out)
 }
 
-/// The run's config with its machine-local folders made portable, and a header saying so.
-pub fn portable_config(c: &Campaign, run: &PlannedRun) -> String {
+/// The run's config with its machine-local folders made portable (what `config.toml` holds).
+fn portable(run: &PlannedRun) -> ExperimentConfig {
     let mut cfg = run.config.clone();
-    let local_runs = cfg.runs_dir.display().to_string();
     cfg.runs_dir = PathBuf::from("runs");
     cfg.replay.checkpoint_dir = Some(PathBuf::from(format!("runs/{}/replay", cfg.name)));
+    cfg
+}
+
+/// The run's config with its machine-local folders made portable, and a header saying so.
+pub fn portable_config(c: &Campaign, run: &PlannedRun) -> String {
+    let local_runs = run.config.runs_dir.display().to_string();
+    let cfg = portable(run);
     format!(
         "# The effective config of run {run} of campaign {camp} ({file}), as `hwr campaign run` ran\n\
          # it: {base} with the campaign's settings applied. Only two values differ from the run:\n\
@@ -131,6 +137,18 @@ pub fn portable_config(c: &Campaign, run: &PlannedRun) -> String {
         base = run.base_config.display(),
         toml = cfg.to_toml()
     )
+}
+
+/// The learner step of `run`'s committed results, if `results/<campaign>/<run>/` holds the run
+/// finished (a final evaluation at its last update) with the config the campaign gives it now.
+/// A run done this way needs no run folder: that folder may be gone (a new machine, a cleared
+/// cache) while its results are in the checkout.
+pub fn committed(c: &Campaign, run: &PlannedRun, results: &Path) -> Option<u64> {
+    let r = read(&run_results_dir(results, &c.name, &run.name)).ok()?;
+    (r.evaluation.is_final
+        && r.learner_step >= run.config.learner.total_updates
+        && r.config.to_toml() == portable(run).to_toml())
+    .then_some(r.learner_step)
 }
 
 /// Reads one committed run.
@@ -200,6 +218,36 @@ pub fn read(dir: &Path) -> Result<RunResult, CampaignError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The report campaign's committed `medium-ct` counts as done without a run folder; a run
+    /// with no results, or whose config the campaign has since changed, does not.
+    #[test]
+    fn committed_results_of_the_same_config_count_as_done() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let runs = tempfile::tempdir().unwrap();
+        let file = root.join("campaigns/report.toml");
+        let c = Campaign::load(&file, runs.path()).expect("the report campaign loads");
+        let results = root.join("results");
+        let ct = c.run("medium-ct").expect("medium-ct is a run");
+        assert_eq!(
+            committed(&c, ct, &results),
+            Some(ct.config.learner.total_updates)
+        );
+        let rp = c.run("medium-rp").expect("medium-rp is a run");
+        assert_eq!(committed(&c, rp, &results), None, "no results committed");
+
+        let text = std::fs::read_to_string(&file).unwrap();
+        let changed = text.replace("checkpoint_every = 20000", "checkpoint_every = 25000");
+        assert_ne!(changed, text);
+        let c2 = Campaign::from_toml(&changed, &file, runs.path()).unwrap();
+        let ct2 = c2.run("medium-ct").unwrap();
+        assert_eq!(
+            committed(&c2, ct2, &results),
+            None,
+            "another config is not done"
+        );
+        assert_eq!(committed(&c, ct, &runs.path().join("none")), None);
+    }
 
     /// A committed result from before `hwr::summary` keeps the actors in
     /// `cluster.actor_summaries`; today's keep them in `actors`. Both give the same outcomes.

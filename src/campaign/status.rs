@@ -1,5 +1,6 @@
 //! The state of every run of a campaign, read from its run folders: done (a final evaluation in
-//! `summary.json`), running (a live process holds its run lock), stopped (a run folder, not
+//! `summary.json`, or its results committed under `results/` with the same config, when the run
+//! folder is gone: [`committed`](super::results::committed)), running (a live process holds its run lock), stopped (a run folder, not
 //! done, not running), not started. With progress, measured rate and an ETA.
 //!
 //! Rates: a run with learner metrics uses the mean `updates_per_s` of its last few metric lines
@@ -56,6 +57,8 @@ pub struct RunStatus {
     pub checkpoint_step: Option<u64>,
     /// The process running it, if one is.
     pub runner_pid: Option<u32>,
+    /// Done by its committed results only: its run folder holds no finished run.
+    pub committed_only: bool,
 }
 
 /// The whole campaign's status.
@@ -108,9 +111,9 @@ fn learner_progress(dir: &Path) -> (Option<u64>, Option<f64>) {
     (step, rate)
 }
 
-/// Reads the status of every run.
-pub fn status(c: &Campaign) -> CampaignStatus {
-    let mut runs: Vec<RunStatus> = c.runs.iter().map(|r| one(c, r)).collect();
+/// Reads the status of every run; `results` is where finished runs are committed.
+pub fn status(c: &Campaign, results: &Path) -> CampaignStatus {
+    let mut runs: Vec<RunStatus> = c.runs.iter().map(|r| one(c, r, results)).collect();
     // Wall-clock rates of finished runs, for runs that have none of their own.
     let finished: Vec<(&PlannedRun, f64)> = c
         .runs
@@ -170,12 +173,17 @@ pub fn status(c: &Campaign) -> CampaignStatus {
     }
 }
 
-fn one(c: &Campaign, r: &PlannedRun) -> RunStatus {
+fn one(c: &Campaign, r: &PlannedRun, results: &Path) -> RunStatus {
     let dir = r.dir();
     let runner_pid = run_holder(c, &r.name);
     let attempts = Attempts::read(&c.attempts_path(&r.name));
     let (step, rate) = learner_progress(&dir);
-    let done = finished_step(&dir);
+    let in_folder = finished_step(&dir);
+    let committed = in_folder
+        .is_none()
+        .then(|| super::results::committed(c, r, results))
+        .flatten();
+    let done = in_folder.or(committed);
     let state = if done.is_some() {
         RunState::Done
     } else if runner_pid.is_some() {
@@ -202,6 +210,7 @@ fn one(c: &Campaign, r: &PlannedRun) -> RunStatus {
         last_ending: attempts.attempts.last().and_then(|a| a.ending.clone()),
         checkpoint_step,
         runner_pid,
+        committed_only: committed.is_some(),
         dir,
     }
 }
@@ -256,6 +265,8 @@ impl CampaignStatus {
                         .unwrap_or_default()
                 ),
                 _ => [
+                    r.committed_only
+                        .then(|| "results committed; no run folder".to_string()),
                     r.runner_pid.map(|p| format!("process {p}")),
                     r.rate_source
                         .as_deref()

@@ -8,8 +8,6 @@
 //! [`status`], [`report`] (markdown from `hwr::campaign::report`, figures via `cmd::plot`).
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, bail};
@@ -42,7 +40,8 @@ pub enum CampaignCommand {
 #[derive(Args, Debug)]
 #[command(after_long_help = "\
 Runs the campaign's runs one after another, each as a local cluster (`hwr cluster up`): a run
-that is done (summary.json with its final evaluation) is skipped; a stopped one is resumed from
+that is done (summary.json with its final evaluation, or its results already committed in
+results/<campaign>/<run>/ with the same config) is skipped; a stopped one is resumed from
 its newest learner checkpoint and the replay server's newest checkpoint (`hwr cluster up
 --resume`); others start fresh. Each finished run is exported to results/<campaign>/<run>/.
 
@@ -86,6 +85,10 @@ pub struct RunArgs {
 pub struct StatusArgs {
     /// The campaign file (campaigns/*.toml).
     pub file: PathBuf,
+    /// Where finished runs are committed: a run whose results are there, with the config the
+    /// campaign gives it, is done even without its run folder.
+    #[arg(long, value_name = "DIR", default_value = "results")]
+    pub results: PathBuf,
     /// Print one JSON object on stdout instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -133,41 +136,29 @@ fn now_unix() -> u64 {
         .map_or(0, |d| d.as_secs())
 }
 
-/// A flag that turns true on SIGTERM/Ctrl-C. Its listener lives on its own thread for the rest
-/// of the process, so a signal between two runs is not lost (each cluster also listens for the
-/// same signals while it runs, and stops its roles).
-fn stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
-    let flag = Arc::new(AtomicBool::new(false));
-    let f = flag.clone();
-    let (tx, rx) = std::sync::mpsc::channel::<Result<(), String>>();
-    std::thread::spawn(move || {
-        let rt = match tokio::runtime::Builder::new_current_thread()
+/// The campaign's stop, triggered by SIGTERM/Ctrl-C ([`transport::Shutdown::on_signals`]). Its
+/// listener runs on a one-thread runtime kept for the whole campaign, so a signal between two
+/// runs is not lost (each cluster also listens for the same signals while it runs, and stops its
+/// roles).
+struct CampaignStop {
+    shutdown: transport::Shutdown,
+    _listener: tokio::runtime::Runtime,
+}
+
+impl CampaignStop {
+    fn on_signals() -> anyhow::Result<Self> {
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
             .enable_all()
             .build()
-        {
-            Ok(rt) => rt,
-            Err(e) => {
-                let _ = tx.send(Err(e.to_string()));
-                return;
-            }
-        };
-        rt.block_on(async move {
-            match deploy::termination_signal() {
-                Ok(signal) => {
-                    let _ = tx.send(Ok(()));
-                    signal.await;
-                    f.store(true, Ordering::SeqCst);
-                }
-                Err(e) => {
-                    let _ = tx.send(Err(e.to_string()));
-                }
-            }
-        });
-    });
-    match rx.recv() {
-        Ok(Ok(())) => Ok(flag),
-        Ok(Err(e)) => bail!("installing signal handlers: {e}"),
-        Err(_) => bail!("installing signal handlers: the listener thread ended"),
+            .context("starting the signal listener")?;
+        let shutdown = rt
+            .block_on(async { transport::Shutdown::on_signals() })
+            .context("installing signal handlers")?;
+        Ok(Self {
+            shutdown,
+            _listener: rt,
+        })
     }
 }
 
@@ -218,11 +209,11 @@ fn run_campaign(args: RunArgs) -> anyhow::Result<()> {
 }
 
 fn run_all(c: &Campaign, args: &RunArgs) -> anyhow::Result<Ended> {
-    let stop = stop_flag()?;
+    let stop = CampaignStop::on_signals()?;
     let configs = c.dir.join(".configs");
     std::fs::create_dir_all(&configs).with_context(|| format!("creating {}", configs.display()))?;
     for run in c.chosen(&args.only)? {
-        if stop.load(Ordering::SeqCst) {
+        if stop.shutdown.is_triggered() {
             return Ok(Ended::Stopped { code: 130 });
         }
         let dir = run.dir();
@@ -242,6 +233,14 @@ fn run_all(c: &Campaign, args: &RunArgs) -> anyhow::Result<Ended> {
             } else {
                 eprintln!("run {}: done", run.name);
             }
+            continue;
+        }
+        if let Some(step) = campaign::results::committed(c, run, &args.results) {
+            eprintln!(
+                "run {}: done (its results, at step {step}, are in {}; its run folder is gone)",
+                run.name,
+                results_dir.display()
+            );
             continue;
         }
         let checkpoint = hwr::rundir::learner_checkpoint(&dir)?;
@@ -310,7 +309,7 @@ fn run_all(c: &Campaign, args: &RunArgs) -> anyhow::Result<Ended> {
 
 fn status(args: StatusArgs) -> anyhow::Result<()> {
     let c = load(&args.file)?;
-    let s = campaign::status::status(&c);
+    let s = campaign::status::status(&c, &args.results);
     if args.json {
         return crate::cmd::print_json(&s);
     }
