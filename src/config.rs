@@ -120,12 +120,14 @@ impl ExperimentConfig {
         self.learner.validate()?;
         self.actor.validate()?;
         self.eval.validate()?;
-        if self.ddpg.obs_dim != actor::OBS_DIM || self.ddpg.act_dim != actor::ACT_DIM {
+        let obs_dim = self.world.observation().dim();
+        if self.ddpg.obs_dim != obs_dim || self.ddpg.act_dim != actor::ACT_DIM {
             return Err(format!(
-                "ddpg.obs_dim/act_dim must be {}/{} (position 2 + goal 2 + latent {}, action 2)",
-                actor::OBS_DIM,
+                "ddpg.obs_dim/act_dim must be {obs_dim}/{} (position 2 + goal 2 + latent {} + \
+                 world.rays {}, action 2); set obs_dim = {obs_dim} in [ddpg] and in the replay table",
                 actor::ACT_DIM,
-                actor::LATENT_DIM
+                actor::LATENT_DIM,
+                self.world.rays
             ));
         }
         let table = self
@@ -210,6 +212,8 @@ mod tests {
                 "world.easy_test_goal_cap",
             ),
             ("[ddpg]\nobs_dim = 7", "obs_dim"),
+            ("[world]\nrays = 65", "world.rays must be at most 64"),
+            ("[world]\nrays = 8", "set obs_dim = 28"),
             ("typo_key = 1", "typo_key"),
         ];
         for (text, needle) in cases {
@@ -221,5 +225,16 @@ mod tests {
                 "{text:?} gave {err:?}, which does not name {needle:?}"
             );
         }
+    }
+
+    #[test]
+    fn rays_lengthen_the_observation_and_the_networks_and_table_follow() {
+        let table = "[[replay.tables]]\nname = \"transitions\"\nact_dim = 2\ncapacity = 100000\n";
+        let ok = format!("[world]\nrays = 8\n[ddpg]\nobs_dim = 28\n{table}obs_dim = 28\n");
+        let cfg = ExperimentConfig::from_toml(&ok, Path::new("rays.toml")).expect("valid");
+        assert_eq!(cfg.world.observation().dim(), 28);
+        let bad = format!("[world]\nrays = 8\n[ddpg]\nobs_dim = 28\n{table}obs_dim = 20\n");
+        let err = ExperimentConfig::from_toml(&bad, Path::new("rays.toml")).unwrap_err();
+        assert!(err.to_string().contains("obs_dim/act_dim 20/2"), "{err}");
     }
 }

@@ -247,6 +247,7 @@ async fn medium_ct_beats_the_untrained_policy() {
     let latents = actor::Latents::for_buffer(enc.clone(), test.bases()).unwrap();
     let (before, _) = actor::evaluate_level(
         &untrained,
+        cfg.world.observation(),
         &test,
         &latents,
         cfg.eval.episodes,

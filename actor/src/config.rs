@@ -18,6 +18,11 @@ pub struct WorldConfig {
     /// the report's evaluation did; 0 turns the cap off. Other levels and training episodes are
     /// never capped.
     pub easy_test_goal_cap: f64,
+    /// Range readings appended to the observation (`env::sense`): how far the robot can move
+    /// along this many evenly spaced headings before it would collide, up to 10 cells. 0 (the
+    /// default) is the report's observation: position, goal and the CAE latent. The networks'
+    /// `ddpg.obs_dim` and the replay table's `obs_dim` must be 20 + rays.
+    pub rays: usize,
 }
 
 impl Default for WorldConfig {
@@ -27,6 +32,7 @@ impl Default for WorldConfig {
             buffer_size: 100,
             buffer_seed: 0,
             easy_test_goal_cap: env::EASY_GOAL_CAP,
+            rays: 0,
         }
     }
 }
@@ -42,7 +48,19 @@ impl WorldConfig {
                 "world.easy_test_goal_cap must be 0 (no cap) or at least 1 cell, got {cap}"
             ));
         }
+        if self.rays > env::sense::MAX_RAYS {
+            return Err(format!(
+                "world.rays must be at most {}, got {}",
+                env::sense::MAX_RAYS,
+                self.rays
+            ));
+        }
         Ok(())
+    }
+
+    /// What the agent observes in this world.
+    pub fn observation(&self) -> crate::Observation {
+        crate::Observation::with_rays(self.rays)
     }
 
     /// The training buffer.

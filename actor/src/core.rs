@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{ActorConfig, RelabeledLatent};
 use crate::latent::Latents;
-use crate::{ACT_DIM, ActorError, LATENT_DIM, OBS_DIM};
+use crate::{ACT_DIM, ActorError, LATENT_DIM, Observation};
 
 /// The counter in [`ActorStats::skipped`] of relabeled episodes dropped by
 /// `actor.relabel_probability`.
@@ -66,6 +66,7 @@ pub struct ActorCore {
     envs: Vec<Env>,
     ws: Vec<usize>,
     recs: Vec<Recorder>,
+    observation: Observation,
     obs: Vec<f32>,
     /// Finished episodes not yet turned into transitions, with their buffer index.
     finished: Vec<(Episode, usize)>,
@@ -117,7 +118,8 @@ impl ActorCore {
             envs: all,
             ws,
             recs,
-            obs: vec![0.0; envs * OBS_DIM],
+            observation: Observation::REPORT,
+            obs: vec![0.0; envs * Observation::REPORT.dim()],
             finished: Vec::new(),
             relabeled_latent: RelabeledLatent::Relabeled,
             relabel_probability: 1.0,
@@ -148,6 +150,18 @@ impl ActorCore {
         Ok(core)
     }
 
+    /// Observes with `observation` from now on (the report's by default).
+    pub fn with_observation(mut self, observation: Observation) -> Self {
+        self.observation = observation;
+        self.obs = vec![0.0; self.envs.len() * observation.dim()];
+        self
+    }
+
+    /// What the policy observes and the transitions hold.
+    pub fn observation(&self) -> Observation {
+        self.observation
+    }
+
     /// Sends an [`EpisodeRecord`] of every finished episode to `tx` from now on. A closed
     /// receiver just stops the records.
     pub fn log_episodes(&mut self, tx: std::sync::mpsc::Sender<EpisodeRecord>) {
@@ -169,10 +183,11 @@ impl ActorCore {
         let k = self.envs.len();
         let actions: Vec<[f64; 2]> = match policy {
             Some(p) => {
+                let (o, d) = (self.observation, self.observation.dim());
+                o.check_policy(p.obs_dim()).map_err(ActorError::Config)?;
                 for (i, e) in self.envs.iter().enumerate() {
-                    let row = &mut self.obs[i * OBS_DIM..(i + 1) * OBS_DIM];
-                    row[..4].copy_from_slice(&e.obs_prefix());
-                    row[4..].copy_from_slice(self.latents.of(self.ws[i]));
+                    let row = &mut self.obs[i * d..(i + 1) * d];
+                    o.fill(row, &e.obs_prefix(), e.grid(), self.latents.of(self.ws[i]));
                 }
                 let out = p.act(&self.obs)?;
                 (0..k)
@@ -243,7 +258,7 @@ impl ActorCore {
         let grids: Vec<env::Grid> = made.iter().map(|e| e.grid).collect();
         let latents = self.latents.encode(&grids)?;
         for (ep, latent) in made.iter().zip(&latents) {
-            push_episode(out, ep, latent, true);
+            push_episode(out, self.observation, ep, latent, true);
             self.stats.hindsight_transitions += ep.len() as u64;
         }
         self.stats.prefilled += made.len() as u64;
@@ -268,14 +283,15 @@ impl ActorCore {
             if ep.is_success() {
                 self.stats.successes += 1;
             }
-            push_episode(out, ep, self.latents.of(*wi), false);
+            push_episode(out, self.observation, ep, self.latents.of(*wi), false);
             self.stats.real_transitions += ep.len() as u64;
             if self.strategy.method == env::Method::HerFuture {
                 // Goal-only, every episode, in the workspace as flown: its own latent.
                 if self.kept_by_probability() {
                     let copies = env::relabel::her_future(ep, self.strategy.her_k, &mut self.rng);
                     for t in &copies {
-                        push_transition(out, t, self.latents.of(*wi), true);
+                        let latent = self.latents.of(*wi);
+                        push_transition(out, self.observation, t, &ep.grid, latent, true);
                     }
                     self.stats.relabeled += 1;
                     self.stats.hindsight_transitions += copies.len() as u64;
@@ -326,7 +342,7 @@ impl ActorCore {
                     })?,
                 }
             };
-            push_episode(out, r, &latent, true);
+            push_episode(out, self.observation, r, &latent, true);
             self.stats.hindsight_transitions += r.len() as u64;
         }
         if let Some(tx) = &self.log {
@@ -348,43 +364,47 @@ impl ActorCore {
     }
 }
 
-/// Appends an episode's transitions with `latent` to `out`.
+/// Appends an episode's transitions, observed in its own grid with `latent`, to `out`.
 pub fn push_episode(
     out: &mut TransitionBatch,
+    observation: Observation,
     ep: &Episode,
     latent: &[f32; LATENT_DIM],
     hindsight: bool,
 ) {
     for t in ep.transitions() {
-        push_transition(out, &t, latent, hindsight);
+        push_transition(out, observation, &t, &ep.grid, latent, hindsight);
     }
 }
 
-/// Appends one transition with `latent` to `out`.
+/// Appends one transition, observed in `grid` with `latent`, to `out` (whose `obs_dim` is
+/// `observation.dim()`).
 pub fn push_transition(
     out: &mut TransitionBatch,
+    observation: Observation,
     t: &env::Transition,
+    grid: &env::Grid,
     latent: &[f32; LATENT_DIM],
     hindsight: bool,
 ) {
-    out.obs.extend_from_slice(&t.obs);
-    out.obs.extend_from_slice(latent);
+    debug_assert_eq!(out.obs_dim, observation.dim());
+    observation.push(&mut out.obs, &t.obs, grid, latent);
     out.action.extend_from_slice(&t.action);
     out.reward.push(t.reward);
-    out.next_obs.extend_from_slice(&t.next_obs);
-    out.next_obs.extend_from_slice(latent);
+    observation.push(&mut out.next_obs, &t.next_obs, grid, latent);
     out.terminal.push(if t.terminal { 1.0 } else { 0.0 });
     out.hindsight.push(hindsight);
 }
 
-/// An empty batch of this system's dimensions.
-pub fn empty_batch(rows: usize) -> TransitionBatch {
-    TransitionBatch::with_capacity(OBS_DIM, ACT_DIM, rows)
+/// An empty batch of `observation`'s rows and this system's actions.
+pub fn empty_batch(observation: Observation, rows: usize) -> TransitionBatch {
+    TransitionBatch::with_capacity(observation.dim(), ACT_DIM, rows)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::OBS_DIM;
 
     fn latents(buffer: &WorkspaceBuffer) -> Latents {
         let path =
@@ -412,7 +432,7 @@ mod tests {
             ..ActorConfig::default()
         };
         let mut core = ActorCore::from_config(&cfg, buffer, lat, seed).unwrap();
-        let mut out = empty_batch(0);
+        let mut out = empty_batch(core.observation(), 0);
         for _ in 0..steps {
             core.step(None).unwrap();
             core.drain(&mut out).unwrap();
@@ -454,6 +474,78 @@ mod tests {
             );
             assert_eq!(o[4..], n[4..]);
         }
+    }
+
+    /// With range readings, every stored row (real or relabeled, obs and next_obs) reads the
+    /// workspace of its own episode: a relabeled episode's rows read its relabeled grid.
+    #[test]
+    fn with_rays_every_row_reads_its_own_episodes_workspace() {
+        let buffer = WorkspaceBuffer::generate(env::Level::Medium, 10, 3);
+        let lat = latents(&buffer);
+        let cfg = ActorConfig {
+            envs: 4,
+            sigma: 0.1,
+            strategy: "rp".parse().unwrap(),
+            ..ActorConfig::default()
+        };
+        let o = Observation::with_rays(8);
+        let d = o.dim();
+        let mut core = ActorCore::from_config(&cfg, buffer, lat, 5)
+            .unwrap()
+            .with_observation(o);
+        let (tx, rx) = std::sync::mpsc::channel();
+        core.log_episodes(tx);
+        let mut new_grids = 0;
+        for _ in 0..200 {
+            core.step(None).unwrap();
+            let mut out = empty_batch(o, 0);
+            core.drain(&mut out).unwrap();
+            assert_eq!(out.obs_dim, d);
+            if !out.is_empty() {
+                out.validate().expect("a valid batch");
+            }
+            // Rows come in drain order: every original, then the relabeled copies.
+            let records: Vec<EpisodeRecord> = rx.try_iter().collect();
+            let originals = records.iter().map(|r| &r.original);
+            let copies = records.iter().filter_map(|r| r.relabeled.as_ref());
+            let grids: Vec<env::Grid> = originals
+                .chain(copies)
+                .flat_map(|e| std::iter::repeat_n(e.grid, e.len()))
+                .collect();
+            assert_eq!(grids.len(), out.len());
+            for (i, g) in grids.iter().enumerate() {
+                for rows in [&out.obs, &out.next_obs] {
+                    let row = &rows[i * d..(i + 1) * d];
+                    let mut want = [0f32; 8];
+                    let p = env::world::unscale_position([row[0], row[1]]);
+                    env::sense::ray_readings(g, p, &mut want);
+                    assert_eq!(&row[OBS_DIM..], &want[..], "row {i}");
+                }
+            }
+            new_grids += records
+                .iter()
+                .filter(|r| {
+                    r.relabeled
+                        .as_ref()
+                        .is_some_and(|e| e.grid != r.original.grid)
+                })
+                .count();
+        }
+        assert!(new_grids > 0, "rp built new workspaces");
+        // A policy for another observation is refused with a clear error.
+        let ddpg = model::Ddpg::new(
+            model::DdpgConfig {
+                obs_dim: OBS_DIM,
+                act_dim: ACT_DIM,
+                hidden: vec![8],
+                ..model::DdpgConfig::default()
+            },
+            model::Device::Cpu,
+        )
+        .unwrap();
+        let policy = ddpg.policy(model::Device::Cpu).unwrap();
+        let e = core.step(Some(&policy)).unwrap_err().to_string();
+        assert!(e.contains("takes 20") && e.contains("has 28"), "{e}");
     }
 
     #[test]

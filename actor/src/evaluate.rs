@@ -18,7 +18,7 @@ use tokio::sync::watch;
 use crate::config::{EvalConfig, WorldConfig};
 use crate::latent::{Latents, SharedEncoder};
 use crate::weights::watch_weights;
-use crate::{ACT_DIM, ActorError, LATENT_DIM, OBS_DIM};
+use crate::{ACT_DIM, ActorError, LATENT_DIM, Observation};
 
 /// Success split by one straight-line test. Fractions in [0, 1].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -192,6 +192,7 @@ impl Evaluation {
 /// row and the episodes with their straight-line verdicts.
 pub fn evaluate_level(
     policy: &Policy,
+    observation: Observation,
     test: &TestLevel,
     latents: &Latents,
     episodes: usize,
@@ -203,6 +204,9 @@ pub fn evaluate_level(
             "episodes and parallel must be at least 1".into(),
         ));
     }
+    observation
+        .check_policy(policy.obs_dim())
+        .map_err(ActorError::Config)?;
     let all = test.episodes(episodes, seed)?;
     let bases = &test.bases().workspaces;
     let own: Vec<usize> = (0..all.len())
@@ -214,7 +218,8 @@ pub fn evaluate_level(
         lat[i] = &encoded[k];
     }
     let mut done: Vec<Episode> = Vec::with_capacity(episodes);
-    let mut obs = vec![0f32; parallel * OBS_DIM];
+    let d = observation.dim();
+    let mut obs = vec![0f32; parallel * d];
     for (chunk, lat) in all.chunks(parallel).zip(lat.chunks(parallel)) {
         let mut envs: Vec<Env> = chunk
             .iter()
@@ -228,11 +233,10 @@ pub fn evaluate_level(
                 break;
             }
             for (row, &i) in active.iter().enumerate() {
-                let o = &mut obs[row * OBS_DIM..(row + 1) * OBS_DIM];
-                o[..4].copy_from_slice(&envs[i].obs_prefix());
-                o[4..].copy_from_slice(lat[i]);
+                let o = &mut obs[row * d..(row + 1) * d];
+                observation.fill(o, &envs[i].obs_prefix(), envs[i].grid(), lat[i]);
             }
-            let act = policy.act(&obs[..active.len() * OBS_DIM])?;
+            let act = policy.act(&obs[..active.len() * d])?;
             for (row, &i) in active.iter().enumerate() {
                 let a = [act[row * ACT_DIM] as f64, act[row * ACT_DIM + 1] as f64];
                 let a = if a[0] * a[0] + a[1] * a[1] < 1e-12 {
@@ -281,9 +285,10 @@ pub fn summarise(level: Level, episodes: &[EvaluatedEpisode]) -> LevelResult {
     }
 }
 
-/// The test levels evaluated, with the latents of their bases.
+/// The test levels evaluated, with the latents of their bases, and what the policy observes.
 pub struct TestSet {
     pub levels: Vec<(TestLevel, Latents)>,
+    pub observation: Observation,
 }
 
 impl TestSet {
@@ -300,7 +305,10 @@ impl TestSet {
                 Ok((t, lat))
             })
             .collect::<Result<Vec<_>, ActorError>>()?;
-        Ok(TestSet { levels })
+        Ok(TestSet {
+            levels,
+            observation: world.observation(),
+        })
     }
 
     /// Evaluates `policy` on every level.
@@ -313,7 +321,10 @@ impl TestSet {
     ) -> Result<Vec<LevelResult>, ActorError> {
         self.levels
             .iter()
-            .map(|(t, l)| evaluate_level(policy, t, l, episodes, parallel, seed).map(|r| r.0))
+            .map(|(t, l)| {
+                evaluate_level(policy, self.observation, t, l, episodes, parallel, seed)
+                    .map(|r| r.0)
+            })
             .collect()
     }
 }

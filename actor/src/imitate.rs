@@ -1,6 +1,7 @@
 //! How far the agent's observation can take it: behaviour cloning of the planner.
 //!
-//! The agent sees its position, the goal and the workspace's 16 CAE numbers. Whether that is
+//! The agent sees its position, the goal and the workspace's 16 CAE numbers (and, with
+//! `[world] rays`, range readings: [`Observation`]). Whether that is
 //! enough to fly detours (what issue "Beyond the report" asks of relabeling) is a question about
 //! the observation, not about RL. This answers it directly: the actor network is trained by
 //! supervised learning to imitate [`env::plan`] (the fewest-steps path under the world's rules),
@@ -27,7 +28,7 @@ use tch::{Device, Tensor};
 
 use crate::evaluate::{EvaluatedEpisode, LevelResult, summarise};
 use crate::latent::Latents;
-use crate::{ACT_DIM, ActorError, OBS_DIM};
+use crate::{ACT_DIM, ActorError, Observation};
 
 /// What one imitation run does.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -83,6 +84,10 @@ pub struct Round {
 pub struct ImitationReport {
     /// The experiment config it was run with.
     pub config: String,
+    /// The observation's range readings (`[world] rays`); 0, the report's observation, in
+    /// reports written before the field.
+    #[serde(default)]
+    pub rays: usize,
     pub options: ImitateOptions,
     pub rounds: Vec<Round>,
     /// Per test level: the planner and the cloned network on the same episodes.
@@ -103,23 +108,21 @@ fn expert_action(env: &Env) -> Option<[f64; 2]> {
     env::plan(env.grid(), env.position(), env.goal(), left).and_then(|p| p.first().copied())
 }
 
-fn observation(env: &Env, latent: &[f32]) -> [f32; OBS_DIM] {
-    let mut o = [0f32; OBS_DIM];
-    o[..4].copy_from_slice(&env.obs_prefix());
-    o[4..].copy_from_slice(latent);
-    o
-}
-
-/// Trains `ddpg`'s actor to imitate the planner on episodes of `train` (whose latents are
-/// `latents`); calls `progress` after each round. Returns the rounds.
+/// Trains `ddpg`'s actor, observing with `observation`, to imitate the planner on episodes of
+/// `train` (whose latents are `latents`); calls `progress` after each round. Returns the rounds.
 pub fn imitate(
     ddpg: &mut Ddpg,
+    observation: Observation,
     train: &WorkspaceBuffer,
     latents: &Latents,
     opts: &ImitateOptions,
     mut progress: impl FnMut(&Round),
 ) -> Result<Vec<Round>, ActorError> {
     opts.validate()?;
+    observation
+        .check_policy(ddpg.config().obs_dim)
+        .map_err(ActorError::Config)?;
+    let mut o = vec![0f32; observation.dim()];
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let (mut obs, mut act): (Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new());
     let mut rounds = Vec::new();
@@ -139,7 +142,7 @@ pub fn imitate(
                 None
             };
             loop {
-                let o = observation(&env, latent);
+                observation.fill(&mut o, &env.obs_prefix(), env.grid(), latent);
                 let expert = match &flown {
                     Some(p) => p.get(env.steps() as usize).copied(),
                     None if policy.is_none() => None,
@@ -201,6 +204,7 @@ fn train_steps(
     rng: &mut ChaCha8Rng,
 ) -> Result<f64, ActorError> {
     let n = act.len() / ACT_DIM;
+    let d = obs.len() / n.max(1);
     if n == 0 {
         return Err(ActorError::Config(
             "the planner labelled no state: no training data".into(),
@@ -208,7 +212,7 @@ fn train_steps(
     }
     let torch = |e: tch::TchError| ActorError::Model(e.into());
     let all_obs = Tensor::f_from_slice(obs)
-        .and_then(|t| t.f_reshape([n as i64, OBS_DIM as i64]))
+        .and_then(|t| t.f_reshape([n as i64, d as i64]))
         .map_err(torch)?;
     let all_act = Tensor::f_from_slice(act)
         .and_then(|t| t.f_reshape([n as i64, ACT_DIM as i64]))
@@ -276,6 +280,7 @@ mod tests {
     use env::Level;
 
     use super::*;
+    use crate::OBS_DIM;
     use crate::latent::SharedEncoder;
 
     fn encoder() -> SharedEncoder {
@@ -309,9 +314,14 @@ mod tests {
         let latents = Latents::for_buffer(encoder(), &train).expect("latents");
         let mut ddpg = small_ddpg();
         let mut seen = Vec::new();
-        let rounds = imitate(&mut ddpg, &train, &latents, &opts(), |r| {
-            seen.push(r.clone())
-        })
+        let rounds = imitate(
+            &mut ddpg,
+            Observation::REPORT,
+            &train,
+            &latents,
+            &opts(),
+            |r| seen.push(r.clone()),
+        )
         .expect("imitation runs");
         assert_eq!(rounds, seen, "progress sees every round");
         assert_eq!(rounds.len(), 2);
@@ -328,7 +338,8 @@ mod tests {
         let test = TestLevel::generate(Level::Empty, 10, 5, None);
         let lat = Latents::for_buffer(encoder(), test.bases()).expect("latents");
         let policy = ddpg.policy(Device::Cpu).expect("policy");
-        let (net, _) = crate::evaluate_level(&policy, &test, &lat, 50, 10, 2).expect("evaluates");
+        let (net, _) = crate::evaluate_level(&policy, Observation::REPORT, &test, &lat, 50, 10, 2)
+            .expect("evaluates");
         assert!(net.success >= 0.9, "network success {}", net.success);
         let (planner, eps) = expert_level(&test, 50, 2).expect("planner evaluates");
         assert_eq!(planner.success, 1.0);
@@ -365,9 +376,13 @@ mod tests {
             ),
             (ImitateOptions { lr: -1.0, ..opts() }, "learning rate"),
         ] {
-            let err = imitate(&mut ddpg, &train, &latents, &o, |_| {}).expect_err("refused");
+            let err = imitate(&mut ddpg, Observation::REPORT, &train, &latents, &o, |_| {})
+                .expect_err("refused");
             assert!(err.to_string().contains(msg), "{err}");
         }
+        let rays = Observation::with_rays(8);
+        let err = imitate(&mut ddpg, rays, &train, &latents, &opts(), |_| {}).expect_err("refused");
+        assert!(err.to_string().contains("takes 20"), "{err}");
         assert_eq!(ddpg.step(), 0, "nothing was trained");
     }
 

@@ -1,7 +1,10 @@
 //! The actor runtime and the evaluator.
 //!
 //! # Layout
-//! - [`config`]: [`WorldConfig`] (train level, buffers), [`ActorConfig`], [`EvalConfig`].
+//! - [`config`]: [`WorldConfig`] (train level, buffers, the observation's range readings),
+//!   [`ActorConfig`], [`EvalConfig`].
+//! - [`observation`]: [`Observation`], the one place an observation row is built (acting,
+//!   storing real and relabeled transitions, evaluating, imitating).
 //! - [`latent`]: [`Latents`], the CAE latent of each workspace, encoded in batches.
 //! - [`core`]: [`ActorCore`], synchronous: K environments, one batched policy forward per step,
 //!   exploration noise, relabeling of finished episodes, transitions into columnar batches.
@@ -26,6 +29,7 @@ pub mod core;
 pub mod evaluate;
 pub mod imitate;
 pub mod latent;
+pub mod observation;
 pub mod runtime;
 pub mod weights;
 
@@ -35,10 +39,12 @@ pub use evaluate::{
     EvaluatedEpisode, Evaluation, LevelResult, SlSplit, evaluate_level, run_evaluator,
 };
 pub use latent::{Encoder, Latents, SharedEncoder, load_encoder};
+pub use observation::Observation;
 pub use runtime::{ActorProgress, ActorRun, ActorSummary, run_actor, run_actor_core};
 pub use weights::watch_weights;
 
-/// Observation size: scaled position (2) + scaled goal (2) + CAE latent.
+/// The report's observation size: scaled position (2) + scaled goal (2) + CAE latent. With
+/// `[world] rays` the observation is longer: [`Observation::dim`].
 pub const OBS_DIM: usize = 4 + LATENT_DIM;
 /// Size of the CAE's workspace summary.
 pub const LATENT_DIM: usize = 16;

@@ -86,7 +86,8 @@ pub async fn run_actor(
     world.validate().map_err(ActorError::Config)?;
     let buffer = world.train_buffer();
     let latents = Latents::for_buffer(cae, &buffer)?;
-    let core = ActorCore::from_config(&cfg, buffer, latents, seed)?;
+    let core =
+        ActorCore::from_config(&cfg, buffer, latents, seed)?.with_observation(world.observation());
     run_actor_core(cfg, id, core, replay, learner, progress, shutdown).await
 }
 
@@ -208,7 +209,8 @@ fn core_loop(
     tch::set_num_threads(1);
     let mut policy: Option<Policy> = None;
     let mut version = 0;
-    let mut out = empty_batch(cfg.flush_transitions * 2);
+    let observation = core.observation();
+    let mut out = empty_batch(observation, cfg.flush_transitions * 2);
     loop {
         if *stop.borrow() {
             break;
@@ -240,7 +242,8 @@ fn core_loop(
             core.drain(&mut out)?;
         }
         if out.len() >= cfg.flush_transitions || (done && !out.is_empty()) {
-            let batch = std::mem::replace(&mut out, empty_batch(cfg.flush_transitions * 2));
+            let fresh = empty_batch(observation, cfg.flush_transitions * 2);
+            let batch = std::mem::replace(&mut out, fresh);
             if tx.blocking_send(batch).is_err() {
                 break;
             }

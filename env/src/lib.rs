@@ -25,6 +25,9 @@
 //! - [`relabel`]: [`Strategy`] (`none`, `ct`, `ct+zigzag-filter`, `rp`, `rp+zigzag-filter`, `sl`),
 //!   [`relabel()`]`(episode, strategy, rng) -> Result<Episode, `[`Skip`]`>`.
 //!
+//! - [`sense`]: range readings, [`sense::ray_readings`]`(grid, position, out)`: how far the robot
+//!   can move along evenly spaced headings before it would collide (capped at
+//!   [`sense::RAY_RANGE`]), the optional part of the observation (`[world] rays`).
 //! - [`plan`]: [`plan()`]`(grid, from, goal, max_steps)`, the fewest unit steps to the goal
 //!   under the world's rules (A* over real positions): the expert `hwr imitate` clones.
 //! - [`measure`]: measurements over many episodes: [`measure::level_stats`],
@@ -41,6 +44,7 @@ pub mod level;
 pub mod measure;
 pub mod plan;
 pub mod relabel;
+pub mod sense;
 pub mod world;
 
 pub use episode::{

@@ -113,6 +113,16 @@ pub fn scale_position(p: [f64; 2]) -> [f32; 2] {
     ]
 }
 
+/// The position a scaled one stands for: the inverse of [`scale_position`] (up to its rounding
+/// to f32).
+#[inline]
+pub fn unscale_position(s: [f32; 2]) -> [f64; 2] {
+    [
+        (s[0] as f64 + 1.0) * 31.0 / 2.0,
+        (s[1] as f64 + 1.0) * 31.0 / 2.0,
+    ]
+}
+
 /// What one step did.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Step {

@@ -54,6 +54,14 @@ pub fn load(results_root: &Path) -> Result<Vec<Imitation>, CampaignError> {
         .collect()
 }
 
+/// The observation in words: the report's, or with range readings.
+fn observation(rays: usize) -> String {
+    match rays {
+        0 => "report's (20)".to_string(),
+        n => format!("+{n} rays ({})", actor::Observation::with_rays(n).dim()),
+    }
+}
+
 fn pct(v: Option<f64>) -> String {
     v.map_or("–".into(), |v| format!("{:.1}", 100.0 * v))
 }
@@ -77,7 +85,8 @@ pub fn section(md: &mut String, imitations: &[Imitation], runs: &[&RunResult], r
     let _ = writeln!(md, "## What the observation supports: cloning a planner\n");
     let _ = writeln!(
         md,
-        "The agent sees its position, the goal and 16 CAE numbers. Whether that is enough to fly \
+        "The agent sees its position, the goal and 16 CAE numbers (the report's observation; \
+         `[world] rays` adds range readings). Whether that is enough to fly \
          detours is a question about the observation, not about RL, so `hwr imitate` asks it \
          directly: the config's actor network is trained by supervised learning to imitate a \
          planner that knows the world's rules (A* over unit steps, `env::plan`), with DAgger \
@@ -91,9 +100,9 @@ pub fn section(md: &mut String, imitations: &[Imitation], runs: &[&RunResult], r
     );
     let _ = writeln!(
         md,
-        "| run | config | level | episodes | total | SL (physical) | No SL (physical) | No SL (box) | best RL No SL (physical) |"
+        "| run | config | observation | level | episodes | total | SL (physical) | No SL (physical) | No SL (box) | best RL No SL (physical) |"
     );
-    let _ = writeln!(md, "|{}", " --- |".repeat(9));
+    let _ = writeln!(md, "|{}", " --- |".repeat(10));
     for im in imitations {
         for p in &im.report.levels {
             let (pl, net) = (&p.planner, &p.network);
@@ -102,9 +111,10 @@ pub fn section(md: &mut String, imitations: &[Imitation], runs: &[&RunResult], r
             });
             let _ = writeln!(
                 md,
-                "| {} | `{}` | {} | {} | {} / {} | {} / {} | {} / {} | {} / {} | {best} |",
+                "| {} | `{}` | {} | {} | {} | {} / {} | {} / {} | {} / {} | {} / {} | {best} |",
                 im.label,
                 im.report.config,
+                observation(im.report.rays),
                 pl.level.name(),
                 net.episodes,
                 pct(Some(pl.success)),
@@ -153,9 +163,10 @@ pub fn section(md: &mut String, imitations: &[Imitation], runs: &[&RunResult], r
             let _ = writeln!(
                 md,
                 "  - Medium episodes a straight line cannot solve (physical): the planner solves \
-                 {}%, the network that imitates it on the agent's observation {}%, the best RL \
+                 {}%, the network that imitates it on the {} observation {}%, the best RL \
                  run {}%. {}",
                 pct(Some(pl)),
+                observation(im.report.rays),
                 pct(Some(net)),
                 pct(rl),
                 if net >= 0.5 {
@@ -200,6 +211,7 @@ mod tests {
     fn report(network_no_sl: f64) -> ImitationReport {
         ImitationReport {
             config: "configs/paper/medium-ct.toml".into(),
+            rays: 0,
             options: ImitateOptions {
                 rounds: 2,
                 episodes_per_round: 300,
@@ -241,10 +253,10 @@ mod tests {
         let mut md = String::new();
         section(&mut md, &loaded, &[], dir.path());
         assert!(
-            md.contains("| paper-medium | `configs/paper/medium-ct.toml` | medium | 100 | 97.0 / 81.0 | 95.0 / 95.0 | 91.0 / 42.0 | 93.0 / 66.0 | – |"),
+            md.contains("| paper-medium | `configs/paper/medium-ct.toml` | report's (20) | medium | 100 | 97.0 / 81.0 | 95.0 / 95.0 | 91.0 / 42.0 | 93.0 / 66.0 | – |"),
             "{md}"
         );
-        assert!(md.contains("the planner solves 91.0%, the network that imitates it on the agent's observation 42.0%"), "{md}");
+        assert!(md.contains("the planner solves 91.0%, the network that imitates it on the report's (20) observation 42.0%"), "{md}");
         assert!(
             md.contains("its clone on this observation does not"),
             "{md}"
@@ -252,10 +264,19 @@ mod tests {
         let mut md = String::new();
         let high = vec![Imitation {
             label: "x".into(),
-            report: report(0.6),
+            report: ImitationReport {
+                rays: 16,
+                ..report(0.6)
+            },
         }];
         section(&mut md, &high, &[], dir.path());
         assert!(md.contains("The observation supports the 50% goal"), "{md}");
+        assert!(md.contains("| +16 rays (36) | medium |"), "{md}");
+        // A report written before the field reads as the report's observation.
+        let mut old = serde_json::to_value(report(0.42)).unwrap();
+        old.as_object_mut().unwrap().remove("rays");
+        let old: ImitationReport = serde_json::from_value(old).unwrap();
+        assert_eq!(old.rays, 0);
         let mut none = String::new();
         section(&mut none, &[], &[], dir.path());
         assert!(none.is_empty());

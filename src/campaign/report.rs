@@ -1077,6 +1077,37 @@ fn medium_claims(md: &mut String, runs: &[&RunResult]) {
             );
         }
     }
+    // 4b. Beyond the report (issue 15): detours a straight line cannot fly, over every
+    // relabeling of the campaign, ours included.
+    let beyond: [(&str, f64, fn(&actor::LevelResult) -> Option<f64>); 2] = [
+        ("No SL (physical)", 50.0, |l| {
+            physical_split(l).and_then(|s| s.no_sl)
+        }),
+        ("No SL (box)", 60.0, |l| box_split(l).no_sl),
+    ];
+    let order = medium_order(runs);
+    for (what, target, f) in beyond {
+        let best = order
+            .iter()
+            .filter_map(|s| mean_of(runs, s, Level::Medium, f).map(|v| (s.as_str(), v)))
+            .fold(None, |b: Option<(&str, f64)>, x| match b {
+                Some(b) if b.1 >= x.1 => Some(b),
+                _ => Some(x),
+            });
+        if let Some((s, v)) = best {
+            let _ = writeln!(
+                md,
+                "- Goal beyond the report: our best on medium {what} reaches {target:.0}%: ours \
+                 {:.1}% (`{s}`) — {}.",
+                100.0 * v,
+                if 100.0 * v >= target {
+                    "met"
+                } else {
+                    "not met"
+                }
+            );
+        }
+    }
     // 5. The zig-zag filter.
     for (base, zz) in [("ct", "ct+zigzag-filter"), ("rp", "rp+zigzag-filter")] {
         let diffs: Vec<String> = TABLE_LEVELS
@@ -1216,6 +1247,14 @@ mod tests {
         assert_eq!(r.figures[0].series.len(), 5);
         assert_eq!(r.figures[0].series[0].rgb, colour("none"));
         assert!(r.markdown.contains("Goal: our best on easy total"));
+        let beyond = r
+            .markdown
+            .lines()
+            .find(|l| {
+                l.starts_with("- Goal beyond the report: our best on medium No SL (physical)")
+            })
+            .expect("the physical No-SL goal");
+        assert!(beyond.ends_with("— not met."), "{beyond}");
     }
 
     #[test]

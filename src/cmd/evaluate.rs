@@ -244,6 +244,7 @@ fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
     tracing::info!(source = %ckpt.display(), step = meta.learner_step, %level, episodes, "evaluating");
     let (result, eps) = actor::evaluate_level(
         &policy,
+        cfg.world.observation(),
         &test,
         &latents,
         episodes,

@@ -89,7 +89,8 @@ pub fn run(args: ImitateArgs) -> anyhow::Result<()> {
     let train = cfg.world.train_buffer();
     let latents = actor::Latents::for_buffer(encoder.clone(), &train)?;
     let mut ddpg = model::Ddpg::new(cfg.ddpg.clone(), model::Device::Cpu)?;
-    let rounds = actor::imitate::imitate(&mut ddpg, &train, &latents, &opts, |r| {
+    let observation = cfg.world.observation();
+    let rounds = actor::imitate::imitate(&mut ddpg, observation, &train, &latents, &opts, |r| {
         tracing::info!(
             round = r.round,
             by = %r.rolled_out_by,
@@ -110,6 +111,7 @@ pub fn run(args: ImitateArgs) -> anyhow::Result<()> {
         let (planner, _) = actor::imitate::expert_level(&test, episodes, cfg.eval.seed)?;
         let (network, _) = actor::evaluate_level(
             &policy,
+            observation,
             &test,
             &lat,
             episodes,
@@ -120,6 +122,7 @@ pub fn run(args: ImitateArgs) -> anyhow::Result<()> {
     }
     let report = actor::imitate::ImitationReport {
         config: args.config.display().to_string(),
+        rays: cfg.world.rays,
         options: opts,
         rounds,
         levels: pairs,
