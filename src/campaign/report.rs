@@ -1077,34 +1077,43 @@ fn medium_claims(md: &mut String, runs: &[&RunResult]) {
             );
         }
     }
-    // 4b. Beyond the report (issue 15): detours a straight line cannot fly, over every
-    // relabeling of the campaign, ours included.
-    let beyond: [(&str, f64, fn(&actor::LevelResult) -> Option<f64>); 2] = [
-        ("No SL (physical)", 50.0, |l| {
+    // 4b. Beyond the report (issue 15): the same totals over every relabeling of the campaign,
+    // ours included, and detours a straight line cannot fly.
+    type Of = fn(&actor::LevelResult) -> Option<f64>;
+    let beyond: [(Level, &str, f64, Of); 5] = [
+        (Level::Easy, "total", 96.0, |l| Some(l.success)),
+        (Level::Medium, "total", 70.0, |l| Some(l.success)),
+        (Level::Hard, "total", 40.0, |l| Some(l.success)),
+        (Level::Medium, "No SL (physical)", 50.0, |l| {
             physical_split(l).and_then(|s| s.no_sl)
         }),
-        ("No SL (box)", 60.0, |l| box_split(l).no_sl),
+        (Level::Medium, "No SL (box)", 60.0, |l| box_split(l).no_sl),
     ];
     let order = medium_order(runs);
-    for (what, target, f) in beyond {
+    for (lv, what, target, f) in beyond {
         let best = order
             .iter()
-            .filter_map(|s| mean_of(runs, s, Level::Medium, f).map(|v| (s.as_str(), v)))
+            .filter_map(|s| mean_of(runs, s, lv, f).map(|v| (s.as_str(), v)))
             .fold(None, |b: Option<(&str, f64)>, x| match b {
                 Some(b) if b.1 >= x.1 => Some(b),
                 _ => Some(x),
             });
         if let Some((s, v)) = best {
+            let (claim, met) = if what == "total" {
+                (
+                    format!("beats the report's best ({target:.0}%)"),
+                    100.0 * v > target,
+                )
+            } else {
+                (format!("reaches {target:.0}%"), 100.0 * v >= target)
+            };
             let _ = writeln!(
                 md,
-                "- Goal beyond the report: our best on medium {what} reaches {target:.0}%: ours \
-                 {:.1}% (`{s}`) — {}.",
+                "- Goal beyond the report: our best relabeling (ours included) on {} {what} \
+                 {claim}: ours {:.1}% (`{s}`) — {}.",
+                lv.name(),
                 100.0 * v,
-                if 100.0 * v >= target {
-                    "met"
-                } else {
-                    "not met"
-                }
+                if met { "met" } else { "not met" }
             );
         }
     }
@@ -1251,7 +1260,10 @@ mod tests {
             .markdown
             .lines()
             .find(|l| {
-                l.starts_with("- Goal beyond the report: our best on medium No SL (physical)")
+                l.starts_with(
+                    "- Goal beyond the report: our best relabeling (ours included) on medium No \
+                     SL (physical)",
+                )
             })
             .expect("the physical No-SL goal");
         assert!(beyond.ends_with("— not met."), "{beyond}");

@@ -187,7 +187,12 @@ fn run_campaign(args: RunArgs) -> anyhow::Result<()> {
                 })
                 .collect();
             if elsewhere.is_empty() {
-                eprintln!("campaign {}: every run is done", c.name);
+                let which = if args.only.is_empty() {
+                    "every run"
+                } else {
+                    "every run asked for with --only"
+                };
+                eprintln!("campaign {}: {which} is done", c.name);
             } else {
                 eprintln!(
                     "campaign {}: nothing left for this process; still running elsewhere: {}",
