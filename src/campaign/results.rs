@@ -139,16 +139,16 @@ pub fn portable_config(c: &Campaign, run: &PlannedRun) -> String {
     )
 }
 
-/// The learner step of `run`'s committed results, if `results/<campaign>/<run>/` holds the run
-/// finished (a final evaluation at its last update) with the config the campaign gives it now.
-/// A run done this way needs no run folder: that folder may be gone (a new machine, a cleared
-/// cache) while its results are in the checkout.
-pub fn committed(c: &Campaign, run: &PlannedRun, results: &Path) -> Option<u64> {
+/// `run`'s committed results, if `results/<campaign>/<run>/` holds the run finished (a final
+/// evaluation at its last update) with the config the campaign gives it now. A run done this way
+/// needs no run folder: that folder may be gone (a new machine, a cleared cache) while its
+/// results are in the checkout.
+pub fn committed(c: &Campaign, run: &PlannedRun, results: &Path) -> Option<RunResult> {
     let r = read(&run_results_dir(results, &c.name, &run.name)).ok()?;
     (r.evaluation.is_final
         && r.learner_step >= run.config.learner.total_updates
         && r.config.to_toml() == portable(run).to_toml())
-    .then_some(r.learner_step)
+    .then_some(r)
 }
 
 /// Reads one committed run.
@@ -229,24 +229,30 @@ mod tests {
         let c = Campaign::load(&file, runs.path()).expect("the report campaign loads");
         let results = root.join("results");
         let ct = c.run("medium-ct").expect("medium-ct is a run");
-        assert_eq!(
-            committed(&c, ct, &results),
-            Some(ct.config.learner.total_updates)
-        );
+        let done = committed(&c, ct, &results).expect("medium-ct is committed");
+        assert_eq!(done.learner_step, ct.config.learner.total_updates);
+        // The status reads it as done, with the committed wall time, and no run folder.
+        let s = crate::campaign::status::status(&c, &results);
+        let row = s.runs.iter().find(|r| r.name == "medium-ct").unwrap();
+        assert_eq!(row.state, crate::campaign::status::RunState::Done);
+        assert!(row.committed_only && row.wall_s == done.campaign.wall_s && row.wall_s > 0.0);
+        assert!(s.table().contains("results committed; no run folder"));
         let rp = c.run("medium-rp").expect("medium-rp is a run");
-        assert_eq!(committed(&c, rp, &results), None, "no results committed");
+        assert!(
+            committed(&c, rp, &results).is_none(),
+            "no results committed"
+        );
 
         let text = std::fs::read_to_string(&file).unwrap();
         let changed = text.replace("checkpoint_every = 20000", "checkpoint_every = 25000");
         assert_ne!(changed, text);
         let c2 = Campaign::from_toml(&changed, &file, runs.path()).unwrap();
         let ct2 = c2.run("medium-ct").unwrap();
-        assert_eq!(
-            committed(&c2, ct2, &results),
-            None,
+        assert!(
+            committed(&c2, ct2, &results).is_none(),
             "another config is not done"
         );
-        assert_eq!(committed(&c, ct, &runs.path().join("none")), None);
+        assert!(committed(&c, ct, &runs.path().join("none")).is_none());
     }
 
     /// A committed result from before `hwr::summary` keeps the actors in

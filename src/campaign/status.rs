@@ -183,7 +183,7 @@ fn one(c: &Campaign, r: &PlannedRun, results: &Path) -> RunStatus {
         .is_none()
         .then(|| super::results::committed(c, r, results))
         .flatten();
-    let done = in_folder.or(committed);
+    let done = in_folder.or(committed.as_ref().map(|c| c.learner_step));
     let state = if done.is_some() {
         RunState::Done
     } else if runner_pid.is_some() {
@@ -205,8 +205,13 @@ fn one(c: &Campaign, r: &PlannedRun, results: &Path) -> RunStatus {
         rate_source: rate.map(|_| "this run".to_string()),
         updates_per_s: rate,
         eta_s: None,
-        wall_s: attempts.wall_s(),
-        attempts: attempts.attempts.len(),
+        // A committed-only run's wall time and attempts are in its committed summary.
+        wall_s: committed
+            .as_ref()
+            .map_or_else(|| attempts.wall_s(), |c| c.campaign.wall_s),
+        attempts: committed
+            .as_ref()
+            .map_or(attempts.attempts.len(), |c| c.campaign.attempts),
         last_ending: attempts.attempts.last().and_then(|a| a.ending.clone()),
         checkpoint_step,
         runner_pid,

@@ -240,7 +240,8 @@ fn run_all(c: &Campaign, args: &RunArgs) -> anyhow::Result<Ended> {
             }
             continue;
         }
-        if let Some(step) = campaign::results::committed(c, run, &args.results) {
+        if let Some(done) = campaign::results::committed(c, run, &args.results) {
+            let step = done.learner_step;
             eprintln!(
                 "run {}: done (its results, at step {step}, are in {}; its run folder is gone)",
                 run.name,
