@@ -277,6 +277,7 @@ pub fn build(
         campaign_section(&mut md, &mut figures, l, command);
     }
     cae_section(&mut md, cae, results_root);
+    pictures_section(&mut md);
     let runs: Vec<&RunResult> = loaded
         .iter()
         .flat_map(|l| l.runs.iter().filter_map(|(_, r)| r.as_ref()))
@@ -291,6 +292,63 @@ pub fn build(
 
 /// The folder of `results/` that holds `hwr cae eval --json` outputs, one file per CAE.
 pub const CAE_DIR: &str = "cae";
+
+/// Our relabelings' pictures (`docs/img/`, beside `docs/results.md`), each with the commands that
+/// drew it: (strategy, file, what it shows, commands).
+pub const PICTURES: [(&str, &str, &str, &str); 4] = [
+    (
+        "rp+block",
+        "img/rp-block.png",
+        "a random-policy episode, relabeled: the small obstacle right of the start stands on the \
+         straight line to the goal, and the path is clear of it",
+        "hwr relabel --strategy rp+block --level medium --policy random --count 2000 --seed 1 \
+         --out F; hwr render --episodes F --index 54 --out P",
+    ),
+    (
+        "bend",
+        "img/bend.png",
+        "a straight-policy collision, relabeled: the middle of the path is an arc",
+        "hwr relabel --strategy bend --level medium --policy straight --count 2000 --seed 1 \
+         --out F; hwr render --episodes F --index 126 --out P",
+    ),
+    (
+        "bend+block",
+        "img/bend-block.png",
+        "the same collision: the arc, and a 2x2 obstacle on the straight line inside it",
+        "hwr relabel --strategy bend+block --level medium --policy straight --count 2000 --seed \
+         1 --out F; hwr render --episodes F --index 126 --out P",
+    ),
+    (
+        "prefill",
+        "img/prefill.png",
+        "a synthetic pre-fill episode: an arc in the empty workspace, whose obstacle's lower bar \
+         crosses the straight line right after the start",
+        "hwr episodes --synthetic --count 1000 --seed 1 --out F; hwr render --episodes F --index \
+         0 --out P",
+    ),
+];
+
+/// The pictures of our relabelings, with their commands (the strategies themselves and their
+/// counts: `docs/detours.md`).
+fn pictures_section(md: &mut String) {
+    let _ = writeln!(
+        md,
+        "## Our relabelings, drawn
+"
+    );
+    let _ = writeln!(
+        md,
+        "What each of our strategies builds from a failed episode (`docs/detours.md` describes \
+         them and how often each does what it is for). Each picture was drawn by the commands \
+         under it.\n"
+    );
+    for (strategy, file, what, commands) in PICTURES {
+        let _ = writeln!(
+            md,
+            "- `{strategy}`: {what}.\n\n  ![{strategy}]({file})\n\n  `{commands}`\n"
+        );
+    }
+}
 /// The shipped CAE, the reference the others are compared with.
 const SHIPPED_CAE: &str = "assets/cae.safetensors";
 
@@ -1267,6 +1325,18 @@ mod tests {
             })
             .expect("the physical No-SL goal");
         assert!(beyond.ends_with("— not met."), "{beyond}");
+    }
+
+    /// The pictures the report links to are committed beside `docs/results.md`.
+    #[test]
+    fn every_picture_the_report_shows_is_committed() {
+        let docs = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs");
+        let mut md = String::new();
+        pictures_section(&mut md);
+        for (strategy, file, _, _) in PICTURES {
+            assert!(docs.join(file).is_file(), "{file} is missing");
+            assert!(md.contains(&format!("![{strategy}]({file})")), "{md}");
+        }
     }
 
     #[test]
