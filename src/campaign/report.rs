@@ -820,6 +820,25 @@ fn mean_total(runs: &[&RunResult], strategy: &str, level: Level) -> Option<MeanC
     )
 }
 
+/// A per-level figure of an evaluation (total success, a split's No-SL success, ...).
+type Of = fn(&actor::LevelResult) -> Option<f64>;
+
+/// The relabeling among `strategies` whose seeds' mean of `f` on `level` is highest (the first
+/// on a tie), with that mean.
+fn best_of<'a>(
+    runs: &[&RunResult],
+    strategies: impl Iterator<Item = &'a str>,
+    level: Level,
+    f: Of,
+) -> Option<(&'a str, f64)> {
+    strategies
+        .filter_map(|s| mean_of(runs, s, level, f).map(|v| (s, v)))
+        .fold(None, |b, x| match b {
+            Some(b) if b.1 >= x.1 => Some(b),
+            _ => Some(x),
+        })
+}
+
 fn mean_of(
     runs: &[&RunResult],
     strategy: &str,
@@ -1110,21 +1129,12 @@ fn medium_claims(md: &mut String, runs: &[&RunResult]) {
         (Level::Medium, 31.0, "No SL (box)"),
     ];
     for (lv, target, what) in goals {
-        let best = MEDIUM_STRATEGIES
-            .iter()
-            .filter_map(|s| {
-                let v = if what == "total" {
-                    mean(s, lv).map(|m| m.mean)
-                } else {
-                    mean_of(runs, s, lv, |l| box_split(l).no_sl)
-                };
-                v.map(|v| (*s, v))
-            })
-            .fold(None, |b: Option<(&str, f64)>, x| match b {
-                Some(b) if b.1 >= x.1 => Some(b),
-                _ => Some(x),
-            });
-        if let Some((s, v)) = best {
+        let f: Of = if what == "total" {
+            |l| Some(l.success)
+        } else {
+            |l| box_split(l).no_sl
+        };
+        if let Some((s, v)) = best_of(runs, MEDIUM_STRATEGIES.iter().copied(), lv, f) {
             let _ = writeln!(
                 md,
                 "- Goal: our best on {} {what} beats the report's best ({target:.0}%): ours {:.1}% \
@@ -1137,7 +1147,6 @@ fn medium_claims(md: &mut String, runs: &[&RunResult]) {
     }
     // 4b. Beyond the report (issue 15): the same totals over every relabeling of the campaign,
     // ours included, and detours a straight line cannot fly.
-    type Of = fn(&actor::LevelResult) -> Option<f64>;
     let beyond: [(Level, &str, f64, Of); 5] = [
         (Level::Easy, "total", 96.0, |l| Some(l.success)),
         (Level::Medium, "total", 70.0, |l| Some(l.success)),
@@ -1149,14 +1158,7 @@ fn medium_claims(md: &mut String, runs: &[&RunResult]) {
     ];
     let order = medium_order(runs);
     for (lv, what, target, f) in beyond {
-        let best = order
-            .iter()
-            .filter_map(|s| mean_of(runs, s, lv, f).map(|v| (s.as_str(), v)))
-            .fold(None, |b: Option<(&str, f64)>, x| match b {
-                Some(b) if b.1 >= x.1 => Some(b),
-                _ => Some(x),
-            });
-        if let Some((s, v)) = best {
+        if let Some((s, v)) = best_of(runs, order.iter().map(String::as_str), lv, f) {
             let (claim, met) = if what == "total" {
                 (
                     format!("beats the report's best ({target:.0}%)"),
