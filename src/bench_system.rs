@@ -12,6 +12,8 @@
 //!   the CPU groups of the table: [`role_group`] (cluster processes), [`thread_group`] (threads
 //!   of the in-process system).
 //! - [`LearnerBenchFigure`]: the learner bench's figure, read from `hwr bench learner --json`.
+//! - [`cluster_window`], [`in_process_window`] (`bench_system/systems.rs`): the two systems,
+//!   started, measured with [`measure`] and stopped.
 //!
 //! Nothing here changes the system: the rate limiter, batch and networks are the config's.
 
@@ -23,6 +25,9 @@ use serde::Serialize;
 
 use crate::peer::PeerReport;
 use crate::tuning::RolePlan;
+
+mod systems;
+pub use systems::{cluster_window, in_process_window};
 
 /// What a running system shows at one moment.
 #[derive(Clone, Debug, Default)]

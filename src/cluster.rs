@@ -1,7 +1,7 @@
-//! The local cluster's plan and its accounts, behind `hwr cluster up` (`src/cmd/cluster.rs` runs
-//! the plan under `deploy::Supervisor`, watches it and prints).
+//! The local cluster behind `hwr cluster up` (`src/cmd/cluster.rs` parses its flags and prints).
 //!
 //! Layout:
+//! - [`up()`] (`cluster/up.rs`): one run, start to end, under `deploy::Supervisor`;
 //! - [`Ports`]: the free loopback ports of one run;
 //! - [`Plan`] → [`Plan::stages`]: the role specs in three stages (replay-server; learner;
 //!   evaluator + actors), each with its flags, environment (`hwr::tuning`), restart policy and
@@ -28,6 +28,9 @@ use replay_client::ReplayClient;
 use crate::config::ExperimentConfig;
 use crate::files::read_json;
 use crate::summary::{ClusterSection, RoleSummary, RunTotals};
+
+mod up;
+pub use up::{Ended, Observer, UpOptions, up};
 
 /// The kinds of role, as `--role-restarts` names them.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

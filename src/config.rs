@@ -84,6 +84,19 @@ impl ExperimentConfig {
         Self::from_toml(&text, path)
     }
 
+    /// Loads the experiment's CAE (`[cae] weights`) on the CPU, shared by the tasks of a process.
+    pub fn load_encoder(&self) -> anyhow::Result<actor::SharedEncoder> {
+        use anyhow::Context;
+        let weights = &self.cae.weights;
+        actor::load_encoder(weights).with_context(|| {
+            format!(
+                "loading the CAE from {} (the config's [cae] weights; make one with `hwr cae train --out {}`)",
+                weights.display(),
+                weights.display()
+            )
+        })
+    }
+
     /// Parses and validates TOML text; `origin` names it in errors.
     pub fn from_toml(text: &str, origin: &Path) -> Result<Self, ConfigError> {
         let cfg: ExperimentConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {

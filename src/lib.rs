@@ -6,8 +6,8 @@
 //!   settings struct of the crate that uses it.
 //! - [`campaign`]: campaign files (`campaigns/*.toml`), run status with ETAs, committed results
 //!   (`results/`) and the generated report (`docs/results.md`).
-//! - [`cluster`]: the local cluster's plan (the role specs `hwr cluster up` supervises) and
-//!   its accounts for `summary.json`.
+//! - [`cluster`]: the local cluster: its plan (the role specs `hwr cluster up` supervises), one
+//!   run of it under the supervisor ([`cluster::up`]) and its accounts for `summary.json`.
 //! - [`rundir`]: a run folder's checkpoints and what resuming a stopped run in it means.
 //! - [`system`]: [`system::train`], replay-server, learner, actors and evaluator as tasks of one
 //!   process, speaking gRPC over in-memory connections; the run folder and `summary.json`.
@@ -31,3 +31,12 @@ pub mod system;
 pub mod tuning;
 
 pub use config::ExperimentConfig;
+
+/// The multi-threaded tokio runtime every `hwr` command and role runs on.
+pub fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    use anyhow::Context;
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")
+}

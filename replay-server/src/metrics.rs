@@ -32,6 +32,16 @@ pub fn render(tables: &[TableInfo], uptime: Duration) -> String {
             .map(|t| (format!("table=\"{}\"", t.name), f(t)))
             .collect()
     };
+    // Two rows per table, told apart by one more label (`kind`, `op`).
+    type Value<'a> = &'a dyn Fn(&TableInfo) -> f64;
+    let split = |label: &str, (a, fa): (&str, Value), (b, fb): (&str, Value)| {
+        let mut rows = Vec::with_capacity(2 * tables.len());
+        for t in tables {
+            rows.push((format!("table=\"{}\",{label}=\"{a}\"", t.name), fa(t)));
+            rows.push((format!("table=\"{}\",{label}=\"{b}\"", t.name), fb(t)));
+        }
+        rows
+    };
     family(
         "hwr_replay_size",
         "gauge",
@@ -44,22 +54,15 @@ pub fn render(tables: &[TableInfo], uptime: Duration) -> String {
         "Transitions the table can hold.",
         per(&|t| t.capacity as f64),
     );
-    let mut inserted = Vec::new();
-    for t in tables {
-        inserted.push((
-            format!("table=\"{}\",kind=\"real\"", t.name),
-            t.inserted_real as f64,
-        ));
-        inserted.push((
-            format!("table=\"{}\",kind=\"hindsight\"", t.name),
-            t.inserted_hindsight as f64,
-        ));
-    }
     family(
         "hwr_replay_inserted_total",
         "counter",
         "Transitions inserted, by kind (real environment steps or hindsight-relabeled).",
-        inserted,
+        split(
+            "kind",
+            ("real", &|t| t.inserted_real as f64),
+            ("hindsight", &|t| t.inserted_hindsight as f64),
+        ),
     );
     family(
         "hwr_replay_sampled_total",
@@ -73,22 +76,15 @@ pub fn render(tables: &[TableInfo], uptime: Duration) -> String {
         "Transitions evicted (FIFO).",
         per(&|t| t.evicted as f64),
     );
-    let mut blocked = Vec::new();
-    for t in tables {
-        blocked.push((
-            format!("table=\"{}\",op=\"insert\"", t.name),
-            t.insert_blocked_seconds,
-        ));
-        blocked.push((
-            format!("table=\"{}\",op=\"sample\"", t.name),
-            t.sample_blocked_seconds,
-        ));
-    }
     family(
         "hwr_replay_blocked_seconds_total",
         "counter",
         "Time calls spent waiting on the rate limiter (summed over calls).",
-        blocked,
+        split(
+            "op",
+            ("insert", &|t| t.insert_blocked_seconds),
+            ("sample", &|t| t.sample_blocked_seconds),
+        ),
     );
     family(
         "hwr_replay_rate_limiter_diff",
@@ -96,23 +92,15 @@ pub fn render(tables: &[TableInfo], uptime: Duration) -> String {
         "real_inserted * samples_per_insert - sampled.",
         per(&|t| t.rate_limiter.diff),
     );
-    let mut waiting = Vec::new();
-    for t in tables {
-        let l = &t.rate_limiter;
-        waiting.push((
-            format!("table=\"{}\",op=\"insert\"", t.name),
-            l.inserts_waiting as f64,
-        ));
-        waiting.push((
-            format!("table=\"{}\",op=\"sample\"", t.name),
-            l.samples_waiting as f64,
-        ));
-    }
     family(
         "hwr_replay_waiting",
         "gauge",
         "Calls waiting on the rate limiter now.",
-        waiting,
+        split(
+            "op",
+            ("insert", &|t| t.rate_limiter.inserts_waiting as f64),
+            ("sample", &|t| t.rate_limiter.samples_waiting as f64),
+        ),
     );
     family(
         "hwr_replay_duplicates_total",

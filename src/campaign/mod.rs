@@ -6,6 +6,7 @@
 //!   their seeds, each with its effective [`ExperimentConfig`]), [`runs_root`] (where run folders
 //!   live: `$HWR_RUNS`, else `~/.cache/hwr/runs`), the per-run locks that let several
 //!   `hwr campaign run` processes share one campaign's runs.
+//! - [`runner`]: `hwr campaign run`'s loop over the runs, each a local cluster.
 //! - [`status`]: what state each run is in (done, running, stopped, not started) with ETAs.
 //! - [`results`]: what `results/<campaign>/<run>/` holds and how it is exported from a run
 //!   folder (summary, curve, config, final policy weights; never checkpoints or logs).
@@ -43,6 +44,7 @@ pub mod heartbeat;
 pub mod imitation;
 pub mod report;
 pub mod results;
+pub mod runner;
 pub mod stats;
 pub mod status;
 

@@ -13,8 +13,7 @@ use replay_server::config::parse_duration;
 use tokio::sync::watch;
 
 use crate::cmd::roles::{
-    HealthFlag, PeerFlags, ProbePort, ReplayFlag, load_encoder, runtime, stop_on_signal,
-    unless_stopped,
+    HealthFlag, PeerFlags, ProbePort, ReplayFlag, stop_on_signal, unless_stopped,
 };
 
 /// Flags of `hwr actor`.
@@ -100,8 +99,8 @@ pub fn run_actor(args: ActorArgs) -> anyhow::Result<()> {
         (None, None) => os_seed(),
     };
     let sec = args.peers.security()?;
-    let encoder = load_encoder(&cfg)?;
-    runtime()?.block_on(async move {
+    let encoder = cfg.load_encoder()?;
+    hwr::runtime()?.block_on(async move {
         let stop = stop_on_signal()?;
         let probe = ProbePort::start(args.health.addr.as_deref(), stop.clone()).await?;
         let peers = async {

@@ -26,7 +26,7 @@ pub enum BenchCommand {
     /// streamed sampling of batches of 256, and RSS at 1M stored transitions. `--json` prints
     /// {"insert_per_s": …, "insert_per_s_no_wal": …, "wal_bytes_per_transition": …,
     /// "sample_per_s": …, "rss_mb_at_1m": …} beside Reverb's figures.
-    Replay(crate::cmd::replay::BenchReplayArgs),
+    Replay(crate::cmd::replay_bench::BenchReplayArgs),
     /// The whole system as a user runs it (local cluster, or in process with --in-process) for
     /// a fixed window after the warm-up: updates/s, env steps/s, the time 800k updates take,
     /// each role's CPU share, the learner bench and the stable-baselines3 peer in the same run.
@@ -38,7 +38,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     match args.which {
         BenchCommand::Env(a) => crate::cmd::world::bench_env(a),
         BenchCommand::Relabel(a) => crate::cmd::world::bench_relabel(a),
-        BenchCommand::Replay(a) => crate::cmd::replay::bench(a),
+        BenchCommand::Replay(a) => crate::cmd::replay_bench::run(a),
         BenchCommand::Learner(a) => crate::cmd::learner_bench::run(a),
         BenchCommand::System(a) => crate::cmd::sysbench::run(a),
     }

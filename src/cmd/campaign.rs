@@ -1,22 +1,21 @@
 //! `hwr campaign run|status|report FILE`: the runs of a campaign file, one after another as
 //! local clusters (the same code path as `hwr cluster up`), resumed where they stopped; their
 //! status with ETAs; and `docs/results.md` from the committed results. The logic lives in
-//! [`hwr::campaign`]; this module parses flags, drives the clusters and draws the figures.
+//! [`hwr::campaign`]; this module parses flags, prints and draws the figures.
 //!
-//! Layout: [`CampaignArgs`] → [`run`] (each run: skip if done, resume if stopped, else start;
-//! bookkeeping of attempts and wall time with a heartbeat; export to `results/` when done),
-//! [`status`], [`report`] (markdown from `hwr::campaign::report`, figures via `cmd::plot`).
+//! Layout: [`CampaignArgs`] → [`run`] (`hwr::campaign::runner`: each run skipped if done,
+//! resumed if stopped, else started; attempts and wall time kept with a heartbeat; exported to
+//! `results/` when done), [`status`], [`report`] (markdown from `hwr::campaign::report`,
+//! figures via `cmd::plot`).
 
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::Duration;
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use clap::{Args, Subcommand};
-use hwr::campaign::heartbeat::Heartbeat;
-use hwr::campaign::{self, Attempt, Attempts, Campaign, status::RunState};
+use hwr::campaign::runner::{Ended, RunOptions};
+use hwr::campaign::{self, Campaign, status::RunState};
 use replay_server::config::parse_duration;
-
-use crate::cmd::cluster::{self, ClusterUpArgs, Ended};
 
 /// `hwr campaign …`
 #[derive(Args, Debug)]
@@ -130,62 +129,18 @@ fn load(file: &Path) -> anyhow::Result<Campaign> {
     Ok(Campaign::load(file, &root)?)
 }
 
-fn now_unix() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs())
-}
-
-/// The campaign's stop, triggered by SIGTERM/Ctrl-C ([`transport::Shutdown::on_signals`]). Its
-/// listener runs on a one-thread runtime kept for the whole campaign, so a signal between two
-/// runs is not lost (each cluster also listens for the same signals while it runs, and stops its
-/// roles).
-struct CampaignStop {
-    shutdown: transport::Shutdown,
-    _listener: tokio::runtime::Runtime,
-}
-
-impl CampaignStop {
-    fn on_signals() -> anyhow::Result<Self> {
-        let rt = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(1)
-            .enable_all()
-            .build()
-            .context("starting the signal listener")?;
-        let shutdown = rt
-            .block_on(async { transport::Shutdown::on_signals() })
-            .context("installing signal handlers")?;
-        Ok(Self {
-            shutdown,
-            _listener: rt,
-        })
-    }
-}
-
 fn run_campaign(args: RunArgs) -> anyhow::Result<()> {
     let c = load(&args.file)?;
-    c.chosen(&args.only)?;
-    for r in &c.runs {
-        if !r.config.cae.weights.is_file() {
-            bail!(
-                "run {}: the CAE weights {} ([cae] weights) do not exist; run from the checkout's root",
-                r.name,
-                r.config.cae.weights.display()
-            );
-        }
-    }
-    std::fs::create_dir_all(&c.dir).with_context(|| format!("creating {}", c.dir.display()))?;
-    match run_all(&c, &args)? {
+    let opts = RunOptions {
+        results: args.results.clone(),
+        only: args.only.clone(),
+        actors: args.actors.map(usize::from),
+        grace: args.grace,
+        health_timeout: args.health_timeout,
+    };
+    match campaign::runner::run(&c, &opts)? {
         Ended::Completed => {
-            let elsewhere: Vec<String> = c
-                .runs
-                .iter()
-                .filter(|r| args.only.is_empty() || args.only.contains(&r.name))
-                .filter(|r| campaign::status::finished_step(&r.dir()).is_none())
-                .filter_map(|r| {
-                    campaign::run_holder(&c, &r.name).map(|p| format!("{} (process {p})", r.name))
-                })
-                .collect();
+            let elsewhere = campaign::runner::running_elsewhere(&c, &args.only);
             if elsewhere.is_empty() {
                 let which = if args.only.is_empty() {
                     "every run"
@@ -211,106 +166,6 @@ fn run_campaign(args: RunArgs) -> anyhow::Result<()> {
             std::process::exit(code)
         }
     }
-}
-
-fn run_all(c: &Campaign, args: &RunArgs) -> anyhow::Result<Ended> {
-    let stop = CampaignStop::on_signals()?;
-    let configs = c.dir.join(".configs");
-    std::fs::create_dir_all(&configs).with_context(|| format!("creating {}", configs.display()))?;
-    for run in c.chosen(&args.only)? {
-        if stop.shutdown.is_triggered() {
-            return Ok(Ended::Stopped { code: 130 });
-        }
-        let dir = run.dir();
-        let results_dir = campaign::results::run_results_dir(&args.results, &c.name, &run.name);
-        // Locked first, so that whether it is done is read once, by its only runner.
-        let Some(_lock) = campaign::lock_run(c, &run.name)? else {
-            let by = campaign::run_holder(c, &run.name)
-                .map(|p| format!(" by process {p}"))
-                .unwrap_or_default();
-            eprintln!("run {}: being run{by}; skipped", run.name);
-            continue;
-        };
-        if campaign::status::finished_step(&dir).is_some() {
-            if !results_dir.join(campaign::results::SUMMARY).is_file() {
-                let out = campaign::results::export(c, run, &args.results)?;
-                eprintln!("run {} was done; exported to {}", run.name, out.display());
-            } else {
-                eprintln!("run {}: done", run.name);
-            }
-            continue;
-        }
-        if let Some(done) = campaign::results::committed(c, run, &args.results) {
-            let step = done.learner_step;
-            eprintln!(
-                "run {}: done (its results, at step {step}, are in {}; its run folder is gone)",
-                run.name,
-                results_dir.display()
-            );
-            continue;
-        }
-        let checkpoint = hwr::rundir::learner_checkpoint(&dir)?;
-        let attempts_path = c.attempts_path(&run.name);
-        let mut attempts = match checkpoint {
-            Some(_) => Attempts::read(&attempts_path),
-            None => Attempts::default(),
-        };
-        attempts.attempts.push(Attempt {
-            started_unix_s: now_unix(),
-            wall_s: 0.0,
-            resumed_from_step: checkpoint.as_ref().map(|c| c.0),
-            ending: None,
-        });
-        hwr::files::write_json(&attempts_path, &attempts)?;
-        let cfg_path = configs.join(format!("{}.toml", run.name));
-        hwr::files::write_bytes(&cfg_path, run.config.to_toml().as_bytes())?;
-        match &checkpoint {
-            Some((step, _)) => eprintln!("run {}: resuming at learner step {step}", run.name),
-            None => eprintln!("run {}: starting", run.name),
-        }
-        let started = Instant::now();
-        let heartbeat = Heartbeat::start(
-            attempts_path.clone(),
-            attempts.clone(),
-            started,
-            Duration::from_secs(15),
-        );
-        let ended = cluster::up(ClusterUpArgs {
-            config: cfg_path,
-            actors: args.actors,
-            runs_dir: None,
-            name: None,
-            grace: args.grace,
-            health_timeout: args.health_timeout,
-            max_restarts: 5,
-            role_restarts: Vec::new(),
-            resume: checkpoint.is_some(),
-            json: false,
-        });
-        drop(heartbeat);
-        if let Some(a) = attempts.attempts.last_mut() {
-            a.wall_s = started.elapsed().as_secs_f64();
-            a.ending = Some(match &ended {
-                Ok(Ended::Completed) => "completed".into(),
-                Ok(Ended::Stopped { .. }) => "stopped".into(),
-                Err(e) => format!("failed: {e:#}"),
-            });
-        }
-        hwr::files::write_json(&attempts_path, &attempts)?;
-        match ended.with_context(|| format!("run {} of campaign {}", run.name, c.name))? {
-            Ended::Completed => {
-                let out = campaign::results::export(c, run, &args.results)?;
-                eprintln!(
-                    "run {} done in {}; results in {}",
-                    run.name,
-                    campaign::status::human_duration(attempts.wall_s()),
-                    out.display()
-                );
-            }
-            stopped @ Ended::Stopped { .. } => return Ok(stopped),
-        }
-    }
-    Ok(Ended::Completed)
 }
 
 fn status(args: StatusArgs) -> anyhow::Result<()> {

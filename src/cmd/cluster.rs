@@ -2,12 +2,12 @@
 //! evaluator run as separate OS processes (this same `hwr` binary) on free loopback ports, under
 //! `deploy::Supervisor`.
 //!
-//! Layout: [`ClusterUpArgs`] → [`up`]: prepare the run folder, build the role specs with
-//! `hwr::cluster::Plan` (three stages: replay-server; learner; evaluator + actors, each waited on
-//! through gRPC health), run the supervisor beside `hwr::cluster::watch` (it polls the learner's
-//! `GetStatus` and the replay server's `Info`), then write `summary.json`
-//! (`hwr::summary::RunSummary`, with the cluster section from `hwr::cluster::accounts`) and
-//! print the table.
+//! Layout: [`ClusterUpArgs`] → `hwr::cluster::up` (`src/cluster/up.rs`): prepare the run folder,
+//! build the role specs with `hwr::cluster::Plan` (three stages: replay-server; learner;
+//! evaluator + actors, each waited on through gRPC health), run the supervisor beside
+//! `hwr::cluster::watch` (it polls the learner's `GetStatus` and the replay server's `Info`),
+//! then write `summary.json` (`hwr::summary::RunSummary`, with the cluster section from
+//! `hwr::cluster::accounts`); this file parses the flags and prints the table.
 //!
 //! How the run ends: the evaluator exits 0 after the final evaluation (it has written
 //! `summary.json`); the supervisor then stops every role (SIGTERM, grace, SIGKILL; actors and
@@ -48,21 +48,12 @@
 //! evaluator continues it, and the actors get fresh seeds derived from that step (see
 //! [`hwr::rundir`]). With no learner checkpoint yet, `--resume` starts the run afresh.
 
-use std::io::IsTerminal;
 use std::path::PathBuf;
-use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
-use deploy::{Ending, Supervisor, SupervisorConfig};
-use hwr::ExperimentConfig;
-use hwr::cluster::{Observed, Plan, Ports, RoleKind, Seen, Watch};
-use hwr::summary::{FinalEvaluation, RunSummary, SUMMARY_FILE, UNFINISHED_FILE, UnfinishedRun};
+use hwr::cluster::{Ended, RoleKind, UpOptions};
 use replay_server::config::parse_duration;
-
-use crate::cmd::roles::runtime;
-use hwr::files::write_json;
 
 /// `hwr cluster …`
 #[derive(Args, Debug)]
@@ -150,255 +141,40 @@ fn parse_role_restarts(s: &str) -> Result<(RoleKind, u32), String> {
 }
 
 impl ClusterUpArgs {
-    /// How many restarts a role of this kind gets.
-    fn restarts_for(&self, kind: RoleKind) -> u32 {
-        self.role_restarts
-            .iter()
-            .rev()
-            .find(|(k, _)| *k == kind)
-            .map_or(self.max_restarts, |(_, n)| *n)
+    /// What `hwr::cluster::up` is given.
+    fn options(self) -> UpOptions {
+        UpOptions {
+            config: self.config,
+            actors: self.actors.map(usize::from),
+            runs_dir: self.runs_dir,
+            name: self.name,
+            grace: self.grace,
+            health_timeout: self.health_timeout,
+            max_restarts: self.max_restarts,
+            role_restarts: self.role_restarts,
+            resume: self.resume,
+            progress_bar: !self.json,
+        }
     }
-}
-
-/// How a cluster run that did not fail ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Ended {
-    /// The final evaluation is in `summary.json`.
-    Completed,
-    /// Stopped by Ctrl-C/SIGTERM; every role has exited. `code` is the exit status to use.
-    Stopped { code: i32 },
 }
 
 pub fn run(args: ClusterArgs) -> anyhow::Result<()> {
-    match args.which {
-        ClusterCommand::Up(a) => match up(a)? {
-            Ended::Completed => Ok(()),
-            Ended::Stopped { code } => std::process::exit(code),
-        },
-    }
-}
-
-/// A cluster run watched and stopped by its caller (`hwr bench system`): `seen` is kept current
-/// (learner status, replay tables, role pids, about once a second) and the run stops, with every
-/// role, when `stop` turns true; [`up_observed`] then returns `Ok` without a summary.
-pub(crate) struct Observer {
-    pub stop: tokio::sync::watch::Receiver<bool>,
-    pub seen: Arc<Mutex<Seen>>,
-}
-
-fn random_token() -> String {
-    use rand::Rng;
-    rand::rng()
-        .sample_iter(rand::distr::Alphanumeric)
-        .take(40)
-        .map(char::from)
-        .collect()
-}
-
-/// Runs one experiment as a local cluster (what `hwr cluster up` does; `hwr campaign run` calls
-/// it for each run). A failed role is an error.
-pub fn up(args: ClusterUpArgs) -> anyhow::Result<Ended> {
-    up_observed(args, None)
-}
-
-/// [`up`], watched and stoppable by an [`Observer`] (`hwr bench system`). A run stopped by its
-/// observer ends `Stopped { code: 0 }` without a summary.
-pub(crate) fn up_observed(
-    args: ClusterUpArgs,
-    observer: Option<Observer>,
-) -> anyhow::Result<Ended> {
-    let mut cfg = ExperimentConfig::from_file(&args.config)?;
-    if let Some(n) = args.actors {
-        cfg.actors = n as usize;
-    }
-    if let Some(d) = &args.runs_dir {
-        cfg.runs_dir = d.clone();
-    }
-    if let Some(n) = &args.name {
-        cfg.name = n.clone();
-    }
-    let run_dir = cfg.run_dir();
-    // The replay server keeps its checkpoints and write-ahead log in the run folder unless the
-    // config says where: a restarted replay server (or a resumed run) continues from them.
-    if cfg.replay.checkpoint_dir.is_none() {
-        cfg.replay.checkpoint_dir = Some(run_dir.join("replay"));
-    }
-    cfg.validate()
-        .map_err(|m| anyhow::anyhow!("{}: {m}", args.config.display()))?;
-    if !cfg.cae.weights.is_file() {
-        bail!(
-            "{}: the CAE weights {} ([cae] weights) do not exist; make them with `hwr cae train --out {}`",
-            args.config.display(),
-            cfg.cae.weights.display(),
-            cfg.cae.weights.display()
-        );
-    }
-    let hwr = std::env::current_exe().context("finding the hwr executable")?;
-    let resumed = if args.resume {
-        hwr::rundir::prepare_resume(&run_dir, &cfg)
-            .with_context(|| format!("--resume {}", run_dir.display()))?
-    } else {
-        None
-    };
-    match &resumed {
-        Some(r) => eprintln!(
-            "resuming {} at learner step {} ({}; {} later curve points dropped)",
-            run_dir.display(),
-            r.learner_step,
-            r.learner_checkpoint.display(),
-            r.curve_points_dropped
-        ),
-        None => {
-            let moved = hwr::cluster::fresh_run_dir(&run_dir)
-                .with_context(|| format!("preparing the run folder {}", run_dir.display()))?;
-            if let Some(prev) = moved {
-                eprintln!("moved the previous run folder to {}", prev.display());
+    let ClusterCommand::Up(up) = args.which;
+    let json = up.json;
+    match hwr::cluster::up(up.options(), None)? {
+        Ended::Completed { summary, path } => {
+            if json {
+                return crate::cmd::print_json(&summary);
             }
-        }
-    }
-    let cfg_path = run_dir.join("config.toml");
-    hwr::files::write_bytes(&cfg_path, cfg.to_toml().as_bytes())?;
-    let token = random_token();
-
-    let started = Instant::now();
-    let rt = runtime()?;
-    let (outcome, seen) = rt.block_on(async {
-        let ports = Ports::free(cfg.actors).context("finding free loopback ports")?;
-        if cfg.learner.checkpoint_every == 0 {
-            eprintln!(
-                "[learner] checkpoint_every = 0: a learner crash ends the run (set it to let the \
-                 cluster restart the learner from its newest checkpoint)"
+            let (fe, t) = (&summary.final_evaluation, &summary.totals);
+            println!(
+                "final evaluation at learner step {} ({:.0} s, {} env steps, {:.0} env steps/s):",
+                fe.learner_step, t.wall_s, t.env_steps, t.env_steps_per_s
             );
+            print!("{}", fe.table);
+            println!("summary: {}", path.display());
+            Ok(())
         }
-        let stages = Plan {
-            hwr: &hwr,
-            cfg: &cfg,
-            cfg_path: &cfg_path,
-            run_dir: &run_dir,
-            token: &token,
-            ports: &ports,
-            restarts: &|kind| args.restarts_for(kind),
-            resumed_at: resumed.as_ref().map(|r| r.learner_step),
-        }
-        .stages();
-        let (replay, learner) = (ports.replay, ports.learner);
-        let (replay_url, learner_url) = (ports.replay_url(), ports.learner_url());
-        let log_dir = run_dir.join("logs");
-        std::fs::create_dir_all(run_dir.join("actors"))
-            .with_context(|| format!("creating {}", run_dir.join("actors").display()))?;
-        let n_roles: usize = stages.iter().map(Vec::len).sum();
-
-        let supervisor = Supervisor::new(
-            SupervisorConfig::new(&log_dir)
-                .grace(args.grace)
-                .health_timeout(args.health_timeout),
-        )?;
-        let snapshots = supervisor.subscribe();
-        let (seen, mut stop) = match observer {
-            Some(o) => (o.seen, Some(o.stop)),
-            None => (Arc::new(Mutex::new(Seen::default())), None),
-        };
-        let progress = tokio::spawn(hwr::cluster::watch(
-            Watch {
-                bar: std::io::stdout().is_terminal() && !args.json,
-                replay_url: replay_url.clone(),
-                learner_url: learner_url.clone(),
-                token: token.clone(),
-                target: cfg.learner.total_updates,
-                roles: n_roles,
-            },
-            snapshots,
-            seen.clone(),
-        ));
-        eprintln!(
-            "cluster {}: replay-server {replay}, learner {learner}, {} actors, evaluator; logs in {}",
-            cfg.name,
-            cfg.actors,
-            log_dir.display()
-        );
-        let signal = deploy::termination_signal().context("installing signal handlers")?;
-        let observed_stop = stop.is_some();
-        let shutdown = async move {
-            match &mut stop {
-                Some(stop) => tokio::select! {
-                    _ = signal => {}
-                    _ = stop.wait_for(|s| *s) => {}
-                },
-                None => {
-                    signal.await;
-                }
-            }
-        };
-        let outcome = supervisor.launch(stages, shutdown).await;
-        if observed_stop && matches!(outcome.ending, Ending::ShutdownRequested) {
-            return anyhow::Ok((outcome, None));
-        }
-        progress.abort();
-        let _ = progress.await;
-        anyhow::Ok((outcome, Some(seen)))
-    })?;
-    let Some(seen) = seen else {
-        // Stopped by the observer: every role has exited; no summary.
-        return Ok(Ended::Stopped { code: 0 });
-    };
-    let wall_s = started.elapsed().as_secs_f64();
-    let seen = seen.lock().unwrap_or_else(|e| e.into_inner());
-
-    // Summary: the evaluator's FinalEvaluation (if it got that far) plus what the cluster knows.
-    let summary_path = run_dir.join(SUMMARY_FILE);
-    let final_evaluation = FinalEvaluation::read(&run_dir);
-    let observed = Observed {
-        wall_s,
-        startup_s: seen.all_healthy_at.map(|t| (t - started).as_secs_f64()),
-        tables: &seen.tables,
-        updates_per_s: seen.status.as_ref().map(|s| s.updates_per_s),
-    };
-    let (totals, cluster) = hwr::cluster::accounts(&run_dir, cfg.actors, &observed, &outcome);
-    eprint!("{outcome}");
-    if !outcome.success() {
-        // Keep whatever the roles wrote; record how the run ended beside it.
-        write_json(
-            &run_dir.join(UNFINISHED_FILE),
-            &UnfinishedRun { totals, cluster },
-        )?;
-        let code = outcome.exit_code();
-        if matches!(outcome.ending, Ending::ShutdownRequested) {
-            eprintln!(
-                "stopped on request; every role has exited. Logs: {}",
-                run_dir.join("logs").display()
-            );
-            return Ok(Ended::Stopped { code });
-        }
-        // The ending names the failed role and its log ("failed: learner … ; see …/learner.log").
-        bail!("the run {}", outcome.ending);
+        Ended::Stopped { code } => std::process::exit(code),
     }
-    let Some(final_evaluation) = final_evaluation else {
-        write_json(
-            &run_dir.join(UNFINISHED_FILE),
-            &UnfinishedRun { totals, cluster },
-        )?;
-        bail!(
-            "the evaluator finished but {} is missing or unreadable; see {}",
-            summary_path.display(),
-            run_dir.join("logs").join("evaluator.log").display()
-        );
-    };
-    let summary = RunSummary {
-        final_evaluation,
-        totals,
-        cluster: Some(cluster),
-    };
-    write_json(&summary_path, &summary)?;
-    if args.json {
-        crate::cmd::print_json(&summary)?;
-        return Ok(Ended::Completed);
-    }
-    let (fe, t) = (&summary.final_evaluation, &summary.totals);
-    println!(
-        "final evaluation at learner step {} ({:.0} s, {} env steps, {:.0} env steps/s):",
-        fe.learner_step, t.wall_s, t.env_steps, t.env_steps_per_s
-    );
-    print!("{}", fe.table);
-    println!("summary: {}", summary_path.display());
-    Ok(Ended::Completed)
 }

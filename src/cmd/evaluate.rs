@@ -15,8 +15,7 @@ use learner_client::LearnerClient;
 use serde::Serialize;
 
 use crate::cmd::roles::{
-    ExperimentFlags, HealthFlag, PeerFlags, ProbePort, load_encoder, runtime, stop_on_signal,
-    unless_stopped,
+    ExperimentFlags, HealthFlag, PeerFlags, ProbePort, stop_on_signal, unless_stopped,
 };
 
 /// Flags of `hwr evaluate`.
@@ -112,9 +111,9 @@ pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
     };
     let (cfg, dir) = flags.load()?;
     let sec = args.peers.security()?;
-    let encoder = load_encoder(&cfg)?;
+    let encoder = cfg.load_encoder()?;
     let started = Instant::now();
-    runtime()?.block_on(async move {
+    hwr::runtime()?.block_on(async move {
         let stop = stop_on_signal()?;
         let probe = ProbePort::start(args.health.addr.as_deref(), stop.clone()).await?;
         let Some(learner) = unless_stopped(args.peers.connect("--learner", &url, &sec), &stop).await
@@ -238,7 +237,7 @@ fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
         }
     };
     let ckpt = origin;
-    let encoder = load_encoder(&cfg)?;
+    let encoder = cfg.load_encoder()?;
     let test = cfg.world.test_level(level);
     let latents = actor::Latents::for_buffer(encoder, test.bases())?;
     tracing::info!(source = %ckpt.display(), step = meta.learner_step, %level, episodes, "evaluating");

@@ -10,8 +10,6 @@ use env::Level;
 use hwr::ExperimentConfig;
 use hwr::files::{write_bytes, write_json};
 
-use crate::cmd::roles::load_encoder;
-
 /// Flags of `hwr imitate`.
 #[derive(Args, Debug)]
 #[command(after_long_help = "\
@@ -85,7 +83,7 @@ pub fn run(args: ImitateArgs) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let started = Instant::now();
-    let encoder = load_encoder(&cfg)?;
+    let encoder = cfg.load_encoder()?;
     let train = cfg.world.train_buffer();
     let latents = actor::Latents::for_buffer(encoder.clone(), &train)?;
     let mut ddpg = model::Ddpg::new(cfg.ddpg.clone(), model::Device::Cpu)?;

@@ -10,7 +10,7 @@ use tokio::sync::watch;
 
 use crate::cmd::roles::{
     ClientFlags, ConnectFlags, ExperimentFlags, HealthFlag, ReplayFlag, ServerFlags, bind,
-    client_security, connect_peer, runtime, spawn_health, stop_on_signal, unless_stopped,
+    client_security, connect_peer, spawn_health, stop_on_signal, unless_stopped,
 };
 
 /// Flags of `hwr learner`.
@@ -80,7 +80,7 @@ pub fn run_learner(args: LearnerArgs) -> anyhow::Result<()> {
         .as_deref()
         .zip(args.server.tls_key.as_deref());
     let client_sec = client_security(&args.client, args.server.token_file.as_deref(), identity)?;
-    runtime()?.block_on(async move {
+    hwr::runtime()?.block_on(async move {
         let stop = stop_on_signal()?;
         let on = bind("--listen", &args.listen).await?;
         let state = learner::LearnerState::new()

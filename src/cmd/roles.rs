@@ -24,7 +24,6 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use actor::SharedEncoder;
 use anyhow::Context;
 use clap::Args;
 use hwr::ExperimentConfig;
@@ -199,13 +198,6 @@ pub(crate) async fn connect_peer(
         .with_context(|| format!("{what} {url}"))
 }
 
-pub(crate) fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .context("starting the async runtime")
-}
-
 /// A watch that turns true on the first SIGTERM or Ctrl-C (`transport::Shutdown`). Installed at
 /// once, so a signal that arrives during start-up is not lost.
 pub(crate) fn stop_on_signal() -> anyhow::Result<watch::Receiver<bool>> {
@@ -223,17 +215,6 @@ pub(crate) async fn bind(flag: &str, addr: &str) -> anyhow::Result<Listen> {
     let local: SocketAddr = l.local_addr().with_context(|| format!("{flag} {addr}"))?;
     tracing::info!(%local, "{flag} bound");
     Ok(Listen::Tcp(l))
-}
-
-/// Loads the experiment's CAE (`[cae] weights`) on the CPU, shared by the tasks of a process.
-pub fn load_encoder(cfg: &ExperimentConfig) -> anyhow::Result<SharedEncoder> {
-    actor::load_encoder(&cfg.cae.weights).with_context(|| {
-        format!(
-            "loading the CAE from {} (the config's [cae] weights; make one with `hwr cae train --out {}`)",
-            cfg.cae.weights.display(),
-            cfg.cae.weights.display()
-        )
-    })
 }
 
 /// A plaintext, health-only port (`--health-listen`), serving until `stop`.

@@ -6,7 +6,7 @@ use learner_client::LearnerClient;
 use replay_client::ReplayClient;
 use serde::Serialize;
 
-use crate::cmd::roles::{PeerFlags, runtime};
+use crate::cmd::roles::PeerFlags;
 
 /// Flags of `hwr status`.
 #[derive(Args, Debug)]
@@ -57,7 +57,7 @@ pub fn run_status(args: StatusArgs) -> anyhow::Result<()> {
         bail!("give --replay URL and/or --learner URL");
     }
     let sec = args.peers.security()?;
-    let out = runtime()?.block_on(async {
+    let out = hwr::runtime()?.block_on(async {
         let mut out = StatusOut::default();
         if let Some(url) = &args.replay {
             let ch = args.peers.connect("--replay", url, &sec).await?;

@@ -1,28 +1,22 @@
 //! `hwr bench system`: the whole system as a user runs it — the local cluster's processes, or
 //! `hwr train`'s in-process system — for a fixed window after the warm-up. In the same run: the
 //! learner bench with the learner's own settings (as a separate process with the learner role's
-//! environment), and the stable-baselines3 peer where a Python has it. The window's arithmetic
-//! lives in `hwr::bench_system`; this file starts, watches and stops the system.
+//! environment), and the stable-baselines3 peer where a Python has it. Starting, watching and
+//! stopping the system and the window's arithmetic live in `hwr::bench_system`; this file parses
+//! the flags, runs the learner bench and the peer, and prints.
 
-use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Duration;
 
 use anyhow::{Context, bail};
 use clap::Args;
 use hwr::ExperimentConfig;
 use hwr::bench_system::{
-    LearnerBenchFigure, Sample, SystemReport, Window, WindowSpec, load_average, measure,
-    process_cpu_s, role_group, thread_group, threads_cpu_s,
+    LearnerBenchFigure, SystemReport, WindowSpec, cluster_window, in_process_window, load_average,
 };
 use hwr::peer::{PeerMode, PeerSpec};
 use hwr::tuning::RolePlan;
 use replay_server::config::parse_duration;
-use tokio::sync::watch;
-
-use crate::cmd::cluster::{ClusterUpArgs, Observer, up_observed};
-use hwr::cluster::Seen;
 
 /// Flags of `hwr bench system`.
 #[derive(Args, Debug)]
@@ -147,9 +141,9 @@ pub fn run(args: BenchSystemArgs) -> anyhow::Result<()> {
         spec.duration.as_secs_f64()
     );
     let measured = if args.in_process {
-        in_process(&cfg, &spec)
+        in_process_window(&cfg, &spec)
     } else {
-        cluster(&args, &cfg, &spec)
+        cluster_window(&cfg, &spec)
     };
     let load_after = load_average();
     if temp_runs {
@@ -230,122 +224,6 @@ pub fn run(args: BenchSystemArgs) -> anyhow::Result<()> {
     }
     print!("{out}");
     Ok(())
-}
-
-/// The local cluster, supervised by this process, watched through the cluster's own polls.
-fn cluster(
-    args: &BenchSystemArgs,
-    cfg: &ExperimentConfig,
-    spec: &WindowSpec,
-) -> anyhow::Result<Window> {
-    // The cluster reads the config file itself; give it the bench's effective config.
-    std::fs::create_dir_all(&cfg.runs_dir)
-        .with_context(|| format!("creating {}", cfg.runs_dir.display()))?;
-    let cfg_path = cfg.runs_dir.join(format!("{}.toml", cfg.name));
-    hwr::files::write_bytes(&cfg_path, cfg.to_toml().as_bytes())?;
-    let up = ClusterUpArgs {
-        config: cfg_path,
-        actors: args.actors,
-        runs_dir: None,
-        name: None,
-        grace: Duration::from_secs(10),
-        health_timeout: Duration::from_secs(120),
-        max_restarts: 5,
-        role_restarts: Vec::new(),
-        resume: false,
-        json: true,
-    };
-    let (stop_tx, stop) = watch::channel(false);
-    let seen = Arc::new(Mutex::new(Seen::default()));
-    let observer = Observer {
-        stop,
-        seen: seen.clone(),
-    };
-    let runner = std::thread::spawn(move || up_observed(up, Some(observer)));
-    let table = cfg.learner.table.clone();
-    let me = std::process::id();
-    let result = measure(spec, || {
-        if runner.is_finished() {
-            return Err("the cluster ended before the measurement did (see its logs)".into());
-        }
-        let s = seen.lock().unwrap_or_else(|e| e.into_inner());
-        let (Some(status), false) = (&s.status, s.tables.is_empty()) else {
-            return Ok(None);
-        };
-        let mut cpu_s: BTreeMap<String, f64> = BTreeMap::new();
-        for (role, pid) in &s.pids {
-            if let Some(t) = process_cpu_s(*pid) {
-                *cpu_s.entry(role_group(role)).or_insert(0.0) += t;
-            }
-        }
-        if let Some(t) = process_cpu_s(me) {
-            cpu_s.insert("supervisor+bench".into(), t);
-        }
-        Ok(Some(Sample::from_tables(
-            status.learner_step,
-            &s.tables,
-            &table,
-            cpu_s,
-        )))
-    });
-    let _ = stop_tx.send(true);
-    match runner.join() {
-        Ok(Ok(_)) => {}
-        Ok(Err(e)) if result.is_err() => return Err(e.context("the cluster failed")),
-        Ok(Err(e)) => {
-            tracing::warn!(error = %e, "the cluster ended with an error after the measurement")
-        }
-        Err(_) => bail!("the cluster thread panicked"),
-    }
-    Ok(result?)
-}
-
-/// `hwr train`'s system in this process; CPU per thread group.
-fn in_process(cfg: &ExperimentConfig, spec: &WindowSpec) -> anyhow::Result<Window> {
-    let encoder = crate::cmd::roles::load_encoder(cfg)?;
-    let (stop_tx, stop) = watch::channel(false);
-    let handles = Arc::new(OnceLock::new());
-    let opts = hwr::system::TrainOptions {
-        stop: Some(stop),
-        handles: Some(handles.clone()),
-        ..Default::default()
-    };
-    let rt = crate::cmd::roles::runtime()?;
-    let run_cfg = cfg.clone();
-    let runner = rt.spawn(async move { hwr::system::train(&run_cfg, encoder, opts).await });
-    let table = cfg.learner.table.clone();
-    let me = std::process::id();
-    let result = measure(spec, || {
-        if runner.is_finished() {
-            return Err("the in-process system ended before the measurement did".into());
-        }
-        let Some(h) = handles.get() else {
-            return Ok(None);
-        };
-        let mut cpu_s: BTreeMap<String, f64> = BTreeMap::new();
-        for (name, t) in threads_cpu_s(me) {
-            *cpu_s.entry(thread_group(&name).into()).or_insert(0.0) += t;
-        }
-        let tables = h.replay.info();
-        Ok(Some(Sample::from_tables(
-            h.learner.progress().learner_step,
-            &tables,
-            &table,
-            cpu_s,
-        )))
-    });
-    let _ = stop_tx.send(true);
-    match rt.block_on(runner) {
-        Ok(Ok(_)) | Ok(Err(hwr::system::SystemError::Stopped)) => {}
-        Ok(Err(e)) if result.is_err() => {
-            return Err(anyhow::Error::new(e).context("the system failed"));
-        }
-        Ok(Err(e)) => {
-            tracing::warn!(error = %e, "the system ended with an error after the measurement")
-        }
-        Err(e) => bail!("the system task failed: {e}"),
-    }
-    Ok(result?)
 }
 
 /// `hwr bench learner` as a child process with the learner role's environment, on the config's

@@ -2,7 +2,6 @@
 
 use std::path::PathBuf;
 
-use anyhow::Context;
 use clap::Args;
 use hwr::ExperimentConfig;
 use hwr::system::{TrainOptions, train};
@@ -43,14 +42,8 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     }
     cfg.validate()
         .map_err(|m| anyhow::anyhow!("{}: {m}", args.config.display()))?;
-    let encoder = actor::load_encoder(&cfg.cae.weights).with_context(|| {
-        format!(
-            "loading the CAE from {} (regenerate it with `hwr cae train --out {}`)",
-            cfg.cae.weights.display(),
-            cfg.cae.weights.display()
-        )
-    })?;
-    let rt = tokio::runtime::Runtime::new().context("starting the tokio runtime")?;
+    let encoder = cfg.load_encoder()?;
+    let rt = hwr::runtime()?;
     let summary = rt.block_on(train(
         &cfg,
         encoder,
