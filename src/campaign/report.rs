@@ -171,6 +171,14 @@ fn kind(r: &RunResult) -> (String, Level) {
     )
 }
 
+/// The runs of `runs` trained on `level`, in their order.
+fn trained_on<'a>(runs: &[&'a RunResult], level: Level) -> Vec<&'a RunResult> {
+    runs.iter()
+        .copied()
+        .filter(|r| kind(r).1 == level)
+        .collect()
+}
+
 /// The relabelings among `runs`: the report's five (those present) in the report's order, then
 /// ours in the order they first appear.
 fn medium_order(runs: &[&RunResult]) -> Vec<String> {
@@ -534,16 +542,8 @@ fn campaign_section(md: &mut String, figures: &mut Vec<Figure>, l: &Loaded, comm
     }
     let _ = writeln!(md);
     let done: Vec<&RunResult> = l.runs.iter().filter_map(|(_, r)| r.as_ref()).collect();
-    let empty: Vec<&RunResult> = done
-        .iter()
-        .copied()
-        .filter(|r| kind(r).1 == Level::Empty)
-        .collect();
-    let medium: Vec<&RunResult> = done
-        .iter()
-        .copied()
-        .filter(|r| kind(r).1 == Level::Medium)
-        .collect();
+    let empty = trained_on(&done, Level::Empty);
+    let medium = trained_on(&done, Level::Medium);
     if !empty.is_empty() {
         fig6(md, figures, c, &empty, command);
     }
@@ -931,16 +931,8 @@ fn discussion(md: &mut String, loaded: &[Loaded]) {
     let mut any = false;
     for l in loaded {
         let runs: Vec<&RunResult> = l.runs.iter().filter_map(|(_, r)| r.as_ref()).collect();
-        let medium: Vec<&RunResult> = runs
-            .iter()
-            .copied()
-            .filter(|r| kind(r).1 == Level::Medium)
-            .collect();
-        let empty: Vec<&RunResult> = runs
-            .iter()
-            .copied()
-            .filter(|r| kind(r).1 == Level::Empty)
-            .collect();
+        let medium = trained_on(&runs, Level::Medium);
+        let empty = trained_on(&runs, Level::Empty);
         if medium.is_empty() && empty.is_empty() {
             continue;
         }
