@@ -1,6 +1,6 @@
 //! Architecture invariants that the compiler does not check by itself (ARCHITECTURE.md,
-//! "Architecture invariants"): which crates may depend on the replay server and the learner, and
-//! where each service's generated wire types may be named. (The one-serve-path, one-signal-listener and
+//! "Architecture invariants"): which crates may depend on the replay server and the learner,
+//! where each service's generated wire types may be named, and that the CLI's files stay thin. (The one-serve-path, one-signal-listener and
 //! one-file-writer rules are clippy's: `clippy.toml`, `scripts/lint`.)
 
 use std::path::{Path, PathBuf};
@@ -140,5 +140,33 @@ fn the_learner_wire_types_are_named_only_at_the_edges() {
         "learner",
         &allowed,
         "use learner-client's domain types instead",
+    );
+}
+
+/// The CLI is thin: a subcommand's file parses flags, calls a library function and prints, so
+/// none grows past this many lines (logic goes into the crate it belongs to, with unit tests).
+const CMD_FILE_MAX_LINES: usize = 300;
+
+#[test]
+fn the_cli_files_stay_thin() {
+    let mut files = Vec::new();
+    rust_files(&root().join("src").join("cmd"), &mut files);
+    assert!(files.len() > 10, "src/cmd/ should hold the subcommands");
+    let mut long: Vec<String> = files
+        .iter()
+        .filter_map(|f| {
+            let lines = std::fs::read_to_string(f)
+                .expect("readable")
+                .lines()
+                .count();
+            let rel = f.strip_prefix(root()).unwrap_or(f).display().to_string();
+            (lines > CMD_FILE_MAX_LINES).then(|| format!("{rel}: {lines} lines"))
+        })
+        .collect();
+    long.sort();
+    assert!(
+        long.is_empty(),
+        "src/cmd/ files above {CMD_FILE_MAX_LINES} lines (move their logic into a library \
+         module with tests): {long:?}"
     );
 }
