@@ -288,3 +288,37 @@ pub fn up(opts: UpOptions, observer: Option<Observer>) -> anyhow::Result<Ended> 
         path: summary_path,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_kind_gets_its_own_restart_count_the_last_one_given_and_others_the_default() {
+        let opts = UpOptions {
+            max_restarts: 5,
+            role_restarts: vec![
+                (RoleKind::Learner, 3),
+                (RoleKind::Actor, 0),
+                (RoleKind::Learner, 1),
+            ],
+            ..UpOptions::new("x.toml".into())
+        };
+        assert_eq!(opts.restarts_for(RoleKind::Learner), 1);
+        assert_eq!(opts.restarts_for(RoleKind::Actor), 0);
+        assert_eq!(opts.restarts_for(RoleKind::ReplayServer), 5);
+        assert_eq!(opts.restarts_for(RoleKind::Evaluator), 5);
+    }
+
+    #[test]
+    fn a_missing_config_is_an_error_naming_it_and_nothing_is_written() {
+        let dir = std::env::temp_dir().join(format!("hwr-up-missing-{}", std::process::id()));
+        let opts = UpOptions {
+            runs_dir: Some(dir.clone()),
+            ..UpOptions::new(dir.join("no-such.toml"))
+        };
+        let err = format!("{:#}", up(opts, None).unwrap_err());
+        assert!(err.contains("no-such.toml"), "{err}");
+        assert!(!dir.exists(), "nothing is created for a refused run");
+    }
+}
