@@ -1020,6 +1020,92 @@ fn discussion(md: &mut String, loaded: &[Loaded]) {
     if !any {
         let _ = writeln!(md, "No results yet.\n");
     }
+    across_campaigns(md, loaded);
+}
+
+/// The settings that tell two groups of runs of one relabeling apart in the report's prose.
+fn settings(r: &RunResult) -> String {
+    let c = &r.config;
+    let hidden: Vec<String> = c.ddpg.hidden.iter().map(|h| h.to_string()).collect();
+    let rays = match c.world.rays {
+        0 => String::new(),
+        n => format!(", {n} range readings"),
+    };
+    format!(
+        "{}k updates, networks {}, gamma {}, actor/critic lr {:e}/{:e}{rays}",
+        c.learner.total_updates / 1000,
+        hidden.join("-"),
+        c.ddpg.gamma,
+        c.ddpg.actor_lr,
+        c.ddpg.critic_lr
+    )
+}
+
+/// Each relabeling trained on medium under more than one group of settings (another campaign,
+/// or other settings in one): its total success on every level under each, so that what the
+/// settings do is read beside what the relabeling does.
+fn across_campaigns(md: &mut String, loaded: &[Loaded]) {
+    // (relabeling, campaign, settings) -> runs, in the order first met.
+    let mut groups: Vec<((String, String, String), Vec<&RunResult>)> = Vec::new();
+    for l in loaded {
+        let runs: Vec<&RunResult> = l.runs.iter().filter_map(|(_, r)| r.as_ref()).collect();
+        for r in trained_on(&runs, Level::Medium) {
+            let key = (kind(r).0, l.campaign.name.clone(), settings(r));
+            match groups.iter_mut().find(|(k, _)| *k == key) {
+                Some((_, rs)) => rs.push(r),
+                None => groups.push((key, vec![r])),
+            }
+        }
+    }
+    let mut strategies: Vec<&str> = Vec::new();
+    for ((s, _, _), _) in &groups {
+        if !strategies.contains(&s.as_str()) {
+            strategies.push(s);
+        }
+    }
+    let mut lines = Vec::new();
+    for s in strategies {
+        let mine: Vec<_> = groups.iter().filter(|((g, _, _), _)| g == s).collect();
+        if mine.len() < 2 {
+            continue;
+        }
+        let parts: Vec<String> = mine
+            .iter()
+            .map(|((_, campaign, how), rs)| {
+                let levels: Vec<String> = TABLE_LEVELS
+                    .iter()
+                    .map(|&lv| ci(mean_total(rs, s, lv)))
+                    .collect();
+                format!(
+                    "`{campaign}` {} ({} run{}; {how})",
+                    levels.join(" / "),
+                    rs.len(),
+                    if rs.len() == 1 { "" } else { "s" }
+                )
+            })
+            .collect();
+        lines.push(format!(
+            "- `{s}`, total success easy / medium / hard: {}.",
+            parts.join("; ")
+        ));
+    }
+    if lines.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        md,
+        "### One relabeling under several settings
+"
+    );
+    let _ = writeln!(
+        md,
+        "Trained on medium; 1000 test episodes per level; mean ± 95% interval where there are \
+         seeds.\n"
+    );
+    for line in lines {
+        let _ = writeln!(md, "{line}");
+    }
+    let _ = writeln!(md);
 }
 
 fn medium_claims(md: &mut String, runs: &[&RunResult]) {
@@ -1373,6 +1459,60 @@ mod tests {
         // No folder: no section.
         let none = tempfile::tempdir().unwrap();
         assert!(load_cae(none.path()).unwrap().is_empty());
+    }
+
+    #[test]
+    fn one_relabeling_under_two_campaigns_settings_is_shown_side_by_side() {
+        let (a, b) = (campaign("paper"), campaign("fast"));
+        let mut slow = run("ct", 0, 0.6);
+        slow.config.ddpg.hidden = vec![400, 300];
+        slow.config.learner.total_updates = 800_000;
+        let fast: Vec<(String, Option<RunResult>)> = (0..2)
+            .map(|i| (format!("ct-{i}"), Some(run("ct", i, 0.8 + 0.02 * i as f64))))
+            .collect();
+        let only_once = ("rp".to_string(), Some(run("rp", 0, 0.7)));
+        let loaded = [
+            Loaded {
+                campaign: &a,
+                runs: vec![("ct".into(), Some(slow)), only_once],
+            },
+            Loaded {
+                campaign: &b,
+                runs: fast,
+            },
+        ];
+        let mut md = String::new();
+        across_campaigns(&mut md, &loaded);
+        assert!(
+            md.contains("### One relabeling under several settings"),
+            "{md}"
+        );
+        let line = md
+            .lines()
+            .find(|l| l.starts_with("- `ct`"))
+            .expect("a ct line");
+        // The paper group: one run, its own figures and settings; the fast group: two seeds.
+        assert!(
+            line.contains("`paper` 60.0 / 50.0 / 40.0 (1 run; 800k updates, networks 400-300"),
+            "{line}"
+        );
+        let fast_medium = mean_ci(&[0.7, 0.72]).unwrap();
+        assert!(
+            line.contains(&format!(
+                "`fast` 81.0 ± {:.1}",
+                100.0 * fast_medium.half_width.unwrap()
+            )),
+            "{line}"
+        );
+        assert!(line.contains(&ci(Some(fast_medium))), "{line}");
+        assert!(
+            !md.contains("- `rp`"),
+            "rp has one group of settings only: {md}"
+        );
+        // One campaign and one group of settings: nothing to set side by side.
+        let mut none = String::new();
+        across_campaigns(&mut none, &loaded[1..]);
+        assert!(none.is_empty(), "{none}");
     }
 
     #[test]
