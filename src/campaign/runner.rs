@@ -9,7 +9,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use anyhow::{Context, bail};
 
 use super::heartbeat::Heartbeat;
-use super::{Attempt, Attempts, Campaign};
+use super::{Attempt, Attempts, Campaign, PlannedRun};
 use crate::cluster::{self, UpOptions};
 
 /// What `hwr campaign run` is given besides the campaign.
@@ -68,10 +68,10 @@ fn now_unix() -> u64 {
         .map_or(0, |d| d.as_secs())
 }
 
-/// Refuses a campaign whose runs cannot start here (a missing CAE: not run from the checkout's
-/// root), before anything is written.
-pub fn check_startable(c: &Campaign, only: &[String]) -> anyhow::Result<()> {
-    c.chosen(only)?;
+/// The chosen runs, in their order; refuses a campaign whose runs cannot start here (a missing
+/// CAE: not run from the checkout's root), before anything is written.
+fn startable<'a>(c: &'a Campaign, only: &[String]) -> anyhow::Result<Vec<&'a PlannedRun>> {
+    let chosen = c.chosen(only)?;
     for r in &c.runs {
         if !r.config.cae.weights.is_file() {
             bail!(
@@ -81,18 +81,18 @@ pub fn check_startable(c: &Campaign, only: &[String]) -> anyhow::Result<()> {
             );
         }
     }
-    Ok(())
+    Ok(chosen)
 }
 
 /// Runs the chosen runs of `c` one after another until every one is done (or held by another
 /// process) or a stop. A failed run is an error naming it.
 pub fn run(c: &Campaign, opts: &RunOptions) -> anyhow::Result<Ended> {
-    check_startable(c, &opts.only)?;
+    let chosen = startable(c, &opts.only)?;
     std::fs::create_dir_all(&c.dir).with_context(|| format!("creating {}", c.dir.display()))?;
     let stop = CampaignStop::on_signals()?;
     let configs = c.dir.join(".configs");
     std::fs::create_dir_all(&configs).with_context(|| format!("creating {}", configs.display()))?;
-    for run in c.chosen(&opts.only)? {
+    for run in chosen {
         if stop.shutdown.is_triggered() {
             return Ok(Ended::Stopped { code: 130 });
         }
