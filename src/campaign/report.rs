@@ -1046,7 +1046,8 @@ fn settings(r: &RunResult) -> String {
 /// settings do is read beside what the relabeling does.
 fn across_campaigns(md: &mut String, loaded: &[Loaded]) {
     // (relabeling, campaign, settings) -> runs, in the order first met.
-    let mut groups: Vec<((String, String, String), Vec<&RunResult>)> = Vec::new();
+    type Key = (String, String, String);
+    let mut groups: Vec<(Key, Vec<&RunResult>)> = Vec::new();
     for l in loaded {
         let runs: Vec<&RunResult> = l.runs.iter().filter_map(|(_, r)| r.as_ref()).collect();
         for r in trained_on(&runs, Level::Medium) {
