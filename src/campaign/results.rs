@@ -227,7 +227,17 @@ mod tests {
         let runs = tempfile::tempdir().unwrap();
         let file = root.join("campaigns/report.toml");
         let c = Campaign::load(&file, runs.path()).expect("the report campaign loads");
-        let results = root.join("results");
+        // A results tree holding only medium-ct's committed files, so that what this test
+        // asserts does not change as the campaign commits more runs.
+        let tree = tempfile::tempdir().unwrap();
+        let results = tree.path().to_path_buf();
+        let shipped = run_results_dir(&root.join("results"), &c.name, "medium-ct");
+        let copy = run_results_dir(&results, &c.name, "medium-ct");
+        std::fs::create_dir_all(&copy).unwrap();
+        for f in std::fs::read_dir(&shipped).unwrap() {
+            let f = f.unwrap();
+            std::fs::copy(f.path(), copy.join(f.file_name())).unwrap();
+        }
         let ct = c.run("medium-ct").expect("medium-ct is a run");
         let done = committed(&c, ct, &results).expect("medium-ct is committed");
         assert_eq!(done.learner_step, ct.config.learner.total_updates);
@@ -241,6 +251,10 @@ mod tests {
         assert!(
             committed(&c, rp, &results).is_none(),
             "no results committed"
+        );
+        assert_eq!(
+            s.runs.iter().find(|r| r.name == "medium-rp").unwrap().state,
+            crate::campaign::status::RunState::NotStarted
         );
 
         let text = std::fs::read_to_string(&file).unwrap();
