@@ -56,7 +56,7 @@ enum Command {
     Cluster(cmd::cluster::ClusterArgs),
     /// Train: replay-server, learner, actors and evaluator in one process (in-memory gRPC).
     Train(cmd::train::TrainArgs),
-    /// Campaigns of runs: `hwr campaign run|status FILE` (campaigns/*.toml).
+    /// Campaigns of runs: `hwr campaign run|status FILE`, `hwr campaign report FILE…` (campaigns/*.toml).
     Campaign(cmd::campaign::CampaignArgs),
     /// How far the observation can take a policy: clone a planner (DAgger) and evaluate both.
     Imitate(cmd::imitate::ImitateArgs),

@@ -33,8 +33,11 @@ impl TerminationSignal {
 pub fn termination_signal() -> io::Result<impl Future<Output = TerminationSignal> + Send + 'static>
 {
     use tokio::signal::unix::{SignalKind, signal};
-    let mut interrupt = signal(SignalKind::interrupt())?;
-    let mut terminate = signal(SignalKind::terminate())?;
+    #[allow(clippy::disallowed_methods)] // the one place a process hears SIGINT and SIGTERM
+    let (mut interrupt, mut terminate) = (
+        signal(SignalKind::interrupt())?,
+        signal(SignalKind::terminate())?,
+    );
     Ok(async move {
         tokio::select! {
             _ = interrupt.recv() => TerminationSignal::Interrupt,

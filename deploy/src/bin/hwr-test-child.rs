@@ -126,8 +126,13 @@ async fn run(opts: Opts) -> Result<u8, Box<dyn std::error::Error>> {
         .filter(|_| will_exit)
         .map(Duration::from_millis);
 
-    let mut terminate = signal(SignalKind::terminate())?;
-    let mut interrupt = signal(SignalKind::interrupt())?;
+    // Its own handlers, not transport's: the supervisor's tests need a child that can ignore
+    // SIGTERM or take its time over it.
+    #[allow(clippy::disallowed_methods)]
+    let (mut terminate, mut interrupt) = (
+        signal(SignalKind::terminate())?,
+        signal(SignalKind::interrupt())?,
+    );
 
     if let Some(addr) = opts.health {
         let (reporter, service) = tonic_health::server::health_reporter();
