@@ -1,6 +1,7 @@
 //! The section of `docs/results.md` that says how far the agent's observation can take a policy:
 //! `hwr imitate` results (`results/imitate/<label>/imitate.json`), the planner and the network
-//! that clones it, beside the best RL run of the campaigns on the same split.
+//! that clones it, beside the best RL run of the campaigns on the same split and the same
+//! observation.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -66,12 +67,16 @@ fn pct(v: Option<f64>) -> String {
     v.map_or("–".into(), |v| format!("{:.1}", 100.0 * v))
 }
 
-/// The best physical No-SL success on `level` among `runs` (run name, fraction).
-fn best_rl<'a>(runs: &[&'a RunResult], level: Level) -> Option<(&'a str, f64)> {
+/// The best physical No-SL success on `level` among the `runs` that see the observation with
+/// `rays` range readings, as (`campaign/run`, fraction). A clone is only compared with RL on the
+/// observation it was given: the rays campaign's runs say nothing of the report's observation.
+fn best_rl(runs: &[&RunResult], level: Level, rays: usize) -> Option<(String, f64)> {
     runs.iter()
+        .filter(|r| r.config.world.rays == rays)
         .filter_map(|r| {
             let l = r.evaluation.levels.iter().find(|l| l.level == level)?;
-            Some((r.name.as_str(), l.sl_physical.success_no_sl?))
+            let name = format!("{}/{}", r.campaign.campaign, r.name);
+            Some((name, l.sl_physical.success_no_sl?))
         })
         .max_by(|a, b| a.1.total_cmp(&b.1))
 }
@@ -100,13 +105,13 @@ pub fn section(md: &mut String, imitations: &[Imitation], runs: &[&RunResult], r
     );
     let _ = writeln!(
         md,
-        "| run | config | observation | level | episodes | total | SL (physical) | No SL (physical) | No SL (box) | best RL No SL (physical) |"
+        "| run | config | observation | level | episodes | total | SL (physical) | No SL (physical) | No SL (box) | best RL No SL (physical), same observation |"
     );
     let _ = writeln!(md, "|{}", " --- |".repeat(10));
     for im in imitations {
         for p in &im.report.levels {
             let (pl, net) = (&p.planner, &p.network);
-            let best = best_rl(runs, pl.level).map_or("–".into(), |(name, v)| {
+            let best = best_rl(runs, pl.level, im.report.rays).map_or("–".into(), |(name, v)| {
                 format!("{} (`{name}`)", pct(Some(v)))
             });
             let _ = writeln!(
@@ -159,18 +164,26 @@ pub fn section(md: &mut String, imitations: &[Imitation], runs: &[&RunResult], r
                 p.network.sl_physical.success_no_sl,
             )
         {
-            let rl = best_rl(runs, Level::Medium).map(|(_, v)| v);
+            let rl = best_rl(runs, Level::Medium, im.report.rays).map(|(_, v)| v);
             let _ = writeln!(
                 md,
                 "  - Medium episodes a straight line cannot solve (physical): the planner solves \
-                 {}%, the network that imitates it on the {} observation {}%, the best RL \
-                 run {}%. {}",
+                 {}%, the network that imitates it on the {} observation {}%, {}. {}",
                 pct(Some(pl)),
                 observation(im.report.rays),
                 pct(Some(net)),
-                pct(rl),
-                if net >= 0.5 {
+                rl.map_or("no RL run on it in the results".into(), |v| format!(
+                    "the best RL run on it {}%",
+                    pct(Some(v))
+                )),
+                if net >= 0.5 && rl.is_some_and(|rl| rl >= 0.5) {
+                    "The observation supports the 50% goal, and RL on it reaches it too."
+                } else if net >= 0.5 {
                     "The observation supports the 50% goal: what RL lacks is the training signal."
+                } else if pl >= 0.5 && rl.is_some_and(|rl| rl > net) {
+                    "The planner clears 50%; RL on this observation already does better than this \
+                     clone, so the clone is bounded by its supervision and does not show where \
+                     the observation stops."
                 } else if pl >= 0.5 {
                     "The planner clears 50% but its clone on this observation does not: the \
                      observation, or this much supervision, is the limit before RL is."
@@ -280,6 +293,56 @@ mod tests {
         let mut none = String::new();
         section(&mut none, &[], &[], dir.path());
         assert!(none.is_empty());
+    }
+
+    #[test]
+    fn the_clone_is_compared_with_rl_on_its_own_observation_only() {
+        use crate::campaign::report::tests::run;
+        // The report's observation: physical No-SL 25% (the helper's); with rays: 61%.
+        let plain = run("ct", 0, 0.7);
+        let mut rays = run("rp", 2, 0.9);
+        rays.config.world.rays = 16;
+        rays.campaign.campaign = "rays".into();
+        for l in &mut rays.evaluation.levels {
+            l.sl_physical.success_no_sl = Some(0.61);
+        }
+        let runs = [&plain, &rays];
+        let ours = |r: usize| {
+            let mut md = String::new();
+            let im = Imitation {
+                label: "p".into(),
+                report: ImitationReport {
+                    rays: r,
+                    ..report(0.08)
+                },
+            };
+            section(&mut md, &[im], &runs, Path::new("results"));
+            md
+        };
+        let md = ours(0);
+        assert!(md.contains("| 25.0 (`c/ct-seed0`) |"), "{md}");
+        assert!(md.contains("the best RL run on it 25.0%"), "{md}");
+        assert!(
+            !md.contains("61.0"),
+            "a rays run is not beside the report's observation: {md}"
+        );
+        // RL on this observation beats the clone: the clone does not bound the observation.
+        assert!(
+            md.contains("does not show where the observation stops"),
+            "{md}"
+        );
+        let md = ours(16);
+        assert!(md.contains("| 61.0 (`rays/rp-seed2`) |"), "{md}");
+        // No run sees 8 rays: no comparison, and the older verdict.
+        let md = ours(8);
+        assert!(
+            md.contains("| – |") && md.contains("8.0%, no RL run on it in the results."),
+            "{md}"
+        );
+        assert!(
+            md.contains("its clone on this observation does not"),
+            "{md}"
+        );
     }
 
     #[test]

@@ -1303,7 +1303,7 @@ fn medium_claims(md: &mut String, runs: &[&RunResult]) {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use crate::ExperimentConfig;
     use crate::campaign::results::CampaignSection;
@@ -1317,7 +1317,9 @@ mod tests {
         }
     }
 
-    fn run(strategy: &str, seed: u64, success: f64) -> RunResult {
+    /// A run of campaign `c` on medium with the given total success (minus 10 points a level
+    /// from easy on), box No-SL 12.3% (+1 a level) and physical No-SL 25%.
+    pub(in crate::campaign) fn run(strategy: &str, seed: u64, success: f64) -> RunResult {
         let mut config = ExperimentConfig::default();
         config.world.train_level = Level::Medium;
         config.actor.strategy = strategy.parse().unwrap();
