@@ -892,9 +892,17 @@ fn collapse(r: &RunResult, level: Level) -> Option<(f64, f64, u64)> {
     (peak - last > 0.2).then_some((peak, last, peak_step))
 }
 
-/// How the training episodes ended, per relabeling (shares summed over its runs' actors): shows
-/// what an agent learned to do where it learned nothing else (e.g. hover until the time-out).
+/// How the training episodes ended, per training level and relabeling (shares summed over its
+/// runs' actors): shows what an agent learned to do where it learned nothing else (e.g. hover
+/// until the time-out). Runs trained on another level are never summed together: an empty
+/// workspace's episodes would drown a medium run's.
 fn training_outcomes(md: &mut String, runs: &[&RunResult]) {
+    for level in [Level::Medium, Level::Empty] {
+        training_outcomes_on(md, &trained_on(runs, level), level);
+    }
+}
+
+fn training_outcomes_on(md: &mut String, runs: &[&RunResult], level: Level) {
     let mut parts = Vec::new();
     for s in medium_order(runs) {
         let mut sum = std::collections::BTreeMap::<&str, u64>::new();
@@ -919,7 +927,8 @@ fn training_outcomes(md: &mut String, runs: &[&RunResult]) {
     if !parts.is_empty() {
         let _ = writeln!(
             md,
-            "- How training episodes ended (all actors, all seeds): {}.",
+            "- How training episodes on {} ended (all actors, all seeds): {}.",
+            level.name(),
             parts.join("; ")
         );
     }
@@ -1519,6 +1528,32 @@ pub(super) mod tests {
     }
 
     #[test]
+    fn training_outcomes_never_sum_runs_trained_on_different_levels() {
+        let c = campaign("report");
+        let medium = run("none", 0, 0.1);
+        // The empty-workspace run of the same strategy: all goals, many more episodes.
+        let mut empty = run("none", 0, 1.0);
+        empty.config.world.train_level = Level::Empty;
+        empty.train_outcomes = [("goal".to_string(), 996)].into();
+        let loaded = [Loaded {
+            campaign: &c,
+            runs: vec![
+                ("medium-none".into(), Some(medium)),
+                ("empty-none".into(), Some(empty)),
+            ],
+        }];
+        let md = build(&loaded, &[], &[], Path::new("results"), "cmd").markdown;
+        assert!(
+            md.contains("How training episodes on medium ended (all actors, all seeds): none goal 75.0%, time-out 25.0%"),
+            "{md}"
+        );
+        assert!(
+            md.contains("How training episodes on empty ended (all actors, all seeds): none goal 100.0%, time-out 0.0%"),
+            "{md}"
+        );
+    }
+
+    #[test]
     fn seeds_get_a_mean_and_a_t_interval() {
         let c = campaign("quick");
         let runs: Vec<(String, Option<RunResult>)> = [0.5, 0.6, 0.7]
@@ -1543,7 +1578,7 @@ pub(super) mod tests {
         // Training outcomes, summed over the three seeds (3 goals and 1 time-out each).
         assert!(
             r.markdown.contains(
-                "How training episodes ended (all actors, all seeds): ct goal 75.0%, time-out 25.0%, collision 0.0%, wall 0.0%."
+                "How training episodes on medium ended (all actors, all seeds): ct goal 75.0%, time-out 25.0%, collision 0.0%, wall 0.0%."
             ),
             "{}",
             r.markdown
