@@ -3,7 +3,8 @@
 //! (SIGKILL of the campaign process: the periodic checkpoints), resumed each time, and finished;
 //! `hwr campaign status` says what state each run is in; the results hold what they should; the
 //! shipped policy re-evaluates to its committed row with `hwr evaluate --policy`. And two
-//! `hwr campaign run` processes started at once share out the runs, each run done once.
+//! `hwr campaign run` processes started at once share out the runs, each run done once. And the
+//! offline evaluation's diagnostics (`--workspaces train`, `--sigma`) on a shipped policy.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -374,4 +375,92 @@ fn two_campaign_processes_share_out_the_runs() {
             "{run} exported"
         );
     }
+}
+
+/// `hwr evaluate --policy` at the repository root on a shipped quick-campaign policy (final data).
+fn evaluate_shipped(extra: &[&str]) -> std::process::Output {
+    Command::new(HWR)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args([
+            "evaluate",
+            "--policy",
+            "results/quick/ct-seed0/policy.safetensors",
+        ])
+        .args(["--episodes", "30", "--json"])
+        .args(extra)
+        .output()
+        .expect("hwr evaluate")
+}
+
+fn json_of(o: &std::process::Output) -> serde_json::Value {
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).expect("one JSON object")
+}
+
+#[test]
+fn offline_evaluation_runs_on_the_training_workspaces_or_with_noise_and_refuses_bad_input() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let grids = |name: &str, extra: &[&str]| {
+        let out = dir.path().join(name);
+        let mut args = vec!["--level", "medium", "--episodes-out", out.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        let v = json_of(&evaluate_shipped(&args));
+        let text = std::fs::read_to_string(&out).expect("episodes");
+        let grids: Vec<serde_json::Value> = text
+            .lines()
+            .map(|l| serde_json::from_str::<serde_json::Value>(l).expect("JSONL")["grid"].clone())
+            .collect();
+        (v, grids)
+    };
+    let (test, test_grids) = grids("test.jsonl", &[]);
+    assert_eq!(test["workspaces"], "test", "{test}");
+    assert_eq!(test["sigma"], 0.0, "{test}");
+    // The training buffer's workspaces: none of them is a test workspace; the same count.
+    let (train, train_grids) = grids("train.jsonl", &["--workspaces", "train"]);
+    assert_eq!(train["workspaces"], "train", "{train}");
+    assert_eq!(train["result"]["episodes"], 30);
+    assert_eq!(train_grids.len(), 30);
+    assert!(
+        train_grids.iter().all(|g| !test_grids.contains(g)),
+        "the training workspaces are not the test ones"
+    );
+    // Noise: the same episodes, its own figures, and the same ones again (the draws follow the
+    // test seed).
+    let (noisy, noisy_grids) = grids("noisy.jsonl", &["--sigma", "0.5"]);
+    assert_eq!(noisy["sigma"], 0.5);
+    assert_eq!(noisy_grids, test_grids, "the same episodes");
+    let again = json_of(&evaluate_shipped(&["--level", "medium", "--sigma", "0.5"]));
+    assert_eq!(noisy["result"], again["result"]);
+    assert_ne!(
+        noisy["result"]["mean_length"], test["result"]["mean_length"],
+        "the noise moved the robot"
+    );
+    // Bad input: a clear error, exit 1 (2 for what clap refuses), nothing on stdout.
+    let refused: [(&[&str], &str); 4] = [
+        (
+            &["--level", "easy", "--workspaces", "train"],
+            "give --level medium",
+        ),
+        (&["--level", "medium", "--sigma", "-1"], "--sigma -1"),
+        (&["--level", "medium", "--sigma", "NaN"], "--sigma NaN"),
+        (
+            &["--level", "medium", "--workspaces", "mine"],
+            "--workspaces",
+        ),
+    ];
+    for (args, says) in refused {
+        let o = evaluate_shipped(args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains(says), "{args:?}: {err}");
+        assert!(o.stdout.is_empty(), "{args:?}");
+    }
+    // The evaluator role takes neither.
+    let o = Command::new(HWR)
+        .args(["evaluate", "--config", "configs/paper/medium-ct.toml"])
+        .args(["--learner", "http://127.0.0.1:9", "--sigma", "0.1"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("hwr evaluate");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("offline"), "{err}");
 }

@@ -250,9 +250,7 @@ async fn medium_ct_beats_the_untrained_policy() {
         cfg.world.observation(),
         &test,
         &latents,
-        cfg.eval.episodes,
-        cfg.eval.parallel_envs,
-        cfg.eval.seed,
+        actor::Rollouts::deterministic(cfg.eval.episodes, cfg.eval.parallel_envs, cfg.eval.seed),
     )
     .unwrap();
     let s = train(&cfg, enc, TrainOptions::default())

@@ -71,9 +71,28 @@ impl WorldConfig {
     /// The test episodes of `level`: bases unseen by the training buffer, drawn as the report's
     /// evaluation drew them (easy: the goal cap; hard: a new passage per episode).
     pub fn test_level(&self, level: Level) -> env::TestLevel {
-        let cap = (level == Level::Easy && self.easy_test_goal_cap > 0.0)
-            .then_some(self.easy_test_goal_cap);
-        env::TestLevel::held_out(level, self.buffer_size, self.buffer_seed, cap)
+        env::TestLevel::held_out(
+            level,
+            self.buffer_size,
+            self.buffer_seed,
+            self.goal_cap(level),
+        )
+    }
+
+    /// Test episodes drawn as [`WorldConfig::test_level`]'s on the training buffer's workspaces
+    /// (the train level's), for telling overfitting to those workspaces from not learning.
+    pub fn training_workspaces_level(&self) -> env::TestLevel {
+        let level = self.train_level;
+        env::TestLevel::on_training_workspaces(
+            level,
+            self.buffer_size,
+            self.buffer_seed,
+            self.goal_cap(level),
+        )
+    }
+
+    fn goal_cap(&self, level: Level) -> Option<f64> {
+        (level == Level::Easy && self.easy_test_goal_cap > 0.0).then_some(self.easy_test_goal_cap)
     }
 }
 

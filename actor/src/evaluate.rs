@@ -185,25 +185,68 @@ impl Evaluation {
     }
 }
 
-/// Runs `episodes` deterministic episodes of `policy` on the test episodes of `test`
-/// ([`TestLevel::episodes`] with `seed`: the same episodes every time), `parallel` at a time
-/// with one batched forward per step. `latents` are those of `test`'s bases; an episode whose
-/// grid differs from its base's (a hard episode's passage) is encoded here. Returns the table
-/// row and the episodes with their straight-line verdicts.
+/// How [`evaluate_level`] flies its episodes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Rollouts {
+    /// How many test episodes.
+    pub episodes: usize,
+    /// How many fly at once (one batched forward per step).
+    pub parallel: usize,
+    /// The test seed: the same episodes every time ([`TestLevel::episodes`]).
+    pub seed: u64,
+    /// Gaussian noise N(0, σ) added to each action component before the environment normalises
+    /// it, as the actors explore (`actor.sigma`). 0 is the deterministic policy: the report's
+    /// evaluation, and every figure of the tables. The noise draws follow from `seed`.
+    pub sigma: f64,
+}
+
+impl Rollouts {
+    /// `episodes` deterministic episodes, `parallel` at a time, on the test seed `seed`.
+    pub fn deterministic(episodes: usize, parallel: usize, seed: u64) -> Rollouts {
+        Rollouts {
+            episodes,
+            parallel,
+            seed,
+            sigma: 0.0,
+        }
+    }
+}
+
+/// Runs `run.episodes` episodes of `policy` on the test episodes of `test` (deterministic
+/// unless `run.sigma` > 0). `latents` are those of `test`'s bases; an episode whose grid differs
+/// from its base's (a hard episode's passage) is encoded here. Returns the table row and the
+/// episodes with their straight-line verdicts.
 pub fn evaluate_level(
     policy: &Policy,
     observation: Observation,
     test: &TestLevel,
     latents: &Latents,
-    episodes: usize,
-    parallel: usize,
-    seed: u64,
+    run: Rollouts,
 ) -> Result<(LevelResult, Vec<EvaluatedEpisode>), ActorError> {
+    let Rollouts {
+        episodes,
+        parallel,
+        seed,
+        sigma,
+    } = run;
     if episodes == 0 || parallel == 0 {
         return Err(ActorError::Config(
             "episodes and parallel must be at least 1".into(),
         ));
     }
+    if !(sigma.is_finite() && sigma >= 0.0) {
+        return Err(ActorError::Config(format!(
+            "the evaluation's action noise sigma must be finite and >= 0, got {sigma}"
+        )));
+    }
+    let mut noise = (sigma > 0.0).then(|| {
+        use rand::SeedableRng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        // Not the stream the test episodes are drawn from.
+        rng.set_stream(3);
+        let normal = rand_distr::Normal::new(0.0, sigma).expect("sigma is finite and > 0");
+        (rng, normal)
+    });
     observation
         .check_policy(policy.obs_dim())
         .map_err(ActorError::Config)?;
@@ -238,7 +281,12 @@ pub fn evaluate_level(
             }
             let act = policy.act(&obs[..active.len() * d])?;
             for (row, &i) in active.iter().enumerate() {
-                let a = [act[row * ACT_DIM] as f64, act[row * ACT_DIM + 1] as f64];
+                let mut a = [act[row * ACT_DIM] as f64, act[row * ACT_DIM + 1] as f64];
+                if let Some((rng, normal)) = &mut noise {
+                    use rand_distr::Distribution;
+                    a[0] += normal.sample(rng);
+                    a[1] += normal.sample(rng);
+                }
                 let a = if a[0] * a[0] + a[1] * a[1] < 1e-12 {
                     [1.0, 0.0]
                 } else {
@@ -322,8 +370,8 @@ impl TestSet {
         self.levels
             .iter()
             .map(|(t, l)| {
-                evaluate_level(policy, self.observation, t, l, episodes, parallel, seed)
-                    .map(|r| r.0)
+                let run = Rollouts::deterministic(episodes, parallel, seed);
+                evaluate_level(policy, self.observation, t, l, run).map(|r| r.0)
             })
             .collect()
     }

@@ -338,8 +338,14 @@ mod tests {
         let test = TestLevel::generate(Level::Empty, 10, 5, None);
         let lat = Latents::for_buffer(encoder(), test.bases()).expect("latents");
         let policy = ddpg.policy(Device::Cpu).expect("policy");
-        let (net, _) = crate::evaluate_level(&policy, Observation::REPORT, &test, &lat, 50, 10, 2)
-            .expect("evaluates");
+        let (net, _) = crate::evaluate_level(
+            &policy,
+            Observation::REPORT,
+            &test,
+            &lat,
+            crate::Rollouts::deterministic(50, 10, 2),
+        )
+        .expect("evaluates");
         assert!(net.success >= 0.9, "network success {}", net.success);
         let (planner, eps) = expert_level(&test, 50, 2).expect("planner evaluates");
         assert_eq!(planner.success, 1.0);

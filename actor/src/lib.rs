@@ -36,7 +36,7 @@ pub mod weights;
 pub use config::{ActorConfig, EvalConfig, RelabeledLatent, WorldConfig};
 pub use core::{ActorCore, ActorStats, EpisodeRecord};
 pub use evaluate::{
-    EvaluatedEpisode, Evaluation, LevelResult, SlSplit, evaluate_level, run_evaluator,
+    EvaluatedEpisode, Evaluation, LevelResult, Rollouts, SlSplit, evaluate_level, run_evaluator,
 };
 pub use latent::{Encoder, Latents, SharedEncoder, load_encoder};
 pub use observation::Observation;

@@ -512,6 +512,19 @@ impl TestLevel {
         TestLevel::from_seeds(level, &workspace_seeds(seed, 2 * count)[count..], goal_cap)
     }
 
+    /// The bases of [`WorkspaceBuffer::train_test`]'s *training* buffer for `seed`, with test
+    /// episodes drawn on them as on any test level: a diagnostic of how much a policy does better
+    /// on the workspaces it trained on than on unseen ones. For `hard` these are the training
+    /// workspaces' bases, each episode with a new passage.
+    pub fn on_training_workspaces(
+        level: Level,
+        count: usize,
+        seed: u64,
+        goal_cap: Option<f64>,
+    ) -> TestLevel {
+        TestLevel::from_seeds(level, &workspace_seeds(seed, 2 * count)[..count], goal_cap)
+    }
+
     pub fn level(&self) -> Level {
         self.bases.level
     }
@@ -793,6 +806,34 @@ mod tests {
         // Medium and hard draw no cap by default.
         assert_eq!(Level::Medium.default_goal_cap(), None);
         assert_eq!(Level::Hard.default_goal_cap(), None);
+    }
+
+    #[test]
+    fn training_workspace_episodes_are_drawn_on_the_training_buffer() {
+        for l in [Level::Train, Level::Medium, Level::Easy, Level::Empty] {
+            let (train, test) = WorkspaceBuffer::train_test(l, 30, 7);
+            let on = TestLevel::on_training_workspaces(l, 30, 7, None);
+            assert_eq!(on.bases().workspaces, train.workspaces, "{l}");
+            if l != Level::Empty {
+                assert_ne!(on.bases().workspaces, test.workspaces, "{l}");
+            }
+            // Episodes are drawn on them as on a held-out level.
+            let eps = on.episodes(50, 1).unwrap();
+            assert!(
+                eps.iter().all(|e| e.grid == train.workspaces[e.index].grid),
+                "{l}"
+            );
+        }
+        // Hard: the training workspaces' bases, each episode with its own passage.
+        let on = TestLevel::on_training_workspaces(Level::Hard, 30, 7, None);
+        let train = WorkspaceBuffer::train_test(Level::Hard, 30, 7).0;
+        assert!(
+            on.bases()
+                .workspaces
+                .iter()
+                .zip(&train.workspaces)
+                .all(|(b, t)| b.seed == t.seed)
+        );
     }
 
     #[test]

@@ -34,6 +34,9 @@ folder or a run folder: the newest complete checkpoint in it), runs --episodes d
 test episodes of level L (the same ones the run's evaluator used: eval.seed, world settings) and
 prints the table (or one JSON object with --json).
 Without --config it uses the config.toml of the run folder the checkpoint is in, if any.
+Two diagnostics, offline only: --workspaces train runs the episodes on the training buffer's own
+workspaces (what the policy overfits to them is the gap to the test figure), and --sigma S adds
+the actors' exploration noise N(0, S) to every action (what noise breaks, e.g. orbiting the goal).
 --policy FILE instead of --checkpoint evaluates a shipped policy (results/<campaign>/<run>/
 policy.safetensors), without a checkpoint folder; without --config it uses the config.toml
 beside the file (or above it), if any. The same config and eval.seed give the same episodes as
@@ -93,11 +96,51 @@ pub struct EvaluateArgs {
     /// Offline: print one JSON object on stdout instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// Offline, a diagnostic: add N(0, SIGMA) to each action component before it is normalised,
+    /// as the actors explore (actor.sigma, 0.1 in the report). 0 is the deterministic policy,
+    /// which every table reports. Comparing the two shows what a policy loses to cycles the
+    /// noise breaks (e.g. orbiting the goal).
+    #[arg(
+        long,
+        value_name = "SIGMA",
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
+    pub sigma: f64,
+    /// Offline, a diagnostic: whose workspaces the episodes run in. `test`: the held-out test
+    /// workspaces (every table). `train`: the training buffer's own workspaces (world.train_level,
+    /// so --level must be it), with episodes drawn as on a test level; the gap between the two is
+    /// what the policy has overfitted to the workspaces it trained on.
+    #[arg(long, value_enum, value_name = "WHICH", default_value_t = Workspaces::Test)]
+    pub workspaces: Workspaces,
+}
+
+/// The workspaces of an offline evaluation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Workspaces {
+    /// The held-out test workspaces.
+    Test,
+    /// The training buffer's workspaces.
+    Train,
+}
+
+impl Workspaces {
+    fn name(self) -> &'static str {
+        match self {
+            Workspaces::Test => "test",
+            Workspaces::Train => "train",
+        }
+    }
 }
 
 pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
     if args.checkpoint.is_some() || args.policy.is_some() {
         return offline(args);
+    }
+    if args.sigma != 0.0 || args.workspaces != Workspaces::Test {
+        bail!(
+            "--sigma and --workspaces are for offline evaluations (with --checkpoint or --policy); the evaluator role's figures are the deterministic policy's on the test workspaces"
+        );
     }
     let Some(config) = args.config.clone() else {
         bail!("the online evaluator needs --config FILE.toml (the experiment)");
@@ -154,6 +197,10 @@ struct OfflineResult<'a> {
     /// The checkpoint folder or the policy file evaluated.
     checkpoint: String,
     learner_step: u64,
+    /// The action noise (0: the deterministic policy).
+    sigma: f64,
+    /// `test` (held out) or `train` (the training buffer's).
+    workspaces: &'static str,
     result: &'a actor::LevelResult,
     seconds: f64,
 }
@@ -168,6 +215,9 @@ fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
     let Some(level) = args.level else {
         bail!("--level is required with --checkpoint or --policy");
     };
+    if !(args.sigma.is_finite() && args.sigma >= 0.0) {
+        bail!("--sigma {}: must be a finite number >= 0", args.sigma);
+    }
     let source = match (&args.checkpoint, &args.policy) {
         (Some(c), None) => Offline::Checkpoint(
             learner::checkpoint::resolve(c).map_err(|e| anyhow!("--checkpoint {e}"))?,
@@ -238,17 +288,28 @@ fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
     };
     let ckpt = origin;
     let encoder = cfg.load_encoder()?;
-    let test = cfg.world.test_level(level);
+    let test = match args.workspaces {
+        Workspaces::Test => cfg.world.test_level(level),
+        Workspaces::Train if level == cfg.world.train_level => {
+            cfg.world.training_workspaces_level()
+        }
+        Workspaces::Train => bail!(
+            "--workspaces train: the training workspaces are {} ones (world.train_level); give --level {}",
+            cfg.world.train_level,
+            cfg.world.train_level
+        ),
+    };
     let latents = actor::Latents::for_buffer(encoder, test.bases())?;
-    tracing::info!(source = %ckpt.display(), step = meta.learner_step, %level, episodes, "evaluating");
+    tracing::info!(source = %ckpt.display(), step = meta.learner_step, %level, episodes, sigma = args.sigma, "evaluating");
     let (result, eps) = actor::evaluate_level(
         &policy,
         cfg.world.observation(),
         &test,
         &latents,
-        episodes,
-        cfg.eval.parallel_envs,
-        cfg.eval.seed,
+        actor::Rollouts {
+            sigma: args.sigma,
+            ..actor::Rollouts::deterministic(episodes, cfg.eval.parallel_envs, cfg.eval.seed)
+        },
     )?;
     if let Some(out) = &args.episodes_out {
         use std::io::Write;
@@ -268,6 +329,8 @@ fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
         return crate::cmd::print_json(&OfflineResult {
             checkpoint: ckpt.display().to_string(),
             learner_step: meta.learner_step,
+            sigma: args.sigma,
+            workspaces: args.workspaces.name(),
             result: &result,
             seconds,
         });
@@ -279,14 +342,23 @@ fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
         is_final: false,
     };
     println!(
-        "{} {} (learner step {}), test episodes:",
+        "{} {} (learner step {}), test episodes{}{}:",
         if args.policy.is_some() {
             "policy"
         } else {
             "checkpoint"
         },
         ckpt.display(),
-        meta.learner_step
+        meta.learner_step,
+        match args.workspaces {
+            Workspaces::Test => "",
+            Workspaces::Train => " on the training workspaces",
+        },
+        if args.sigma > 0.0 {
+            format!(" with action noise N(0, {})", args.sigma)
+        } else {
+            String::new()
+        }
     );
     print!("{}", e.table());
     Ok(())

@@ -112,9 +112,7 @@ pub fn run(args: ImitateArgs) -> anyhow::Result<()> {
             observation,
             &test,
             &lat,
-            episodes,
-            cfg.eval.parallel_envs,
-            cfg.eval.seed,
+            actor::Rollouts::deterministic(episodes, cfg.eval.parallel_envs, cfg.eval.seed),
         )?;
         pairs.push(actor::imitate::PlannerAndNetwork { planner, network });
     }
