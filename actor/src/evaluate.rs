@@ -72,7 +72,24 @@ pub struct EvaluatedEpisode {
     pub sl_physical: bool,
 }
 
+/// A time-out counts as circling the goal when its last [`ORBIT_STEPS`] positions are all within
+/// this many cells of the goal (reaching it needs 1).
+pub const ORBIT_RADIUS: f64 = 2.5;
+/// See [`ORBIT_RADIUS`].
+pub const ORBIT_STEPS: usize = 10;
+
 impl EvaluatedEpisode {
+    /// A time-out whose last [`ORBIT_STEPS`] positions all lie within [`ORBIT_RADIUS`] of the
+    /// goal: the policy came close and circled instead of stepping in.
+    pub fn circled_the_goal(&self) -> bool {
+        let e = &self.episode;
+        e.outcome == env::Outcome::Timeout
+            && e.positions.len() >= ORBIT_STEPS
+            && e.positions[e.positions.len() - ORBIT_STEPS..]
+                .iter()
+                .all(|p| (p[0] - e.goal[0]).hypot(p[1] - e.goal[1]) <= ORBIT_RADIUS)
+    }
+
     /// Runs both straight-line tests on the episode's grid, start and goal.
     pub fn new(episode: Episode) -> EvaluatedEpisode {
         let (g, s, t) = (&episode.grid, episode.start, episode.goal);
@@ -519,6 +536,40 @@ mod tests {
     fn straight(grid: Grid, start: [f64; 2], goal: [f64; 2]) -> EvaluatedEpisode {
         let mut env = Env::new(grid, Level::Medium, 1, start, goal).expect("a valid start");
         EvaluatedEpisode::new(env::run_episode(&mut env, env::straight_action).expect("runs"))
+    }
+
+    #[test]
+    fn a_time_out_circling_the_goal_is_told_from_one_far_from_it() {
+        let (s, g) = ([5.5, 15.5], [12.5, 15.5]);
+        let fly = |policy: fn(&Env) -> [f64; 2]| {
+            let mut env = Env::new(Grid::empty(), Level::Medium, 1, s, g).expect("a valid start");
+            EvaluatedEpisode::new(env::run_episode(&mut env, policy).expect("runs"))
+        };
+        // Up and down, a step at a time.
+        fn bob(e: &Env) -> [f64; 2] {
+            if (e.position()[1] - 15.5).abs() < 0.5 {
+                [0.0, 1.0]
+            } else {
+                [0.0, -1.0]
+            }
+        }
+        // Up to 2 cells short of the goal, then bobbing there: a two-cycle beside it.
+        let circling = fly(|e| {
+            if e.goal()[0] - e.position()[0] > 2.0 {
+                [1.0, 0.0]
+            } else {
+                bob(e)
+            }
+        });
+        assert_eq!(circling.episode.outcome, env::Outcome::Timeout);
+        assert!(circling.circled_the_goal());
+        // Back and forth at the start: a time-out, but far from the goal.
+        let hovering = fly(bob);
+        assert_eq!(hovering.episode.outcome, env::Outcome::Timeout);
+        assert!(!hovering.circled_the_goal());
+        // Reaching the goal is not circling it.
+        let reached = straight(Grid::empty(), s, g);
+        assert!(reached.episode.is_success() && !reached.circled_the_goal());
     }
 
     #[test]

@@ -201,6 +201,8 @@ struct OfflineResult<'a> {
     sigma: f64,
     /// `test` (held out) or `train` (the training buffer's).
     workspaces: &'static str,
+    /// Time-outs that circled the goal (`actor::EvaluatedEpisode::circled_the_goal`).
+    circled_the_goal: usize,
     result: &'a actor::LevelResult,
     seconds: f64,
 }
@@ -324,6 +326,7 @@ fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
             .with_context(|| format!("writing {}", out.display()))?;
         tracing::info!(out = %out.display(), episodes = eps.len(), "episodes written");
     }
+    let circled = eps.iter().filter(|e| e.circled_the_goal()).count();
     let seconds = started.elapsed().as_secs_f64();
     if args.json {
         return crate::cmd::print_json(&OfflineResult {
@@ -331,6 +334,7 @@ fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
             learner_step: meta.learner_step,
             sigma: args.sigma,
             workspaces: args.workspaces.name(),
+            circled_the_goal: circled,
             result: &result,
             seconds,
         });
@@ -361,5 +365,11 @@ fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
         }
     );
     print!("{}", e.table());
+    println!(
+        "time-outs that circled the goal (the last {} positions within {} cells of it): {circled} of {} episodes",
+        actor::evaluate::ORBIT_STEPS,
+        actor::evaluate::ORBIT_RADIUS,
+        eps.len()
+    );
     Ok(())
 }
