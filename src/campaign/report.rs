@@ -1040,8 +1040,13 @@ fn settings(r: &RunResult) -> String {
         0 => String::new(),
         n => format!(", {n} range readings"),
     };
+    // The report's (and the default) training buffer goes unsaid.
+    let workspaces = match c.world.buffer_size {
+        n if n == actor::WorldConfig::default().buffer_size => String::new(),
+        n => format!(", {n} training workspaces"),
+    };
     format!(
-        "{}k updates, networks {}, gamma {}, actor/critic lr {:e}/{:e}{rays}",
+        "{}k updates, networks {}, gamma {}, actor/critic lr {:e}/{:e}{rays}{workspaces}",
         c.learner.total_updates / 1000,
         hidden.join("-"),
         c.ddpg.gamma,
@@ -1471,6 +1476,22 @@ pub(super) mod tests {
         // No folder: no section.
         let none = tempfile::tempdir().unwrap();
         assert!(load_cae(none.path()).unwrap().is_empty());
+    }
+
+    #[test]
+    fn settings_name_a_training_buffer_other_than_the_reports() {
+        let mut r = run("ct", 0, 0.5);
+        assert!(
+            !settings(&r).contains("training workspaces"),
+            "{}",
+            settings(&r)
+        );
+        r.config.world.buffer_size = 10_000;
+        assert!(
+            settings(&r).ends_with(", 10000 training workspaces"),
+            "{}",
+            settings(&r)
+        );
     }
 
     #[test]

@@ -103,7 +103,7 @@ several seeds per strategy, and a discussion computed from the data. Runs withou
 listed as missing. The file is generated: never edit it by hand.
 
 Example:
-  hwr campaign report campaigns/report.toml campaigns/quick.toml")]
+  hwr campaign report campaigns/report.toml campaigns/quick.toml campaigns/rays.toml campaigns/workspaces.toml")]
 pub struct ReportArgs {
     /// The campaign files (campaigns/*.toml), in the order of their sections.
     #[arg(required = true)]
