@@ -9,6 +9,8 @@
 //! - [`cluster`]: the local cluster: its plan (the role specs `hwr cluster up` supervises), one
 //!   run of it under the supervisor ([`cluster::up`]) and its accounts for `summary.json`.
 //! - [`rundir`]: a run folder's checkpoints and what resuming a stopped run in it means.
+//! - [`offline`]: one offline evaluation of a checkpoint or a shipped policy (`hwr evaluate
+//!   --checkpoint|--policy`), on the test or the training workspaces, with or without noise.
 //! - [`system`]: [`system::train`], replay-server, learner, actors and evaluator as tasks of one
 //!   process, speaking gRPC over in-memory connections; the run folder and `summary.json`.
 //! - [`summary`]: `summary.json`, one schema for `hwr train`, `hwr cluster up` and the
@@ -24,6 +26,7 @@ pub mod campaign;
 pub mod cluster;
 pub mod config;
 pub mod files;
+pub mod offline;
 pub mod peer;
 pub mod rundir;
 pub mod summary;

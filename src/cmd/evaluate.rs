@@ -5,14 +5,13 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{Context, anyhow, bail};
+use anyhow::{Context, bail};
 use clap::Args;
 use env::Level;
-use hwr::ExperimentConfig;
 use hwr::files::{write_bytes, write_json};
+use hwr::offline::{self, Workspaces};
 use hwr::summary::{FinalEvaluation, SUMMARY_FILE};
 use learner_client::LearnerClient;
-use serde::Serialize;
 
 use crate::cmd::roles::{
     ExperimentFlags, HealthFlag, PeerFlags, ProbePort, stop_on_signal, unless_stopped,
@@ -115,24 +114,6 @@ pub struct EvaluateArgs {
     pub workspaces: Workspaces,
 }
 
-/// The workspaces of an offline evaluation.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum Workspaces {
-    /// The held-out test workspaces.
-    Test,
-    /// The training buffer's workspaces.
-    Train,
-}
-
-impl Workspaces {
-    fn name(self) -> &'static str {
-        match self {
-            Workspaces::Test => "test",
-            Workspaces::Train => "train",
-        }
-    }
-}
-
 pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
     if args.checkpoint.is_some() || args.policy.is_some() {
         return offline(args);
@@ -192,73 +173,10 @@ pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
     })
 }
 
-#[derive(Serialize)]
-struct OfflineResult<'a> {
-    /// The checkpoint folder or the policy file evaluated.
-    checkpoint: String,
-    learner_step: u64,
-    /// The action noise (0: the deterministic policy).
-    sigma: f64,
-    /// `test` (held out) or `train` (the training buffer's).
-    workspaces: &'static str,
-    /// Time-outs that circled the goal (`actor::EvaluatedEpisode::circled_the_goal`).
-    circled_the_goal: usize,
-    result: &'a actor::LevelResult,
-    seconds: f64,
-}
-
-/// What an offline evaluation evaluates.
-enum Offline {
-    Checkpoint(PathBuf),
-    Policy(PathBuf),
-}
-
 fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
     let Some(level) = args.level else {
         bail!("--level is required with --checkpoint or --policy");
     };
-    if !(args.sigma.is_finite() && args.sigma >= 0.0) {
-        bail!("--sigma {}: must be a finite number >= 0", args.sigma);
-    }
-    let source = match (&args.checkpoint, &args.policy) {
-        (Some(c), None) => Offline::Checkpoint(
-            learner::checkpoint::resolve(c).map_err(|e| anyhow!("--checkpoint {e}"))?,
-        ),
-        (None, Some(p)) => {
-            if !p.is_file() {
-                bail!("--policy {}: no such file", p.display());
-            }
-            Offline::Policy(p.clone())
-        }
-        _ => bail!("give one of --checkpoint DIR and --policy FILE"),
-    };
-    let origin = match &source {
-        Offline::Checkpoint(c) | Offline::Policy(c) => c.clone(),
-    };
-    let cfg = match &args.config {
-        Some(p) => ExperimentConfig::from_file(p)?,
-        None => match origin
-            .ancestors()
-            .skip(1)
-            .map(|a| a.join("config.toml"))
-            .find(|c| c.is_file())
-        {
-            Some(c) => {
-                tracing::info!(config = %c.display(), "using the config beside it");
-                ExperimentConfig::from_file(&c)?
-            }
-            None => {
-                tracing::warn!(
-                    "no --config and no config.toml beside or above it: using the defaults"
-                );
-                ExperimentConfig::default()
-            }
-        },
-    };
-    let episodes = args.episodes.unwrap_or(cfg.eval.episodes);
-    if episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
     if let Some(out) = &args.episodes_out
         && let Some(parent) = out.parent()
         && !parent.as_os_str().is_empty()
@@ -270,106 +188,67 @@ fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
             parent.display()
         );
     }
-    let started = Instant::now();
-    let (policy, meta) = match &source {
-        Offline::Checkpoint(ckpt) => {
-            let (meta, ddpg) = learner::checkpoint::load(ckpt, model::Device::Cpu)
-                .with_context(|| format!("loading the checkpoint {}", ckpt.display()))?;
-            (ddpg.policy(model::Device::Cpu)?, meta)
-        }
-        Offline::Policy(p) => {
-            let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
-            let policy = model::Policy::from_bytes(&bytes, model::Device::Cpu)
-                .with_context(|| format!("--policy {}: not policy weights", p.display()))?;
-            let meta = learner::checkpoint::Meta {
-                learner_step: policy.step(),
-                weights_version: 0,
-            };
-            (policy, meta)
-        }
+    let req = offline::Request {
+        source: offline::Source::from_flags(args.checkpoint.as_deref(), args.policy.as_deref())?,
+        config: args.config.clone(),
+        level,
+        episodes: args.episodes,
+        sigma: args.sigma,
+        workspaces: args.workspaces,
     };
-    let ckpt = origin;
-    let encoder = cfg.load_encoder()?;
-    let test = match args.workspaces {
-        Workspaces::Test => cfg.world.test_level(level),
-        Workspaces::Train if level == cfg.world.train_level => {
-            cfg.world.training_workspaces_level()
-        }
-        Workspaces::Train => bail!(
-            "--workspaces train: the training workspaces are {} ones (world.train_level); give --level {}",
-            cfg.world.train_level,
-            cfg.world.train_level
-        ),
-    };
-    let latents = actor::Latents::for_buffer(encoder, test.bases())?;
-    tracing::info!(source = %ckpt.display(), step = meta.learner_step, %level, episodes, sigma = args.sigma, "evaluating");
-    let (result, eps) = actor::evaluate_level(
-        &policy,
-        cfg.world.observation(),
-        &test,
-        &latents,
-        actor::Rollouts {
-            sigma: args.sigma,
-            ..actor::Rollouts::deterministic(episodes, cfg.eval.parallel_envs, cfg.eval.seed)
-        },
-    )?;
+    let o = offline::evaluate(&req)?;
     if let Some(out) = &args.episodes_out {
-        use std::io::Write;
-        let f =
-            std::fs::File::create(out).with_context(|| format!("creating {}", out.display()))?;
-        let mut w = std::io::BufWriter::new(f);
-        for ep in &eps {
-            serde_json::to_writer(&mut w, ep)?;
-            w.write_all(b"\n")?;
-        }
-        w.flush()
-            .with_context(|| format!("writing {}", out.display()))?;
-        tracing::info!(out = %out.display(), episodes = eps.len(), "episodes written");
+        write_episodes(out, &o.episodes)?;
     }
-    let circled = eps.iter().filter(|e| e.circled_the_goal()).count();
-    let seconds = started.elapsed().as_secs_f64();
     if args.json {
-        return crate::cmd::print_json(&OfflineResult {
-            checkpoint: ckpt.display().to_string(),
-            learner_step: meta.learner_step,
-            sigma: args.sigma,
-            workspaces: args.workspaces.name(),
-            circled_the_goal: circled,
-            result: &result,
-            seconds,
-        });
+        return crate::cmd::print_json(&o);
     }
-    let e = actor::Evaluation {
-        learner_step: meta.learner_step,
-        weights_version: meta.weights_version,
-        levels: vec![result],
-        is_final: false,
-    };
     println!(
         "{} {} (learner step {}), test episodes{}{}:",
-        if args.policy.is_some() {
-            "policy"
-        } else {
-            "checkpoint"
+        match req.source {
+            offline::Source::Policy(_) => "policy",
+            offline::Source::Checkpoint(_) => "checkpoint",
         },
-        ckpt.display(),
-        meta.learner_step,
-        match args.workspaces {
+        o.checkpoint,
+        o.learner_step,
+        match o.workspaces {
             Workspaces::Test => "",
             Workspaces::Train => " on the training workspaces",
         },
-        if args.sigma > 0.0 {
-            format!(" with action noise N(0, {})", args.sigma)
+        if o.sigma > 0.0 {
+            format!(" with action noise N(0, {})", o.sigma)
         } else {
             String::new()
         }
     );
+    let e = actor::Evaluation {
+        learner_step: o.learner_step,
+        weights_version: o.weights_version,
+        levels: vec![o.result],
+        is_final: false,
+    };
     print!("{}", e.table());
     println!(
-        "time-outs that circled the goal (the last {} positions within {} cells of it): {circled} of {} episodes",
+        "time-outs that circled the goal (the last {} positions within {} cells of it): {} of {} episodes",
         actor::evaluate::ORBIT_STEPS,
         actor::evaluate::ORBIT_RADIUS,
-        eps.len()
+        o.circled_the_goal,
+        o.episodes.len()
     );
+    Ok(())
+}
+
+/// Episode JSONL (`docs/episode-jsonl.md`), one evaluated episode a line.
+fn write_episodes(out: &std::path::Path, eps: &[actor::EvaluatedEpisode]) -> anyhow::Result<()> {
+    use std::io::Write;
+    let f = std::fs::File::create(out).with_context(|| format!("creating {}", out.display()))?;
+    let mut w = std::io::BufWriter::new(f);
+    for ep in eps {
+        serde_json::to_writer(&mut w, ep)?;
+        w.write_all(b"\n")?;
+    }
+    w.flush()
+        .with_context(|| format!("writing {}", out.display()))?;
+    tracing::info!(out = %out.display(), episodes = eps.len(), "episodes written");
     Ok(())
 }

@@ -1,0 +1,262 @@
+//! One offline evaluation, what `hwr evaluate --checkpoint|--policy` runs: a learner checkpoint
+//! or a shipped policy file, its config (given, or the `config.toml` of the run folder it is in),
+//! and one level's test episodes — or the same kind of episodes on the training buffer's own
+//! workspaces — flown deterministically or with the actors' exploration noise.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, anyhow, bail};
+use env::Level;
+use serde::Serialize;
+
+use crate::ExperimentConfig;
+
+/// What is evaluated.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Source {
+    /// A complete learner checkpoint folder (`step-*`).
+    Checkpoint(PathBuf),
+    /// A policy file (`model::Policy` bytes, e.g. `results/<campaign>/<run>/policy.safetensors`).
+    Policy(PathBuf),
+}
+
+impl Source {
+    /// From the two flags, exactly one of which is given: a checkpoint folder, a `checkpoints/`
+    /// folder or a run folder resolves to its newest complete checkpoint; a policy file must
+    /// exist.
+    pub fn from_flags(checkpoint: Option<&Path>, policy: Option<&Path>) -> anyhow::Result<Source> {
+        match (checkpoint, policy) {
+            (Some(c), None) => Ok(Source::Checkpoint(
+                learner::checkpoint::resolve(c).map_err(|e| anyhow!("--checkpoint {e}"))?,
+            )),
+            (None, Some(p)) if p.is_file() => Ok(Source::Policy(p.to_path_buf())),
+            (None, Some(p)) => bail!("--policy {}: no such file", p.display()),
+            _ => bail!("give one of --checkpoint DIR and --policy FILE"),
+        }
+    }
+
+    pub fn path(&self) -> &Path {
+        match self {
+            Source::Checkpoint(p) | Source::Policy(p) => p,
+        }
+    }
+
+    fn load(&self) -> anyhow::Result<(model::Policy, learner::checkpoint::Meta)> {
+        let cpu = model::Device::Cpu;
+        match self {
+            Source::Checkpoint(ckpt) => {
+                let (meta, ddpg) = learner::checkpoint::load(ckpt, cpu)
+                    .with_context(|| format!("loading the checkpoint {}", ckpt.display()))?;
+                Ok((ddpg.policy(cpu)?, meta))
+            }
+            Source::Policy(p) => {
+                let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
+                let policy = model::Policy::from_bytes(&bytes, cpu)
+                    .with_context(|| format!("--policy {}: not policy weights", p.display()))?;
+                let meta = learner::checkpoint::Meta {
+                    learner_step: policy.step(),
+                    weights_version: 0,
+                };
+                Ok((policy, meta))
+            }
+        }
+    }
+}
+
+/// Whose workspaces the episodes run in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Workspaces {
+    /// The held-out test workspaces (every table).
+    Test,
+    /// The training buffer's workspaces (`world.train_level`'s).
+    Train,
+}
+
+/// One offline evaluation.
+#[derive(Clone, Debug)]
+pub struct Request {
+    pub source: Source,
+    /// The experiment's config; `None`: the `config.toml` beside or above the source, else the
+    /// defaults.
+    pub config: Option<PathBuf>,
+    pub level: Level,
+    /// `None`: the config's `eval.episodes`.
+    pub episodes: Option<usize>,
+    /// Exploration noise N(0, σ) on each action component; 0 is the deterministic policy.
+    pub sigma: f64,
+    pub workspaces: Workspaces,
+}
+
+/// What an offline evaluation measured (the JSON of `hwr evaluate --json`).
+#[derive(Debug, Serialize)]
+pub struct Outcome {
+    /// The checkpoint folder or the policy file evaluated.
+    pub checkpoint: String,
+    pub learner_step: u64,
+    #[serde(skip)]
+    pub weights_version: u64,
+    /// The action noise (0: the deterministic policy).
+    pub sigma: f64,
+    pub workspaces: Workspaces,
+    /// Time-outs that circled the goal (`actor::EvaluatedEpisode::circled_the_goal`).
+    pub circled_the_goal: usize,
+    pub result: actor::LevelResult,
+    pub seconds: f64,
+    /// The episodes, with their straight-line verdicts.
+    #[serde(skip)]
+    pub episodes: Vec<actor::EvaluatedEpisode>,
+}
+
+/// The config of an evaluation of `origin`: `explicit`, else the first `config.toml` in a folder
+/// above it (its run folder), else the defaults (with a warning).
+pub fn config_for(origin: &Path, explicit: Option<&Path>) -> anyhow::Result<ExperimentConfig> {
+    if let Some(p) = explicit {
+        return Ok(ExperimentConfig::from_file(p)?);
+    }
+    let beside = origin
+        .ancestors()
+        .skip(1)
+        .map(|a| a.join("config.toml"))
+        .find(|c| c.is_file());
+    Ok(match beside {
+        Some(c) => {
+            tracing::info!(config = %c.display(), "using the config beside it");
+            ExperimentConfig::from_file(&c)?
+        }
+        None => {
+            tracing::warn!("no --config and no config.toml beside or above it: using the defaults");
+            ExperimentConfig::default()
+        }
+    })
+}
+
+/// The test episodes `req` asks for under `cfg`, and how many; refused before any work.
+fn episodes_of(req: &Request, cfg: &ExperimentConfig) -> anyhow::Result<(env::TestLevel, usize)> {
+    if !(req.sigma.is_finite() && req.sigma >= 0.0) {
+        bail!("--sigma {}: must be a finite number >= 0", req.sigma);
+    }
+    let episodes = req.episodes.unwrap_or(cfg.eval.episodes);
+    if episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let train = cfg.world.train_level;
+    let test = match req.workspaces {
+        Workspaces::Test => cfg.world.test_level(req.level),
+        Workspaces::Train if req.level == train => cfg.world.training_workspaces_level(),
+        Workspaces::Train => bail!(
+            "--workspaces train: the training workspaces are {train} ones (world.train_level); give --level {train}"
+        ),
+    };
+    Ok((test, episodes))
+}
+
+/// Runs the evaluation `req` describes.
+pub fn evaluate(req: &Request) -> anyhow::Result<Outcome> {
+    let cfg = config_for(req.source.path(), req.config.as_deref())?;
+    let (test, episodes) = episodes_of(req, &cfg)?;
+    let started = std::time::Instant::now();
+    let (policy, meta) = req.source.load()?;
+    let latents = actor::Latents::for_buffer(cfg.load_encoder()?, test.bases())?;
+    tracing::info!(source = %req.source.path().display(), step = meta.learner_step,
+        level = %req.level, episodes, sigma = req.sigma, workspaces = ?req.workspaces, "evaluating");
+    let (result, eps) = actor::evaluate_level(
+        &policy,
+        cfg.world.observation(),
+        &test,
+        &latents,
+        actor::Rollouts {
+            sigma: req.sigma,
+            ..actor::Rollouts::deterministic(episodes, cfg.eval.parallel_envs, cfg.eval.seed)
+        },
+    )?;
+    Ok(Outcome {
+        checkpoint: req.source.path().display().to_string(),
+        learner_step: meta.learner_step,
+        weights_version: meta.weights_version,
+        sigma: req.sigma,
+        workspaces: req.workspaces,
+        circled_the_goal: eps.iter().filter(|e| e.circled_the_goal()).count(),
+        result,
+        seconds: started.elapsed().as_secs_f64(),
+        episodes: eps,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn request(workspaces: Workspaces, level: Level, sigma: f64) -> Request {
+        Request {
+            source: Source::Policy(PathBuf::from("p.safetensors")),
+            config: None,
+            level,
+            episodes: Some(10),
+            sigma,
+            workspaces,
+        }
+    }
+
+    #[test]
+    fn the_training_workspaces_are_the_train_levels_and_bad_noise_is_refused() {
+        let mut cfg = ExperimentConfig::default();
+        cfg.world.train_level = Level::Medium;
+        let (on_train, n) =
+            episodes_of(&request(Workspaces::Train, Level::Medium, 0.0), &cfg).unwrap();
+        assert_eq!(n, 10);
+        assert_eq!(
+            on_train.bases().workspaces,
+            cfg.world.train_buffer().workspaces
+        );
+        let (held_out, _) =
+            episodes_of(&request(Workspaces::Test, Level::Medium, 0.1), &cfg).unwrap();
+        assert_ne!(held_out.bases().workspaces, on_train.bases().workspaces);
+        let err = episodes_of(&request(Workspaces::Train, Level::Easy, 0.0), &cfg)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("give --level medium"), "{err}");
+        for bad in [-0.1, f64::NAN, f64::INFINITY] {
+            let err = episodes_of(&request(Workspaces::Test, Level::Easy, bad), &cfg)
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains("--sigma"), "{err}");
+        }
+        let mut none = request(Workspaces::Test, Level::Easy, 0.0);
+        none.episodes = Some(0);
+        assert!(episodes_of(&none, &cfg).is_err());
+    }
+
+    #[test]
+    fn the_config_is_the_given_one_else_the_run_folders_else_the_defaults() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("run");
+        let deep = run.join("learner").join("checkpoints").join("step-1");
+        std::fs::create_dir_all(&deep).unwrap();
+        crate::files::write_bytes(&run.join("config.toml"), b"name = \"beside\"\n").unwrap();
+        assert_eq!(config_for(&deep, None).unwrap().name, "beside");
+        let other = dir.path().join("other.toml");
+        crate::files::write_bytes(&other, b"name = \"given\"\n").unwrap();
+        assert_eq!(config_for(&deep, Some(&other)).unwrap().name, "given");
+        let lone = tempfile::tempdir().unwrap();
+        let file = lone.path().join("policy.safetensors");
+        assert_eq!(
+            config_for(&file, None).unwrap().name,
+            ExperimentConfig::default().name
+        );
+        assert!(config_for(&deep, Some(&dir.path().join("missing.toml"))).is_err());
+    }
+
+    #[test]
+    fn exactly_one_source_is_taken_and_a_missing_file_is_named() {
+        let err = Source::from_flags(None, None).unwrap_err().to_string();
+        assert!(err.contains("give one of"), "{err}");
+        let p = Path::new("/nonexistent/policy.safetensors");
+        let err = Source::from_flags(None, Some(p)).unwrap_err().to_string();
+        assert!(
+            err.contains("--policy /nonexistent/policy.safetensors: no such file"),
+            "{err}"
+        );
+        assert!(Source::from_flags(Some(p), Some(p)).is_err());
+    }
+}
