@@ -133,7 +133,7 @@ pub fn config_for(origin: &Path, explicit: Option<&Path>) -> anyhow::Result<Expe
 
 /// The test episodes `req` asks for under `cfg`, and how many; refused before any work.
 fn episodes_of(req: &Request, cfg: &ExperimentConfig) -> anyhow::Result<(env::TestLevel, usize)> {
-    if !(req.sigma.is_finite() && req.sigma >= 0.0) {
+    if !actor::config::valid_sigma(req.sigma) {
         bail!("--sigma {}: must be a finite number >= 0", req.sigma);
     }
     let episodes = req.episodes.unwrap_or(cfg.eval.episodes);

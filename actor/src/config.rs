@@ -182,7 +182,7 @@ impl ActorConfig {
         if self.envs == 0 || self.envs > 4096 {
             return Err(format!("actor.envs must be in 1..=4096, got {}", self.envs));
         }
-        if !(self.sigma.is_finite() && self.sigma >= 0.0) {
+        if !valid_sigma(self.sigma) {
             return Err(format!(
                 "actor.sigma must be finite and >= 0, got {}",
                 self.sigma
@@ -294,4 +294,10 @@ impl EvalConfig {
         }
         Ok(())
     }
+}
+
+/// A Gaussian action-noise σ is usable: finite and >= 0 (0: none). The one check behind
+/// `actor.sigma`, the evaluation's noise and `hwr evaluate --sigma`.
+pub fn valid_sigma(sigma: f64) -> bool {
+    sigma.is_finite() && sigma >= 0.0
 }

@@ -251,7 +251,7 @@ pub fn evaluate_level(
             "episodes and parallel must be at least 1".into(),
         ));
     }
-    if !(sigma.is_finite() && sigma >= 0.0) {
+    if !crate::config::valid_sigma(sigma) {
         return Err(ActorError::Config(format!(
             "the evaluation's action noise sigma must be finite and >= 0, got {sigma}"
         )));
