@@ -182,6 +182,21 @@ fn wait_step(cluster: &mut Child, run: &Path, step: u64, started: Instant) {
     }
 }
 
+/// Waits until `actors/<role>.acks` holds an acknowledgement. Called before the role's only kill,
+/// so every line in it is the running process's.
+fn wait_first_ack(cluster: &mut Child, run: &Path, role: &str, started: Instant) {
+    let file = run.join("actors").join(format!("{role}.acks"));
+    loop {
+        assert_running(cluster, &format!("before {role}'s first acknowledgement"));
+        let text = std::fs::read_to_string(&file).unwrap_or_default();
+        if text.lines().any(|l| l.split(' ').count() == 3) {
+            return;
+        }
+        assert!(started.elapsed() < RUN_LIMIT, "{role} acknowledged nothing");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 /// SIGKILLs the role's process and waits until the supervisor has started another.
 fn kill_and_wait_restart(cluster: &mut Child, role: &str, started: Instant) {
     let pid = pid_of(cluster.id(), role).unwrap_or_else(|| panic!("no {role} process"));
@@ -278,6 +293,11 @@ fn chaos_run(dir: &Path, cae: &Path, seed: u64) -> Vec<(String, u64)> {
     eprintln!("chaos run, seed {seed}: kill points {plan:?}");
     for (role, step) in plan {
         wait_step(&mut cluster, &run, step, started);
+        if role.starts_with("actor-") {
+            // Killing an actor tests that its acknowledged transitions survive only if it has some:
+            // on a fast learner the step can come before the first acknowledgement.
+            wait_first_ack(&mut cluster, &run, role, started);
+        }
         kill_and_wait_restart(&mut cluster, role, started);
     }
     let status = common::wait_for_exit(&mut cluster, started, RUN_LIMIT, "the run", |_| {});
