@@ -1,9 +1,11 @@
 //! What to run: one [`RoleSpec`] per OS process, how it is supervised ([`RoleKind`],
 //! [`CleanExit`], [`BackoffConfig`]) and how it reports that it is ready ([`HealthCheck`]).
 
+use std::collections::BTreeSet;
 use std::io;
 use std::net::{Ipv4Addr, SocketAddr, TcpListener};
 use std::path::PathBuf;
+use std::sync::Mutex;
 use std::time::Duration;
 
 pub use transport::BackoffConfig;
@@ -172,18 +174,60 @@ impl RoleSpec {
 
 /// A TCP port on 127.0.0.1 that was free a moment ago.
 ///
-/// It binds `127.0.0.1:0`, reads the port the kernel picked and closes the socket. There is a
-/// small race: another process may take the port before the role binds it. Linux hands out
-/// ephemeral ports in a spread-out order, so this is rare on one machine; a role that loses the
-/// race fails to bind and shows up as a start failure naming it and its log.
+/// It binds `127.0.0.1:<port>`, closes the socket and returns the port, for a role to bind later.
+/// There is a race: another process may take the port before the role binds it, and a role that
+/// loses it fails to bind and shows up as a start failure naming it and its log. Two things keep
+/// the race rare even on a busy machine:
+/// - the port is drawn at random from just below the kernel's ephemeral range
+///   (`/proc/sys/net/ipv4/ip_local_port_range`), so it is never one that an outgoing connection
+///   (of which a cluster makes many) is handed in the meantime, as `bind(0)` ports can be;
+/// - one process never hands out the same port twice, so the ports of one cluster are distinct.
+///
+/// Where no such port is free it falls back to one the kernel picks (`bind(0)`).
 pub fn free_loopback_port() -> io::Result<u16> {
     Ok(free_loopback_addr()?.port())
 }
 
+/// How many ports below the ephemeral range [`free_loopback_port`] draws from.
+const PORT_SPAN: u16 = 12_000;
+
 /// [`free_loopback_port`] as a full `127.0.0.1:<port>` address. Same race.
 pub fn free_loopback_addr() -> io::Result<SocketAddr> {
-    let listener = TcpListener::bind((Ipv4Addr::LOCALHOST, 0))?;
-    listener.local_addr()
+    use std::hash::{BuildHasher, Hasher};
+    static HANDED_OUT: Mutex<BTreeSet<u16>> = Mutex::new(BTreeSet::new());
+    let mut handed_out = HANDED_OUT.lock().unwrap_or_else(|e| e.into_inner());
+    let (low, high) = port_pool().unwrap_or((0, 0));
+    // A random draw per call: std's hasher keys are random per process and per `RandomState`.
+    let mut draw = std::collections::hash_map::RandomState::new().build_hasher();
+    for attempt in (0u32..64).filter(|_| low < high) {
+        draw.write_u32(attempt);
+        let port = low + (draw.finish() % u64::from(high - low)) as u16;
+        if handed_out.contains(&port) {
+            continue;
+        }
+        if let Ok(listener) = TcpListener::bind((Ipv4Addr::LOCALHOST, port)) {
+            handed_out.insert(port);
+            return listener.local_addr();
+        }
+    }
+    loop {
+        let addr = TcpListener::bind((Ipv4Addr::LOCALHOST, 0))?.local_addr()?;
+        if handed_out.insert(addr.port()) {
+            return Ok(addr);
+        }
+    }
+}
+
+/// The ports `[low, high)` that [`free_loopback_addr`] draws from: the `PORT_SPAN` ports below the
+/// kernel's ephemeral range (Linux's default floor, 32768, where it cannot be read), never below
+/// 1024. `None` where the range starts too low to leave room below it.
+fn port_pool() -> Option<(u16, u16)> {
+    let floor = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse::<u16>().ok())
+        .unwrap_or(32_768);
+    let low = floor.saturating_sub(PORT_SPAN).max(1024);
+    (floor >= low + 1024).then_some((low, floor))
 }
 
 #[cfg(test)]
@@ -231,6 +275,24 @@ mod tests {
         assert!(addr.ip().is_loopback());
         assert_ne!(addr.port(), 0);
         let _again = TcpListener::bind(addr)?;
+        Ok(())
+    }
+
+    #[test]
+    fn free_ports_are_distinct_and_outside_the_ephemeral_range() -> io::Result<()> {
+        let (low, high) = port_pool().expect("this machine's ephemeral range leaves room below it");
+        assert!(low >= 1024 && low < high, "{low}..{high}");
+        let ports: Vec<u16> = (0..200)
+            .map(|_| free_loopback_port())
+            .collect::<io::Result<_>>()?;
+        let distinct: BTreeSet<u16> = ports.iter().copied().collect();
+        assert_eq!(distinct.len(), ports.len(), "a port was handed out twice");
+        // Taken ports fall back to the kernel's pick, so allow a few outside the pool.
+        let inside = ports.iter().filter(|p| (low..high).contains(*p)).count();
+        assert!(
+            inside >= 190,
+            "{inside} of 200 ports in {low}..{high}: {ports:?}"
+        );
         Ok(())
     }
 }
