@@ -43,3 +43,45 @@ pub fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
         .build()
         .context("starting the async runtime")
 }
+
+/// An error and its causes on one line, `outer: cause: …`, as `{:#}` prints an `anyhow::Error`,
+/// but a cause is left out where the message before it already ends with it (an error type
+/// whose message quotes its own source would otherwise print it twice).
+pub fn error_chain(err: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in err.chain() {
+        let message = cause.to_string();
+        if out.ends_with(&message) {
+            continue;
+        }
+        if !out.is_empty() {
+            out.push_str(": ");
+        }
+        out.push_str(&message);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::error_chain;
+
+    #[test]
+    fn an_error_chain_names_each_cause_once() {
+        #[derive(Debug, thiserror::Error)]
+        #[error("reading x.toml: {source}")]
+        struct Quotes {
+            source: std::io::Error,
+        }
+        let io = || std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+        let quoted = anyhow::Error::new(Quotes { source: io() }).context("loading the campaign");
+        assert_eq!(
+            error_chain(&quoted),
+            "loading the campaign: reading x.toml: no such file"
+        );
+        // Causes that are not quoted are all kept, in order, as `{:#}` keeps them.
+        let plain = anyhow::Error::new(io()).context("reading y").context("starting");
+        assert_eq!(error_chain(&plain), format!("{plain:#}"));
+        assert_eq!(error_chain(&plain), "starting: reading y: no such file");
+    }
+}

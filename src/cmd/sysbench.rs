@@ -162,8 +162,8 @@ pub fn run(args: BenchSystemArgs) -> anyhow::Result<()> {
         match learner_bench(&args, &plan) {
             Ok(l) => (Some(l), None),
             Err(e) => {
-                tracing::warn!(error = %format!("{e:#}"), "the learner bench failed");
-                (None, Some(format!("{e:#}")))
+                tracing::warn!(error = %hwr::error_chain(&e), "the learner bench failed");
+                (None, Some(hwr::error_chain(&e)))
             }
         }
     };
