@@ -101,6 +101,8 @@ pub struct Outcome {
     pub workspaces: Workspaces,
     /// Time-outs that circled the goal (`actor::EvaluatedEpisode::circled_the_goal`).
     pub circled_the_goal: usize,
+    /// Time-outs that stopped somewhere else (`actor::EvaluatedEpisode::stalled_elsewhere`).
+    pub stalled_elsewhere: usize,
     pub result: actor::LevelResult,
     pub seconds: f64,
     /// The episodes, with their straight-line verdicts.
@@ -177,6 +179,7 @@ pub fn evaluate(req: &Request) -> anyhow::Result<Outcome> {
         sigma: req.sigma,
         workspaces: req.workspaces,
         circled_the_goal: eps.iter().filter(|e| e.circled_the_goal()).count(),
+        stalled_elsewhere: eps.iter().filter(|e| e.stalled_elsewhere()).count(),
         result,
         seconds: started.elapsed().as_secs_f64(),
         episodes: eps,

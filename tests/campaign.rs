@@ -416,10 +416,11 @@ fn offline_evaluation_runs_on_the_training_workspaces_or_with_noise_and_refuses_
     assert_eq!(test["workspaces"], "test", "{test}");
     assert_eq!(test["sigma"], 0.0, "{test}");
     let timeouts = test["result"]["outcomes"]["timeout"].as_u64().unwrap_or(0);
-    assert!(
-        test["circled_the_goal"].as_u64().expect("a count") <= timeouts,
-        "{test}"
+    let (circled, stalled) = (
+        test["circled_the_goal"].as_u64().expect("a count"),
+        test["stalled_elsewhere"].as_u64().expect("a count"),
     );
+    assert!(circled + stalled <= timeouts, "{test}");
     // The training buffer's workspaces: none of them is a test workspace; the same count.
     let (train, train_grids) = grids("train.jsonl", &["--workspaces", "train"]);
     assert_eq!(train["workspaces"], "train", "{train}");

@@ -73,7 +73,8 @@ pub struct EvaluatedEpisode {
 }
 
 /// A time-out counts as circling the goal when its last [`ORBIT_STEPS`] positions are all within
-/// this many cells of the goal (reaching it needs 1).
+/// this many cells of the goal (reaching it needs 1), and as stalled elsewhere when they are all
+/// within this many cells of its last position instead.
 pub const ORBIT_RADIUS: f64 = 2.5;
 /// See [`ORBIT_RADIUS`].
 pub const ORBIT_STEPS: usize = 10;
@@ -82,12 +83,28 @@ impl EvaluatedEpisode {
     /// A time-out whose last [`ORBIT_STEPS`] positions all lie within [`ORBIT_RADIUS`] of the
     /// goal: the policy came close and circled instead of stepping in.
     pub fn circled_the_goal(&self) -> bool {
+        self.ended_timed_out_near(self.episode.goal)
+    }
+
+    /// A time-out that did not circle the goal but whose last [`ORBIT_STEPS`] positions all lie
+    /// within [`ORBIT_RADIUS`] of its last one: the policy stopped somewhere else (often in a
+    /// two-cycle, stepping back and forth) rather than wandering until the time ran out.
+    pub fn stalled_elsewhere(&self) -> bool {
+        self.episode
+            .positions
+            .last()
+            .is_some_and(|&last| self.ended_timed_out_near(last))
+            && !self.circled_the_goal()
+    }
+
+    /// A time-out whose last [`ORBIT_STEPS`] positions all lie within [`ORBIT_RADIUS`] of `point`.
+    fn ended_timed_out_near(&self, point: [f64; 2]) -> bool {
         let e = &self.episode;
         e.outcome == env::Outcome::Timeout
             && e.positions.len() >= ORBIT_STEPS
             && e.positions[e.positions.len() - ORBIT_STEPS..]
                 .iter()
-                .all(|p| (p[0] - e.goal[0]).hypot(p[1] - e.goal[1]) <= ORBIT_RADIUS)
+                .all(|p| (p[0] - point[0]).hypot(p[1] - point[1]) <= ORBIT_RADIUS)
     }
 
     /// Runs both straight-line tests on the episode's grid, start and goal.
@@ -539,7 +556,7 @@ mod tests {
     }
 
     #[test]
-    fn a_time_out_circling_the_goal_is_told_from_one_far_from_it() {
+    fn a_time_out_circling_the_goal_is_told_from_a_stall_elsewhere_and_from_wandering() {
         let (s, g) = ([5.5, 15.5], [12.5, 15.5]);
         let fly = |policy: fn(&Env) -> [f64; 2]| {
             let mut env = Env::new(Grid::empty(), Level::Medium, 1, s, g).expect("a valid start");
@@ -563,13 +580,27 @@ mod tests {
         });
         assert_eq!(circling.episode.outcome, env::Outcome::Timeout);
         assert!(circling.circled_the_goal());
-        // Back and forth at the start: a time-out, but far from the goal.
+        assert!(
+            !circling.stalled_elsewhere(),
+            "circling the goal is counted once"
+        );
+        // Back and forth at the start: a time-out, but far from the goal: a stall elsewhere.
         let hovering = fly(bob);
         assert_eq!(hovering.episode.outcome, env::Outcome::Timeout);
         assert!(!hovering.circled_the_goal());
-        // Reaching the goal is not circling it.
+        assert!(hovering.stalled_elsewhere());
+        // Wandering until the time runs out (round a square of 4 cells a side, 3 from the goal
+        // at its nearest) is neither.
+        let wandering = fly(|e| {
+            let side = (e.steps() % 16 / 4) as usize;
+            [[0.0, 1.0], [1.0, 0.0], [0.0, -1.0], [-1.0, 0.0]][side]
+        });
+        assert_eq!(wandering.episode.outcome, env::Outcome::Timeout);
+        assert!(!wandering.circled_the_goal() && !wandering.stalled_elsewhere());
+        // Reaching the goal is neither.
         let reached = straight(Grid::empty(), s, g);
         assert!(reached.episode.is_success() && !reached.circled_the_goal());
+        assert!(!reached.stalled_elsewhere());
     }
 
     #[test]

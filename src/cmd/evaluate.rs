@@ -229,11 +229,13 @@ fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
     };
     print!("{}", e.table());
     println!(
-        "time-outs that circled the goal (the last {} positions within {} cells of it): {} of {} episodes",
-        actor::evaluate::ORBIT_STEPS,
-        actor::evaluate::ORBIT_RADIUS,
+        "time-outs, of {} episodes: {} circled the goal (the last {steps} positions within {radius} cells \
+         of it), {} stalled elsewhere (the last {steps} within {radius} cells of the last)",
+        o.episodes.len(),
         o.circled_the_goal,
-        o.episodes.len()
+        o.stalled_elsewhere,
+        steps = actor::evaluate::ORBIT_STEPS,
+        radius = actor::evaluate::ORBIT_RADIUS,
     );
     Ok(())
 }
