@@ -80,7 +80,9 @@ mod tests {
             "loading the campaign: reading x.toml: no such file"
         );
         // Causes that are not quoted are all kept, in order, as `{:#}` keeps them.
-        let plain = anyhow::Error::new(io()).context("reading y").context("starting");
+        let plain = anyhow::Error::new(io())
+            .context("reading y")
+            .context("starting");
         assert_eq!(error_chain(&plain), format!("{plain:#}"));
         assert_eq!(error_chain(&plain), "starting: reading y: no such file");
     }

@@ -306,6 +306,30 @@ impl Campaign {
         })
     }
 
+    /// Every campaign file (`*.toml`) in `dir`, in the order of `hwr campaign report`'s
+    /// sections: the report's own campaign (`report.toml`) first, then the others by file name.
+    /// A file that does not load is an error naming it; a folder without any is one too.
+    pub fn discover(dir: &Path, runs_root: &Path) -> Result<Vec<Campaign>, CampaignError> {
+        let read_err = |source| CampaignError::Read {
+            path: dir.to_path_buf(),
+            source,
+        };
+        let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+            .map_err(read_err)?
+            .map(|e| e.map(|e| e.path()))
+            .collect::<Result<_, _>>()
+            .map_err(read_err)?;
+        files.retain(|f| f.extension().is_some_and(|x| x == "toml") && f.is_file());
+        files.sort_by_key(|f| (f.file_stem().is_none_or(|s| s != "report"), f.clone()));
+        if files.is_empty() {
+            return Err(CampaignError::Invalid {
+                path: dir.to_path_buf(),
+                message: "no campaign files (*.toml) here".into(),
+            });
+        }
+        files.iter().map(|f| Campaign::load(f, runs_root)).collect()
+    }
+
     /// The run called `name`.
     pub fn run(&self, name: &str) -> Option<&PlannedRun> {
         self.runs.iter().find(|r| r.name == name)
@@ -485,6 +509,37 @@ impl Attempts {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn discovery_puts_the_reports_campaign_first_then_the_others_by_name() {
+        let root = tempfile::tempdir().unwrap();
+        let found = Campaign::discover(Path::new("campaigns"), root.path()).unwrap();
+        let names: Vec<&str> = found.iter().map(|c| c.name.as_str()).collect();
+        assert_eq!(names.first(), Some(&"report"), "{names:?}");
+        assert!(names[1..].is_sorted(), "{names:?}");
+        let on_disk = std::fs::read_dir("campaigns")
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .path()
+                    .extension()
+                    .is_some_and(|x| x == "toml")
+            })
+            .count();
+        assert_eq!(found.len(), on_disk, "every campaign file is found");
+
+        // A folder without campaign files, and one with a broken file, are errors that say so.
+        let empty = tempfile::tempdir().unwrap();
+        let e = Campaign::discover(empty.path(), root.path()).unwrap_err();
+        assert!(e.to_string().contains("no campaign files"), "{e}");
+        #[allow(clippy::disallowed_methods)] // a test fixture, written directly
+        std::fs::write(empty.path().join("broken.toml"), "runs = 3\n").unwrap();
+        let e = Campaign::discover(empty.path(), root.path()).unwrap_err();
+        assert!(e.to_string().contains("broken.toml"), "{e}");
+        let e = Campaign::discover(&empty.path().join("nowhere"), root.path()).unwrap_err();
+        assert!(e.to_string().contains("nowhere"), "{e}");
+    }
 
     #[test]
     fn only_runs_in_the_order_given_each_once_and_unknown_names_are_refused() {

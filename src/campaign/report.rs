@@ -1045,8 +1045,23 @@ fn settings(r: &RunResult) -> String {
         n if n == actor::WorldConfig::default().buffer_size => String::new(),
         n => format!(", {n} training workspaces"),
     };
+    // So do the default optimiser's gradient clipping and weight decay.
+    let optimiser = {
+        let d = model::DdpgConfig::default();
+        let mut o = String::new();
+        if c.ddpg.max_grad_norm != d.max_grad_norm {
+            match c.ddpg.max_grad_norm {
+                Some(m) => o += &format!(", gradient clipped to norm {m:e}"),
+                None => o += ", no gradient clipping",
+            }
+        }
+        if c.ddpg.weight_decay != d.weight_decay {
+            o += &format!(", weight decay {}", c.ddpg.weight_decay);
+        }
+        o
+    };
     format!(
-        "{}k updates, networks {}, gamma {}, actor/critic lr {:e}/{:e}{rays}{workspaces}",
+        "{}k updates, networks {}, gamma {}, actor/critic lr {:e}/{:e}{rays}{workspaces}{optimiser}",
         c.learner.total_updates / 1000,
         hidden.join("-"),
         c.ddpg.gamma,
@@ -1489,6 +1504,26 @@ pub(super) mod tests {
         r.config.world.buffer_size = 10_000;
         assert!(
             settings(&r).ends_with(", 10000 training workspaces"),
+            "{}",
+            settings(&r)
+        );
+    }
+
+    #[test]
+    fn settings_name_an_optimiser_other_than_the_default() {
+        let mut r = run("none", 0, 0.1);
+        assert!(!settings(&r).contains("gradient"), "{}", settings(&r));
+        assert!(!settings(&r).contains("weight decay"), "{}", settings(&r));
+        r.config.ddpg.max_grad_norm = Some(1e9);
+        r.config.ddpg.weight_decay = 0.0;
+        assert!(
+            settings(&r).ends_with(", gradient clipped to norm 1e9, weight decay 0"),
+            "{}",
+            settings(&r)
+        );
+        r.config.ddpg.max_grad_norm = None;
+        assert!(
+            settings(&r).contains(", no gradient clipping"),
             "{}",
             settings(&r)
         );

@@ -96,18 +96,28 @@ pub struct StatusArgs {
 /// Flags of `hwr campaign report`.
 #[derive(Args, Debug)]
 #[command(after_long_help = "\
-Reads results/<campaign>/<run>/ of every campaign file given and writes the report: the runs and
+Reads results/<campaign>/<run>/ of every campaign file given (with none given: every *.toml in
+campaigns/, report.toml first, then by name) and writes the report: the runs and
 their wall times, Fig. 6 and Fig. 7 as PNGs (in <folder of --out>/figures/), Tables I-III with our
 figures beside the report's, the table over seeds (mean and 95% t-interval) for campaigns with
 several seeds per strategy, and a discussion computed from the data. Runs without results are
 listed as missing. The file is generated: never edit it by hand.
 
 Example:
-  hwr campaign report campaigns/report.toml campaigns/quick.toml campaigns/rays.toml campaigns/workspaces.toml")]
+  hwr campaign report                      # every campaign, into docs/results.md
+  hwr campaign report campaigns/quick.toml --out /tmp/quick.md")]
 pub struct ReportArgs {
-    /// The campaign files (campaigns/*.toml), in the order of their sections.
-    #[arg(required = true)]
+    /// The campaign files, in the order of their sections [default: every *.toml in
+    /// --campaigns, report.toml first, then by name].
     pub files: Vec<PathBuf>,
+    /// Where the campaign files are, when none is named.
+    #[arg(
+        long,
+        value_name = "DIR",
+        default_value = "campaigns",
+        conflicts_with = "files"
+    )]
+    pub campaigns: PathBuf,
     /// Where the results are.
     #[arg(long, value_name = "DIR", default_value = "results")]
     pub results: PathBuf,
@@ -182,15 +192,21 @@ fn status(args: StatusArgs) -> anyhow::Result<()> {
 }
 
 fn report(args: ReportArgs) -> anyhow::Result<()> {
-    let campaigns = args
-        .files
-        .iter()
-        .map(|f| load(f))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+    let campaigns = if args.files.is_empty() {
+        Campaign::discover(&args.campaigns, &campaign::runs_root()?)?
+    } else {
+        args.files
+            .iter()
+            .map(|f| load(f))
+            .collect::<anyhow::Result<Vec<_>>>()?
+    };
     let loaded = campaign::report::load(&campaigns, &args.results)?;
     let mut command = String::from("hwr campaign report");
     for f in &args.files {
         command += &format!(" {}", f.display());
+    }
+    if args.campaigns != Path::new("campaigns") {
+        command += &format!(" --campaigns {}", args.campaigns.display());
     }
     if args.results != Path::new("results") {
         command += &format!(" --results {}", args.results.display());
