@@ -52,6 +52,21 @@ pub enum WeightDecayMode {
     Decoupled,
 }
 
+/// What the unit-length normalisation of the actor's output divides by in the update's two
+/// actor passes (the target actions of step 1 and the policy actions of step 3). Acting
+/// ([`Ddpg::act`], [`crate::Policy`]) always divides each row by its own norm.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActionNorm {
+    /// Each row by its own norm: every action is a unit step, in training as in acting.
+    #[default]
+    Row,
+    /// The whole batch by one norm (the Frobenius norm of the `[n, act_dim]` block), so a batch
+    /// of n actions has rows of norm about 1/√n. The authors' defect 1 (NOTES.md), kept only to
+    /// test what it did to the report's numbers; never the default.
+    Batch,
+}
+
 /// Every DDPG value. `Default` is the report (NOTES.md), minus the authors' defects.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -79,6 +94,8 @@ pub struct DdpgConfig {
     pub adam_eps: f64,
     /// Guard in `a / max(‖a‖, ε)`, the per-row unit-length normalisation of the actor's output.
     pub action_eps: f64,
+    /// What the update's actor passes normalise by ([`ActionNorm`]; `row`, the default).
+    pub action_norm: ActionNorm,
     /// Bound of the uniform initialisation of both output layers.
     pub out_init: f64,
     /// Seed of the weight initialisation.
@@ -108,6 +125,7 @@ impl Default for DdpgConfig {
             adam_beta2: 0.999,
             adam_eps: 1e-8,
             action_eps: 1e-6,
+            action_norm: ActionNorm::Row,
             out_init: 3e-3,
             seed: 0,
             precision: Precision::Auto,
@@ -392,28 +410,32 @@ pub fn update_macs_per_sample(cfg: &DdpgConfig) -> u64 {
 
 /// `tanh`, then each row divided by `max(‖row‖, eps)`.
 pub(crate) fn unit_actions(z: &Tensor, eps: f64) -> Tensor {
-    UnitActions::new(z, eps).a
+    UnitActions::new(z, eps, ActionNorm::Row).a
 }
 
 /// [`unit_actions`] with what its hand-written backward needs.
 pub(crate) struct UnitActions {
     /// tanh(z).
     t: Tensor,
-    /// ‖t‖ per row ≥ eps (1.0) or clamped (0.0), `[n, 1]`.
+    /// ‖t‖ per row (per batch with [`ActionNorm::Batch`]) ≥ eps (1.0) or clamped (0.0),
+    /// `[n, 1]` (`[1, 1]`).
     unclamped: Tensor,
-    /// max(‖t‖, eps), `[n, 1]`.
+    /// max(‖t‖, eps), `[n, 1]` (`[1, 1]`).
     norm: Tensor,
     /// The unit actions t / norm.
     pub a: Tensor,
+    /// The dimensions each norm sums over: the action's (rows) or every one (the batch).
+    dims: &'static [i64],
 }
 
 impl UnitActions {
-    pub fn new(z: &Tensor, eps: f64) -> UnitActions {
+    pub fn new(z: &Tensor, eps: f64, mode: ActionNorm) -> UnitActions {
+        let dims: &'static [i64] = match mode {
+            ActionNorm::Row => &[1],
+            ActionNorm::Batch => &[0, 1],
+        };
         let t = z.tanh();
-        let raw = t
-            .square()
-            .sum_dim_intlist(&[1i64][..], true, Kind::Float)
-            .sqrt();
+        let raw = t.square().sum_dim_intlist(dims, true, Kind::Float).sqrt();
         let norm = raw.clamp_min(eps);
         let unclamped = raw.ge(eps).to_kind(Kind::Float);
         let a = &t / &norm;
@@ -422,15 +444,15 @@ impl UnitActions {
             unclamped,
             norm,
             a,
+            dims,
         }
     }
 
     /// The gradient with respect to z, given the gradient `da` with respect to the actions:
     /// dt = (da − a·(a·da)) / ‖t‖ (the projection term vanishes where the norm is clamped, as in
-    /// autograd's clamp), then dz = dt·(1 − t²).
+    /// autograd's clamp; the dot product is over what the norm is over), then dz = dt·(1 − t²).
     pub fn backward(&self, da: &Tensor) -> Tensor {
-        let along =
-            (&self.a * da).sum_dim_intlist(&[1i64][..], true, Kind::Float) * &self.unclamped;
+        let along = (&self.a * da).sum_dim_intlist(self.dims, true, Kind::Float) * &self.unclamped;
         let dt = (da - &self.a * along) / &self.norm;
         dt * (1.0 - self.t.square())
     }
@@ -674,7 +696,8 @@ impl Ddpg {
         let _no_grad = tch::no_grad_guard();
         // 1. Targets.
         let y = {
-            let a2 = self.actor_forward(&self.actor.target, &b.next_obs, precision);
+            let z2 = self.actor.target.forward(&b.next_obs, precision);
+            let a2 = UnitActions::new(&z2, self.cfg.action_eps, self.cfg.action_norm).a;
             let q2 = self.critic_forward(&self.critic.target, &b.next_obs, &a2, precision);
             &b.reward + (&b.not_done * q2) * self.cfg.gamma
         };
@@ -694,7 +717,7 @@ impl Ddpg {
         // 3. Actor, through the updated critic: dQ/da only, no critic weight gradients.
         let actor = self.actor.online.weights(precision);
         let (z, actor_trace) = actor.forward_traced(&b.obs);
-        let unit = UnitActions::new(&z, self.cfg.action_eps);
+        let unit = UnitActions::new(&z, self.cfg.action_eps, self.cfg.action_norm);
         let critic = self.critic.online.weights(precision);
         let (q_pi, critic_trace) = critic.forward_traced(&Tensor::cat(&[&b.obs, &unit.a], 1));
         let actor_loss = -q_pi.mean(Kind::Float);
@@ -758,7 +781,7 @@ impl Ddpg {
         let _no_grad = tch::no_grad_guard();
         let actor = self.actor.online.weights(Precision::F32);
         let (z, trace) = actor.forward_traced(&obs);
-        let unit = UnitActions::new(&z, self.cfg.action_eps);
+        let unit = UnitActions::new(&z, self.cfg.action_eps, ActionNorm::Row);
         let diff = &unit.a - &target;
         let loss = (diff.square().sum(Kind::Float) / n as f64).f_double_value(&[])?;
         let grads = actor.param_grads(&trace, &unit.backward(&(diff * (2.0 / n as f64))));

@@ -1,6 +1,6 @@
 //! DDPG tests. Each can fail: they check values, not that code runs.
 
-use crate::ddpg::{Batch, Columns, Ddpg, DdpgConfig, WeightDecayMode};
+use crate::ddpg::{ActionNorm, Batch, Columns, Ddpg, DdpgConfig, WeightDecayMode};
 use crate::{ModelError, Policy};
 use tch::{Device, Kind, Tensor};
 
@@ -615,7 +615,7 @@ fn unit_action_backward_matches_autograd() {
     let _ = z.get(2).fill_(3e-7);
     let z = z.set_requires_grad(true);
     let da = Tensor::randn([6, 2], (Kind::Float, Device::Cpu));
-    let unit = UnitActions::new(&z, 1e-6);
+    let unit = UnitActions::new(&z, 1e-6, ActionNorm::Row);
     let want = Tensor::run_backward(&[(&unit.a * &da).sum(Kind::Float)], &[&z], false, false);
     let got = unit.backward(&da);
     let (got, want) = (to_vec(&got), to_vec(&want[0]));
@@ -629,9 +629,88 @@ fn unit_action_backward_matches_autograd() {
         got[4].abs() > 1e4,
         "the clamped row is scaled by 1/ε: {got:?}"
     );
-    let zero = UnitActions::new(&Tensor::zeros([1, 2], (Kind::Float, Device::Cpu)), 1e-6);
+    let zero = UnitActions::new(
+        &Tensor::zeros([1, 2], (Kind::Float, Device::Cpu)),
+        1e-6,
+        ActionNorm::Row,
+    );
     let g = to_vec(&zero.backward(&Tensor::ones([1, 2], (Kind::Float, Device::Cpu))));
     assert!(g.iter().all(|v| v.is_finite()), "{g:?}");
+}
+
+/// The authors' batch-wide normalisation (`ActionNorm::Batch`, defect 1 kept for experiments):
+/// one norm for the whole batch, so the rows of a batch of n are about 1/√n long and together
+/// have norm 1, and its hand-written backward equals autograd's.
+#[test]
+fn batch_wide_action_norm_divides_by_one_norm_and_its_backward_matches_autograd() {
+    use crate::ddpg::UnitActions;
+    tch::manual_seed(4);
+    let z = (Tensor::randn([16, 2], (Kind::Float, Device::Cpu)) * 2.0).set_requires_grad(true);
+    let da = Tensor::randn([16, 2], (Kind::Float, Device::Cpu));
+    let unit = UnitActions::new(&z, 1e-6, ActionNorm::Batch);
+    let total = unit.a.square().sum(Kind::Float).double_value(&[]);
+    assert!(
+        (total - 1.0).abs() < 1e-5,
+        "the batch has norm 1, got {total}"
+    );
+    let rows = to_vec(
+        &unit
+            .a
+            .square()
+            .sum_dim_intlist(&[1i64][..], false, Kind::Float),
+    );
+    assert!(
+        rows.iter().all(|&r| r < 1.0),
+        "every row is shorter than a unit step: {rows:?}"
+    );
+    let want = Tensor::run_backward(&[(&unit.a * &da).sum(Kind::Float)], &[&z], false, false);
+    let (got, want) = (to_vec(&unit.backward(&da)), to_vec(&want[0]));
+    for (g, w) in got.iter().zip(&want) {
+        assert!(
+            (g - w).abs() <= 1e-5 * w.abs().max(1.0),
+            "{got:?} vs autograd {want:?}"
+        );
+    }
+}
+
+/// `action_norm = "batch"` changes the updates but never acting: `act` gives unit rows.
+#[test]
+fn batch_wide_action_norm_changes_training_not_acting() {
+    let cfg = |action_norm| {
+        small(DdpgConfig {
+            action_norm,
+            ..Default::default()
+        })
+    };
+    let (mut row, mut batch) = (build(cfg(ActionNorm::Row)), build(cfg(ActionNorm::Batch)));
+    let obs = Tensor::randn([8, 2], (Kind::Float, Device::Cpu));
+    let norms = |d: &Ddpg| {
+        to_vec(
+            &d.act(&obs)
+                .unwrap()
+                .square()
+                .sum_dim_intlist(&[1i64][..], false, Kind::Float),
+        )
+    };
+    assert!(
+        norms(&batch).iter().all(|n| (n - 1.0).abs() < 1e-5),
+        "{:?}",
+        norms(&batch)
+    );
+    assert_eq!(
+        to_vec(&row.act(&obs).unwrap()),
+        to_vec(&batch.act(&obs).unwrap())
+    );
+    let b = Batch::synthetic(64, 2, 2, 7, Device::Cpu).unwrap();
+    for _ in 0..5 {
+        row.update(&b).unwrap();
+        batch.update(&b).unwrap();
+    }
+    assert_ne!(
+        to_vec(&row.act(&obs).unwrap()),
+        to_vec(&batch.act(&obs).unwrap()),
+        "the two normalisations train differently"
+    );
 }
 
 /// The critic loss and its hand-written gradient equal libtorch's Huber and MSE losses and their

@@ -30,8 +30,8 @@ mod st;
 pub use alloc::tune_allocator_for_updates;
 pub use cae::{Cae, CaeConfig, LATENT};
 pub use ddpg::{
-    Batch, Columns, CriticLoss, Ddpg, DdpgConfig, PhaseTimes, UpdateMetrics, WeightDecayMode,
-    update_macs_per_sample,
+    ActionNorm, Batch, Columns, CriticLoss, Ddpg, DdpgConfig, PhaseTimes, UpdateMetrics,
+    WeightDecayMode, update_macs_per_sample,
 };
 pub use device::{device_name, parse_device};
 pub use error::{ModelError, Result};

@@ -1058,6 +1058,9 @@ fn settings(r: &RunResult) -> String {
         if c.ddpg.weight_decay != d.weight_decay {
             o += &format!(", weight decay {}", c.ddpg.weight_decay);
         }
+        if c.ddpg.action_norm == model::ActionNorm::Batch {
+            o += ", actions normalised over the batch in the update";
+        }
         o
     };
     format!(
@@ -1524,6 +1527,12 @@ pub(super) mod tests {
         r.config.ddpg.max_grad_norm = None;
         assert!(
             settings(&r).contains(", no gradient clipping"),
+            "{}",
+            settings(&r)
+        );
+        r.config.ddpg.action_norm = model::ActionNorm::Batch;
+        assert!(
+            settings(&r).ends_with(", actions normalised over the batch in the update"),
             "{}",
             settings(&r)
         );
