@@ -551,7 +551,9 @@ fn campaign_section(md: &mut String, figures: &mut Vec<Figure>, l: &Loaded, comm
         let seeded = medium_order(&medium)
             .iter()
             .any(|s| medium.iter().filter(|r| kind(r).0 == *s).count() > 1);
-        if seeded {
+        if !mixed_settings(&medium).is_empty() {
+            runs_table(md, &medium);
+        } else if seeded {
             seeds_table(md, &medium);
         } else {
             tables(md, &medium);
@@ -745,6 +747,44 @@ fn tables(md: &mut String, runs: &[&RunResult]) {
 }
 
 /// Mean ± interval over the seeds of each strategy, per level.
+/// One row a run and level, with the settings that tell the run apart: for a campaign whose
+/// runs of one relabeling differ in more than their seed, where means over them would mix
+/// settings ([`mixed_settings`]).
+fn runs_table(md: &mut String, runs: &[&RunResult]) {
+    let _ = writeln!(
+        md,
+        "### Each run (its runs of one relabeling differ in their settings)\n"
+    );
+    let _ = writeln!(
+        md,
+        "| level | run | strategy | settings | total | SL (box) | No SL (box) | report's total | SL (physical) | No SL (physical) |"
+    );
+    let _ = writeln!(md, "|{}", " --- |".repeat(10));
+    for level in TABLE_LEVELS {
+        for r in runs {
+            let Some(l) = level_of(r, level) else {
+                continue;
+            };
+            let s = kind(r).0;
+            let (b, ph) = (box_split(l), physical_split(l));
+            let _ = writeln!(
+                md,
+                "| {} | {} | {s} | {} | {} | {} | {} | {} | {} | {} |",
+                level.name(),
+                r.name,
+                settings(r),
+                pct(Some(l.success)),
+                pct(b.sl),
+                pct(b.no_sl),
+                paper(&s, level).map_or("–".into(), |p| pct0(p.total)),
+                pct(ph.as_ref().and_then(|p| p.sl)),
+                pct(ph.as_ref().and_then(|p| p.no_sl)),
+            );
+        }
+    }
+    let _ = writeln!(md);
+}
+
 fn seeds_table(md: &mut String, runs: &[&RunResult]) {
     let has_physical = runs
         .iter()
@@ -975,7 +1015,16 @@ fn discussion(md: &mut String, loaded: &[Loaded]) {
                 }
             }
         }
-        if !medium.is_empty() {
+        let mixed = mixed_settings(&medium);
+        if !mixed.is_empty() {
+            let _ = writeln!(
+                md,
+                "- Runs of one relabeling differ in their settings here ({}), so the report's claims \
+                 and our goals are not computed for this campaign, whose means would mix them; \
+                 \"One relabeling under several settings\" below sets them side by side.",
+                mixed.join("; ")
+            );
+        } else if !medium.is_empty() {
             medium_claims(md, &medium);
         }
         // Collapse (e.g. with the report's gamma 0.99), on any level.
@@ -1030,6 +1079,24 @@ fn discussion(md: &mut String, loaded: &[Loaded]) {
         let _ = writeln!(md, "No results yet.\n");
     }
     across_campaigns(md, loaded);
+}
+
+/// The relabelings of `runs` whose runs do not all share one [`settings`], each with the
+/// settings its runs differ in (`none`: … against …), in the order first met.
+fn mixed_settings(runs: &[&RunResult]) -> Vec<String> {
+    let mut seen: Vec<(String, Vec<String>)> = Vec::new();
+    for r in runs {
+        let (s, how) = (kind(r).0, settings(r));
+        match seen.iter_mut().find(|(k, _)| *k == s) {
+            Some((_, hows)) if !hows.contains(&how) => hows.push(how),
+            Some(_) => {}
+            None => seen.push((s, vec![how])),
+        }
+    }
+    seen.into_iter()
+        .filter(|(_, hows)| hows.len() > 1)
+        .map(|(s, hows)| format!("`{s}`: {}", hows.join(" against ")))
+        .collect()
 }
 
 /// The settings that tell two groups of runs of one relabeling apart in the report's prose.
@@ -1510,6 +1577,34 @@ pub(super) mod tests {
             "{}",
             settings(&r)
         );
+    }
+
+    #[test]
+    fn a_campaign_whose_runs_of_one_relabeling_differ_makes_no_claims() {
+        let plain = run("none", 0, 0.07);
+        let mut unclipped = run("none", 1, 0.08);
+        unclipped.config.ddpg.max_grad_norm = Some(1e9);
+        let ct = run("ct", 0, 0.77);
+        assert!(mixed_settings(&[&plain, &run("none", 1, 0.06), &ct]).is_empty());
+        let mixed = mixed_settings(&[&plain, &unclipped, &ct]);
+        assert_eq!(mixed.len(), 1, "{mixed:?}");
+        assert!(
+            mixed[0].starts_with("`none`: ") && mixed[0].contains("gradient clipped to norm 1e9"),
+            "{mixed:?}"
+        );
+        // Its section lists each run rather than a mean over them, and its discussion says why
+        // it makes no claims.
+        let c = campaign("defects");
+        let runs = [plain, unclipped, ct]
+            .into_iter()
+            .map(|r| (r.name.clone(), Some(r)))
+            .collect();
+        let loaded = [Loaded { campaign: &c, runs }];
+        let md = build(&loaded, &[], &[], Path::new("results"), "cmd").markdown;
+        assert!(md.contains("### Each run"), "{md}");
+        assert!(!md.contains("### Over seeds"), "{md}");
+        assert!(md.contains("are not computed for this campaign"), "{md}");
+        assert!(!md.contains("relabeling vs none"), "{md}");
     }
 
     #[test]
