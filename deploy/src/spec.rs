@@ -181,9 +181,10 @@ impl RoleSpec {
 /// - the port is drawn at random from just below the kernel's ephemeral range
 ///   (`/proc/sys/net/ipv4/ip_local_port_range`), so it is never one that an outgoing connection
 ///   (of which a cluster makes many) is handed in the meantime, as `bind(0)` ports can be;
-/// - one process never hands out the same port twice, so the ports of one cluster are distinct.
+/// - one process does not hand out the same port twice, so the ports of one cluster are distinct.
 ///
-/// Where no such port is free it falls back to one the kernel picks (`bind(0)`).
+/// Where no such port is free it falls back to one the kernel picks (`bind(0)`), still new to
+/// this process unless it has handed out tens of thousands.
 pub fn free_loopback_port() -> io::Result<u16> {
     Ok(free_loopback_addr()?.port())
 }
@@ -210,12 +211,16 @@ pub fn free_loopback_addr() -> io::Result<SocketAddr> {
             return listener.local_addr();
         }
     }
-    loop {
-        let addr = TcpListener::bind((Ipv4Addr::LOCALHOST, 0))?.local_addr()?;
+    // The kernel's pick, a new one if it can (a process that has handed out tens of thousands
+    // of ports may get one again).
+    let mut addr = TcpListener::bind((Ipv4Addr::LOCALHOST, 0))?.local_addr()?;
+    for _ in 0..64 {
         if handed_out.insert(addr.port()) {
-            return Ok(addr);
+            break;
         }
+        addr = TcpListener::bind((Ipv4Addr::LOCALHOST, 0))?.local_addr()?;
     }
+    Ok(addr)
 }
 
 /// The ports `[low, high)` that [`free_loopback_addr`] draws from: the `PORT_SPAN` ports below the

@@ -3,7 +3,8 @@
 //! Layout:
 //! - [`DdpgConfig`]: every value, serde, `Default` = the report's values minus the authors'
 //!   defects (NOTES.md): each action row is normalised on its own; gradient clipping, weight
-//!   decay and time-out bootstrapping really act.
+//!   decay and time-out bootstrapping really act. ([`ActionNorm::Batch`] puts defect 1 back in
+//!   the update, for experiments only.)
 //! - [`Batch`]: validated tensors, built from the plain f32 columns the replay server sends.
 //! - [`Ddpg`]: `update`, `act`, actor weight bytes, `save` / `load` of the whole state.
 //! - [`crate::Policy`]: the actor alone, loaded from those bytes, for batched inference in actors.

@@ -97,11 +97,12 @@ pub struct StatusArgs {
 #[derive(Args, Debug)]
 #[command(after_long_help = "\
 Reads results/<campaign>/<run>/ of every campaign file given (with none given: every *.toml in
-campaigns/, report.toml first, then by name) and writes the report: the runs and
-their wall times, Fig. 6 and Fig. 7 as PNGs (in <folder of --out>/figures/), Tables I-III with our
-figures beside the report's, the table over seeds (mean and 95% t-interval) for campaigns with
-several seeds per strategy, and a discussion computed from the data. Runs without results are
-listed as missing. The file is generated: never edit it by hand.
+--campaigns, report.toml first, then by name) and writes the report: the runs and their wall
+times, Fig. 6 and Fig. 7 as PNGs (in <folder of --out>/figures/), Tables I-III with our figures
+beside the report's, the table over seeds (mean and 95% t-interval) for campaigns with several
+seeds per strategy (a row a run where one strategy's runs differ in settings), and a discussion
+computed from the data. Runs without results are listed as missing. The file is generated:
+never edit it by hand.
 
 Example:
   hwr campaign report                      # every campaign, into docs/results.md
