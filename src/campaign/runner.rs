@@ -167,7 +167,7 @@ pub fn run(c: &Campaign, opts: &RunOptions) -> anyhow::Result<Ended> {
             a.ending = Some(match &ended {
                 Ok(cluster::Ended::Completed { .. }) => "completed".into(),
                 Ok(cluster::Ended::Stopped { .. }) => "stopped".into(),
-                Err(e) => format!("failed: {}", crate::error_chain(&e)),
+                Err(e) => format!("failed: {}", crate::error_chain(e)),
             });
         }
         crate::files::write_json(&attempts_path, &attempts)?;
