@@ -144,6 +144,10 @@ pub struct ActorConfig {
     /// never as real steps, so the rate limiter is unchanged. Each actor process inserts its
     /// own, again after a restart. 0 (the default) = none.
     pub prefill: usize,
+    /// Experiment only: store a time-out's last transition as terminal (no bootstrap), as the
+    /// authors' code did (defect 5 in `../shared/paper/NOTES.md`). `false`, the default: a
+    /// time-out is a truncation, and the learner bootstraps through it.
+    pub terminal_timeouts: bool,
 }
 
 /// Which latent a relabeled transition carries (see [`ActorConfig::relabeled_latent`]).
@@ -173,6 +177,7 @@ impl Default for ActorConfig {
             rp_clear: 2 * env::relabel::RP_CLEAR_HALF as u32 + 1,
             relabel_probability: 1.0,
             prefill: 0,
+            terminal_timeouts: false,
         }
     }
 }

@@ -76,6 +76,8 @@ pub struct ActorCore {
     /// so the pre-fill changes nothing of the real experience.
     prefill_left: usize,
     prefill_rng: ChaCha8Rng,
+    /// `actor.terminal_timeouts`: a time-out's last stored transition is terminal.
+    terminal_timeouts: bool,
     log: Option<std::sync::mpsc::Sender<EpisodeRecord>>,
     pub stats: ActorStats,
 }
@@ -129,6 +131,7 @@ impl ActorCore {
                 r.set_stream(1);
                 r
             },
+            terminal_timeouts: false,
             log: None,
             stats: ActorStats::default(),
         })
@@ -147,6 +150,7 @@ impl ActorCore {
         core.relabeled_latent = cfg.relabeled_latent;
         core.relabel_probability = cfg.relabel_probability;
         core.prefill_left = cfg.prefill;
+        core.terminal_timeouts = cfg.terminal_timeouts;
         Ok(core)
     }
 
@@ -284,6 +288,12 @@ impl ActorCore {
                 self.stats.successes += 1;
             }
             push_episode(out, self.observation, ep, self.latents.of(*wi), false);
+            if self.terminal_timeouts && ep.outcome == env::Outcome::Timeout {
+                // The authors' defect 5, for experiments: the last row was this time-out's.
+                if let Some(last) = out.terminal.last_mut() {
+                    *last = 1.0;
+                }
+            }
             self.stats.real_transitions += ep.len() as u64;
             if self.strategy.method == env::Method::HerFuture {
                 // Goal-only, every episode, in the workspace as flown: its own latent.
@@ -546,6 +556,39 @@ mod tests {
         let policy = ddpg.policy(model::Device::Cpu).unwrap();
         let e = core.step(Some(&policy)).unwrap_err().to_string();
         assert!(e.contains("takes 20") && e.contains("has 28"), "{e}");
+    }
+
+    /// `actor.terminal_timeouts` (defect 5, for experiments) makes every time-out's last real
+    /// transition terminal; by default a time-out is not terminal.
+    #[test]
+    fn terminal_timeouts_end_every_real_episode_in_a_terminal_row() {
+        let run = |terminal_timeouts| {
+            let buffer = WorkspaceBuffer::generate(env::Level::Empty, 4, 3);
+            let lat = latents(&buffer);
+            let cfg = ActorConfig {
+                envs: 4,
+                strategy: "none".parse().unwrap(),
+                terminal_timeouts,
+                ..ActorConfig::default()
+            };
+            let mut core = ActorCore::from_config(&cfg, buffer, lat, 5).unwrap();
+            let mut out = empty_batch(core.observation(), 0);
+            for _ in 0..400 {
+                core.step(None).unwrap();
+                core.drain(&mut out).unwrap();
+            }
+            let terminal = out.terminal.iter().filter(|&&t| t == 1.0).count() as u64;
+            (terminal, core.stats.clone())
+        };
+        let (truncated, stats) = run(false);
+        let timeouts = stats.outcomes.get("timeout").copied().unwrap_or(0);
+        assert!(
+            timeouts > 0,
+            "random steps in the empty workspace time out: {stats:?}"
+        );
+        assert_eq!(truncated, stats.episodes - timeouts, "{stats:?}");
+        let (terminal, stats) = run(true);
+        assert_eq!(terminal, stats.episodes, "{stats:?}");
     }
 
     #[test]

@@ -1128,6 +1128,9 @@ fn settings(r: &RunResult) -> String {
         if c.ddpg.action_norm == model::ActionNorm::Batch {
             o += ", actions normalised over the batch in the update";
         }
+        if c.actor.terminal_timeouts {
+            o += ", time-outs stored as terminal";
+        }
         o
     };
     format!(
@@ -1628,6 +1631,12 @@ pub(super) mod tests {
         r.config.ddpg.action_norm = model::ActionNorm::Batch;
         assert!(
             settings(&r).ends_with(", actions normalised over the batch in the update"),
+            "{}",
+            settings(&r)
+        );
+        r.config.actor.terminal_timeouts = true;
+        assert!(
+            settings(&r).ends_with(", time-outs stored as terminal"),
             "{}",
             settings(&r)
         );
