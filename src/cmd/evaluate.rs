@@ -43,7 +43,10 @@ the run's final evaluation.
 
 The table and JSON split success by two straight-line tests: the report's clearance-box walk
 (sl_box: the report's SL and No SL columns) and the straight policy under the collision rule
-(sl_physical, ours). docs/levels.md describes the test episodes.
+(sl_physical, ours). docs/levels.md describes the test episodes. Offline, the footer (JSON:
+circled_the_goal, stalled_elsewhere) counts the time-outs whose last 10 positions all lie within
+2.5 cells of the goal, and those that stayed that close to their own last position instead
+(docs/generalization.md).
 
 Examples:
   hwr evaluate --config configs/empty-sl.toml --learner https://learner:50052 --tls-ca ca.pem
