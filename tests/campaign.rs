@@ -341,6 +341,35 @@ fn a_campaign_runs_stops_resumes_and_reports() {
         fig.display()
     );
     assert!(md.contains("figures/twoseeds-fig6.png"), "{md}");
+
+    // With no file named, the report reads every campaign file of --campaigns: the same report
+    // (but for the command and the campaign file's path it names).
+    let folder = env.dir.path().join("campaigns");
+    std::fs::create_dir_all(&folder).expect("campaigns folder");
+    std::fs::copy(&env.file, folder.join("twoseeds.toml")).expect("copy the campaign");
+    let again = env.dir.path().join("docs").join("again.md");
+    let o = env
+        .cmd(&["campaign", "report", "--campaigns"])
+        .arg(&folder)
+        .arg("--results")
+        .arg(env.results())
+        .arg("--out")
+        .arg(&again)
+        .output()
+        .expect("hwr campaign report --campaigns");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let again = std::fs::read_to_string(&again).expect("again.md").replace(
+        &folder.join("twoseeds.toml").display().to_string(),
+        &env.file.display().to_string(),
+    );
+    let body = |m: &str| -> String {
+        m.lines()
+            .filter(|l| !l.contains("hwr campaign report"))
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    assert_eq!(body(&again), body(&md));
+    assert!(again.contains("hwr campaign report --campaigns"), "{again}");
 }
 
 #[test]
