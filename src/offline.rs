@@ -86,6 +86,9 @@ pub struct Request {
     /// Exploration noise N(0, σ) on each action component; 0 is the deterministic policy.
     pub sigma: f64,
     pub workspaces: Workspaces,
+    /// A diagnostic: the policy sees the CAE latent of the same-numbered test workspace of this
+    /// level instead of its own workspace's. `None`: its own (every table).
+    pub latents_of: Option<Level>,
 }
 
 /// What an offline evaluation measured (the JSON of `hwr evaluate --json`).
@@ -103,6 +106,9 @@ pub struct Outcome {
     pub circled_the_goal: usize,
     /// Time-outs that stopped somewhere else (`actor::EvaluatedEpisode::stalled_elsewhere`).
     pub stalled_elsewhere: usize,
+    /// Whose latents the policy saw (`Request::latents_of`); absent: its own workspaces'.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub latents_of: Option<Level>,
     pub result: actor::LevelResult,
     pub seconds: f64,
     /// The episodes, with their straight-line verdicts.
@@ -150,6 +156,21 @@ fn episodes_of(req: &Request, cfg: &ExperimentConfig) -> anyhow::Result<(env::Te
             "--workspaces train: the training workspaces are {train} ones (world.train_level); give --level {train}"
         ),
     };
+    if let Some(other) = req.latents_of {
+        if req.level == Level::Hard {
+            bail!(
+                "--latents-of: not on {} episodes, whose workspaces are built per episode and encoded on their own",
+                req.level
+            );
+        }
+        let n = cfg.world.test_level(other).bases().workspaces.len();
+        if n != test.bases().workspaces.len() {
+            bail!(
+                "--latents-of {other}: its test buffer holds {n} workspaces, this level's {}",
+                test.bases().workspaces.len()
+            );
+        }
+    }
     Ok((test, episodes))
 }
 
@@ -159,7 +180,13 @@ pub fn evaluate(req: &Request) -> anyhow::Result<Outcome> {
     let (test, episodes) = episodes_of(req, &cfg)?;
     let started = std::time::Instant::now();
     let (policy, meta) = req.source.load()?;
-    let latents = actor::Latents::for_buffer(cfg.load_encoder()?, test.bases())?;
+    let latents = match req.latents_of {
+        None => actor::Latents::for_buffer(cfg.load_encoder()?, test.bases())?,
+        // Workspace i's episodes see the latent of the other level's test workspace i.
+        Some(other) => {
+            actor::Latents::for_buffer(cfg.load_encoder()?, cfg.world.test_level(other).bases())?
+        }
+    };
     tracing::info!(source = %req.source.path().display(), step = meta.learner_step,
         level = %req.level, episodes, sigma = req.sigma, workspaces = ?req.workspaces, "evaluating");
     let (result, eps) = actor::evaluate_level(
@@ -180,6 +207,7 @@ pub fn evaluate(req: &Request) -> anyhow::Result<Outcome> {
         workspaces: req.workspaces,
         circled_the_goal: eps.iter().filter(|e| e.circled_the_goal()).count(),
         stalled_elsewhere: eps.iter().filter(|e| e.stalled_elsewhere()).count(),
+        latents_of: req.latents_of,
         result,
         seconds: started.elapsed().as_secs_f64(),
         episodes: eps,
@@ -198,7 +226,20 @@ mod tests {
             episodes: Some(10),
             sigma,
             workspaces,
+            latents_of: None,
         }
+    }
+
+    #[test]
+    fn borrowed_latents_need_a_buffer_of_the_same_size_and_no_per_episode_grids() {
+        let mut cfg = ExperimentConfig::default();
+        cfg.world.train_level = Level::Medium;
+        let mut req = request(Workspaces::Test, Level::Empty, 0.0);
+        req.latents_of = Some(Level::Medium);
+        assert!(episodes_of(&req, &cfg).is_ok());
+        req.level = Level::Hard;
+        let err = episodes_of(&req, &cfg).unwrap_err().to_string();
+        assert!(err.contains("--latents-of: not on hard"), "{err}");
     }
 
     #[test]

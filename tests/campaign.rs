@@ -470,11 +470,24 @@ fn offline_evaluation_runs_on_the_training_workspaces_or_with_noise_and_refuses_
         noisy["result"]["mean_length"], test["result"]["mean_length"],
         "the noise moved the robot"
     );
+    // Borrowed latents: the same episodes, another level's workspace summaries.
+    let (borrowed, borrowed_grids) = grids("borrowed.jsonl", &["--latents-of", "easy"]);
+    assert_eq!(borrowed["latents_of"], "easy", "{borrowed}");
+    assert!(test.get("latents_of").is_none(), "{test}");
+    assert_eq!(borrowed_grids, test_grids, "the same episodes");
     // Bad input: a clear error, exit 1 (2 for what clap refuses), nothing on stdout.
-    let refused: [(&[&str], &str); 4] = [
+    let refused: [(&[&str], &str); 6] = [
         (
             &["--level", "easy", "--workspaces", "train"],
             "give --level medium",
+        ),
+        (
+            &["--level", "hard", "--latents-of", "medium"],
+            "--latents-of: not on hard",
+        ),
+        (
+            &["--level", "medium", "--latents-of", "mars"],
+            "--latents-of",
         ),
         (&["--level", "medium", "--sigma", "-1"], "--sigma -1"),
         (&["--level", "medium", "--sigma", "NaN"], "--sigma NaN"),

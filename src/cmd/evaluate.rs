@@ -33,7 +33,8 @@ folder or a run folder: the newest complete checkpoint in it), runs --episodes d
 test episodes of level L (the same ones the run's evaluator used: eval.seed, world settings) and
 prints the table (or one JSON object with --json).
 Without --config it uses the config.toml of the run folder the checkpoint is in, if any.
-Two diagnostics, offline only: --workspaces train runs the episodes on the training buffer's own
+Three diagnostics, offline only: --latents-of LEVEL feeds the policy another level's workspace
+latents; --workspaces train runs the episodes on the training buffer's own
 workspaces (what the policy overfits to them is the gap to the test figure), and --sigma S adds
 the actors' exploration noise N(0, S) to every action (what noise breaks, e.g. orbiting the goal).
 --policy FILE instead of --checkpoint evaluates a shipped policy (results/<campaign>/<run>/
@@ -115,15 +116,21 @@ pub struct EvaluateArgs {
     /// what the policy has overfitted to the workspaces it trained on.
     #[arg(long, value_enum, value_name = "WHICH", default_value_t = Workspaces::Test)]
     pub workspaces: Workspaces,
+    /// Offline, a diagnostic: the policy sees the CAE latent of the same-numbered test
+    /// workspace of this level instead of its own workspace's (not with --level hard, whose
+    /// workspaces are built per episode). Comparing the two shows what the workspace summary
+    /// steers, e.g. `--level empty --latents-of medium`.
+    #[arg(long, value_name = "LEVEL")]
+    pub latents_of: Option<Level>,
 }
 
 pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
     if args.checkpoint.is_some() || args.policy.is_some() {
         return offline(args);
     }
-    if args.sigma != 0.0 || args.workspaces != Workspaces::Test {
+    if args.sigma != 0.0 || args.workspaces != Workspaces::Test || args.latents_of.is_some() {
         bail!(
-            "--sigma and --workspaces are for offline evaluations (with --checkpoint or --policy); the evaluator role's figures are the deterministic policy's on the test workspaces"
+            "--sigma, --workspaces and --latents-of are for offline evaluations (with --checkpoint or --policy); the evaluator role's figures are the deterministic policy's on the test workspaces"
         );
     }
     let Some(config) = args.config.clone() else {
@@ -198,6 +205,7 @@ fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
         episodes: args.episodes,
         sigma: args.sigma,
         workspaces: args.workspaces,
+        latents_of: args.latents_of,
     };
     let o = offline::evaluate(&req)?;
     if let Some(out) = &args.episodes_out {
@@ -224,6 +232,9 @@ fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
             String::new()
         }
     );
+    if let Some(other) = o.latents_of {
+        println!("(the policy saw the latents of {other} test workspaces, not its own)");
+    }
     let e = actor::Evaluation {
         learner_step: o.learner_step,
         weights_version: o.weights_version,
