@@ -1,7 +1,8 @@
 //! One offline evaluation, what `hwr evaluate --checkpoint|--policy` runs: a learner checkpoint
 //! or a shipped policy file, its config (given, or the `config.toml` of the run folder it is in),
 //! and one level's test episodes — or the same kind of episodes on the training buffer's own
-//! workspaces — flown deterministically or with the actors' exploration noise.
+//! workspaces — flown deterministically or with the actors' exploration noise, seeing their own
+//! workspaces' latents or another level's.
 
 use std::path::{Path, PathBuf};
 
@@ -139,8 +140,17 @@ pub fn config_for(origin: &Path, explicit: Option<&Path>) -> anyhow::Result<Expe
     })
 }
 
-/// The test episodes `req` asks for under `cfg`, and how many; refused before any work.
-fn episodes_of(req: &Request, cfg: &ExperimentConfig) -> anyhow::Result<(env::TestLevel, usize)> {
+/// What one evaluation flies: the test episodes, how many, and the level whose test workspaces
+/// give the latents when they are borrowed (`Request::latents_of`).
+#[derive(Debug)]
+struct Plan {
+    test: env::TestLevel,
+    episodes: usize,
+    latents_of: Option<env::TestLevel>,
+}
+
+/// The test episodes `req` asks for under `cfg`; refused before any work.
+fn episodes_of(req: &Request, cfg: &ExperimentConfig) -> anyhow::Result<Plan> {
     if !actor::config::valid_sigma(req.sigma) {
         bail!("--sigma {}: must be a finite number >= 0", req.sigma);
     }
@@ -156,37 +166,46 @@ fn episodes_of(req: &Request, cfg: &ExperimentConfig) -> anyhow::Result<(env::Te
             "--workspaces train: the training workspaces are {train} ones (world.train_level); give --level {train}"
         ),
     };
-    if let Some(other) = req.latents_of {
-        if req.level == Level::Hard {
-            bail!(
-                "--latents-of: not on {} episodes, whose workspaces are built per episode and encoded on their own",
-                req.level
+    let latents_of = match req.latents_of {
+        None => None,
+        Some(_) if req.level == Level::Hard => bail!(
+            "--latents-of: not on {} episodes, whose workspaces are built per episode and encoded on their own",
+            req.level
+        ),
+        Some(other) => {
+            let lender = cfg.world.test_level(other);
+            let (n, m) = (
+                lender.bases().workspaces.len(),
+                test.bases().workspaces.len(),
             );
+            if n != m {
+                bail!(
+                    "--latents-of {other}: its test buffer holds {n} workspaces, this level's {m}"
+                );
+            }
+            Some(lender)
         }
-        let n = cfg.world.test_level(other).bases().workspaces.len();
-        if n != test.bases().workspaces.len() {
-            bail!(
-                "--latents-of {other}: its test buffer holds {n} workspaces, this level's {}",
-                test.bases().workspaces.len()
-            );
-        }
-    }
-    Ok((test, episodes))
+    };
+    Ok(Plan {
+        test,
+        episodes,
+        latents_of,
+    })
 }
 
 /// Runs the evaluation `req` describes.
 pub fn evaluate(req: &Request) -> anyhow::Result<Outcome> {
     let cfg = config_for(req.source.path(), req.config.as_deref())?;
-    let (test, episodes) = episodes_of(req, &cfg)?;
+    let Plan {
+        test,
+        episodes,
+        latents_of,
+    } = episodes_of(req, &cfg)?;
     let started = std::time::Instant::now();
     let (policy, meta) = req.source.load()?;
-    let latents = match req.latents_of {
-        None => actor::Latents::for_buffer(cfg.load_encoder()?, test.bases())?,
-        // Workspace i's episodes see the latent of the other level's test workspace i.
-        Some(other) => {
-            actor::Latents::for_buffer(cfg.load_encoder()?, cfg.world.test_level(other).bases())?
-        }
-    };
+    // Workspace i's episodes see the latent of workspace i of the lender's test buffer, if any.
+    let bases = latents_of.as_ref().unwrap_or(&test).bases();
+    let latents = actor::Latents::for_buffer(cfg.load_encoder()?, bases)?;
     tracing::info!(source = %req.source.path().display(), step = meta.learner_step,
         level = %req.level, episodes, sigma = req.sigma, workspaces = ?req.workspaces, "evaluating");
     let (result, eps) = actor::evaluate_level(
@@ -236,7 +255,11 @@ mod tests {
         cfg.world.train_level = Level::Medium;
         let mut req = request(Workspaces::Test, Level::Empty, 0.0);
         req.latents_of = Some(Level::Medium);
-        assert!(episodes_of(&req, &cfg).is_ok());
+        let plan = episodes_of(&req, &cfg).unwrap();
+        assert_eq!(
+            plan.latents_of.expect("a lender").bases().workspaces,
+            cfg.world.test_level(Level::Medium).bases().workspaces
+        );
         req.level = Level::Hard;
         let err = episodes_of(&req, &cfg).unwrap_err().to_string();
         assert!(err.contains("--latents-of: not on hard"), "{err}");
@@ -246,15 +269,16 @@ mod tests {
     fn the_training_workspaces_are_the_train_levels_and_bad_noise_is_refused() {
         let mut cfg = ExperimentConfig::default();
         cfg.world.train_level = Level::Medium;
-        let (on_train, n) =
-            episodes_of(&request(Workspaces::Train, Level::Medium, 0.0), &cfg).unwrap();
+        let plan = episodes_of(&request(Workspaces::Train, Level::Medium, 0.0), &cfg).unwrap();
+        let (on_train, n) = (plan.test, plan.episodes);
         assert_eq!(n, 10);
         assert_eq!(
             on_train.bases().workspaces,
             cfg.world.train_buffer().workspaces
         );
-        let (held_out, _) =
-            episodes_of(&request(Workspaces::Test, Level::Medium, 0.1), &cfg).unwrap();
+        let held_out = episodes_of(&request(Workspaces::Test, Level::Medium, 0.1), &cfg)
+            .unwrap()
+            .test;
         assert_ne!(held_out.bases().workspaces, on_train.bases().workspaces);
         let err = episodes_of(&request(Workspaces::Train, Level::Easy, 0.0), &cfg)
             .unwrap_err()
