@@ -291,18 +291,23 @@ fn a_campaign_runs_stops_resumes_and_reports() {
     }
 
     // 4. The report: its tables hold the runs' JSON figures, and its figure is drawn.
-    let out = env.dir.path().join("docs").join("results.md");
-    let o = env
-        .cmd(&["campaign", "report"])
-        .arg(&env.file)
-        .arg("--results")
-        .arg(env.results())
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .expect("hwr campaign report");
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let md = std::fs::read_to_string(&out).expect("results.md");
+    // `hwr campaign report <which…> --results … --out docs/<name>`, which must succeed; the
+    // markdown it wrote.
+    let report = |which: &[&std::ffi::OsStr], name: &str| -> String {
+        let out = env.dir.path().join("docs").join(name);
+        let o = env
+            .cmd(&["campaign", "report"])
+            .args(which)
+            .arg("--results")
+            .arg(env.results())
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .expect("hwr campaign report");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        std::fs::read_to_string(&out).expect("the report")
+    };
+    let md = report(&[env.file.as_os_str()], "results.md");
     assert!(
         md.contains("never edit") || md.contains("Never edit"),
         "{md}"
@@ -347,18 +352,7 @@ fn a_campaign_runs_stops_resumes_and_reports() {
     let folder = env.dir.path().join("campaigns");
     std::fs::create_dir_all(&folder).expect("campaigns folder");
     std::fs::copy(&env.file, folder.join("twoseeds.toml")).expect("copy the campaign");
-    let again = env.dir.path().join("docs").join("again.md");
-    let o = env
-        .cmd(&["campaign", "report", "--campaigns"])
-        .arg(&folder)
-        .arg("--results")
-        .arg(env.results())
-        .arg("--out")
-        .arg(&again)
-        .output()
-        .expect("hwr campaign report --campaigns");
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let again = std::fs::read_to_string(&again).expect("again.md").replace(
+    let again = report(&["--campaigns".as_ref(), folder.as_os_str()], "again.md").replace(
         &folder.join("twoseeds.toml").display().to_string(),
         &env.file.display().to_string(),
     );
