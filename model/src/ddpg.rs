@@ -607,8 +607,14 @@ impl Ddpg {
     // Inference (`act`, `q_value`) passes f32: it runs on the master weights whatever
     // `precision` the updates use, so the learner acts exactly as a `Policy` made from its actor
     // bytes does.
-    fn actor_forward(&self, net: &Mlp, obs: &Tensor, precision: Precision) -> Tensor {
-        unit_actions(&net.forward(obs, precision), self.cfg.action_eps)
+    fn actor_forward(
+        &self,
+        net: &Mlp,
+        obs: &Tensor,
+        precision: Precision,
+        norm: ActionNorm,
+    ) -> Tensor {
+        UnitActions::new(&net.forward(obs, precision), self.cfg.action_eps, norm).a
     }
 
     fn critic_forward(
@@ -697,8 +703,12 @@ impl Ddpg {
         let _no_grad = tch::no_grad_guard();
         // 1. Targets.
         let y = {
-            let z2 = self.actor.target.forward(&b.next_obs, precision);
-            let a2 = UnitActions::new(&z2, self.cfg.action_eps, self.cfg.action_norm).a;
+            let a2 = self.actor_forward(
+                &self.actor.target,
+                &b.next_obs,
+                precision,
+                self.cfg.action_norm,
+            );
             let q2 = self.critic_forward(&self.critic.target, &b.next_obs, &a2, precision);
             &b.reward + (&b.not_done * q2) * self.cfg.gamma
         };
@@ -755,7 +765,7 @@ impl Ddpg {
     pub fn act(&self, obs: &Tensor) -> Result<Tensor> {
         let obs = check_obs_tensor(obs, self.cfg.obs_dim)?.f_to_device(self.device)?;
         Ok(tch::no_grad(|| {
-            self.actor_forward(&self.actor.online, &obs, Precision::F32)
+            self.actor_forward(&self.actor.online, &obs, Precision::F32, ActionNorm::Row)
         }))
     }
 

@@ -1615,31 +1615,32 @@ pub(super) mod tests {
         let mut r = run("none", 0, 0.1);
         assert!(!settings(&r).contains("gradient"), "{}", settings(&r));
         assert!(!settings(&r).contains("weight decay"), "{}", settings(&r));
-        r.config.ddpg.max_grad_norm = Some(1e9);
-        r.config.ddpg.weight_decay = 0.0;
-        assert!(
-            settings(&r).ends_with(", gradient clipped to norm 1e9, weight decay 0"),
-            "{}",
-            settings(&r)
-        );
-        r.config.ddpg.max_grad_norm = None;
-        assert!(
-            settings(&r).contains(", no gradient clipping"),
-            "{}",
-            settings(&r)
-        );
-        r.config.ddpg.action_norm = model::ActionNorm::Batch;
-        assert!(
-            settings(&r).ends_with(", actions normalised over the batch in the update"),
-            "{}",
-            settings(&r)
-        );
-        r.config.actor.terminal_timeouts = true;
-        assert!(
-            settings(&r).ends_with(", time-outs stored as terminal"),
-            "{}",
-            settings(&r)
-        );
+        // Each change, in turn, and how the settings end after it.
+        let steps: [(fn(&mut RunResult), &str); 4] = [
+            (
+                |r| {
+                    r.config.ddpg.max_grad_norm = Some(1e9);
+                    r.config.ddpg.weight_decay = 0.0;
+                },
+                ", gradient clipped to norm 1e9, weight decay 0",
+            ),
+            (
+                |r| r.config.ddpg.max_grad_norm = None,
+                ", no gradient clipping, weight decay 0",
+            ),
+            (
+                |r| r.config.ddpg.action_norm = model::ActionNorm::Batch,
+                ", actions normalised over the batch in the update",
+            ),
+            (
+                |r| r.config.actor.terminal_timeouts = true,
+                ", time-outs stored as terminal",
+            ),
+        ];
+        for (change, ending) in steps {
+            change(&mut r);
+            assert!(settings(&r).ends_with(ending), "{}", settings(&r));
+        }
     }
 
     #[test]
