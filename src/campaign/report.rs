@@ -1616,7 +1616,8 @@ pub(super) mod tests {
         assert!(!settings(&r).contains("gradient"), "{}", settings(&r));
         assert!(!settings(&r).contains("weight decay"), "{}", settings(&r));
         // Each change, in turn, and how the settings end after it.
-        let steps: [(fn(&mut RunResult), &str); 4] = [
+        type Step = (fn(&mut RunResult), &'static str);
+        let steps: [Step; 4] = [
             (
                 |r| {
                     r.config.ddpg.max_grad_norm = Some(1e9);
