@@ -1211,6 +1211,17 @@ fn across_campaigns(md: &mut String, loaded: &[Loaded]) {
     let _ = writeln!(md);
 }
 
+/// Which of rp and ct is ahead, given their totals.
+fn order(rp: f64, ct: f64) -> &'static str {
+    if rp > ct {
+        "rp ahead"
+    } else if ct > rp {
+        "ct ahead"
+    } else {
+        "even"
+    }
+}
+
 fn medium_claims(md: &mut String, runs: &[&RunResult]) {
     let seeded = MEDIUM_STRATEGIES
         .iter()
@@ -1244,9 +1255,15 @@ fn medium_claims(md: &mut String, runs: &[&RunResult]) {
                 .join(", ")
         );
     }
-    // 2. Random passage beats cutting trajectory (the report's best rows are RP).
+    // 2. rp against ct: the report's own order on each level (rp ahead on medium and hard, ct
+    // ahead on easy), and whether ours is the same.
     for lv in TABLE_LEVELS {
-        if let (Some(rp), Some(ct)) = (mean("rp", lv), mean("ct", lv)) {
+        if let (Some(rp), Some(ct), Some(p_rp), Some(p_ct)) = (
+            mean("rp", lv),
+            mean("ct", lv),
+            paper("rp", lv),
+            paper("ct", lv),
+        ) {
             let overlap = match (rp.half_width, ct.half_width) {
                 (Some(a), Some(b)) => {
                     if (rp.mean - ct.mean).abs() > a + b {
@@ -1257,18 +1274,21 @@ fn medium_claims(md: &mut String, runs: &[&RunResult]) {
                 }
                 _ => "",
             };
+            let theirs = order(p_rp.total, p_ct.total);
+            let ours = order(rp.mean, ct.mean);
             let _ = writeln!(
                 md,
-                "- {}: rp vs ct (the report: rp {} vs ct {}): ours {:.1} vs {:.1}{overlap} — {}.",
+                "- {}: rp vs ct (the report: rp {} vs ct {}, {theirs}): ours {:.1} vs {:.1}, \
+                 {ours}{overlap} — {}.",
                 lv.name(),
-                pct0(paper("rp", lv).map_or(0.0, |p| p.total)),
-                pct0(paper("ct", lv).map_or(0.0, |p| p.total)),
+                pct0(p_rp.total),
+                pct0(p_ct.total),
                 100.0 * rp.mean,
                 100.0 * ct.mean,
-                if rp.mean > ct.mean {
-                    "holds"
+                if ours == theirs {
+                    "the report's order holds"
                 } else {
-                    "does not hold"
+                    "the report's order does not hold"
                 }
             );
         }
@@ -1721,6 +1741,40 @@ pub(super) mod tests {
         assert!(
             md.contains("How training episodes on empty ended (all actors, all seeds): none goal 100.0%, time-out 0.0%"),
             "{md}"
+        );
+    }
+
+    #[test]
+    fn rp_against_ct_is_judged_by_the_reports_own_order_on_each_level() {
+        // rp 10 points ahead of ct on every level; the report has ct ahead on easy (96 vs 94)
+        // and rp ahead on medium (70 vs 64) and hard (40 vs 32).
+        let c = campaign("one");
+        let runs = vec![
+            ("rp".to_string(), Some(run("rp", 0, 0.8))),
+            ("ct".to_string(), Some(run("ct", 0, 0.7))),
+        ];
+        let loaded = [Loaded { campaign: &c, runs }];
+        let md = build(&loaded, &[], &[], Path::new("results"), "cmd").markdown;
+        let line = |level: &str| {
+            md.lines()
+                .find(|l| l.starts_with(&format!("- {level}: rp vs ct")))
+                .unwrap_or_else(|| panic!("no rp vs ct line for {level}: {md}"))
+                .to_string()
+        };
+        assert_eq!(
+            line("easy"),
+            "- easy: rp vs ct (the report: rp 94 vs ct 96, ct ahead): ours 80.0 vs 70.0, rp \
+             ahead — the report's order does not hold."
+        );
+        assert!(
+            line("medium").ends_with("rp ahead — the report's order holds."),
+            "{}",
+            line("medium")
+        );
+        assert!(
+            line("hard").ends_with("rp ahead — the report's order holds."),
+            "{}",
+            line("hard")
         );
     }
 
