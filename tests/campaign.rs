@@ -506,3 +506,30 @@ fn offline_evaluation_runs_on_the_training_workspaces_or_with_noise_and_refuses_
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("offline"), "{err}");
 }
+
+/// `scripts/reeval-check` refuses, with exit status 2 and a message, what it cannot check: a
+/// path that is not a folder, and a folder where no run ships a policy (a run folder with
+/// `summary.json` but no `policy.safetensors`, as in `results/rp-ablations`).
+#[test]
+fn reeval_check_refuses_a_folder_without_shipped_policies() {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/reeval-check");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let run = dir.path().join("ct-s0");
+    std::fs::create_dir(&run).expect("run folder");
+    #[allow(clippy::disallowed_methods)] // a test fixture, written directly
+    std::fs::write(run.join("summary.json"), "{}").expect("write summary");
+    for (target, says) in [
+        (dir.path().to_path_buf(), "ships a policy"),
+        (dir.path().join("missing"), "is not a folder"),
+    ] {
+        let out = Command::new(&script)
+            .arg(&target)
+            .arg(HWR)
+            .output()
+            .expect("run scripts/reeval-check");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{}: {stderr}", target.display());
+        assert!(stderr.contains(says), "{}: {stderr}", target.display());
+        assert!(out.stdout.is_empty(), "nothing is claimed on stdout");
+    }
+}
