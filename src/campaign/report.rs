@@ -1255,8 +1255,7 @@ fn medium_claims(md: &mut String, runs: &[&RunResult]) {
                 .join(", ")
         );
     }
-    // 2. rp against ct: the report's own order on each level (rp ahead on medium and hard, ct
-    // ahead on easy), and whether ours is the same.
+    // 2. rp against ct: whether ours are in the report's own order on each level.
     for lv in TABLE_LEVELS {
         if let (Some(rp), Some(ct), Some(p_rp), Some(p_ct)) = (
             mean("rp", lv),
@@ -1766,16 +1765,10 @@ pub(super) mod tests {
             "- easy: rp vs ct (the report: rp 94 vs ct 96, ct ahead): ours 80.0 vs 70.0, rp \
              ahead — the report's order does not hold."
         );
-        assert!(
-            line("medium").ends_with("rp ahead — the report's order holds."),
-            "{}",
-            line("medium")
-        );
-        assert!(
-            line("hard").ends_with("rp ahead — the report's order holds."),
-            "{}",
-            line("hard")
-        );
+        for level in ["medium", "hard"] {
+            let l = line(level);
+            assert!(l.ends_with("rp ahead — the report's order holds."), "{l}");
+        }
     }
 
     #[test]
