@@ -1,6 +1,8 @@
 //! The chaos test: one short `hwr cluster up` run (real processes, real sockets) during which
 //! an actor, then the replay server, then the learner, then the evaluator are killed with
-//! SIGKILL, each at a random learner step. The run must still finish, and:
+//! SIGKILL, each at a random learner step (the learner held with SIGSTOP while an actor or the
+//! evaluator restarts, so that a fast machine cannot finish the run before the last kill). The
+//! run must still finish, and:
 //! - it exits 0 with a final evaluation of the last step;
 //! - every transition the replay server acknowledged to any actor process is still in its table:
 //!   each actor process appends its acknowledged counts to `actors/actor-<i>.acks`; the replay
@@ -197,8 +199,35 @@ fn wait_first_ack(cluster: &mut Child, run: &Path, role: &str, started: Instant)
     }
 }
 
-/// SIGKILLs the role's process and waits until the supervisor has started another.
+/// Holds the learner with SIGSTOP while an actor or the evaluator restarts, and lets it go on
+/// drop (a failing test included). Neither role's absence stops the learner, and the supervisor
+/// waits 1 s before a restart: a quiet machine learns thousands of updates in that second, so an
+/// unpaused run could end before the later kill points (CI failed so). A stopped learner is
+/// also a real fault: its peers see a silent connection, as on a stalled host.
+struct LearnerPaused(u32);
+impl LearnerPaused {
+    fn new(cluster: &Child) -> LearnerPaused {
+        let pid = pid_of(cluster.id(), "learner").expect("no learner process");
+        common::send_signal(pid, "STOP");
+        LearnerPaused(pid)
+    }
+}
+impl Drop for LearnerPaused {
+    fn drop(&mut self) {
+        // Not `send_signal`: it asserts, and this may run while a test is already failing.
+        let _ = Command::new("kill")
+            .args(["-CONT", &self.0.to_string()])
+            .status();
+    }
+}
+
+/// SIGKILLs the role's process and waits until the supervisor has started another. For an actor
+/// or the evaluator the learner is paused meanwhile ([`LearnerPaused`]), so that the learner's
+/// step at each kill is the planned one whatever the machine's speed; killing the replay server
+/// or the learner stops the learning by itself.
 fn kill_and_wait_restart(cluster: &mut Child, role: &str, started: Instant) {
+    let _paused =
+        (role.starts_with("actor-") || role == "evaluate").then(|| LearnerPaused::new(cluster));
     let pid = pid_of(cluster.id(), role).unwrap_or_else(|| panic!("no {role} process"));
     common::send_signal(pid, "KILL");
     loop {
