@@ -132,16 +132,24 @@ fn replay_checkpointed(run: &Path) -> bool {
         .unwrap_or(false)
 }
 
-/// Waits until `run` has a learner checkpoint (and a replay one) but is far from done.
-fn wait_mid_run(child: &mut Child, run: &Path) {
+/// Waits until `run` has a learner checkpoint (and a replay one) but is far from done, and
+/// returns with its learner held ([`common::Paused`]) until the caller has stopped the campaign.
+/// Held from its first checkpoint on, the learner cannot finish the run while the replay
+/// server's timed checkpoint is awaited: on a quiet machine the tiny learner otherwise did, and
+/// the campaign ended before the stop.
+fn wait_mid_run(child: &mut Child, run: &Path) -> common::Paused {
     let start = Instant::now();
+    let mut held = None;
     loop {
         assert!(
             child.try_wait().expect("try_wait").is_none(),
             "the campaign ended before the stop"
         );
-        if checkpoint_step(run).is_some_and(|s| s >= CKPT_EVERY) && replay_checkpointed(run) {
-            return;
+        if held.is_none() && checkpoint_step(run).is_some_and(|s| s >= CKPT_EVERY) {
+            held = Some(common::Paused::role(child.id(), "learner"));
+        }
+        if held.is_some() && replay_checkpointed(run) {
+            return held.expect("held");
         }
         assert!(
             start.elapsed() < Duration::from_secs(90),
@@ -195,8 +203,9 @@ fn a_campaign_runs_stops_resumes_and_reports() {
 
     // 1. Start; SIGTERM the campaign in the middle of its first run: graceful stop, exit 130.
     let mut c = env.start();
-    wait_mid_run(&mut c, &r1);
+    let held = wait_mid_run(&mut c, &r1);
     common::send_signal(c.id(), "TERM");
+    drop(held);
     let (code, stderr) = finish(c, Duration::from_secs(60));
     assert_eq!(code, Some(130), "stopped on request:\n{stderr}");
     let s = env.status();
@@ -212,8 +221,9 @@ fn a_campaign_runs_stops_resumes_and_reports() {
 
     // 2. Run again: the first run resumes; SIGKILL the campaign in the middle of the second.
     let mut c = env.start();
-    wait_mid_run(&mut c, &r2);
+    let held = wait_mid_run(&mut c, &r2);
     common::send_signal(c.id(), "KILL");
+    drop(held);
     let _ = finish(c, Duration::from_secs(30));
     // The killed campaign's clusters die with it (PR_SET_PDEATHSIG); give them a moment.
     std::thread::sleep(Duration::from_millis(500));

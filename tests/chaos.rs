@@ -91,57 +91,6 @@ impl Rng {
     }
 }
 
-/// The cluster's role processes: (role, pid), the role being `replay-server`, `learner`,
-/// `evaluate` or `actor-<id>` (from their command lines).
-fn roles_of(cluster: u32) -> Vec<(String, u32)> {
-    let mut out = Vec::new();
-    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
-        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
-            continue;
-        };
-        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
-            continue;
-        };
-        let Some((_, rest)) = stat.rsplit_once(')') else {
-            continue;
-        };
-        let fields: Vec<&str> = rest.split_whitespace().collect();
-        if fields.first().is_some_and(|s| *s == "Z")
-            || fields.get(1) != Some(&cluster.to_string().as_str())
-        {
-            continue;
-        }
-        let Ok(cmd) = std::fs::read(format!("/proc/{pid}/cmdline")) else {
-            continue;
-        };
-        let args: Vec<String> = cmd
-            .split(|b| *b == 0)
-            .map(|a| String::from_utf8_lossy(a).into_owned())
-            .collect();
-        let Some(role) = args.get(1) else { continue };
-        let role = if role == "actor" {
-            let id = args
-                .iter()
-                .position(|a| a == "--id")
-                .and_then(|i| args.get(i + 1))
-                .cloned()
-                .unwrap_or_default();
-            format!("actor-{id}")
-        } else {
-            role.clone()
-        };
-        out.push((role, pid));
-    }
-    out
-}
-
-fn pid_of(cluster: u32, role: &str) -> Option<u32> {
-    roles_of(cluster)
-        .into_iter()
-        .find(|(r, _)| r == role)
-        .map(|(_, p)| p)
-}
-
 /// Learner steps as `metrics.jsonl` recorded them, in order (every process of the learner).
 fn learner_steps(run: &Path) -> Vec<u64> {
     std::fs::read_to_string(run.join("learner").join("metrics.jsonl"))
@@ -199,40 +148,20 @@ fn wait_first_ack(cluster: &mut Child, run: &Path, role: &str, started: Instant)
     }
 }
 
-/// Holds the learner with SIGSTOP while an actor or the evaluator restarts, and lets it go on
-/// drop (a failing test included). Neither role's absence stops the learner, and the supervisor
-/// waits 1 s before a restart: a quiet machine learns thousands of updates in that second, so an
-/// unpaused run could end before the later kill points (CI failed so). A stopped learner is
-/// also a real fault: its peers see a silent connection, as on a stalled host.
-struct LearnerPaused(u32);
-impl LearnerPaused {
-    fn new(cluster: &Child) -> LearnerPaused {
-        let pid = pid_of(cluster.id(), "learner").expect("no learner process");
-        common::send_signal(pid, "STOP");
-        LearnerPaused(pid)
-    }
-}
-impl Drop for LearnerPaused {
-    fn drop(&mut self) {
-        // Not `send_signal`: it asserts, and this may run while a test is already failing.
-        let _ = Command::new("kill")
-            .args(["-CONT", &self.0.to_string()])
-            .status();
-    }
-}
-
 /// SIGKILLs the role's process and waits until the supervisor has started another. For an actor
-/// or the evaluator the learner is paused meanwhile ([`LearnerPaused`]), so that the learner's
-/// step at each kill is the planned one whatever the machine's speed; killing the replay server
-/// or the learner stops the learning by itself.
+/// or the evaluator the learner is held meanwhile ([`common::Paused`]): neither role's absence
+/// stops the learner, and the supervisor waits 1 s before a restart, in which a quiet machine
+/// learns thousands of updates, so an unheld run could end before the later kill points (CI
+/// failed so). Held, the learner's step at each kill is the planned one whatever the machine's
+/// speed; killing the replay server or the learner stops the learning by itself.
 fn kill_and_wait_restart(cluster: &mut Child, role: &str, started: Instant) {
-    let _paused =
-        (role.starts_with("actor-") || role == "evaluate").then(|| LearnerPaused::new(cluster));
-    let pid = pid_of(cluster.id(), role).unwrap_or_else(|| panic!("no {role} process"));
+    let _held = (role.starts_with("actor-") || role == "evaluate")
+        .then(|| common::Paused::role(cluster.id(), "learner"));
+    let pid = common::pid_of(cluster.id(), role).unwrap_or_else(|| panic!("no {role} process"));
     common::send_signal(pid, "KILL");
     loop {
         assert_running(cluster, &format!("after {role} was killed"));
-        if pid_of(cluster.id(), role).is_some_and(|p| p != pid) {
+        if common::pid_of(cluster.id(), role).is_some_and(|p| p != pid) {
             return;
         }
         assert!(started.elapsed() < RUN_LIMIT, "{role} was not restarted");

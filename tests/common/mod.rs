@@ -181,6 +181,81 @@ pub fn send_signal(pid: u32, signal: &str) {
     assert!(ok.success(), "kill -{signal} {pid}");
 }
 
+/// The role processes whose parent is `parent` (a cluster or a campaign runner): (role, pid), the role being `replay-server`, `learner`,
+/// `evaluate` or `actor-<id>` (from their command lines).
+pub fn roles_of(parent: u32) -> Vec<(String, u32)> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+            continue;
+        };
+        let Some((_, rest)) = stat.rsplit_once(')') else {
+            continue;
+        };
+        let fields: Vec<&str> = rest.split_whitespace().collect();
+        if fields.first().is_some_and(|s| *s == "Z")
+            || fields.get(1) != Some(&parent.to_string().as_str())
+        {
+            continue;
+        }
+        let Ok(cmd) = std::fs::read(format!("/proc/{pid}/cmdline")) else {
+            continue;
+        };
+        let args: Vec<String> = cmd
+            .split(|b| *b == 0)
+            .map(|a| String::from_utf8_lossy(a).into_owned())
+            .collect();
+        let Some(role) = args.get(1) else { continue };
+        let role = if role == "actor" {
+            let id = args
+                .iter()
+                .position(|a| a == "--id")
+                .and_then(|i| args.get(i + 1))
+                .cloned()
+                .unwrap_or_default();
+            format!("actor-{id}")
+        } else {
+            role.clone()
+        };
+        out.push((role, pid));
+    }
+    out
+}
+
+pub fn pid_of(parent: u32, role: &str) -> Option<u32> {
+    roles_of(parent)
+        .into_iter()
+        .find(|(r, _)| r == role)
+        .map(|(_, p)| p)
+}
+
+/// A process held with SIGSTOP until this is dropped (a failing test included), then SIGCONT.
+/// The process tests hold the learner to pace a run whose tiny learner would otherwise finish
+/// before the test's next step on a quiet machine: with it stopped the run cannot end, and its
+/// peers see a silent connection, as on a stalled host.
+pub struct Paused(u32);
+
+impl Paused {
+    /// Stops `role` (as [`pid_of`] names it), a child of `parent`; panics if there is none.
+    pub fn role(parent: u32, role: &str) -> Paused {
+        let pid = pid_of(parent, role).unwrap_or_else(|| panic!("no {role} process to pause"));
+        send_signal(pid, "STOP");
+        Paused(pid)
+    }
+}
+
+impl Drop for Paused {
+    fn drop(&mut self) {
+        // Not `send_signal`: it asserts, and this may run while a test is already failing.
+        let _ = std::process::Command::new("kill")
+            .args(["-CONT", &self.0.to_string()])
+            .status();
+    }
+}
+
 /// A JSON file the test needs.
 pub fn read_json(path: &std::path::Path) -> serde_json::Value {
     let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
