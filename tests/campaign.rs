@@ -148,8 +148,8 @@ fn wait_mid_run(child: &mut Child, run: &Path) -> common::Paused {
         if held.is_none() && checkpoint_step(run).is_some_and(|s| s >= CKPT_EVERY) {
             held = Some(common::Paused::role(child.id(), "learner"));
         }
-        if held.is_some() && replay_checkpointed(run) {
-            return held.expect("held");
+        if let Some(h) = held.take_if(|_| replay_checkpointed(run)) {
+            return h;
         }
         assert!(
             start.elapsed() < Duration::from_secs(90),
