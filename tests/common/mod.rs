@@ -181,8 +181,9 @@ pub fn send_signal(pid: u32, signal: &str) {
     assert!(ok.success(), "kill -{signal} {pid}");
 }
 
-/// The role processes whose parent is `parent` (a cluster or a campaign runner): (role, pid), the role being `replay-server`, `learner`,
-/// `evaluate` or `actor-<id>` (from their command lines).
+/// The role processes whose parent is `parent` (a cluster or a campaign runner): (role, pid),
+/// the role being `replay-server`, `learner`, `evaluate` or `actor-<id>` (from their command
+/// lines).
 pub fn roles_of(parent: u32) -> Vec<(String, u32)> {
     let mut out = Vec::new();
     for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
@@ -225,6 +226,7 @@ pub fn roles_of(parent: u32) -> Vec<(String, u32)> {
     out
 }
 
+/// The pid of `parent`'s child `role`, as [`roles_of`] names it.
 pub fn pid_of(parent: u32, role: &str) -> Option<u32> {
     roles_of(parent)
         .into_iter()
