@@ -150,10 +150,8 @@ fn wait_first_ack(cluster: &mut Child, run: &Path, role: &str, started: Instant)
 
 /// SIGKILLs the role's process and waits until the supervisor has started another. For an actor
 /// or the evaluator the learner is held meanwhile ([`common::Paused`]): neither role's absence
-/// stops the learner, and the supervisor waits 1 s before a restart, in which a quiet machine
-/// learns thousands of updates, so an unheld run could end before the later kill points (CI
-/// failed so). Held, the learner's step at each kill is the planned one whatever the machine's
-/// speed; killing the replay server or the learner stops the learning by itself.
+/// stops it, and in the supervisor's 1 s restart backoff a quiet machine learned past the later
+/// kill points (CI failed so). Killing the replay server or the learner stops learning itself.
 fn kill_and_wait_restart(cluster: &mut Child, role: &str, started: Instant) {
     let _held = (role.starts_with("actor-") || role == "evaluate")
         .then(|| common::Paused::role(cluster.id(), "learner"));
@@ -197,28 +195,14 @@ fn acknowledged(run: &Path) -> HashMap<String, (u64, u64)> {
     acked
 }
 
-/// Every process whose command line mentions `needle`.
+/// Every live process whose command line mentions `needle`.
 fn processes_mentioning(needle: &str) -> Vec<(u32, String)> {
-    let mut out = Vec::new();
-    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
-        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
-            continue;
-        };
-        if let Ok(cmd) = std::fs::read(format!("/proc/{pid}/cmdline")) {
-            let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
-            let zombie = std::fs::read_to_string(format!("/proc/{pid}/stat"))
-                .ok()
-                .and_then(|s| {
-                    s.rsplit_once(')')
-                        .map(|(_, r)| r.trim_start().starts_with('Z'))
-                })
-                .unwrap_or(true);
-            if cmd.contains(needle) && !zombie {
-                out.push((pid, cmd));
-            }
-        }
-    }
-    out
+    common::processes()
+        .into_iter()
+        .filter(|p| !p.zombie)
+        .map(|p| (p.pid, p.args.join(" ")))
+        .filter(|(_, cmd)| cmd.contains(needle))
+        .collect()
 }
 
 /// One chaos run; returns the restarts each role saw.

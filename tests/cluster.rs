@@ -56,40 +56,13 @@ every_updates = 0
     path
 }
 
-/// Direct children of `pid`, from `/proc/*/stat`.
+/// Direct children of `pid`, zombies included.
 fn children_of(pid: u32) -> BTreeSet<u32> {
-    let mut out = BTreeSet::new();
-    let Ok(entries) = std::fs::read_dir("/proc") else {
-        return out;
-    };
-    for e in entries.flatten() {
-        let Some(p) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
-            continue;
-        };
-        let Ok(stat) = std::fs::read_to_string(format!("/proc/{p}/stat")) else {
-            continue;
-        };
-        // The field after the parenthesised command name: state, then ppid.
-        let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else {
-            continue;
-        };
-        let mut f = rest.split_whitespace();
-        let (_state, ppid) = (f.next(), f.next().and_then(|s| s.parse::<u32>().ok()));
-        if ppid == Some(pid) {
-            out.insert(p);
-        }
-    }
-    out
-}
-
-fn alive(pid: u32) -> bool {
-    // A pid that exists and is not a zombie.
-    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
-        Ok(stat) => !stat
-            .rsplit_once(')')
-            .is_some_and(|(_, r)| r.trim_start().starts_with('Z')),
-        Err(_) => false,
-    }
+    common::processes()
+        .into_iter()
+        .filter(|p| p.ppid == pid)
+        .map(|p| p.pid)
+        .collect()
 }
 
 /// Waits for `child`, recording its children meanwhile. Kills it and panics after `limit`.
@@ -103,13 +76,6 @@ fn wait_recording(
     })
 }
 
-/// The child of `cluster` whose command line passes `is_it`.
-fn child_where(cluster: &Child, is_it: impl Fn(&[u8]) -> bool) -> Option<u32> {
-    children_of(cluster.id())
-        .into_iter()
-        .find(|&p| std::fs::read(format!("/proc/{p}/cmdline")).is_ok_and(|c| is_it(&c)))
-}
-
 fn output_of(child: Child) -> (String, String) {
     let o: Output = child.wait_with_output().expect("output");
     (
@@ -120,7 +86,11 @@ fn output_of(child: Child) -> (String, String) {
 
 fn assert_all_gone(pids: &BTreeSet<u32>) {
     // The cluster reaps every child before it exits, so none may still be alive.
-    let left: Vec<u32> = pids.iter().copied().filter(|&p| alive(p)).collect();
+    let left: Vec<u32> = pids
+        .iter()
+        .copied()
+        .filter(|&p| hwr::campaign::process_alive(p))
+        .collect();
     assert!(
         left.is_empty(),
         "children still alive after the cluster exited: {left:?}"
@@ -224,9 +194,7 @@ fn a_tiny_run_completes_with_a_summary_survives_an_actor_crash_and_leaves_no_pro
         }
         if log_has(&actor_log, "actor running") {
             std::thread::sleep(Duration::from_millis(500));
-            let pid = child_where(&child, |c| {
-                String::from_utf8_lossy(c).contains("actor-0.json")
-            });
+            let pid = common::pid_of(child.id(), "actor-0");
             if let Some(pid) = pid {
                 common::send_signal(pid, "KILL");
                 killed = Some(pid);
@@ -488,10 +456,7 @@ fn bad_input_fails_fast_and_says_why() {
 fn a_learner_crash_stops_the_run_naming_the_role_and_its_log() {
     let dir = tempfile::tempdir().expect("tempdir");
     let (mut child, _run, mut seen) = start_learning(dir.path(), "crash", 1);
-    let learner = child_where(&child, |c| {
-        c.split(|&b| b == 0).nth(1) == Some(b"learner".as_slice())
-    })
-    .expect("the learner process");
+    let learner = common::pid_of(child.id(), "learner").expect("the learner process");
     common::send_signal(learner, "KILL");
     let status = wait_recording(&mut child, &mut seen, Duration::from_secs(60));
     let (_, stderr) = output_of(child);

@@ -174,17 +174,29 @@ pub fn wait_for_exit(
 
 /// Sends `signal` (`KILL`, `TERM`, …) to process `pid` with kill(1).
 pub fn send_signal(pid: u32, signal: &str) {
-    let ok = std::process::Command::new("kill")
-        .args([format!("-{signal}"), pid.to_string()])
-        .status()
-        .expect("kill");
-    assert!(ok.success(), "kill -{signal} {pid}");
+    assert!(try_signal(pid, signal), "kill -{signal} {pid}");
 }
 
-/// The role processes whose parent is `parent` (a cluster or a campaign runner): (role, pid),
-/// the role being `replay-server`, `learner`, `evaluate` or `actor-<id>` (from their command
-/// lines).
-pub fn roles_of(parent: u32) -> Vec<(String, u32)> {
+/// `kill -<signal> <pid>`; whether it was delivered.
+pub fn try_signal(pid: u32, signal: &str) -> bool {
+    std::process::Command::new("kill")
+        .args([format!("-{signal}"), pid.to_string()])
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+/// A process as `/proc` shows it.
+pub struct Proc {
+    pub pid: u32,
+    pub ppid: u32,
+    /// Exited, not yet reaped by its parent.
+    pub zombie: bool,
+    /// Its command line, argument by argument.
+    pub args: Vec<String>,
+}
+
+/// Every process `/proc` lists (one that exits while it is being read is left out).
+pub fn processes() -> Vec<Proc> {
     let mut out = Vec::new();
     for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
         let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
@@ -193,37 +205,59 @@ pub fn roles_of(parent: u32) -> Vec<(String, u32)> {
         let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
             continue;
         };
+        // The fields after the parenthesised command name: state, then ppid.
         let Some((_, rest)) = stat.rsplit_once(')') else {
             continue;
         };
-        let fields: Vec<&str> = rest.split_whitespace().collect();
-        if fields.first().is_some_and(|s| *s == "Z")
-            || fields.get(1) != Some(&parent.to_string().as_str())
-        {
+        let mut fields = rest.split_whitespace();
+        let (Some(state), Some(ppid)) = (fields.next(), fields.next().and_then(|s| s.parse().ok()))
+        else {
             continue;
-        }
+        };
         let Ok(cmd) = std::fs::read(format!("/proc/{pid}/cmdline")) else {
             continue;
         };
-        let args: Vec<String> = cmd
-            .split(|b| *b == 0)
+        // Each argument ends with a NUL; an empty command line (a kernel thread) has none.
+        let args = cmd
+            .strip_suffix(&[0])
+            .map_or(Vec::new(), |c| c.split(|b| *b == 0).collect())
+            .into_iter()
             .map(|a| String::from_utf8_lossy(a).into_owned())
             .collect();
-        let Some(role) = args.get(1) else { continue };
-        let role = if role == "actor" {
-            let id = args
-                .iter()
-                .position(|a| a == "--id")
-                .and_then(|i| args.get(i + 1))
-                .cloned()
-                .unwrap_or_default();
-            format!("actor-{id}")
-        } else {
-            role.clone()
-        };
-        out.push((role, pid));
+        out.push(Proc {
+            pid,
+            ppid,
+            zombie: state == "Z",
+            args,
+        });
     }
     out
+}
+
+/// The live role processes whose parent is `parent` (a cluster or a campaign runner):
+/// (role, pid), the role being `replay-server`, `learner`, `evaluate` or `actor-<id>` (from
+/// their command lines).
+pub fn roles_of(parent: u32) -> Vec<(String, u32)> {
+    processes()
+        .into_iter()
+        .filter(|p| p.ppid == parent && !p.zombie)
+        .filter_map(|p| {
+            let role = p.args.get(1)?;
+            let role = if role == "actor" {
+                let id = p
+                    .args
+                    .iter()
+                    .position(|a| a == "--id")
+                    .and_then(|i| p.args.get(i + 1))
+                    .cloned()
+                    .unwrap_or_default();
+                format!("actor-{id}")
+            } else {
+                role.clone()
+            };
+            Some((role, p.pid))
+        })
+        .collect()
 }
 
 /// The pid of `parent`'s child `role`, as [`roles_of`] names it.
@@ -252,9 +286,7 @@ impl Paused {
 impl Drop for Paused {
     fn drop(&mut self) {
         // Not `send_signal`: it asserts, and this may run while a test is already failing.
-        let _ = std::process::Command::new("kill")
-            .args(["-CONT", &self.0.to_string()])
-            .status();
+        try_signal(self.0, "CONT");
     }
 }
 
