@@ -62,6 +62,8 @@ enum Command {
     Imitate(cmd::imitate::ImitateArgs),
     /// Learning curves (success vs learner updates) of one or more runs, as a PNG.
     Plot(cmd::plot::PlotArgs),
+    /// Import networks trained elsewhere: `hwr import authors` (the report's published networks).
+    Import(cmd::import::ImportArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -83,6 +85,7 @@ fn main() -> std::process::ExitCode {
         Command::Cluster(args) => cmd::cluster::run(args),
         Command::Train(args) => cmd::train::run(args),
         Command::Plot(args) => cmd::plot::run(args),
+        Command::Import(args) => cmd::import::run(args),
         Command::Imitate(args) => cmd::imitate::run(args),
         Command::Campaign(args) => cmd::campaign::run(args),
     };

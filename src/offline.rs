@@ -90,6 +90,9 @@ pub struct Request {
     /// A diagnostic: the policy sees the CAE latent of the same-numbered test workspace of this
     /// level instead of its own workspace's. `None`: its own (every table).
     pub latents_of: Option<Level>,
+    /// The authors' test loop (`actor::Rollouts::stale_position`), whatever the config's
+    /// `eval.stale_position` says; false: as the config says.
+    pub stale_position: bool,
 }
 
 /// What an offline evaluation measured (the JSON of `hwr evaluate --json`).
@@ -215,6 +218,7 @@ pub fn evaluate(req: &Request) -> anyhow::Result<Outcome> {
         &latents,
         actor::Rollouts {
             sigma: req.sigma,
+            stale_position: req.stale_position || cfg.eval.stale_position,
             ..actor::Rollouts::deterministic(episodes, cfg.eval.parallel_envs, cfg.eval.seed)
         },
     )?;
@@ -246,6 +250,7 @@ mod tests {
             sigma,
             workspaces,
             latents_of: None,
+            stale_position: false,
         }
     }
 

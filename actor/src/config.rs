@@ -23,6 +23,11 @@ pub struct WorldConfig {
     /// default) is the report's observation: position, goal and the CAE latent. The networks'
     /// `ddpg.obs_dim` and the replay table's `obs_dim` must be 20 + rays.
     pub rays: usize,
+    /// true (the default, ours): the world makes every action a unit step, a/‖a‖. false: the
+    /// authors' world, where an action moves the robot as given, each component clipped to
+    /// [−1, 1] (`env::Env::with_raw_steps`); the stored action is the one applied. Training
+    /// episodes only: the evaluator's policy outputs unit vectors either way.
+    pub unit_steps: bool,
 }
 
 impl Default for WorldConfig {
@@ -33,6 +38,7 @@ impl Default for WorldConfig {
             buffer_seed: 0,
             easy_test_goal_cap: env::EASY_GOAL_CAP,
             rays: 0,
+            unit_steps: true,
         }
     }
 }
@@ -105,8 +111,16 @@ pub const MAX_PREFILL: usize = 1_000_000;
 pub struct ActorConfig {
     /// Environments per actor, stepped together with one batched policy forward.
     pub envs: usize,
-    /// Exploration: Gaussian noise N(0, σ) on each action component, then normalised.
+    /// Exploration: Gaussian noise N(0, σ) on each action component (see `noise`).
     pub sigma: f64,
+    /// What follows the noise: `gaussian` (ours) leaves the noisy action to the world, which
+    /// normalises it with unit steps; `clip` (the authors') clips each component to [−1, 1],
+    /// not normalised again (with `world.unit_steps = false` that is the step taken).
+    pub noise: NoiseMode,
+    /// Actions before the first weights arrive (the replay server's warm-up): `unit` (ours),
+    /// unit vectors in uniformly random directions; `box` (the authors'), uniform in the box
+    /// [−1, 1]², lengths 0 to √2.
+    pub warmup: WarmupActions,
     /// Relabeling. The report's: `none`, `ct`, `ct+zigzag-filter`, `rp`, `rp+zigzag-filter`,
     /// `sl`. Ours: `rp+block` (an obstacle across the straight line, clear of the path), `bend`
     /// and `bend+block` (a section of the path bent into an arc first), each also with
@@ -150,6 +164,28 @@ pub struct ActorConfig {
     pub terminal_timeouts: bool,
 }
 
+/// What follows the exploration noise (see [`ActorConfig::noise`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NoiseMode {
+    /// The noisy action as it is (the world normalises it with unit steps).
+    #[default]
+    Gaussian,
+    /// Each component clipped to [−1, 1], as the authors' trainer did.
+    Clip,
+}
+
+/// The actions before the first weights (see [`ActorConfig::warmup`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WarmupActions {
+    /// Unit vectors in uniformly random directions.
+    #[default]
+    Unit,
+    /// Uniform in the box [−1, 1]², as the authors' trainer drew them.
+    Box,
+}
+
 /// Which latent a relabeled transition carries (see [`ActorConfig::relabeled_latent`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -166,6 +202,8 @@ impl Default for ActorConfig {
         ActorConfig {
             envs: 16,
             sigma: 0.1,
+            noise: NoiseMode::Gaussian,
+            warmup: WarmupActions::Unit,
             strategy: "rp".parse().expect("a built-in strategy name"),
             zigzag_threshold: env::relabel::DEFAULT_ZIGZAG_THRESHOLD,
             table: "transitions".into(),
@@ -271,6 +309,10 @@ pub struct EvalConfig {
     pub parallel_envs: usize,
     /// Seed of the evaluation episodes' starts and goals (the same episodes every time).
     pub seed: u64,
+    /// The authors' test loop (their sixth defect, `docs/levels.md`): from the second step on,
+    /// the policy acts on the position of one step earlier. The report's tables were measured
+    /// this way. Off by default: the policy sees its true position, as in training.
+    pub stale_position: bool,
 }
 
 impl Default for EvalConfig {
@@ -282,6 +324,7 @@ impl Default for EvalConfig {
             every_updates: 20_000,
             parallel_envs: 250,
             seed: 12_345,
+            stale_position: false,
         }
     }
 }

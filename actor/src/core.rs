@@ -12,7 +12,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
-use crate::config::{ActorConfig, RelabeledLatent};
+use crate::config::{ActorConfig, NoiseMode, RelabeledLatent, WarmupActions};
 use crate::latent::Latents;
 use crate::{ACT_DIM, ActorError, LATENT_DIM, Observation};
 
@@ -78,6 +78,10 @@ pub struct ActorCore {
     prefill_rng: ChaCha8Rng,
     /// `actor.terminal_timeouts`: a time-out's last stored transition is terminal.
     terminal_timeouts: bool,
+    /// `actor.noise`, `actor.warmup` and `world.unit_steps = false` (raw steps).
+    noise_mode: NoiseMode,
+    warmup: WarmupActions,
+    raw_steps: bool,
     log: Option<std::sync::mpsc::Sender<EpisodeRecord>>,
     pub stats: ActorStats,
 }
@@ -132,6 +136,9 @@ impl ActorCore {
                 r
             },
             terminal_timeouts: false,
+            noise_mode: NoiseMode::Gaussian,
+            warmup: WarmupActions::Unit,
+            raw_steps: false,
             log: None,
             stats: ActorStats::default(),
         })
@@ -151,7 +158,20 @@ impl ActorCore {
         core.relabel_probability = cfg.relabel_probability;
         core.prefill_left = cfg.prefill;
         core.terminal_timeouts = cfg.terminal_timeouts;
+        core.noise_mode = cfg.noise;
+        core.warmup = cfg.warmup;
         Ok(core)
+    }
+
+    /// With `raw` true, the environments move by the actions as given (`world.unit_steps =
+    /// false`, [`env::Env::with_raw_steps`]) from now on, the current episodes included.
+    pub fn with_raw_steps(mut self, raw: bool) -> Self {
+        self.raw_steps = raw;
+        for (e, rec) in self.envs.iter_mut().zip(self.recs.iter_mut()) {
+            *e = e.clone().with_raw_steps(raw);
+            *rec = Recorder::new(e);
+        }
+        self
     }
 
     /// Observes with `observation` from now on (the report's by default).
@@ -201,7 +221,10 @@ impl ActorCore {
                             a[0] += n.sample(&mut self.rng);
                             a[1] += n.sample(&mut self.rng);
                         }
-                        if a[0] * a[0] + a[1] * a[1] < 1e-12 {
+                        if self.noise_mode == NoiseMode::Clip {
+                            a = [a[0].clamp(-1.0, 1.0), a[1].clamp(-1.0, 1.0)];
+                        }
+                        if !self.raw_steps && a[0] * a[0] + a[1] * a[1] < 1e-12 {
                             // Noise cancelled the action exactly: take a random direction.
                             a = env::random_action(&mut self.rng);
                         }
@@ -211,7 +234,15 @@ impl ActorCore {
             }
             None => {
                 self.stats.random_steps += k as u64;
-                (0..k).map(|_| env::random_action(&mut self.rng)).collect()
+                (0..k)
+                    .map(|_| match self.warmup {
+                        WarmupActions::Unit => env::random_action(&mut self.rng),
+                        WarmupActions::Box => [
+                            self.rng.random_range(-1.0..=1.0),
+                            self.rng.random_range(-1.0..=1.0),
+                        ],
+                    })
+                    .collect()
             }
         };
         for (i, a) in actions.into_iter().enumerate() {
@@ -220,7 +251,7 @@ impl ActorCore {
             self.stats.env_steps += 1;
             if s.outcome.is_some() {
                 let (wi, w) = self.buffer.sample(&mut self.rng);
-                let fresh = Env::in_workspace(w, &mut self.rng)?;
+                let fresh = Env::in_workspace(w, &mut self.rng)?.with_raw_steps(self.raw_steps);
                 let rec = std::mem::replace(&mut self.recs[i], Recorder::new(&fresh));
                 self.envs[i] = fresh;
                 let old_ws = std::mem::replace(&mut self.ws[i], wi);

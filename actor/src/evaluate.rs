@@ -48,6 +48,11 @@ pub struct LevelResult {
     pub mean_length: f64,
     /// Episodes by outcome name.
     pub outcomes: BTreeMap<String, usize>,
+    /// Which test loop flew the episodes: false, the policy saw its true position every step;
+    /// true, the authors' loop ([`Rollouts::stale_position`]). Absent in files written before
+    /// the option existed, which all used the true position.
+    #[serde(default)]
+    pub stale_position: bool,
 }
 
 /// One evaluation of one set of weights.
@@ -232,6 +237,10 @@ pub struct Rollouts {
     /// it, as the actors explore (`actor.sigma`). 0 is the deterministic policy: the report's
     /// evaluation, and every figure of the tables. The noise draws follow from `seed`.
     pub sigma: f64,
+    /// The authors' test loop (their sixth defect, `docs/levels.md`): from the second step on
+    /// the policy acts on the position of one step earlier, a_0 = π(p_0), a_k = π(p_(k−1)).
+    /// The report's tables were measured this way; false (the default) is the true position.
+    pub stale_position: bool,
 }
 
 impl Rollouts {
@@ -242,6 +251,7 @@ impl Rollouts {
             parallel,
             seed,
             sigma: 0.0,
+            stale_position: false,
         }
     }
 }
@@ -262,6 +272,7 @@ pub fn evaluate_level(
         parallel,
         seed,
         sigma,
+        stale_position,
     } = run;
     if episodes == 0 || parallel == 0 {
         return Err(ActorError::Config(
@@ -304,6 +315,8 @@ pub fn evaluate_level(
             .collect::<Result<_, env::EnvError>>()?;
         let mut recs: Vec<Option<Recorder>> = envs.iter().map(|e| Some(Recorder::new(e))).collect();
         let mut finished: Vec<Option<Episode>> = vec![None; envs.len()];
+        // What each episode's policy saw at its previous step (the stale loop's next input).
+        let mut previous: Vec<Option<[f32; 4]>> = vec![None; envs.len()];
         loop {
             let active: Vec<usize> = (0..envs.len()).filter(|&i| finished[i].is_none()).collect();
             if active.is_empty() {
@@ -311,7 +324,13 @@ pub fn evaluate_level(
             }
             for (row, &i) in active.iter().enumerate() {
                 let o = &mut obs[row * d..(row + 1) * d];
-                observation.fill(o, &envs[i].obs_prefix(), envs[i].grid(), lat[i]);
+                let now = envs[i].obs_prefix();
+                let seen = match previous[i] {
+                    Some(before) if stale_position => before,
+                    _ => now,
+                };
+                previous[i] = Some(now);
+                observation.fill(o, &seen, envs[i].grid(), lat[i]);
             }
             let act = policy.act(&obs[..active.len() * d])?;
             for (row, &i) in active.iter().enumerate() {
@@ -337,7 +356,9 @@ pub fn evaluate_level(
         done.extend(finished.into_iter().flatten());
     }
     let done: Vec<EvaluatedEpisode> = done.into_iter().map(EvaluatedEpisode::new).collect();
-    Ok((summarise(test.level(), &done), done))
+    let mut result = summarise(test.level(), &done);
+    result.stale_position = stale_position;
+    Ok((result, done))
 }
 
 /// The table row of a set of evaluated episodes.
@@ -364,6 +385,7 @@ pub fn summarise(level: Level, episodes: &[EvaluatedEpisode]) -> LevelResult {
         sl_physical: split(|e| e.sl_physical),
         mean_length: frac(steps, n).unwrap_or(0.0),
         outcomes,
+        stale_position: false,
     }
 }
 
@@ -393,18 +415,21 @@ impl TestSet {
         })
     }
 
-    /// Evaluates `policy` on every level.
+    /// Evaluates `policy` on every level: `episodes` deterministic episodes of each, flown as
+    /// `cfg` says (parallel environments, test seed, test loop).
     pub fn evaluate(
         &self,
         policy: &Policy,
         episodes: usize,
-        parallel: usize,
-        seed: u64,
+        cfg: &EvalConfig,
     ) -> Result<Vec<LevelResult>, ActorError> {
         self.levels
             .iter()
             .map(|(t, l)| {
-                let run = Rollouts::deterministic(episodes, parallel, seed);
+                let run = Rollouts {
+                    stale_position: cfg.stale_position,
+                    ..Rollouts::deterministic(episodes, cfg.parallel_envs, cfg.seed)
+                };
                 evaluate_level(policy, self.observation, t, l, run).map(|r| r.0)
             })
             .collect()
@@ -483,7 +508,7 @@ pub async fn run_evaluator(
                 // One libtorch thread, as the cluster gives the evaluator (see the actor's core).
                 tch::set_num_threads(1);
                 let policy = Policy::from_bytes(&w.actor, model::Device::Cpu)?;
-                let levels = tests.evaluate(&policy, episodes, cfg.parallel_envs, cfg.seed)?;
+                let levels = tests.evaluate(&policy, episodes, &cfg)?;
                 Ok(Evaluation {
                     learner_step: w.learner_step,
                     weights_version: w.version,
@@ -706,5 +731,58 @@ mod tests {
         plain.validate().unwrap();
         let back: EvaluatedEpisode = serde_json::from_str(&line).unwrap();
         assert_eq!(back, ep);
+    }
+
+    /// The stale loop, by the authors' README's formula: a_0 = π(p_0), a_k = π(p_(k−1)).
+    #[test]
+    fn the_stale_position_loop_acts_on_the_position_of_one_step_earlier() {
+        use crate::latent::SharedEncoder;
+        use std::sync::Mutex;
+        let encoder: SharedEncoder =
+            Arc::new(Mutex::new(model::Cae::new(0, [8, 8, 4, 4], model::Device::Cpu)));
+        let cfg = model::DdpgConfig {
+            hidden: vec![16, 16],
+            seed: 4,
+            ..model::DdpgConfig::default()
+        };
+        let policy = model::Ddpg::new(cfg, model::Device::Cpu)
+            .unwrap()
+            .policy(model::Device::Cpu)
+            .unwrap();
+        let test = TestLevel::generate(Level::Medium, 6, 9, None);
+        let latents = Latents::for_buffer(encoder, test.bases()).unwrap();
+        let run = |stale_position| {
+            let r = Rollouts {
+                stale_position,
+                ..Rollouts::deterministic(12, 5, 3)
+            };
+            evaluate_level(&policy, Observation::REPORT, &test, &latents, r).unwrap()
+        };
+        let ((stale, stale_eps), (fresh, fresh_eps)) = (run(true), run(false));
+        assert!(stale.stale_position && !fresh.stale_position);
+        // Every episode again by hand, one at a time.
+        let mut differ = 0;
+        for (k, ep) in test.episodes(12, 3).unwrap().iter().enumerate() {
+            let mut env = ep.env().unwrap();
+            let mut seen = env.obs_prefix();
+            let mut positions = vec![env.position()];
+            while !env.is_done() {
+                let mut row = vec![0f32; Observation::REPORT.dim()];
+                Observation::REPORT.fill(&mut row, &seen, env.grid(), latents.of(ep.index));
+                let a = policy.act(&row).unwrap();
+                seen = env.obs_prefix();
+                env.step([a[0] as f64, a[1] as f64]).unwrap();
+                positions.push(env.position());
+            }
+            assert_eq!(stale_eps[k].episode.positions, positions, "episode {k}");
+            differ += (fresh_eps[k].episode.positions != positions) as usize;
+        }
+        assert!(differ > 0, "the stale loop flies other paths than the true one");
+        // What a file says of the loop, and an older file without the field.
+        let mut v = serde_json::to_value(&stale).unwrap();
+        assert_eq!(v["stale_position"], true);
+        v.as_object_mut().unwrap().remove("stale_position");
+        let old: LevelResult = serde_json::from_value(v).unwrap();
+        assert!(!old.stale_position);
     }
 }

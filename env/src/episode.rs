@@ -25,7 +25,7 @@ pub struct Episode {
     pub goal: [f64; 2],
     /// Start first, then one per step: `actions.len() + 1` entries.
     pub positions: Vec<[f64; 2]>,
-    /// The unit steps taken.
+    /// The steps taken: unit steps, or with `raw_steps` the actions as applied.
     pub actions: Vec<[f64; 2]>,
     /// One per step.
     pub rewards: Vec<f32>,
@@ -36,6 +36,10 @@ pub struct Episode {
     /// Set on relabeled episodes written to a file: the line index (0-based) of the original.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub relabeled_from: Option<u64>,
+    /// The world moved the robot by the actions as given (`[world] unit_steps = false`, the
+    /// authors' world), not by unit steps. Absent: unit steps.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub raw_steps: bool,
 }
 
 /// One transition, as a learner stores it: scaled position and goal before and after (the
@@ -127,7 +131,8 @@ impl Episode {
                 start: self.start,
             });
         }
-        let mut env = Env::new(self.grid, self.level, self.seed, self.start, self.goal)?;
+        let mut env = Env::new(self.grid, self.level, self.seed, self.start, self.goal)?
+            .with_raw_steps(self.raw_steps);
         for (i, a) in self.actions.iter().enumerate() {
             let s = env.step(*a)?;
             if s.position != self.positions[i + 1] {
@@ -208,6 +213,7 @@ impl Recorder {
                 outcome: Outcome::Timeout,
                 strategy: None,
                 relabeled_from: None,
+                raw_steps: env.raw_steps(),
             },
             outcome: None,
         }

@@ -49,7 +49,7 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use crate::episode::{Episode, Recorder, run_episode, straight_action};
 use crate::grid::{Grid, Rect, SIZE, nearest_cell};
 use crate::level::rect_side;
-use crate::world::{Env, Outcome, RADIUS, reached, unit_action};
+use crate::world::{Env, Outcome, RADIUS, reached, step_of, unit_action};
 
 pub mod detour;
 mod her;
@@ -361,11 +361,11 @@ pub fn relabel<R: Rng + ?Sized>(
         Method::Ct => ep.grid.shifted(shift.0, shift.1),
         _ => Grid::empty(),
     };
-    let mut positions = trace(&base, start, actions).ok_or(Skip::Collides)?;
+    let mut positions = trace(&base, start, actions, ep.raw_steps).ok_or(Skip::Collides)?;
     // 2b. `bend`: a middle section becomes an arc, where one fits (else the path as flown).
     let bent;
     let actions = match strategy.method {
-        Method::Bend => match detour::bend(&base, &positions, actions, rng) {
+        Method::Bend => match detour::bend(&base, &positions, actions, ep.raw_steps, rng) {
             Some(b) => {
                 bent = b.actions;
                 positions = b.positions;
@@ -420,8 +420,14 @@ fn wall_shift<R: Rng + ?Sized>(last: [f64; 2], rng: &mut R) -> (i32, i32) {
     (dx, dy)
 }
 
-/// Positions from `start` under `actions` in `grid` (start first), or `None` if any collides.
-fn trace(grid: &Grid, start: [f64; 2], actions: &[[f64; 2]]) -> Option<Vec<[f64; 2]>> {
+/// Positions from `start` under `actions` in `grid` (start first), or `None` if any collides;
+/// actions are taken as the world takes them (unit steps, or raw ones: [`step_of`]).
+fn trace(
+    grid: &Grid,
+    start: [f64; 2],
+    actions: &[[f64; 2]],
+    raw_steps: bool,
+) -> Option<Vec<[f64; 2]>> {
     if grid.contact(start).is_some() {
         return None;
     }
@@ -429,7 +435,7 @@ fn trace(grid: &Grid, start: [f64; 2], actions: &[[f64; 2]]) -> Option<Vec<[f64;
     out.push(start);
     let mut p = start;
     for a in actions {
-        let u = unit_action(*a).ok()?;
+        let u = step_of(*a, raw_steps).ok()?;
         p = [p[0] + u[0], p[1] + u[1]];
         if grid.contact(p).is_some() {
             return None;
@@ -603,7 +609,9 @@ fn build(
     actions: &[[f64; 2]],
     strategy: &Strategy,
 ) -> Result<Episode, Skip> {
-    let mut env = Env::new(grid, ep.level, ep.seed, start, goal).map_err(|_| Skip::Collides)?;
+    let mut env = Env::new(grid, ep.level, ep.seed, start, goal)
+        .map_err(|_| Skip::Collides)?
+        .with_raw_steps(ep.raw_steps);
     let mut rec = Recorder::new(&env);
     let n = actions.len();
     for (i, a) in actions.iter().enumerate() {

@@ -1,6 +1,8 @@
 //! The point-robot world: one episode in one workspace.
 //!
-//! A step adds the unit action a/‖a‖ to the position p. Then, in this order: goal if
+//! A step adds the unit action a/‖a‖ to the position p (with raw steps, [`Env::with_raw_steps`],
+//! the action itself, each component clipped to [−1, 1], as the authors' world did). Then, in
+//! this order: goal if
 //! ‖p − g‖ ≤ 1 (+8, terminal); else collision (−7, terminal; `wall` or `collision`); else −0.06,
 //! and at step 50 the episode is truncated (time-out), which is not terminal.
 
@@ -104,6 +106,28 @@ pub fn unit_action(a: [f64; 2]) -> Result<[f64; 2], EnvError> {
     Ok([ax / n, ay / n])
 }
 
+/// The raw step for action `a` (the authors' world): `a` itself, each component clipped to
+/// [−1, 1] (their action space). Any finite action moves, a zero one by nothing.
+#[inline]
+pub fn raw_action(a: [f64; 2]) -> Result<[f64; 2], EnvError> {
+    let [ax, ay] = a;
+    if !(ax.is_finite() && ay.is_finite()) {
+        return Err(EnvError::NonFiniteAction(ax, ay));
+    }
+    Ok([ax.clamp(-1.0, 1.0), ay.clamp(-1.0, 1.0)])
+}
+
+/// The step action `a` takes: [`raw_action`] with raw steps, else [`unit_action`]. The one rule
+/// behind [`Env::step`] and every replay of recorded actions.
+#[inline]
+pub fn step_of(a: [f64; 2], raw_steps: bool) -> Result<[f64; 2], EnvError> {
+    if raw_steps {
+        raw_action(a)
+    } else {
+        unit_action(a)
+    }
+}
+
 /// Positions scaled to [−1, 1]: p·2/31 − 1.
 #[inline]
 pub fn scale_position(p: [f64; 2]) -> [f32; 2] {
@@ -126,7 +150,7 @@ pub fn unscale_position(s: [f32; 2]) -> [f64; 2] {
 /// What one step did.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Step {
-    /// The unit step taken (a/‖a‖).
+    /// The step taken: a/‖a‖, or with raw steps the clipped action.
     pub action: [f64; 2],
     /// The position after the step.
     pub position: [f64; 2],
@@ -152,6 +176,8 @@ pub struct Env {
     pos: [f64; 2],
     t: u32,
     done: bool,
+    /// Actions move the robot as given (clipped to [−1, 1]), not as unit steps.
+    raw_steps: bool,
 }
 
 impl Env {
@@ -184,7 +210,21 @@ impl Env {
             pos: start,
             t: 0,
             done: false,
+            raw_steps: false,
         })
+    }
+
+    /// With `raw` true, every action moves the robot as given, each component clipped to
+    /// [−1, 1] ([`raw_action`]), as the authors' world did (`[world] unit_steps = false`);
+    /// false (the default) makes every action a unit step.
+    pub fn with_raw_steps(mut self, raw: bool) -> Env {
+        self.raw_steps = raw;
+        self
+    }
+
+    /// Whether actions move the robot as given ([`Env::with_raw_steps`]).
+    pub fn raw_steps(&self) -> bool {
+        self.raw_steps
     }
 
     /// An episode in `ws`, with its fixed start and goal or freshly drawn ones.
@@ -208,13 +248,14 @@ impl Env {
         Ok(i)
     }
 
-    /// Takes one step with action `a` (any non-zero finite vector; it is made unit length).
+    /// Takes one step with action `a` (any non-zero finite vector; it is made unit length, or
+    /// with raw steps clipped to [−1, 1] and taken as it is).
     #[inline]
     pub fn step(&mut self, a: [f64; 2]) -> Result<Step, EnvError> {
         if self.done {
             return Err(EnvError::EpisodeOver);
         }
-        let u = unit_action(a)?;
+        let u = step_of(a, self.raw_steps)?;
         let p = [self.pos[0] + u[0], self.pos[1] + u[1]];
         self.pos = p;
         self.t += 1;
@@ -286,6 +327,23 @@ mod tests {
 
     fn env(grid: Grid, start: [f64; 2], goal: [f64; 2]) -> Env {
         Env::new(grid, Level::Empty, 0, start, goal).unwrap()
+    }
+
+    #[test]
+    fn a_raw_step_moves_by_the_clipped_action_and_replays_exactly() {
+        let mut e = env(Grid::empty(), [10.0, 10.0], [20.0, 20.0]).with_raw_steps(true);
+        let s = e.step([0.3, -0.2]).unwrap();
+        assert_eq!(s.action, [0.3, -0.2]);
+        assert_eq!(s.position, [10.3, 9.8]);
+        let s = e.step([3.0, -0.5]).unwrap();
+        assert_eq!(s.action, [1.0, -0.5], "clipped to the action space, not normalised");
+        assert_eq!(s.position, [11.3, 9.3]);
+        assert_eq!(e.step([0.0, 0.0]).unwrap().position, [11.3, 9.3]);
+        assert!(e.step([f64::NAN, 0.0]).is_err());
+        // The default world normalises the same actions.
+        let mut u = env(Grid::empty(), [10.0, 10.0], [20.0, 20.0]);
+        assert!((u.step([0.3, -0.2]).unwrap().action[0] - 0.3 / 0.13f64.sqrt()).abs() < 1e-12);
+        assert!(u.step([0.0, 0.0]).is_err());
     }
 
     #[test]

@@ -11,7 +11,7 @@ fn main() {
         let mut best = f64::MAX;
         for _ in 0..10 {
             let t = Instant::now();
-            let l = model::cae::loss(&cae, &x, 5.3);
+            let l = model::cae::loss(&cae, &x, 5.3).unwrap();
             l.backward();
             best = best.min(t.elapsed().as_secs_f64());
         }

@@ -266,19 +266,33 @@ impl Default for CaeConfig {
 
 /// The autoencoder. Its weights live on one device; `encode` accepts grids and returns plain
 /// arrays, so callers need no tch.
+///
+/// A CAE may hold only an encoder (metadata `parts = "encoder"`, e.g. the authors' encoder from
+/// `hwr import authors`): it encodes as any other, and every decoding call is an error instead
+/// of a drawing made from missing weights.
 pub struct Cae {
     vs: nn::VarStore,
     encoder: nn::Sequential,
-    dec_linear: nn::Linear,
-    dec_convs: nn::Sequential,
-    decoder_channels: [i64; 4],
+    decoder: Option<Decoder>,
     /// β of the training loss. A pixel is drawn as obstacle when its decoder logit is ≥ ln β: the
     /// weighted loss makes the sigmoid estimate βp / (βp + 1 − p), so this is p ≥ 0.5 for the
     /// unweighted obstacle probability p.
     obstacle_weight: f64,
+    /// The `source` metadata of an encoder-only file (where its weights came from), for errors.
+    source: Option<String>,
 }
 
-fn build(vs: &nn::VarStore, chans: [i64; 4]) -> (nn::Sequential, nn::Linear, nn::Sequential) {
+/// The decoder half of a [`Cae`].
+struct Decoder {
+    linear: nn::Linear,
+    convs: nn::Sequential,
+    channels: [i64; 4],
+}
+
+/// The value of the `parts` metadata key of an encoder-only file.
+const ENCODER_ONLY: &str = "encoder";
+
+fn build_encoder(vs: &nn::VarStore) -> nn::Sequential {
     let root = vs.root();
     let conv = nn::ConvConfig {
         padding: 1,
@@ -293,7 +307,7 @@ fn build(vs: &nn::VarStore, chans: [i64; 4]) -> (nn::Sequential, nn::Linear, nn:
         c_in = c;
     }
     let flat = FILTERS[2] * 4 * 4;
-    let encoder = encoder
+    encoder
         .add_fn(move |x| x.flatten(1, -1))
         .add(nn::linear(
             &root / "enc_linear",
@@ -301,8 +315,16 @@ fn build(vs: &nn::VarStore, chans: [i64; 4]) -> (nn::Sequential, nn::Linear, nn:
             LATENT as i64,
             Default::default(),
         ))
-        .add_fn(|x| x.tanh());
-    let dec_linear = nn::linear(
+        .add_fn(|x| x.tanh())
+}
+
+fn build_decoder(vs: &nn::VarStore, chans: [i64; 4]) -> Decoder {
+    let root = vs.root();
+    let conv = nn::ConvConfig {
+        padding: 1,
+        ..Default::default()
+    };
+    let linear = nn::linear(
         &root / "dec_linear",
         LATENT as i64,
         chans[0] * 4 * 4,
@@ -313,9 +335,9 @@ fn build(vs: &nn::VarStore, chans: [i64; 4]) -> (nn::Sequential, nn::Linear, nn:
         padding: 1,
         ..Default::default()
     };
-    let mut dec_convs = nn::seq();
+    let mut convs = nn::seq();
     for i in 0..3 {
-        dec_convs = dec_convs
+        convs = convs
             .add(nn::conv_transpose2d(
                 &root / format!("dec_up{i}"),
                 chans[i],
@@ -325,8 +347,12 @@ fn build(vs: &nn::VarStore, chans: [i64; 4]) -> (nn::Sequential, nn::Linear, nn:
             ))
             .add_fn(|x| x.relu());
     }
-    let dec_convs = dec_convs.add(nn::conv2d(&root / "dec_out", chans[3], 1, 3, conv));
-    (encoder, dec_linear, dec_convs)
+    let convs = convs.add(nn::conv2d(&root / "dec_out", chans[3], 1, 3, conv));
+    Decoder {
+        linear,
+        convs,
+        channels: chans,
+    }
 }
 
 /// Grids as a `[n, 1, 32, 32]` f32 tensor, 1 = obstacle.
@@ -347,19 +373,70 @@ impl Cae {
         let vs = nn::VarStore::new(device);
         // tch's initialisers draw from libtorch's global generator.
         tch::manual_seed(seed as i64);
-        let (encoder, dec_linear, dec_convs) = build(&vs, decoder_channels);
+        let encoder = build_encoder(&vs);
+        let decoder = Some(build_decoder(&vs, decoder_channels));
         Cae {
             vs,
             encoder,
-            dec_linear,
-            dec_convs,
-            decoder_channels,
+            decoder,
             obstacle_weight: CaeConfig::default().obstacle_weight,
+            source: None,
         }
     }
 
-    pub fn decoder_channels(&self) -> [i64; 4] {
-        self.decoder_channels
+    /// An encoder without a decoder, all weights zero (to be filled by the caller, e.g. the
+    /// importer of the authors' encoder). `source` says where its weights come from.
+    pub(crate) fn encoder_only(source: &str, device: Device) -> Cae {
+        let vs = nn::VarStore::new(device);
+        let encoder = build_encoder(&vs);
+        tch::no_grad(|| {
+            for mut v in vs.trainable_variables() {
+                let _ = v.zero_();
+            }
+        });
+        Cae {
+            vs,
+            encoder,
+            decoder: None,
+            obstacle_weight: CaeConfig::default().obstacle_weight,
+            source: Some(source.to_string()),
+        }
+    }
+
+    /// The encoder's tensors by name (`enc_conv{0,1,2}.{weight,bias}`, `enc_linear.{weight,bias}`).
+    pub(crate) fn encoder_variables(&self) -> Vec<(String, Tensor)> {
+        self.named()
+            .into_iter()
+            .filter(|(n, _)| n.starts_with("enc_"))
+            .collect()
+    }
+
+    /// The decoder's channel counts; `None` for an encoder-only CAE.
+    pub fn decoder_channels(&self) -> Option<[i64; 4]> {
+        self.decoder.as_ref().map(|d| d.channels)
+    }
+
+    /// Whether this CAE can decode (it holds a decoder, not only an encoder).
+    pub fn has_decoder(&self) -> bool {
+        self.decoder.is_some()
+    }
+
+    /// Where an encoder-only CAE's weights came from (its file's `source` metadata).
+    pub fn source(&self) -> Option<&str> {
+        self.source.as_deref()
+    }
+
+    fn decoder(&self) -> Result<&Decoder> {
+        self.decoder.as_ref().ok_or_else(|| {
+            ModelError::Weights(format!(
+                "this CAE holds only an encoder{}; it cannot decode or train \
+                 (use a full CAE file, e.g. assets/cae.safetensors)",
+                self.source
+                    .as_deref()
+                    .map(|s| format!(" (from {s})"))
+                    .unwrap_or_default()
+            ))
+        })
     }
 
     /// β of the loss these weights were trained with (see the field's docs).
@@ -376,7 +453,7 @@ impl Cae {
     /// `[n, 32, 32]` booleans on the CPU.
     pub fn reconstruct_binary(&self, grids: &[Grid]) -> Result<Tensor> {
         let x = grids_tensor(grids, self.device())?;
-        let logits = tch::no_grad(|| self.decode_logits(&self.encode_tensor(&x)));
+        let logits = tch::no_grad(|| self.decode_logits(&self.encode_tensor(&x)))?;
         Ok(logits
             .ge(self.logit_threshold())
             .f_view([-1, SIZE as i64, SIZE as i64])?
@@ -392,14 +469,15 @@ impl Cae {
         self.encoder.forward(x)
     }
 
-    /// Decoder logits, `[n, 1, 32, 32]`.
-    pub fn decode_logits(&self, z: &Tensor) -> Tensor {
-        let h = self
-            .dec_linear
+    /// Decoder logits, `[n, 1, 32, 32]`. An error for an encoder-only CAE.
+    pub fn decode_logits(&self, z: &Tensor) -> Result<Tensor> {
+        let d = self.decoder()?;
+        let h = d
+            .linear
             .forward(z)
             .relu()
-            .view([-1, self.decoder_channels[0], 4, 4]);
-        self.dec_convs.forward(&h)
+            .view([-1, d.channels[0], 4, 4]);
+        Ok(d.convs.forward(&h))
     }
 
     /// Batched encoding: one forward for all `grids`, no autograd.
@@ -424,7 +502,8 @@ impl Cae {
     pub fn reconstruct(&self, grids: &[Grid]) -> Result<Tensor> {
         let x = grids_tensor(grids, self.device())?;
         Ok(
-            tch::no_grad(|| self.decode_logits(&self.encode_tensor(&x)).sigmoid())
+            tch::no_grad(|| self.decode_logits(&self.encode_tensor(&x)))?
+                .sigmoid()
                 .f_view([-1, SIZE as i64, SIZE as i64])?
                 .f_to_device(Device::Cpu)?,
         )
@@ -436,22 +515,34 @@ impl Cae {
         v
     }
 
-    /// Safetensors bytes with the format in the metadata.
+    /// Safetensors bytes with the format in the metadata. An encoder-only CAE writes
+    /// `parts = "encoder"` and its `source` instead of the decoder's channels.
     pub fn to_bytes(&self) -> Result<Vec<u8>> {
         let named = self.named();
         let refs: Vec<(String, &Tensor)> = named.iter().map(|(n, t)| (n.clone(), t)).collect();
-        let meta = BTreeMap::from([
+        let mut meta = BTreeMap::from([
             ("format".to_string(), FORMAT.to_string()),
             ("latent".to_string(), LATENT.to_string()),
             (
                 "obstacle_weight".to_string(),
                 self.obstacle_weight.to_string(),
             ),
-            (
-                "decoder_channels".to_string(),
-                serde_json::to_string(&self.decoder_channels).expect("[i64; 4]"),
-            ),
         ]);
+        match self.decoder_channels() {
+            Some(chans) => {
+                meta.insert(
+                    "decoder_channels".to_string(),
+                    serde_json::to_string(&chans).expect("[i64; 4]"),
+                );
+            }
+            None => {
+                meta.insert("parts".to_string(), ENCODER_ONLY.to_string());
+                meta.insert(
+                    "source".to_string(),
+                    self.source.clone().unwrap_or_default(),
+                );
+            }
+        }
         st::encode(&refs, &meta)
     }
 
@@ -460,13 +551,6 @@ impl Cae {
         let mut d = st::decode(bytes, device)?;
         if d.meta("format")? != FORMAT {
             return Err(ModelError::Weights(format!("not {FORMAT} weights")));
-        }
-        let chans: [i64; 4] = serde_json::from_str(d.meta("decoder_channels")?)
-            .map_err(|e| ModelError::Weights(format!("decoder_channels: {e}")))?;
-        if chans.iter().any(|&c| c < 1) {
-            return Err(ModelError::Weights(format!(
-                "bad decoder_channels {chans:?}"
-            )));
         }
         let obstacle_weight: f64 = d
             .meta("obstacle_weight")?
@@ -477,7 +561,24 @@ impl Cae {
                 "bad obstacle_weight {obstacle_weight}"
             )));
         }
-        let mut cae = Cae::new(0, chans, device);
+        let mut cae = match d.metadata.get("parts").map(String::as_str) {
+            None => {
+                let chans: [i64; 4] = serde_json::from_str(d.meta("decoder_channels")?)
+                    .map_err(|e| ModelError::Weights(format!("decoder_channels: {e}")))?;
+                if chans.iter().any(|&c| c < 1) {
+                    return Err(ModelError::Weights(format!(
+                        "bad decoder_channels {chans:?}"
+                    )));
+                }
+                Cae::new(0, chans, device)
+            }
+            Some(ENCODER_ONLY) => Cae::encoder_only(d.meta("source").unwrap_or(""), device),
+            Some(other) => {
+                return Err(ModelError::Weights(format!(
+                    "unknown CAE parts {other:?} (expected none or {ENCODER_ONLY:?})"
+                )));
+            }
+        };
         cae.obstacle_weight = obstacle_weight;
         tch::no_grad(|| -> Result<()> {
             for (name, mut var) in cae.named() {
@@ -506,10 +607,15 @@ impl Cae {
 }
 
 /// Mean weighted BCE of `cae` on `x` (`[n, 1, 32, 32]`), as a graph node.
-pub fn loss(cae: &Cae, x: &Tensor, obstacle_weight: f64) -> Tensor {
-    let logits = cae.decode_logits(&cae.encode_tensor(x));
+pub fn loss(cae: &Cae, x: &Tensor, obstacle_weight: f64) -> Result<Tensor> {
+    let logits = cae.decode_logits(&cae.encode_tensor(x))?;
     let pos = Tensor::from(obstacle_weight as f32).to_device(x.device());
-    logits.binary_cross_entropy_with_logits::<Tensor>(x, None, Some(pos), tch::Reduction::Mean)
+    Ok(logits.binary_cross_entropy_with_logits::<Tensor>(
+        x,
+        None,
+        Some(pos),
+        tch::Reduction::Mean,
+    ))
 }
 
 /// One epoch's summary, passed to the progress callback.
@@ -571,7 +677,10 @@ pub fn train_from(
         )));
     }
     let mut cae = match init {
-        Some(init) => Cae::from_bytes(&init.to_bytes()?, device)?,
+        Some(init) => {
+            init.decoder()?;
+            Cae::from_bytes(&init.to_bytes()?, device)?
+        }
         None => Cae::new(cfg.seed, cfg.decoder_channels, device),
     };
     cae.obstacle_weight = cfg.obstacle_weight;
@@ -595,13 +704,13 @@ pub fn train_from(
             let lo = (b * cfg.batch) as i64;
             let hi = ((b + 1) * cfg.batch).min(n as usize) as i64;
             let x = data.index_select(0, &perm.narrow(0, lo, hi - lo));
-            let l = loss(&cae, &x, cfg.obstacle_weight);
+            let l = loss(&cae, &x, cfg.obstacle_weight)?;
             opt.backward_step(&l);
             total += l.double_value(&[]) * (hi - lo) as f64;
             on_batch((epoch - 1) * batches + b + 1, cfg.epochs * batches);
         }
         let (validation_loss, m) = tch::no_grad(|| -> Result<(f64, Metrics)> {
-            let vl = loss(&cae, &val, cfg.obstacle_weight).double_value(&[]);
+            let vl = loss(&cae, &val, cfg.obstacle_weight)?.double_value(&[]);
             Ok((vl, metrics_of(&cae, &val)?))
         })?;
         let log = EpochLog {
@@ -646,8 +755,8 @@ fn metrics_of(cae: &Cae, x: &Tensor) -> Result<Metrics> {
     while start < n {
         let len = chunk.min(n - start);
         let xs = x.narrow(0, start, len);
-        let pred =
-            tch::no_grad(|| cae.decode_logits(&cae.encode_tensor(&xs))).ge(cae.logit_threshold());
+        let pred = tch::no_grad(|| cae.decode_logits(&cae.encode_tensor(&xs)))?
+            .ge(cae.logit_threshold());
         let truth = xs.ge(0.5);
         let inter = pred
             .logical_and(&truth)
@@ -707,7 +816,7 @@ mod tests {
         let bytes = cae.to_bytes().unwrap();
         let back = Cae::from_bytes(&bytes, Device::Cpu).unwrap();
         assert_eq!(back.to_bytes().unwrap(), bytes);
-        assert_eq!(back.decoder_channels(), [8, 8, 4, 4]);
+        assert_eq!(back.decoder_channels(), Some([8, 8, 4, 4]));
         let g = grids(5);
         assert_eq!(cae.encode(&g).unwrap(), back.encode(&g).unwrap());
         assert!(Cae::from_bytes(&bytes[..bytes.len() / 2], Device::Cpu).is_err());
@@ -717,7 +826,7 @@ mod tests {
             Cae::from_bytes(&other, Device::Cpu)
                 .unwrap()
                 .decoder_channels(),
-            [16, 8, 4, 4]
+            Some([16, 8, 4, 4])
         );
     }
 

@@ -28,7 +28,7 @@
 //! weights; see [`Precision`]).
 
 use crate::error::{ModelError, Result, check_column};
-use crate::mlp::{Mlp, Precision, StepParams, optimizer_step};
+use crate::mlp::{Init, Mlp, Precision, StepParams, optimizer_step};
 use crate::st;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -68,6 +68,51 @@ pub enum ActionNorm {
     Batch,
 }
 
+/// `Option<f64>` in files: a number, or `"off"` for `None` (TOML has no null, and a left-out key
+/// takes the default).
+mod off_or_number {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    #[derive(Serialize, Deserialize)]
+    #[serde(untagged)]
+    enum Repr {
+        Number(f64),
+        Word(String),
+    }
+
+    pub fn serialize<S: Serializer>(v: &Option<f64>, s: S) -> Result<S::Ok, S::Error> {
+        match v {
+            Some(x) => Repr::Number(*x),
+            None => Repr::Word("off".into()),
+        }
+        .serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+        match Repr::deserialize(d)? {
+            Repr::Number(x) => Ok(Some(x)),
+            Repr::Word(w) if w == "off" => Ok(None),
+            Repr::Word(w) => Err(serde::de::Error::custom(format!(
+                "expected a number or \"off\", got {w:?}"
+            ))),
+        }
+    }
+}
+
+/// A change of learning rates from update `at` on ([`DdpgConfig::lr_schedule`]). A rate left out
+/// stays as it was.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LrChange {
+    /// The number of updates done after which the new rates apply (the update numbered `at + 1`
+    /// is the first at them).
+    pub at: u64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub actor_lr: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub critic_lr: Option<f64>,
+}
+
 /// Every DDPG value. `Default` is the report (NOTES.md), minus the authors' defects.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -87,8 +132,10 @@ pub struct DdpgConfig {
     /// λ; 0 turns weight decay off.
     pub weight_decay: f64,
     pub weight_decay_mode: WeightDecayMode,
-    /// Clip each network's gradient to this global L2 norm; `None` turns clipping off. The
-    /// report's search range was 0.1–1 and the chosen value is not stated, so the default is 1.
+    /// Clip each network's gradient to this global L2 norm; `None` (in TOML `"off"`) turns
+    /// clipping off, as in the authors' runs. The report's search range was 0.1–1 and the
+    /// chosen value is not stated, so the default is 1.
+    #[serde(with = "off_or_number")]
     pub max_grad_norm: Option<f64>,
     pub adam_beta1: f64,
     pub adam_beta2: f64,
@@ -97,8 +144,16 @@ pub struct DdpgConfig {
     pub action_eps: f64,
     /// What the update's actor passes normalise by ([`ActionNorm`]; `row`, the default).
     pub action_norm: ActionNorm,
-    /// Bound of the uniform initialisation of both output layers.
+    /// How fresh weights are drawn: `uniform` (ours: U(±1/√fan_in) hidden layers, U(±`out_init`)
+    /// output layers) or `keras` (the authors': Glorot-uniform weights, zero biases, every layer).
+    pub init: Init,
+    /// Bound of the uniform initialisation of both output layers (`init = "uniform"`).
     pub out_init: f64,
+    /// Learning-rate changes during training, each from its `at` update on (sorted by `at`,
+    /// later ones win); empty (the default) keeps `actor_lr` and `critic_lr` throughout. The
+    /// authors' `none` run: `[{ at = 300000, actor_lr = 1e-5 }]`, their decay with defect 4
+    /// (the critic's decayed value written into the actor's rate, the critic's rate unchanged).
+    pub lr_schedule: Vec<LrChange>,
     /// Seed of the weight initialisation.
     pub seed: u64,
     pub precision: Precision,
@@ -127,7 +182,9 @@ impl Default for DdpgConfig {
             adam_eps: 1e-8,
             action_eps: 1e-6,
             action_norm: ActionNorm::Row,
+            init: Init::Uniform,
             out_init: 3e-3,
+            lr_schedule: Vec::new(),
             seed: 0,
             precision: Precision::Auto,
         }
@@ -175,6 +232,28 @@ impl DdpgConfig {
         {
             return bad(format!("max_grad_norm must be positive, got {m}"));
         }
+        for (i, c) in self.lr_schedule.iter().enumerate() {
+            if c.actor_lr.is_none() && c.critic_lr.is_none() {
+                return bad(format!(
+                    "lr_schedule[{i}] (at {}) changes neither actor_lr nor critic_lr",
+                    c.at
+                ));
+            }
+            for (name, v) in [("actor_lr", c.actor_lr), ("critic_lr", c.critic_lr)] {
+                if let Some(v) = v
+                    && !(v.is_finite() && v > 0.0)
+                {
+                    return bad(format!("lr_schedule[{i}].{name} must be positive, got {v}"));
+                }
+            }
+            if i > 0 && self.lr_schedule[i - 1].at >= c.at {
+                return bad(format!(
+                    "lr_schedule must be sorted by `at` without repeats: {} then {}",
+                    self.lr_schedule[i - 1].at,
+                    c.at
+                ));
+            }
+        }
         for (name, b) in [
             ("adam_beta1", self.adam_beta1),
             ("adam_beta2", self.adam_beta2),
@@ -184,6 +263,17 @@ impl DdpgConfig {
             }
         }
         Ok(())
+    }
+
+    /// The actor's and the critic's learning rates for the update that follows `step` updates
+    /// (`lr_schedule` applied to `actor_lr` and `critic_lr`).
+    pub fn learning_rates(&self, step: u64) -> (f64, f64) {
+        let (mut actor, mut critic) = (self.actor_lr, self.critic_lr);
+        for c in self.lr_schedule.iter().take_while(|c| c.at <= step) {
+            actor = c.actor_lr.unwrap_or(actor);
+            critic = c.critic_lr.unwrap_or(critic);
+        }
+        (actor, critic)
     }
 
     pub(crate) fn actor_sizes(&self) -> Vec<usize> {
@@ -481,8 +571,8 @@ impl Net {
         )
     }
 
-    fn new(sizes: &[usize], out_init: f64, seed: u64, device: Device) -> Net {
-        let online = Mlp::new(sizes, out_init, seed, device);
+    fn new(sizes: &[usize], init: Init, out_init: f64, seed: u64, device: Device) -> Net {
+        let online = Mlp::new(sizes, init, out_init, seed, device);
         let target = online.deep_copy(false);
         let zeros = || {
             online
@@ -537,9 +627,10 @@ impl Ddpg {
     pub fn new(mut cfg: DdpgConfig, device: Device) -> Result<Ddpg> {
         cfg.validate()?;
         cfg.precision = cfg.precision.resolve(device);
-        let actor = Net::new(&cfg.actor_sizes(), cfg.out_init, cfg.seed, device);
+        let actor = Net::new(&cfg.actor_sizes(), cfg.init, cfg.out_init, cfg.seed, device);
         let critic = Net::new(
             &cfg.critic_sizes(),
+            cfg.init,
             cfg.out_init,
             cfg.seed.wrapping_add(0x9e37_79b9_7f4a_7c15),
             device,
@@ -721,7 +812,8 @@ impl Ddpg {
         let grads = critic.param_grads(&trace, &dq);
         drop((critic, trace));
         lap(|p| &mut p.critic_backward_ms);
-        let hp = self.step_params(self.cfg.critic_lr);
+        let (actor_lr, critic_lr) = self.cfg.learning_rates(self.step);
+        let hp = self.step_params(critic_lr);
         let critic_grad_norm = self.critic.step(&grads, hp, self.fused)?;
         drop(grads);
         lap(|p| &mut p.critic_optimizer_ms);
@@ -742,7 +834,7 @@ impl Ddpg {
         );
         let grads = actor.param_grads(&actor_trace, &unit.backward(&da));
         lap(|p| &mut p.actor_backward_ms);
-        let hp = self.step_params(self.cfg.actor_lr);
+        let hp = self.step_params(actor_lr);
         let actor_grad_norm = self.actor.step(&grads, hp, self.fused)?;
         lap(|p| &mut p.actor_optimizer_ms);
         self.step += 1;

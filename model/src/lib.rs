@@ -2,7 +2,8 @@
 //! 16 numbers, and the DDPG actor-critic learner core. Nothing here touches the network.
 //!
 //! Layout:
-//! - [`cae`]: [`Cae`] (batched `encode`), [`CaeConfig`], training and evaluation.
+//! - [`authors`]: the report's authors' networks (Keras layouts) imported into our formats.
+//! - [`cae`]: [`Cae`] (batched `encode`; encoder-only files too), [`CaeConfig`], training and evaluation.
 //! - [`cae_eval`]: `hwr cae eval`'s report: metrics per source, the goal, the latent comparison.
 //! - [`ddpg`]: [`DdpgConfig`], [`Batch`], [`Ddpg`], [`UpdateMetrics`].
 //! - [`separability`]: how well the CAE's latent tells two workspace sets apart (a linear probe).
@@ -15,6 +16,7 @@
 //! - [`error`]: the error type, [`ModelError`].
 
 pub mod alloc;
+pub mod authors;
 pub mod bench;
 pub mod cae;
 pub mod cae_eval;
@@ -30,12 +32,12 @@ mod st;
 pub use alloc::tune_allocator_for_updates;
 pub use cae::{Cae, CaeConfig, LATENT};
 pub use ddpg::{
-    ActionNorm, Batch, Columns, CriticLoss, Ddpg, DdpgConfig, PhaseTimes, UpdateMetrics,
+    ActionNorm, Batch, Columns, CriticLoss, Ddpg, DdpgConfig, LrChange, PhaseTimes, UpdateMetrics,
     WeightDecayMode, update_macs_per_sample,
 };
 pub use device::{device_name, parse_device};
 pub use error::{ModelError, Result};
-pub use mlp::{Precision, cpu_has_amx_bf16};
+pub use mlp::{Init, Precision, cpu_has_amx_bf16};
 pub use policy::Policy;
 pub use tch::Device;
 

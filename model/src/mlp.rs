@@ -84,6 +84,17 @@ impl std::str::FromStr for Precision {
     }
 }
 
+/// How a fresh network's weights are drawn ([`Mlp::new`]; `[ddpg] init`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Init {
+    /// U(±1/√fan_in) hidden layers, U(±`out_init`) output layers (ours).
+    #[default]
+    Uniform,
+    /// Glorot-uniform weights and zero biases everywhere (Keras' defaults, the authors').
+    Keras,
+}
+
 /// A ReLU MLP: `sizes[0] → … → sizes[last]`, no activation after the last layer.
 pub(crate) struct Mlp {
     /// (weight `[in, out]`, bias `[out]`) per layer.
@@ -91,30 +102,40 @@ pub(crate) struct Mlp {
 }
 
 impl Mlp {
-    /// Hidden layers: U(±1/√fan_in) for weights and biases (PyTorch's `nn.Linear` default).
-    /// Output layer: U(±`out_init`), as in Lillicrap et al.'s DDPG, so that the first outputs are
-    /// small and tanh does not start saturated.
-    pub fn new(sizes: &[usize], out_init: f64, seed: u64, device: Device) -> Mlp {
+    /// Initial weights by `init`:
+    /// - [`Init::Uniform`] (ours): hidden layers U(±1/√fan_in) for weights and biases (PyTorch's
+    ///   `nn.Linear` default); the output layer U(±`out_init`), as in Lillicrap et al.'s DDPG, so
+    ///   that the first outputs are small and tanh does not start saturated.
+    /// - [`Init::Keras`] (the authors'): every layer, output included, Glorot-uniform weights
+    ///   U(±√(6 / (fan_in + fan_out))) and zero biases, Keras' `Dense` defaults; `out_init` is
+    ///   not used.
+    pub fn new(sizes: &[usize], init: Init, out_init: f64, seed: u64, device: Device) -> Mlp {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let n = sizes.len() - 1;
         let layers = (0..n)
             .map(|i| {
                 let (fan_in, fan_out) = (sizes[i], sizes[i + 1]);
-                let bound = if i + 1 == n {
-                    out_init
-                } else {
-                    1.0 / (fan_in as f64).sqrt()
+                let (bound, bias_bound) = match init {
+                    Init::Uniform if i + 1 == n => (out_init, out_init),
+                    Init::Uniform => {
+                        let b = 1.0 / (fan_in as f64).sqrt();
+                        (b, b)
+                    }
+                    Init::Keras => ((6.0 / (fan_in + fan_out) as f64).sqrt(), 0.0),
                 };
-                let mut draw = |count: usize| -> Vec<f32> {
+                let mut draw = |count: usize, bound: f64| -> Vec<f32> {
+                    if bound == 0.0 {
+                        return vec![0.0; count];
+                    }
                     (0..count)
                         .map(|_| rng.random_range(-bound..bound) as f32)
                         .collect()
                 };
-                let w = Tensor::from_slice(&draw(fan_in * fan_out))
+                let w = Tensor::from_slice(&draw(fan_in * fan_out, bound))
                     .reshape([fan_in as i64, fan_out as i64])
                     .to_device(device)
                     .set_requires_grad(true);
-                let b = Tensor::from_slice(&draw(fan_out))
+                let b = Tensor::from_slice(&draw(fan_out, bias_bound))
                     .to_device(device)
                     .set_requires_grad(true);
                 (w, b)
@@ -693,7 +714,7 @@ mod tests {
     /// folded-bias one.
     #[test]
     fn hand_written_gradients_match_autograd() {
-        let net = Mlp::new(&[6, 130, 140, 2], 0.3, 5, Device::Cpu);
+        let net = Mlp::new(&[6, 130, 140, 2], Init::Uniform, 0.3, 5, Device::Cpu);
         let x = rand_tensor(&[9, 6], 1.0, 1).set_requires_grad(true);
         let d_out = rand_tensor(&[9, 2], 1.0, 2);
         let reference = |precision| {
@@ -757,7 +778,7 @@ mod tests {
             (0.0, 0.0, Some(100.0)),
         ] {
             let sizes = [5, 7, 3];
-            let a = Mlp::new(&sizes, 3e-3, 1, Device::Cpu);
+            let a = Mlp::new(&sizes, Init::Uniform, 3e-3, 1, Device::Cpu);
             let b = a.deep_copy(true);
             let (ta, tb) = (a.deep_copy(false), a.deep_copy(false));
             let zeros = |n: &Mlp| {

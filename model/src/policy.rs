@@ -169,6 +169,17 @@ impl Policy {
 
     /// Actions for `n` row-major observations (`obs.len() = n·obs_dim`): `n·act_dim` values.
     pub fn act(&self, obs: &[f32]) -> Result<Vec<f32>> {
+        self.rows(obs, true)
+    }
+
+    /// The network's tanh outputs before the unit-length normalisation, for `n` row-major
+    /// observations: `n·act_dim` values. A diagnostic (the authors' networks, trained with the
+    /// batch-wide normalisation, output short vectors), and what importers are checked on.
+    pub fn act_unnormalised(&self, obs: &[f32]) -> Result<Vec<f32>> {
+        self.rows(obs, false)
+    }
+
+    fn rows(&self, obs: &[f32], unit: bool) -> Result<Vec<f32>> {
         if !obs.len().is_multiple_of(self.obs_dim) {
             return Err(ModelError::Dimension {
                 what: "observations (multiple of obs_dim)",
@@ -182,7 +193,12 @@ impl Policy {
             return Ok(Vec::new());
         }
         let x = Tensor::f_from_slice(obs)?.f_reshape([n as i64, self.obs_dim as i64])?;
-        let a = self.act_tensor(&x)?.f_to_device(Device::Cpu)?;
+        let a = if unit {
+            self.act_tensor(&x)?
+        } else {
+            tch::no_grad(|| self.mlp.forward(&x.to_device(self.device), Precision::F32).tanh())
+        }
+        .f_to_device(Device::Cpu)?;
         let mut out = vec![0f32; n * self.act_dim];
         a.f_copy_data(&mut out, n * self.act_dim)?;
         Ok(out)

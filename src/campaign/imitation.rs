@@ -218,6 +218,7 @@ mod tests {
             sl_physical: split(no_sl_physical),
             mean_length: 20.0,
             outcomes: Default::default(),
+            stale_position: false,
         }
     }
 

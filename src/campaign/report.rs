@@ -1455,6 +1455,7 @@ pub(super) mod tests {
                 sl_physical: split(0.75, 0.8, 0.25),
                 mean_length: 20.0,
                 outcomes: Default::default(),
+                stale_position: false,
             })
             .collect();
         let evaluation = actor::Evaluation {

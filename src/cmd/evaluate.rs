@@ -122,15 +122,25 @@ pub struct EvaluateArgs {
     /// steers, e.g. `--level empty --latents-of medium`.
     #[arg(long, value_name = "LEVEL")]
     pub latents_of: Option<Level>,
+    /// Offline: the authors' test loop (eval.stale_position = true): from the second step on the
+    /// policy acts on its position of one step earlier, as the report's tables were measured
+    /// (their sixth defect, docs/levels.md). Default: the config's eval.stale_position (false:
+    /// the true position).
+    #[arg(long)]
+    pub stale_position: bool,
 }
 
 pub fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
     if args.checkpoint.is_some() || args.policy.is_some() {
         return offline(args);
     }
-    if args.sigma != 0.0 || args.workspaces != Workspaces::Test || args.latents_of.is_some() {
+    if args.sigma != 0.0
+        || args.workspaces != Workspaces::Test
+        || args.latents_of.is_some()
+        || args.stale_position
+    {
         bail!(
-            "--sigma, --workspaces and --latents-of are for offline evaluations (with --checkpoint or --policy); the evaluator role's figures are the deterministic policy's on the test workspaces"
+            "--sigma, --workspaces, --latents-of and --stale-position are for offline evaluations (with --checkpoint or --policy); the evaluator role's figures are the deterministic policy's on the test workspaces (its test loop is the config's eval.stale_position)"
         );
     }
     let Some(config) = args.config.clone() else {
@@ -206,6 +216,7 @@ fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
         sigma: args.sigma,
         workspaces: args.workspaces,
         latents_of: args.latents_of,
+        stale_position: args.stale_position,
     };
     let o = offline::evaluate(&req)?;
     if let Some(out) = &args.episodes_out {
@@ -232,6 +243,9 @@ fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
             String::new()
         }
     );
+    if o.result.stale_position {
+        println!("(the authors' test loop: from the second step on, the policy saw its position of one step earlier)");
+    }
     if let Some(other) = o.latents_of {
         println!("(the policy saw the latents of {other} test workspaces, not its own)");
     }

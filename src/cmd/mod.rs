@@ -8,6 +8,7 @@ pub mod cluster;
 pub mod doctor;
 pub mod evaluate;
 pub mod imitate;
+pub mod import;
 pub mod learner;
 pub mod learner_bench;
 pub mod plot;

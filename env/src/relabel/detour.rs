@@ -103,6 +103,7 @@ pub fn bend<R: Rng + ?Sized>(
     base: &Grid,
     positions: &[[f64; 2]],
     actions: &[[f64; 2]],
+    raw_steps: bool,
     rng: &mut R,
 ) -> Option<Bent> {
     let m = actions.len();
@@ -129,7 +130,7 @@ pub fn bend<R: Rng + ?Sized>(
         out.extend_from_slice(&actions[..i]);
         out.extend_from_slice(&steps);
         out.extend_from_slice(&actions[j..j + tail]);
-        if let Some(path) = trace(base, positions[0], &out) {
+        if let Some(path) = trace(base, positions[0], &out, raw_steps) {
             return Some(Bent {
                 actions: out,
                 positions: path,
@@ -268,6 +269,7 @@ pub fn synthetic<R: Rng + ?Sized>(clear_half: i32, rng: &mut R) -> Option<Episod
             outcome: Outcome::Timeout,
             strategy: None,
             relabeled_from: None,
+            raw_steps: false,
         };
         if let Ok(r) = relabel(&stroke, &strategy, rng)
             && straight_line_blocked(&r.grid, r.start, r.goal)
@@ -319,7 +321,7 @@ mod tests {
             let Some(Bent {
                 actions: a,
                 positions: p,
-            }) = bend(&Grid::empty(), &positions, &actions, &mut rng)
+            }) = bend(&Grid::empty(), &positions, &actions, false, &mut rng)
             else {
                 continue;
             };
@@ -334,7 +336,7 @@ mod tests {
         }
         assert!(bent > 490, "{bent}");
         // Too short to bend.
-        assert!(bend(&Grid::empty(), &positions[..4], &actions[..3], &mut rng).is_none());
+        assert!(bend(&Grid::empty(), &positions[..4], &actions[..3], false, &mut rng).is_none());
     }
 
     #[test]
