@@ -622,6 +622,103 @@ mod tests {
         assert_eq!(terminal, stats.episodes, "{stats:?}");
     }
 
+    /// The authors' exploration (`actor.warmup = "box"`, `actor.noise = "clip"`) in their world
+    /// (raw steps): the actions vary in length, stay in [−1, 1]², are the steps taken, and are
+    /// what the transitions store; relabeled copies replay under the same rule.
+    #[test]
+    fn box_warmup_clipped_noise_and_raw_steps_store_the_applied_actions() {
+        let buffer = WorkspaceBuffer::generate(env::Level::Medium, 10, 3);
+        let lat = latents(&buffer);
+        let cfg = ActorConfig {
+            envs: 4,
+            sigma: 0.6,
+            strategy: "ct".parse().unwrap(),
+            noise: NoiseMode::Clip,
+            warmup: WarmupActions::Box,
+            ..ActorConfig::default()
+        };
+        let ddpg = model::Ddpg::new(
+            model::DdpgConfig {
+                hidden: vec![8],
+                ..model::DdpgConfig::default()
+            },
+            model::Device::Cpu,
+        )
+        .unwrap();
+        let policy = ddpg.policy(model::Device::Cpu).unwrap();
+        for with_policy in [false, true] {
+            let mut core = ActorCore::from_config(&cfg, buffer.clone(), lat.clone(), 3)
+                .unwrap()
+                .with_raw_steps(true);
+            let (tx, rx) = std::sync::mpsc::channel();
+            core.log_episodes(tx);
+            let mut out = empty_batch(core.observation(), 0);
+            for _ in 0..300 {
+                core.step(with_policy.then_some(&policy)).unwrap();
+                core.drain(&mut out).unwrap();
+            }
+            let records: Vec<EpisodeRecord> = rx.try_iter().collect();
+            assert!(records.iter().any(|r| r.relabeled.is_some()));
+            let mut lengths = Vec::new();
+            for r in &records {
+                for e in std::iter::once(&r.original).chain(&r.relabeled) {
+                    assert!(e.raw_steps);
+                    e.validate().expect("replays under raw steps");
+                    for (k, a) in e.actions.iter().enumerate() {
+                        assert!(a[0].abs() <= 1.0 && a[1].abs() <= 1.0, "{a:?}");
+                        let (p, q) = (e.positions[k], e.positions[k + 1]);
+                        // The step moved by the action (positions are sums of f64s).
+                        let d = [q[0] - p[0], q[1] - p[1]];
+                        assert!(
+                            (d[0] - a[0]).abs() < 1e-9 && (d[1] - a[1]).abs() < 1e-9,
+                            "step {k}"
+                        );
+                    }
+                    if e.strategy.is_none() {
+                        lengths.extend(e.actions.iter().map(|a| a[0].hypot(a[1])));
+                    }
+                }
+            }
+            // Not unit steps: box draws are 0 to √2 long; noisy clipped ones about 1 ± σ.
+            assert!(lengths.iter().any(|&l| l < 0.7), "{with_policy}");
+            assert!(lengths.iter().any(|&l| l > 1.2), "{with_policy}");
+            // The stored actions are the applied ones, in the originals' order.
+            let real: Vec<f32> = (0..out.len())
+                .filter(|&i| !out.hindsight[i])
+                .flat_map(|i| [out.action[2 * i], out.action[2 * i + 1]])
+                .collect();
+            let applied: Vec<f32> = records
+                .iter()
+                .flat_map(|r| {
+                    r.original
+                        .actions
+                        .iter()
+                        .flat_map(|a| [a[0] as f32, a[1] as f32])
+                })
+                .collect();
+            assert_eq!(real, applied);
+        }
+        // Ours (the defaults): warm-up actions and steps have unit length.
+        let mut core = ActorCore::from_config(
+            &ActorConfig {
+                envs: 4,
+                ..ActorConfig::default()
+            },
+            buffer,
+            lat,
+            3,
+        )
+        .unwrap();
+        let mut out = empty_batch(core.observation(), 0);
+        for _ in 0..100 {
+            core.step(None).unwrap();
+            core.drain(&mut out).unwrap();
+        }
+        for a in out.action.chunks(2) {
+            assert!((a[0].hypot(a[1]) - 1.0).abs() < 1e-5, "{a:?}");
+        }
+    }
+
     #[test]
     fn same_seed_same_transitions_and_none_relabels_nothing() {
         let (a, _) = run("rp", 7, 120);

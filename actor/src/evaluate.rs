@@ -738,8 +738,11 @@ mod tests {
     fn the_stale_position_loop_acts_on_the_position_of_one_step_earlier() {
         use crate::latent::SharedEncoder;
         use std::sync::Mutex;
-        let encoder: SharedEncoder =
-            Arc::new(Mutex::new(model::Cae::new(0, [8, 8, 4, 4], model::Device::Cpu)));
+        let encoder: SharedEncoder = Arc::new(Mutex::new(model::Cae::new(
+            0,
+            [8, 8, 4, 4],
+            model::Device::Cpu,
+        )));
         let cfg = model::DdpgConfig {
             hidden: vec![16, 16],
             seed: 4,
@@ -777,7 +780,10 @@ mod tests {
             assert_eq!(stale_eps[k].episode.positions, positions, "episode {k}");
             differ += (fresh_eps[k].episode.positions != positions) as usize;
         }
-        assert!(differ > 0, "the stale loop flies other paths than the true one");
+        assert!(
+            differ > 0,
+            "the stale loop flies other paths than the true one"
+        );
         // What a file says of the loop, and an older file without the field.
         let mut v = serde_json::to_value(&stale).unwrap();
         assert_eq!(v["stale_position"], true);

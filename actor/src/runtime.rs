@@ -86,9 +86,9 @@ pub async fn run_actor(
     world.validate().map_err(ActorError::Config)?;
     let buffer = world.train_buffer();
     let latents = Latents::for_buffer(cae, &buffer)?;
-    let core =
-        ActorCore::from_config(&cfg, buffer, latents, seed)?.with_observation(world.observation())
-            .with_raw_steps(!world.unit_steps);
+    let core = ActorCore::from_config(&cfg, buffer, latents, seed)?
+        .with_observation(world.observation())
+        .with_raw_steps(!world.unit_steps);
     run_actor_core(cfg, id, core, replay, learner, progress, shutdown).await
 }
 

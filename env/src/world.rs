@@ -336,7 +336,11 @@ mod tests {
         assert_eq!(s.action, [0.3, -0.2]);
         assert_eq!(s.position, [10.3, 9.8]);
         let s = e.step([3.0, -0.5]).unwrap();
-        assert_eq!(s.action, [1.0, -0.5], "clipped to the action space, not normalised");
+        assert_eq!(
+            s.action,
+            [1.0, -0.5],
+            "clipped to the action space, not normalised"
+        );
         assert_eq!(s.position, [11.3, 9.3]);
         assert_eq!(e.step([0.0, 0.0]).unwrap().position, [11.3, 9.3]);
         assert!(e.step([f64::NAN, 0.0]).is_err());

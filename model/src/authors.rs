@@ -118,7 +118,10 @@ pub fn import_encoder(bytes: &[u8], device: Device) -> Result<Cae> {
         .unwrap_or_else(|| "the authors' encoder".to_string());
     let mut ours: BTreeMap<String, Tensor> = BTreeMap::new();
     for (i, &(c_in, c_out)) in ENCODER_CONVS.iter().enumerate() {
-        let k = d.take(&format!("encoder.conv{}.kernel", i + 1), &[3, 3, c_in, c_out])?;
+        let k = d.take(
+            &format!("encoder.conv{}.kernel", i + 1),
+            &[3, 3, c_in, c_out],
+        )?;
         let b = d.take(&format!("encoder.conv{}.bias", i + 1), &[c_out])?;
         // [kh, kw, in, out] → [out, in, kh, kw]; both frameworks cross-correlate.
         ours.insert(format!("enc_conv{i}.weight"), k.permute([3, 2, 0, 1]));
@@ -193,8 +196,8 @@ pub fn import_folder(from: &Path, out: &Path) -> Result<Vec<Imported>> {
     for name in &names {
         let path = from.join(name);
         if let Some(run) = name.strip_suffix(ACTOR_SUFFIX) {
-            let bytes = import_actor(&read(&path)?)
-                .map_err(|e| in_file("the actor".into(), &path, e))?;
+            let bytes =
+                import_actor(&read(&path)?).map_err(|e| in_file("the actor".into(), &path, e))?;
             let d = st::decode(&bytes, Device::Cpu)?;
             let step = d.meta("step")?.parse().ok();
             let source = d.metadata.get("authors.source").cloned();
@@ -253,8 +256,14 @@ mod tests {
         tch::manual_seed(3);
         let mut t: Vec<(String, Tensor)> = Vec::new();
         for (l, w) in sizes.windows(2).enumerate() {
-            t.push((format!("actor.l{}.kernel", l + 1), Tensor::randn([w[0], w[1]], tch::kind::FLOAT_CPU)));
-            t.push((format!("actor.l{}.bias", l + 1), Tensor::randn([w[1]], tch::kind::FLOAT_CPU)));
+            t.push((
+                format!("actor.l{}.kernel", l + 1),
+                Tensor::randn([w[0], w[1]], tch::kind::FLOAT_CPU),
+            ));
+            t.push((
+                format!("actor.l{}.bias", l + 1),
+                Tensor::randn([w[1]], tch::kind::FLOAT_CPU),
+            ));
         }
         let refs: Vec<(String, &Tensor)> = t.iter().map(|(n, t)| (n.clone(), t)).collect();
         let meta = BTreeMap::from([("actor_iter".to_string(), "1234".to_string())]);
@@ -287,21 +296,35 @@ mod tests {
         assert!(err(&authors_actor(&[19, 8, 6, 2])).contains("19 inputs"));
         let mut d = st::decode(&authors_actor(&[20, 8, 6, 2]), Device::Cpu).unwrap();
         let encode = |d: &st::Decoded| {
-            let refs: Vec<(String, &Tensor)> = d.tensors.iter().map(|(n, t)| (n.clone(), t)).collect();
+            let refs: Vec<(String, &Tensor)> =
+                d.tensors.iter().map(|(n, t)| (n.clone(), t)).collect();
             st::encode(&refs, &d.metadata).unwrap()
         };
         let l2 = d.tensors.remove("actor.l2.kernel").unwrap();
         assert!(err(&encode(&d)).contains("missing tensor \"actor.l2.kernel\""));
-        d.tensors.insert("actor.l2.kernel".into(), Tensor::zeros([7, 6], tch::kind::FLOAT_CPU));
+        d.tensors.insert(
+            "actor.l2.kernel".into(),
+            Tensor::zeros([7, 6], tch::kind::FLOAT_CPU),
+        );
         assert!(err(&encode(&d)).contains("\"actor.l2.kernel\" has shape [7, 6]"));
         d.tensors.insert("actor.l2.kernel".into(), l2);
-        d.tensors.insert("actor.l2.bias".into(), Tensor::zeros([5], tch::kind::FLOAT_CPU));
+        d.tensors.insert(
+            "actor.l2.bias".into(),
+            Tensor::zeros([5], tch::kind::FLOAT_CPU),
+        );
         assert!(err(&encode(&d)).contains("\"actor.l2.bias\" has shape [5]"));
-        d.tensors.insert("actor.l2.bias".into(), Tensor::zeros([6], tch::kind::FLOAT_CPU));
-        d.tensors.insert("critic.l1.kernel".into(), Tensor::zeros([1], tch::kind::FLOAT_CPU));
+        d.tensors.insert(
+            "actor.l2.bias".into(),
+            Tensor::zeros([6], tch::kind::FLOAT_CPU),
+        );
+        d.tensors.insert(
+            "critic.l1.kernel".into(),
+            Tensor::zeros([1], tch::kind::FLOAT_CPU),
+        );
         assert!(err(&encode(&d)).contains("unexpected tensor \"critic.l1.kernel\""));
         d.tensors.remove("critic.l1.kernel");
-        d.tensors.insert("actor.l1.bias".into(), Tensor::from_slice(&[f32::NAN; 8]));
+        d.tensors
+            .insert("actor.l1.bias".into(), Tensor::from_slice(&[f32::NAN; 8]));
         assert!(err(&encode(&d)).contains("NaN"));
         assert!(import_actor(b"not safetensors").is_err());
     }
@@ -310,22 +333,46 @@ mod tests {
     fn an_encoder_file_with_a_wrong_or_missing_tensor_is_an_error() {
         let mut t: BTreeMap<String, Tensor> = BTreeMap::new();
         for (i, &(a, b)) in ENCODER_CONVS.iter().enumerate() {
-            t.insert(format!("encoder.conv{}.kernel", i + 1), Tensor::zeros([3, 3, a, b], tch::kind::FLOAT_CPU));
-            t.insert(format!("encoder.conv{}.bias", i + 1), Tensor::zeros([b], tch::kind::FLOAT_CPU));
+            t.insert(
+                format!("encoder.conv{}.kernel", i + 1),
+                Tensor::zeros([3, 3, a, b], tch::kind::FLOAT_CPU),
+            );
+            t.insert(
+                format!("encoder.conv{}.bias", i + 1),
+                Tensor::zeros([b], tch::kind::FLOAT_CPU),
+            );
         }
-        t.insert("encoder.dense.kernel".into(), Tensor::zeros([256, 16], tch::kind::FLOAT_CPU));
-        t.insert("encoder.dense.bias".into(), Tensor::zeros([16], tch::kind::FLOAT_CPU));
+        t.insert(
+            "encoder.dense.kernel".into(),
+            Tensor::zeros([256, 16], tch::kind::FLOAT_CPU),
+        );
+        t.insert(
+            "encoder.dense.bias".into(),
+            Tensor::zeros([16], tch::kind::FLOAT_CPU),
+        );
         let encode = |t: &BTreeMap<String, Tensor>| {
             let refs: Vec<(String, &Tensor)> = t.iter().map(|(n, t)| (n.clone(), t)).collect();
             st::encode(&refs, &BTreeMap::new()).unwrap()
         };
         let cae = import_encoder(&encode(&t), Device::Cpu).unwrap();
         assert!(!cae.has_decoder());
-        t.insert("encoder.dense.kernel".into(), Tensor::zeros([16, 256], tch::kind::FLOAT_CPU));
-        let e = import_encoder(&encode(&t), Device::Cpu).err().unwrap().to_string();
-        assert!(e.contains("\"encoder.dense.kernel\" has shape [16, 256]"), "{e}");
+        t.insert(
+            "encoder.dense.kernel".into(),
+            Tensor::zeros([16, 256], tch::kind::FLOAT_CPU),
+        );
+        let e = import_encoder(&encode(&t), Device::Cpu)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("\"encoder.dense.kernel\" has shape [16, 256]"),
+            "{e}"
+        );
         t.remove("encoder.dense.kernel");
-        let e = import_encoder(&encode(&t), Device::Cpu).err().unwrap().to_string();
+        let e = import_encoder(&encode(&t), Device::Cpu)
+            .err()
+            .unwrap()
+            .to_string();
         assert!(e.contains("missing tensor \"encoder.dense.kernel\""), "{e}");
     }
 }

@@ -472,11 +472,7 @@ impl Cae {
     /// Decoder logits, `[n, 1, 32, 32]`. An error for an encoder-only CAE.
     pub fn decode_logits(&self, z: &Tensor) -> Result<Tensor> {
         let d = self.decoder()?;
-        let h = d
-            .linear
-            .forward(z)
-            .relu()
-            .view([-1, d.channels[0], 4, 4]);
+        let h = d.linear.forward(z).relu().view([-1, d.channels[0], 4, 4]);
         Ok(d.convs.forward(&h))
     }
 
@@ -610,12 +606,7 @@ impl Cae {
 pub fn loss(cae: &Cae, x: &Tensor, obstacle_weight: f64) -> Result<Tensor> {
     let logits = cae.decode_logits(&cae.encode_tensor(x))?;
     let pos = Tensor::from(obstacle_weight as f32).to_device(x.device());
-    Ok(logits.binary_cross_entropy_with_logits::<Tensor>(
-        x,
-        None,
-        Some(pos),
-        tch::Reduction::Mean,
-    ))
+    Ok(logits.binary_cross_entropy_with_logits::<Tensor>(x, None, Some(pos), tch::Reduction::Mean))
 }
 
 /// One epoch's summary, passed to the progress callback.
@@ -755,8 +746,8 @@ fn metrics_of(cae: &Cae, x: &Tensor) -> Result<Metrics> {
     while start < n {
         let len = chunk.min(n - start);
         let xs = x.narrow(0, start, len);
-        let pred = tch::no_grad(|| cae.decode_logits(&cae.encode_tensor(&xs)))?
-            .ge(cae.logit_threshold());
+        let pred =
+            tch::no_grad(|| cae.decode_logits(&cae.encode_tensor(&xs)))?.ge(cae.logit_threshold());
         let truth = xs.ge(0.5);
         let inter = pred
             .logical_and(&truth)

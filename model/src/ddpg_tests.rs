@@ -801,3 +801,124 @@ fn the_policy_copy_is_the_broadcast_weights_and_does_not_follow_later_updates() 
     assert_eq!(copy.act(&obs).unwrap(), before);
     assert_ne!(ddpg.policy(Device::Cpu).unwrap().act(&obs).unwrap(), before);
 }
+
+#[test]
+fn keras_init_draws_glorot_weights_and_zero_biases_everywhere() {
+    let cfg = DdpgConfig {
+        init: crate::Init::Keras,
+        ..DdpgConfig::default()
+    };
+    let keras = build(cfg);
+    for (online, target) in keras.nets() {
+        assert_eq!(to_vec(&online.params()[0]), to_vec(&target.params()[0]));
+        for (w, b) in &online.layers {
+            let (fan_in, fan_out) = (w.size()[0] as f64, w.size()[1] as f64);
+            let bound = (6.0 / (fan_in + fan_out)).sqrt();
+            let w = to_vec(w);
+            let max = w.iter().fold(0f32, |m, v| m.max(v.abs())) as f64;
+            let var = w.iter().map(|v| (*v as f64).powi(2)).sum::<f64>() / w.len() as f64;
+            assert!(
+                max <= bound && max > 0.9 * bound,
+                "max {max}, bound {bound}"
+            );
+            // U(±b) has variance b²/3.
+            assert!(
+                (var / (bound * bound / 3.0) - 1.0).abs() < 0.2,
+                "variance {var}"
+            );
+            assert!(
+                to_vec(b).iter().all(|v| *v == 0.0),
+                "Keras biases start at zero"
+            );
+        }
+    }
+    // Ours: the output layer is U(±out_init), hidden biases are not zero.
+    let ours = seeded(0);
+    let (actor, _) = &ours.nets()[0];
+    let out = to_vec(&actor.layers.last().unwrap().0);
+    assert!(out.iter().all(|v| v.abs() <= 3e-3));
+    assert!(to_vec(&actor.layers[0].1).iter().any(|v| *v != 0.0));
+    let json = serde_json::to_string(&DdpgConfig::default()).unwrap();
+    assert!(json.contains(r#""init":"uniform""#), "{json}");
+}
+
+#[test]
+fn the_learning_rate_schedule_changes_the_rates_from_its_step_on() {
+    use crate::LrChange;
+    let change = |at, actor_lr, critic_lr| LrChange {
+        at,
+        actor_lr,
+        critic_lr,
+    };
+    let cfg = |actor_lr, schedule| DdpgConfig {
+        hidden: vec![32, 32],
+        actor_lr,
+        critic_lr: 1e-3,
+        lr_schedule: schedule,
+        ..DdpgConfig::default()
+    };
+    // The authors' `none`: the actor to 1e-5 at 310k, the critic unchanged.
+    let authors = DdpgConfig {
+        actor_lr: 3e-4,
+        critic_lr: 5e-5,
+        lr_schedule: vec![change(310_000, Some(1e-5), None)],
+        ..DdpgConfig::default()
+    };
+    assert_eq!(authors.learning_rates(0), (3e-4, 5e-5));
+    assert_eq!(authors.learning_rates(309_999), (3e-4, 5e-5));
+    assert_eq!(authors.learning_rates(310_000), (1e-5, 5e-5));
+    let two = DdpgConfig {
+        lr_schedule: vec![change(10, None, Some(1.0)), change(20, Some(2.0), None)],
+        ..DdpgConfig::default()
+    };
+    assert_eq!(two.learning_rates(25), (2.0, 1.0));
+    // Updates follow: a schedule from step 0 is the constant rate; one from step 3 is the old
+    // rate for three updates and the new one after.
+    let batch = synthetic(64, 1);
+    let run = |c: DdpgConfig, n| {
+        let mut d = build(c);
+        train(&mut d, &batch, n);
+        snapshot(&d)
+    };
+    let from_zero = run(cfg(3e-3, vec![change(0, Some(1e-2), None)]), 5);
+    assert_eq!(max_abs_diff(&from_zero, &run(cfg(1e-2, vec![]), 5)), 0.0);
+    let at3 = cfg(3e-3, vec![change(3, Some(1e-2), None)]);
+    assert_eq!(
+        max_abs_diff(&run(at3.clone(), 3), &run(cfg(3e-3, vec![]), 3)),
+        0.0
+    );
+    assert!(max_abs_diff(&run(at3, 5), &run(cfg(3e-3, vec![]), 5)) > 0.0);
+    // Bad schedules are refused, naming the entry.
+    for (bad, msg) in [
+        (vec![change(5, None, None)], "changes neither"),
+        (
+            vec![change(5, Some(-1.0), None)],
+            "lr_schedule[0].actor_lr must be positive",
+        ),
+        (
+            vec![change(5, Some(1.0), None), change(5, Some(2.0), None)],
+            "sorted",
+        ),
+    ] {
+        let e = Ddpg::new(cfg(1e-3, bad), Device::Cpu)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains(msg), "{e}");
+    }
+}
+
+#[test]
+fn max_grad_norm_off_is_written_and_read_as_off() {
+    let off = DdpgConfig {
+        max_grad_norm: None,
+        ..DdpgConfig::default()
+    };
+    let json = serde_json::to_string(&off).unwrap();
+    assert!(json.contains(r#""max_grad_norm":"off""#), "{json}");
+    assert_eq!(serde_json::from_str::<DdpgConfig>(&json).unwrap(), off);
+    let on: DdpgConfig = serde_json::from_str(r#"{"max_grad_norm": 2}"#).unwrap();
+    assert_eq!(on.max_grad_norm, Some(2.0));
+    let e = serde_json::from_str::<DdpgConfig>(r#"{"max_grad_norm": "none"}"#).unwrap_err();
+    assert!(e.to_string().contains("\"off\""), "{e}");
+}

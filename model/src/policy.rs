@@ -196,7 +196,11 @@ impl Policy {
         let a = if unit {
             self.act_tensor(&x)?
         } else {
-            tch::no_grad(|| self.mlp.forward(&x.to_device(self.device), Precision::F32).tanh())
+            tch::no_grad(|| {
+                self.mlp
+                    .forward(&x.to_device(self.device), Precision::F32)
+                    .tanh()
+            })
         }
         .f_to_device(Device::Cpu)?;
         let mut out = vec![0f32; n * self.act_dim];

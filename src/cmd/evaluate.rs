@@ -244,7 +244,9 @@ fn offline(args: EvaluateArgs) -> anyhow::Result<()> {
         }
     );
     if o.result.stale_position {
-        println!("(the authors' test loop: from the second step on, the policy saw its position of one step earlier)");
+        println!(
+            "(the authors' test loop: from the second step on, the policy saw its position of one step earlier)"
+        );
     }
     if let Some(other) = o.latents_of {
         println!("(the policy saw the latents of {other} test workspaces, not its own)");

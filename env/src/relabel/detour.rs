@@ -336,7 +336,16 @@ mod tests {
         }
         assert!(bent > 490, "{bent}");
         // Too short to bend.
-        assert!(bend(&Grid::empty(), &positions[..4], &actions[..3], false, &mut rng).is_none());
+        assert!(
+            bend(
+                &Grid::empty(),
+                &positions[..4],
+                &actions[..3],
+                false,
+                &mut rng
+            )
+            .is_none()
+        );
     }
 
     #[test]
