@@ -180,3 +180,33 @@ fn a_bad_authors_folder_is_refused_and_nothing_is_written() {
     );
     assert_eq!(std::fs::read_dir(out.path()).unwrap().count(), 0);
 }
+
+/// The world's regression test. The authors' `medium-ct` network on the first 300 medium test
+/// episodes of `configs/authors/medium-ct.toml` (true position) scored 59.7% when the world was
+/// made the authors' (issue 30; 62.4% on all 1000, `scripts/authors-networks`; the report: 64).
+/// A change to the world's rules (generators, start and goal sampling, the step, the collision
+/// rule, the test episodes) that moves it out of [57, 63] must be a deliberate one: rerun
+/// `scripts/authors-networks`, check the table of `docs/results.md` against the report, and
+/// restate the band here.
+#[test]
+fn the_authors_medium_ct_network_still_scores_as_in_the_authors_world() {
+    let (out, _) = imported();
+    let req = hwr::offline::Request {
+        source: hwr::offline::Source::Policy(out.path().join("medium-ct.policy.safetensors")),
+        config: Some(repo("configs/authors/medium-ct.toml")),
+        level: env::Level::Medium,
+        episodes: Some(300),
+        sigma: 0.0,
+        workspaces: hwr::offline::Workspaces::Test,
+        latents_of: None,
+        stale_position: false,
+    };
+    let got = hwr::offline::evaluate(&req).unwrap();
+    assert_eq!(got.result.episodes, 300);
+    assert!(!got.result.stale_position);
+    let pct = 100.0 * got.result.success;
+    assert!(
+        (57.0..=63.0).contains(&pct),
+        "the authors' medium-ct scores {pct:.1}% on 300 medium test episodes, outside [57, 63]: the world changed"
+    );
+}

@@ -43,14 +43,38 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
-use crate::grid::{Grid, Rect, SIZE, nearest_cell};
+use crate::grid::{Grid, Rect, SIZE};
 use crate::world::{Env, EnvError, reached};
 
-/// Half-width of the free block a start or goal needs around its nearest cell (7×7).
+/// Half-width of the free window a start or goal needs around its cell (7×7, clipped; see
+/// [`window_is_free`]).
 pub const START_BLOCK_HALF: i32 = 3;
-/// Half-width of the block cleared around a hard episode's start or goal when the passage
-/// blocks its 7×7 block (5×5).
-pub const HARD_CLEAR_HALF: i32 = 2;
+/// The cells a start or goal may be in, on each axis: the authors' `uniform(1, 30)` cut to whole
+/// cells, 1..=29.
+pub const START_CELL_MIN: i32 = 1;
+pub const START_CELL_MAX: i32 = SIZE as i32 - 3;
+
+/// The authors' start and goal window along one axis around cell `c`: `max(c − 3, 0)` to
+/// `min(c + 4, 31)`, end exclusive. Clipped to the grid, and never the last row or column
+/// (their bound was `grid_size − 1`).
+pub fn start_window(c: i32) -> (i32, i32) {
+    (
+        (c - START_BLOCK_HALF).max(0),
+        (c + START_BLOCK_HALF + 1).min(SIZE as i32 - 1),
+    )
+}
+
+/// Whether the authors' window around `cell` (x, y) holds no obstacle ([`start_window`] on
+/// each axis): what a start or goal in that cell needs.
+pub fn window_is_free(grid: &Grid, (x, y): (i32, i32)) -> bool {
+    let ((x0, x1), (y0, y1)) = (start_window(x), start_window(y));
+    !grid.rect_has_obstacle(Rect::new(x0, y0, x1 - x0, y1 - y0))
+}
+
+/// The cell the authors' window is taken around for a position: (⌊x⌋, ⌊y⌋).
+pub fn position_cell(p: [f64; 2]) -> (i32, i32) {
+    (p[0].floor() as i32, p[1].floor() as i32)
+}
 /// Mean and standard deviation of a level rectangle's width and height, in cells.
 pub const RECT_SIDE_MEAN: f64 = 8.0;
 pub const RECT_SIDE_SD: f64 = 1.0;
@@ -223,8 +247,9 @@ fn non_overlapping<R: Rng + ?Sized>(
 /// The hard passage for `start` and `goal` (which must be more than 1 apart): two rectangles of
 /// one shared size (each side ~ N(8, 1), truncated), centred at a uniform fraction t ∈ [0, 1) of
 /// the way along the start–goal line, one on each side, their centres half the diagonal + 1
-/// from the line. A centre is placed on the nearest cell grid (cells x..x+w−1 are centred on
-/// x + (w−1)/2); the rectangles are clipped to the grid when drawn.
+/// from the line. A rectangle of centre c spans the cells from ⌊c − w/2⌋ (its origin; the
+/// authors' `int(c − w/2)` on the grid) for w cells, so its cells sit up to a cell off centre
+/// towards −x and −y; the rectangles are clipped to the grid when drawn.
 pub fn passage<R: Rng + ?Sized>(rng: &mut R, start: [f64; 2], goal: [f64; 2]) -> [Rect; 2] {
     let w = rect_side(rng, RECT_SIDE_MEAN, RECT_SIDE_SD);
     let h = rect_side(rng, RECT_SIDE_MEAN, RECT_SIDE_SD);
@@ -238,8 +263,8 @@ pub fn passage<R: Rng + ?Sized>(rng: &mut R, start: [f64; 2], goal: [f64; 2]) ->
         let cx = mid[0] + side * offset * normal[0];
         let cy = mid[1] + side * offset * normal[1];
         Rect {
-            x: (cx - (w - 1) as f64 / 2.0).round() as i32,
-            y: (cy - (h - 1) as f64 / 2.0).round() as i32,
+            x: (cx - w as f64 / 2.0).floor() as i32,
+            y: (cy - h as f64 / 2.0).floor() as i32,
             w,
             h,
         }
@@ -259,10 +284,17 @@ pub fn hard_episode<R: Rng + ?Sized>(base: &Workspace, rng: &mut R) -> Result<Wo
         grid.fill_rect(r);
     }
     for p in [sg.start, sg.goal] {
-        if !grid.block_is_free(p, START_BLOCK_HALF) {
-            let (cx, cy) = nearest_cell(p);
-            let k = HARD_CLEAR_HALF;
-            grid.clear_rect(Rect::new(cx - k, cy - k, 2 * k + 1, 2 * k + 1));
+        let cell = position_cell(p);
+        if !window_is_free(&grid, cell) {
+            // The window without its outer ring: the 5×5 around the cell, where not clipped.
+            let ((x0, x1), (y0, y1)) = (start_window(cell.0), start_window(cell.1));
+            grid.clear_rect(Rect::new(x0 + 1, y0 + 1, x1 - x0 - 2, y1 - y0 - 2));
+            // Where the window is clipped at the grid's far edge, that 5×5 can leave an
+            // obstacle cell within 1.5 of the position (the authors' episode then began in
+            // collision); ours clears the whole window instead, so no episode does.
+            if grid.contact(p).is_some() {
+                grid.clear_rect(Rect::new(x0, y0, x1 - x0, y1 - y0));
+            }
         }
     }
     let mut rects = base.rects.clone();
@@ -300,13 +332,11 @@ impl Workspace {
         rects: Vec<Rect>,
         fixed: Option<StartGoal>,
     ) -> Self {
-        let k = START_BLOCK_HALF as usize;
         let mut start_cells = Vec::new();
-        for y in k..SIZE - k {
-            let band = (y - k..=y + k).fold(0u32, |acc, yy| acc | grid.row_bits(yy));
-            for x in k..SIZE - k {
-                if band >> (x - k) & 0x7f == 0 {
-                    start_cells.push((y * SIZE + x) as u16);
+        for y in START_CELL_MIN..=START_CELL_MAX {
+            for x in START_CELL_MIN..=START_CELL_MAX {
+                if window_is_free(&grid, (x, y)) {
+                    start_cells.push((y as usize * SIZE + x as usize) as u16);
                 }
             }
         }
@@ -341,17 +371,26 @@ impl Workspace {
         })
     }
 
-    /// A position uniform over the start cells' squares (cell ± 0.5). Needs a start cell.
-    fn draw_position<R: Rng + ?Sized>(&self, rng: &mut R) -> [f64; 2] {
+    /// A start: a start cell's centre (a whole-cell position), uniform over the start cells.
+    /// Needs a start cell.
+    fn draw_start<R: Rng + ?Sized>(&self, rng: &mut R) -> [f64; 2] {
+        let c = self.start_cells[rng.random_range(0..self.start_cells.len())] as usize;
+        [(c % SIZE) as f64, (c / SIZE) as f64]
+    }
+
+    /// A goal: uniform over the start cells' squares [x, x + 1) × [y, y + 1), the authors'
+    /// float goal in [1, 30) whose cell ⌊g⌋ has a free window. Needs a start cell.
+    fn draw_goal<R: Rng + ?Sized>(&self, rng: &mut R) -> [f64; 2] {
         let c = self.start_cells[rng.random_range(0..self.start_cells.len())] as usize;
         [
-            (c % SIZE) as f64 + rng.random_range(-0.5..0.5),
-            (c / SIZE) as f64 + rng.random_range(-0.5..0.5),
+            (c % SIZE) as f64 + rng.random_range(0.0..1.0),
+            (c / SIZE) as f64 + rng.random_range(0.0..1.0),
         ]
     }
 
-    /// The fixed start and goal, or a fresh pair: each uniform over the start cells' squares
-    /// (cell ± 0.5), redrawn while the goal would be reached at the start.
+    /// The fixed start and goal, or a fresh pair as the authors drew them: the start a
+    /// whole-cell position, the goal a float position, each in a start cell (see
+    /// [`window_is_free`]), redrawn while the goal would be reached at the start.
     pub fn sample_start_goal<R: Rng + ?Sized>(&self, rng: &mut R) -> Result<StartGoal, EnvError> {
         if let Some(sg) = self.fixed {
             return Ok(sg);
@@ -360,8 +399,8 @@ impl Workspace {
             return Err(EnvError::NoStartGoal);
         }
         for _ in 0..10_000 {
-            let start = self.draw_position(rng);
-            let goal = self.draw_position(rng);
+            let start = self.draw_start(rng);
+            let goal = self.draw_goal(rng);
             if !reached(start, goal) {
                 return Ok(StartGoal { start, goal });
             }
@@ -370,9 +409,10 @@ impl Workspace {
     }
 
     /// Like [`Workspace::sample_start_goal`], with the goal within ± `cap` of the start on each
-    /// axis (the report's easy test episodes): the start first, then the goal redrawn until it
-    /// lies within the cap and is not reached at the start (a start with no such goal in 1000
-    /// draws is drawn again). So the goal is uniform over the allowed positions within the cap.
+    /// axis (the report's easy test episodes), as the authors drew it: the start first, then the
+    /// goal uniform in the box [clip(s − cap), clip(s + cap)) on each axis (clipped to [1, 30)),
+    /// redrawn until its cell has a free window and it is not reached at the start (a start
+    /// with no such goal in 1000 draws is drawn again).
     pub fn sample_start_goal_capped<R: Rng + ?Sized>(
         &self,
         rng: &mut R,
@@ -384,12 +424,17 @@ impl Workspace {
         if self.start_cells.is_empty() {
             return Err(EnvError::NoStartGoal);
         }
+        let (lo, hi) = (START_CELL_MIN as f64, (START_CELL_MAX + 1) as f64);
         for _ in 0..100 {
-            let start = self.draw_position(rng);
+            let start = self.draw_start(rng);
+            let bounds = |s: f64| ((s - cap).clamp(lo, hi), (s + cap).clamp(lo, hi));
+            let (bx, by) = (bounds(start[0]), bounds(start[1]));
             for _ in 0..1000 {
-                let goal = self.draw_position(rng);
-                let within = (goal[0] - start[0]).abs() <= cap && (goal[1] - start[1]).abs() <= cap;
-                if within && !reached(start, goal) {
+                let goal = [
+                    bx.0 + (bx.1 - bx.0) * rng.random::<f64>(),
+                    by.0 + (by.1 - by.0) * rng.random::<f64>(),
+                ];
+                if window_is_free(&self.grid, position_cell(goal)) && !reached(start, goal) {
                     return Ok(StartGoal { start, goal });
                 }
             }
@@ -629,13 +674,18 @@ mod tests {
                     g.fill_rect(*r);
                 }
                 let base = if l == Level::Hard {
-                    // The passage pair comes last; where it blocked a start's or goal's 7×7
-                    // block, the inner 5×5 was cleared.
+                    // The passage pair comes last; where it blocked a start's or goal's
+                    // window, the window without its outer ring was cleared (the whole window
+                    // where that left the position in collision).
                     let sg = ws.fixed.expect("hard has a fixed start and goal");
                     for p in [sg.start, sg.goal] {
-                        if !g.block_is_free(p, START_BLOCK_HALF) {
-                            let (cx, cy) = nearest_cell(p);
-                            g.clear_rect(Rect::new(cx - 2, cy - 2, 5, 5));
+                        let c = position_cell(p);
+                        if !window_is_free(&g, c) {
+                            let ((x0, x1), (y0, y1)) = (start_window(c.0), start_window(c.1));
+                            g.clear_rect(Rect::new(x0 + 1, y0 + 1, x1 - x0 - 2, y1 - y0 - 2));
+                            if g.contact(p).is_some() {
+                                g.clear_rect(Rect::new(x0, y0, x1 - x0, y1 - y0));
+                            }
                         }
                     }
                     &ws.rects[..ws.rects.len() - 2]
@@ -701,15 +751,14 @@ mod tests {
             g.fill_rect(*r);
         }
         assert_eq!(g, base.grid);
-        assert!(base.grid.block_is_free(sg.start, 3) && base.grid.block_is_free(sg.goal, 3));
-        // Neither starts in collision: the 7×7 block is free, or its inner 5×5 is.
-        for p in [sg.start, sg.goal] {
-            assert!(
-                ws.grid.block_is_free(p, 3) || ws.grid.block_is_free(p, 2),
-                "{p:?}"
-            );
-            assert_eq!(ws.grid.contact(p), None);
-        }
+        assert!(
+            window_is_free(&base.grid, position_cell(sg.start))
+                && window_is_free(&base.grid, position_cell(sg.goal))
+        );
+        // The start is never in collision: its window is free, or the clearing made it free of
+        // contact. (A goal by the last column or row may touch an obstacle there, as the
+        // authors' could; it is reached before any collision counts.)
+        assert_eq!(ws.grid.contact(sg.start), None, "{:?}", sg.start);
         assert!(Env::new(ws.grid, ws.level, ws.seed, sg.start, sg.goal).is_ok());
         // The pair: one shared size, centres on opposite sides, each half the diagonal + 1 from
         // the line (give or take the rounding to whole cells), at a fraction in [0, 1] along it.
@@ -718,8 +767,9 @@ mod tests {
         let (dx, dy) = (sg.goal[0] - sg.start[0], sg.goal[1] - sg.start[1]);
         let len = dx.hypot(dy);
         let place = |r: &Rect| {
-            let cx = r.x as f64 + (r.w - 1) as f64 / 2.0 - sg.start[0];
-            let cy = r.y as f64 + (r.h - 1) as f64 / 2.0 - sg.start[1];
+            // The centre c the origin ⌊c − w/2⌋ came from lies in [x + w/2, x + w/2 + 1).
+            let cx = r.x as f64 + r.w as f64 / 2.0 + 0.5 - sg.start[0];
+            let cy = r.y as f64 + r.h as f64 / 2.0 + 0.5 - sg.start[1];
             let cross = (dx * cy - dy * cx) / len;
             let along = (dx * cx + dy * cy) / len;
             let want = (r.w as f64).hypot(r.h as f64) / 2.0 + HARD_PASSAGE_OFFSET;
@@ -772,7 +822,7 @@ mod tests {
             );
             check_hard(&ws, base);
             assert!(ep.env().is_ok());
-            cleared += !ep.grid.block_is_free(ep.start, 3) as usize;
+            cleared += !window_is_free(&ep.grid, position_cell(ep.start)) as usize;
             grids.insert(ep.grid);
         }
         assert!(grids.len() >= 990, "{} distinct grids", grids.len());
@@ -796,7 +846,10 @@ mod tests {
         assert_eq!(beyond(&eps), 0);
         for e in &eps {
             let ws = &capped.bases().workspaces[e.index];
-            assert!(ws.grid.block_is_free(e.start, 3) && ws.grid.block_is_free(e.goal, 3));
+            assert!(
+                window_is_free(&ws.grid, position_cell(e.start))
+                    && window_is_free(&ws.grid, position_cell(e.goal))
+            );
             assert!(!reached(e.start, e.goal));
         }
         assert!(beyond(&free.episodes(2000, 4).unwrap()) > 200);
@@ -918,10 +971,17 @@ mod tests {
                 let ws = l.generate(seed);
                 for _ in 0..20 {
                     let sg = ws.sample_start_goal(&mut rng).unwrap();
+                    // The authors' rule: a whole-cell start, a float goal, each in a cell
+                    // 1..=29 whose window is free.
+                    assert_eq!(sg.start, sg.start.map(f64::floor), "{l} {seed}");
                     for p in [sg.start, sg.goal] {
-                        assert!(ws.grid.block_is_free(p, 3), "{l} {seed} {p:?}");
-                        assert_eq!(ws.grid.contact(p), None);
+                        let c = position_cell(p);
+                        assert!(window_is_free(&ws.grid, c), "{l} {seed} {p:?}");
+                        assert!((1..=29).contains(&c.0) && (1..=29).contains(&c.1), "{p:?}");
                     }
+                    // A start is never in contact (the window reaches 2 cells past it); a goal
+                    // by the last column or row may be, as the authors' could.
+                    assert_eq!(ws.grid.contact(sg.start), None);
                     assert!(!reached(sg.start, sg.goal));
                 }
             }
@@ -932,10 +992,16 @@ mod tests {
     fn start_cells_are_exactly_the_cells_with_a_free_block() {
         for seed in 0..50 {
             let ws = Level::Train.generate(seed);
+            // The authors' window: rows and columns max(c − 3, 0) .. min(c + 4, 31), end
+            // exclusive, for cells 1..=29.
             let brute: Vec<u16> = (0..1024u16)
                 .filter(|&c| {
-                    let (x, y) = ((c % 32) as i32, (c / 32) as i32);
-                    ws.grid.rect_is_free_inside(Rect::new(x - 3, y - 3, 7, 7))
+                    let (x, y) = ((c % 32) as usize, (c / 32) as usize);
+                    (1..=29).contains(&x)
+                        && (1..=29).contains(&y)
+                        && (y.saturating_sub(3)..(y + 4).min(31)).all(|yy| {
+                            (x.saturating_sub(3)..(x + 4).min(31)).all(|xx| !ws.grid.get(xx, yy))
+                        })
                 })
                 .collect();
             assert_eq!(ws.start_cells(), &brute[..]);

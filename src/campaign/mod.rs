@@ -14,6 +14,8 @@
 //! - [`stats`]: mean and Student-t 95% interval over seeds.
 //! - [`imitation`]: the report's section on `hwr imitate` results (`results/imitate/`): the
 //!   planner and its clone on the agent's observation, beside the best RL run.
+//! - [`authors_networks`]: the report's section on the authors' own networks in our world
+//!   (`results/authors-networks/`, written by `scripts/authors-networks`).
 //!
 //! A campaign file:
 //! ```toml
@@ -40,6 +42,7 @@
 //! **Checkpoint intervals bound what a stop loses:** a campaign run needs a learner
 //! `checkpoint_every` and a replay `checkpoint_every`; [`Campaign::load`] refuses runs without.
 
+pub mod authors_networks;
 pub mod heartbeat;
 pub mod imitation;
 pub mod report;

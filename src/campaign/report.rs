@@ -257,6 +257,7 @@ pub fn build(
     loaded: &[Loaded],
     cae: &[CaeEval],
     imitations: &[super::imitation::Imitation],
+    authors: &[super::authors_networks::NetworkEval],
     results_root: &Path,
     command: &str,
 ) -> Report {
@@ -281,6 +282,7 @@ pub fn build(
          (the same test seed as the table).\n",
         root = results_root.display()
     );
+    super::authors_networks::section(&mut md, authors, results_root);
     for l in loaded {
         campaign_section(&mut md, &mut figures, l, command);
     }
@@ -1623,7 +1625,7 @@ pub(super) mod tests {
             .map(|r| (r.name.clone(), Some(r)))
             .collect();
         let loaded = [Loaded { campaign: &c, runs }];
-        let md = build(&loaded, &[], &[], Path::new("results"), "cmd").markdown;
+        let md = build(&loaded, &[], &[], &[], Path::new("results"), "cmd").markdown;
         assert!(md.contains("### Each run"), "{md}");
         assert!(!md.contains("### Over seeds"), "{md}");
         assert!(md.contains("are not computed for this campaign"), "{md}");
@@ -1733,7 +1735,7 @@ pub(super) mod tests {
                 ("empty-none".into(), Some(empty)),
             ],
         }];
-        let md = build(&loaded, &[], &[], Path::new("results"), "cmd").markdown;
+        let md = build(&loaded, &[], &[], &[], Path::new("results"), "cmd").markdown;
         assert!(
             md.contains("How training episodes on medium ended (all actors, all seeds): none goal 75.0%, time-out 25.0%"),
             "{md}"
@@ -1754,7 +1756,7 @@ pub(super) mod tests {
             ("ct".to_string(), Some(run("ct", 0, 0.7))),
         ];
         let loaded = [Loaded { campaign: &c, runs }];
-        let md = build(&loaded, &[], &[], Path::new("results"), "cmd").markdown;
+        let md = build(&loaded, &[], &[], &[], Path::new("results"), "cmd").markdown;
         let line = |level: &str| {
             md.lines()
                 .find(|l| l.starts_with(&format!("- {level}: rp vs ct")))
@@ -1782,7 +1784,7 @@ pub(super) mod tests {
             .chain(std::iter::once(("none-seed0".to_string(), None)))
             .collect();
         let loaded = [Loaded { campaign: &c, runs }];
-        let r = build(&loaded, &[], &[], Path::new("results"), "cmd");
+        let r = build(&loaded, &[], &[], &[], Path::new("results"), "cmd");
         // easy: 60.0 ± 4.303 * 0.1 / sqrt(3) = 24.8; No SL (box) is the same on every seed.
         let row = "| easy | ct | 3 | 60.0 ± 24.8 | 90.0 ± 0.0 | 12.3 ± 0.0 | 96 | 70 | 80.0 ± 0.0 | 25.0 ± 0.0 |";
         assert!(r.markdown.contains(row), "{}", r.markdown);
@@ -1817,7 +1819,7 @@ pub(super) mod tests {
             ("rp-prefill-seed0".into(), Some(prefill)),
         ];
         let loaded = [Loaded { campaign: &c, runs }];
-        let md = build(&loaded, &[], &[], Path::new("results"), "cmd").markdown;
+        let md = build(&loaded, &[], &[], &[], Path::new("results"), "cmd").markdown;
         let at = |needle: &str| {
             md.find(needle)
                 .unwrap_or_else(|| panic!("{needle:?} missing:\n{md}"))

@@ -217,7 +217,15 @@ fn report(args: ReportArgs) -> anyhow::Result<()> {
     }
     let cae = campaign::report::load_cae(&args.results)?;
     let imitations = campaign::imitation::load(&args.results)?;
-    let report = campaign::report::build(&loaded, &cae, &imitations, &args.results, &command);
+    let authors = campaign::authors_networks::load(&args.results)?;
+    let report = campaign::report::build(
+        &loaded,
+        &cae,
+        &imitations,
+        &authors,
+        &args.results,
+        &command,
+    );
     let out_dir = args
         .out
         .parent()
