@@ -13,8 +13,10 @@
 //!
 //! Width and height are ~ N(8, 1), cut (truncated) to whole cells, at least 1. A rectangle's
 //! origin (its top-left cell) is uniform over the grid, and it is clipped at the grid edge.
-//! Every workspace has at least two start/goal positions (a free 7×7 block inside the grid
-//! around the nearest cell) more than one cell apart, else it is drawn again.
+//! Starts and goals are drawn as the authors' code drew them ([`Workspace::sample_start_goal`]):
+//! a whole-cell start and a float goal, each in a cell 1..=29 whose window ([`window_is_free`]:
+//! 7×7, clipped to the grid, never the last row or column) is free. Every workspace has two such
+//! cells two or more apart, else it is drawn again.
 //!
 //! Test episodes ([`TestLevel`]): a buffer of base workspaces and a rule per level. `easy`
 //! draws the goal within ±15 of the start on each axis ([`EASY_GOAL_CAP`]); `hard` adds a new
@@ -24,16 +26,14 @@
 //! `docs/levels.md` lists every rule and where it comes from.
 //!
 //! # Calibration against the report (SL-feasible fraction of the test episodes)
-//! `hwr workspaces stats --level L --count 100 --episodes 1000 --seed S` (S = 0, 1, 2), as
+//! `hwr workspaces stats --level L --count 100 --episodes 1000 --seed S` (S = 0, 1, 2, 11), as
 //! `sl_box` (the report's clearance-box test) / `sl_physical` (the straight policy under the
-//! collision rule): easy 0.880 / 0.979, 0.863 / 0.962, 0.857 / 0.957 (report 87–90%); medium
-//! 0.570 / 0.784, 0.560 / 0.760, 0.577 / 0.751 (report 55–59%); hard 0.002 / 0.788,
-//! 0.006 / 0.762, 0.002 / 0.749 (report 1%). Seed 11: easy 0.870 / 0.959, medium
-//! 0.584 / 0.795, hard 0.005 / 0.803. The box test matches the report on every level; the
-//! test `calibration_box_test_matches_the_report` holds it to bands. Before issue 10 the table
-//! showed only the physical test, the easy goal cap was missing and hard had one fixed passage
-//! per workspace: hard read 0.74–0.80. Our hard physical figure is above the authors' ≈ 0.50;
-//! `docs/levels.md` has what we measured about it.
+//! collision rule), since the world became the authors' (issue 30): easy 0.909 / 0.970,
+//! 0.858 / 0.956, 0.870 / 0.957, 0.874 / 0.963 (report 87–90%); medium 0.569 / 0.737,
+//! 0.536 / 0.702, 0.537 / 0.680, 0.568 / 0.746 (report 55–59%); hard 0.000 / 0.521,
+//! 0.000 / 0.567, 0.001 / 0.503, 0.008 / 0.533 (report 1%; the authors' generators ≈ 0.50
+//! physical). The test `calibration_box_test_matches_the_report` holds the box figures to bands.
+//! `docs/levels.md` has each rule's source and what it moved.
 
 use std::fmt;
 use std::str::FromStr;

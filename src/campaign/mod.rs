@@ -14,6 +14,8 @@
 //! - [`stats`]: mean and Student-t 95% interval over seeds.
 //! - [`imitation`]: the report's section on `hwr imitate` results (`results/imitate/`): the
 //!   planner and its clone on the agent's observation, beside the best RL run.
+//! - [`reevaluate`]: `hwr campaign reevaluate`: every shipped policy of a campaign's results
+//!   evaluated again after the world changed, its summary's rows replaced (the old ones kept).
 //! - [`authors_networks`]: the report's section on the authors' own networks in our world
 //!   (`results/authors-networks/`, written by `scripts/authors-networks`).
 //!
@@ -45,6 +47,7 @@
 pub mod authors_networks;
 pub mod heartbeat;
 pub mod imitation;
+pub mod reevaluate;
 pub mod report;
 pub mod results;
 pub mod runner;

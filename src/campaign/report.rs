@@ -500,12 +500,39 @@ fn cae_section(md: &mut String, cae: &[CaeEval], results_root: &Path) {
     let _ = writeln!(md);
 }
 
+/// Says which of the campaign's runs had their final evaluation re-evaluated after the run, and
+/// why (`hwr campaign reevaluate`): their rows are the new world's, their curves the old one's.
+fn reevaluation_note(md: &mut String, l: &Loaded) {
+    let mut notes: Vec<(&str, Vec<&str>)> = Vec::new();
+    for (name, r) in &l.runs {
+        if let Some(note) = r.as_ref().and_then(|r| r.reevaluated.as_ref()) {
+            match notes.iter_mut().find(|(n, _)| *n == note.note) {
+                Some((_, runs)) => runs.push(name),
+                None => notes.push((&note.note, vec![name])),
+            }
+        }
+    }
+    for (note, runs) in notes {
+        let which = if runs.len() == l.runs.len() {
+            "every run".to_string()
+        } else {
+            runs.join(", ")
+        };
+        let _ = writeln!(
+            md,
+            "**Re-evaluated:** the final-evaluation rows of {which} were re-evaluated after the run \
+             ({note}); the learning curves were measured in the world the runs trained in.\n"
+        );
+    }
+}
+
 fn campaign_section(md: &mut String, figures: &mut Vec<Figure>, l: &Loaded, command: &str) {
     let c = l.campaign;
     let _ = writeln!(md, "## Campaign `{}` ({})\n", c.name, c.file.display());
     if !c.description.is_empty() {
         let _ = writeln!(md, "{}\n", c.description);
     }
+    reevaluation_note(md, l);
     // Runs and their wall times.
     let _ = writeln!(
         md,
@@ -1483,6 +1510,7 @@ pub(super) mod tests {
                 attempts: 1,
             },
             config,
+            reevaluated: None,
         }
     }
 

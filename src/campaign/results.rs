@@ -51,6 +51,9 @@ pub struct RunResult {
     /// Training episodes by outcome name (`goal`, `collision`, `wall`, `timeout`), summed over
     /// the run's actors; empty when the summary has no actor counters.
     pub train_outcomes: std::collections::BTreeMap<String, u64>,
+    /// Set when the final evaluation was re-evaluated after the run (`hwr campaign
+    /// reevaluate`): why, and the rows it replaced.
+    pub reevaluated: Option<super::reevaluate::Reevaluation>,
 }
 
 /// The folder of a run's results.
@@ -182,6 +185,8 @@ pub fn read(dir: &Path) -> Result<RunResult, CampaignError> {
         actors: Vec<Actor>,
         #[serde(default)]
         cluster: LegacyCluster,
+        #[serde(default)]
+        reevaluated: Option<super::reevaluate::Reevaluation>,
     }
     let p = dir.join(SUMMARY);
     let s: Summary = serde_json::from_slice(&std::fs::read(&p).map_err(io("read", &p))?)
@@ -212,6 +217,7 @@ pub fn read(dir: &Path) -> Result<RunResult, CampaignError> {
         campaign: s.campaign,
         config,
         curve,
+        reevaluated: s.reevaluated,
     })
 }
 

@@ -33,6 +33,9 @@ pub enum CampaignCommand {
     Status(StatusArgs),
     /// Generate docs/results.md (tables and figures) from the campaigns' committed results.
     Report(ReportArgs),
+    /// Evaluate a campaign's committed policies again after the world changed, and update
+    /// their summaries' rows (the old ones kept).
+    Reevaluate(crate::cmd::reevaluate::ReevaluateArgs),
 }
 
 /// Flags of `hwr campaign run`.
@@ -129,6 +132,7 @@ pub struct ReportArgs {
 
 pub fn run(args: CampaignArgs) -> anyhow::Result<()> {
     match args.which {
+        CampaignCommand::Reevaluate(a) => crate::cmd::reevaluate::run(a),
         CampaignCommand::Run(a) => run_campaign(a),
         CampaignCommand::Status(a) => status(a),
         CampaignCommand::Report(a) => report(a),

@@ -12,6 +12,7 @@ pub mod import;
 pub mod learner;
 pub mod learner_bench;
 pub mod plot;
+pub mod reevaluate;
 pub mod replay;
 pub mod replay_bench;
 pub mod roles;
