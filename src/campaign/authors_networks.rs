@@ -10,7 +10,7 @@ use std::path::Path;
 use env::Level;
 
 use super::CampaignError;
-use super::report::{TABLE_LEVELS, paper};
+use super::report::{EMPTY_STRATEGIES, MEDIUM_STRATEGIES, TABLE_LEVELS, paper};
 
 /// The folder of `results/` that `scripts/authors-networks` writes.
 pub const DIR: &str = "authors-networks";
@@ -132,9 +132,17 @@ pub fn section(md: &mut String, evals: &[NetworkEval], results_root: &Path) {
         md,
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"
     );
+    // The report's order: the medium runs as in Tables I–III, then the empty ones as in Fig. 6.
     let mut networks: Vec<&str> = evals.iter().map(|e| e.network.as_str()).collect();
-    networks.dedup();
-    let order = |n: &&str| (!n.starts_with("medium-"), n.to_string());
+    let order = |n: &&str| {
+        let s = strategy_of(n).unwrap_or_default();
+        let rank = |list: &[&str]| list.iter().position(|x| *x == s).unwrap_or(list.len());
+        if n.starts_with("medium-") {
+            (0, rank(&MEDIUM_STRATEGIES), n.to_string())
+        } else {
+            (1, rank(&EMPTY_STRATEGIES), n.to_string())
+        }
+    };
     networks.sort_by_key(order);
     networks.dedup();
     let levels: Vec<Level> = std::iter::once(Level::Empty).chain(TABLE_LEVELS).collect();
@@ -240,7 +248,8 @@ mod tests {
             md.contains("| `empty-sl` | empty | – | – | – | – | 100.0 |"),
             "{md}"
         );
-        assert!(md.find("medium-none").unwrap() < md.find("empty-sl").unwrap());
+        assert!(md.find("medium-none").unwrap() < md.find("medium-ct").unwrap());
+        assert!(md.find("medium-ct").unwrap() < md.find("empty-sl").unwrap());
         assert!(md.contains("4.0 points from the report's on average over the 2 cells"));
         // A file whose contents do not match its name is refused.
         write(d.path(), "medium-ct", "easy.json", "hard", false, 0.5);

@@ -42,7 +42,9 @@ pub fn shipped_runs(campaign_dir: &Path) -> Result<Vec<PathBuf>, CampaignError> 
     })?;
     let mut runs: Vec<PathBuf> = entries
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|d| d.join(SUMMARY).is_file() && d.join(POLICY).is_file() && d.join(CONFIG).is_file())
+        .filter(|d| {
+            d.join(SUMMARY).is_file() && d.join(POLICY).is_file() && d.join(CONFIG).is_file()
+        })
         .collect();
     runs.sort();
     Ok(runs)

@@ -1537,6 +1537,7 @@ pub(super) mod tests {
             &loaded,
             &[],
             &[],
+            &[],
             Path::new("results"),
             "hwr campaign report x",
         );
@@ -1594,7 +1595,7 @@ pub(super) mod tests {
         crate::files::write_bytes(&cae.join("notes.txt"), "not read".as_bytes()).unwrap();
         let evals = load_cae(dir.path()).unwrap();
         assert_eq!(evals.len(), 2);
-        let md = build(&[], &evals, &[], dir.path(), "cmd").markdown;
+        let md = build(&[], &evals, &[], &[], dir.path(), "cmd").markdown;
         assert!(md.contains("| CAE | weights | medium | rp |"), "{md}");
         assert!(
             md.contains("| a-shipped | `assets/cae.safetensors` | 0.950 / 0.790 | 0.960 / 0.650 |"),
