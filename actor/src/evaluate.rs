@@ -777,8 +777,19 @@ mod tests {
                 env.step([a[0] as f64, a[1] as f64]).unwrap();
                 positions.push(env.position());
             }
-            assert_eq!(stale_eps[k].episode.positions, positions, "episode {k}");
-            differ += (fresh_eps[k].episode.positions != positions) as usize;
+            // The evaluator's batched forwards round differently from one row's, by ~1e-7.
+            let close = |a: &[[f64; 2]], b: &[[f64; 2]]| {
+                a.len() == b.len()
+                    && a.iter()
+                        .zip(b)
+                        .all(|(p, q)| (p[0] - q[0]).abs() < 1e-4 && (p[1] - q[1]).abs() < 1e-4)
+            };
+            assert!(
+                close(&stale_eps[k].episode.positions, &positions),
+                "episode {k}: {:?} vs {positions:?}",
+                stale_eps[k].episode.positions
+            );
+            differ += !close(&fresh_eps[k].episode.positions, &positions) as usize;
         }
         assert!(
             differ > 0,
