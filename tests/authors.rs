@@ -157,8 +157,8 @@ fn a_bad_authors_folder_is_refused_and_nothing_is_written() {
     )
     .unwrap();
     let bytes = std::fs::read(repo("assets/authors/medium-ct.actor.safetensors")).unwrap();
-    std::fs::write(
-        from.path().join("z-cut.actor.safetensors"),
+    durable::write_atomic(
+        &from.path().join("z-cut.actor.safetensors"),
         &bytes[..bytes.len() / 2],
     )
     .unwrap();

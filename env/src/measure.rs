@@ -41,6 +41,25 @@ pub fn run_episodes<E: From<EnvError>>(
     Ok(())
 }
 
+/// Runs `policy` on the first `count` test episodes of `test` with evaluation seed `seed`
+/// ([`TestLevel::episodes`]: the episodes `hwr workspaces stats` measures, easy with its goal
+/// cap, hard with a passage per episode), calling `each(i, episode)` in order.
+pub fn run_test_episodes<E: From<EnvError>>(
+    test: &TestLevel,
+    policy: Policy,
+    count: usize,
+    seed: u64,
+    mut each: impl FnMut(usize, Episode) -> Result<(), E>,
+) -> Result<(), E> {
+    let mut act_rng = stream(seed, 2);
+    for (i, t) in test.episodes(count, seed)?.iter().enumerate() {
+        let mut env = t.env()?;
+        let ep = crate::run_episode(&mut env, |e| policy.act(e, &mut act_rng))?;
+        each(i, ep)?;
+    }
+    Ok(())
+}
+
 /// A level's test episodes, as the evaluator draws them.
 #[derive(Clone, Debug, Serialize)]
 pub struct LevelStats {
@@ -408,5 +427,31 @@ mod tests {
         assert!(r.strategies.values().all(|s| s.calls_per_s > 0.0));
         let err = bench_relabel(Level::Empty, Policy::Straight, 5, 1, 0).unwrap_err();
         assert!(matches!(err, BenchRelabelError::NoFailures { .. }), "{err}");
+    }
+
+    /// `hwr episodes --test`: the test episodes themselves (easy with its cap), flown in order.
+    #[test]
+    fn test_episodes_are_the_evaluators_and_keep_the_easy_cap() {
+        let test = TestLevel::generate(Level::Easy, 20, 4, Level::Easy.default_goal_cap());
+        let want = test.episodes(40, 4).unwrap();
+        let mut got = Vec::new();
+        run_test_episodes::<EnvError>(&test, Policy::Straight, 40, 4, |i, ep| {
+            got.push((i, ep));
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(got.len(), 40);
+        for ((i, ep), t) in got.iter().zip(&want) {
+            assert_eq!(
+                (ep.start, ep.goal, ep.grid),
+                (t.start, t.goal, t.grid),
+                "episode {i}"
+            );
+            assert!(
+                (ep.goal[0] - ep.start[0]).abs() <= 15.0
+                    && (ep.goal[1] - ep.start[1]).abs() <= 15.0
+            );
+            ep.validate().unwrap();
+        }
     }
 }

@@ -810,7 +810,7 @@ fn keras_init_draws_glorot_weights_and_zero_biases_everywhere() {
     };
     let keras = build(cfg);
     for (online, target) in keras.nets() {
-        assert_eq!(to_vec(&online.params()[0]), to_vec(&target.params()[0]));
+        assert_eq!(to_vec(online.params()[0]), to_vec(target.params()[0]));
         for (w, b) in &online.layers {
             let (fan_in, fan_out) = (w.size()[0] as f64, w.size()[1] as f64);
             let bound = (6.0 / (fan_in + fan_out)).sqrt();

@@ -208,7 +208,11 @@ mod tests {
             "level": level, "episodes": 1000, "success": success, "sl_box": split,
             "sl_physical": split, "mean_length": 20.0, "outcomes": {}, "stale_position": stale}});
         std::fs::create_dir_all(dir.join(DIR).join(net)).unwrap();
-        std::fs::write(dir.join(DIR).join(net).join(file), v.to_string()).unwrap();
+        durable::write_atomic(
+            &dir.join(DIR).join(net).join(file),
+            v.to_string().as_bytes(),
+        )
+        .unwrap();
     }
 
     #[test]

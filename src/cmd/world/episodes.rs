@@ -4,8 +4,8 @@ use std::collections::BTreeMap;
 
 use anyhow::Context;
 use clap::Args;
-use env::measure::{run_episodes, stream};
-use env::{Episode, Level, Policy, WorkspaceBuffer};
+use env::measure::{run_episodes, run_test_episodes, stream};
+use env::{Episode, Level, Policy, TestLevel, WorkspaceBuffer};
 use serde::Serialize;
 
 use super::{EpisodeOut, positive};
@@ -23,6 +23,13 @@ pub struct EpisodesArgs {
     /// blocked), with the report's 7×7 passage.
     #[arg(long, conflicts_with_all = ["level", "policy"])]
     pub synthetic: bool,
+    /// Draw the level's test episodes, as `hwr workspaces stats` and the evaluator's rules draw
+    /// them on --workspaces base workspaces of --seed: easy with its goal cap (the goal within
+    /// ±15 of the start on each axis), hard with a new passage per episode. Without it, training
+    /// episodes: a workspace of the level's generator, then the common start and goal rule (no
+    /// cap, and for hard the one passage each workspace was generated with).
+    #[arg(long, requires = "level")]
+    pub test: bool,
     /// Episodes to run.
     #[arg(long, value_parser = positive)]
     pub count: usize,
@@ -57,6 +64,15 @@ pub fn episodes(args: EpisodesArgs) -> anyhow::Result<()> {
         Ok(())
     };
     match (args.level, args.policy) {
+        (Some(level), Some(policy)) if args.test => {
+            let test = TestLevel::generate(
+                level,
+                args.output.workspaces,
+                args.seed,
+                level.default_goal_cap(),
+            );
+            run_test_episodes(&test, policy, args.count, args.seed, |_, ep| write(ep))?
+        }
         (Some(level), Some(policy)) => {
             let buffer = WorkspaceBuffer::generate(level, args.output.workspaces, args.seed);
             run_episodes(&buffer, policy, args.count, &mut rng, |_, ep| write(ep))?
@@ -77,6 +93,7 @@ pub fn episodes(args: EpisodesArgs) -> anyhow::Result<()> {
         return crate::cmd::print_json(&s);
     }
     let source = match (args.level, args.policy) {
+        (Some(l), Some(p)) if args.test => format!("{l} test episodes, {p}"),
         (Some(l), Some(p)) => format!("{l} {p}"),
         _ => "synthetic detours".to_string(),
     };

@@ -199,6 +199,7 @@ mod tests {
             level: Some(Level::Easy),
             policy: Some(Policy::Straight),
             synthetic: false,
+            test: false,
             count: 50,
             seed: 1,
             output: EpisodeOut {
@@ -270,6 +271,7 @@ mod tests {
             level: Some(Level::Easy),
             policy: Some(Policy::Straight),
             synthetic: false,
+            test: false,
             count: 5,
             seed: 1,
             output: EpisodeOut {
