@@ -37,6 +37,8 @@ enum Command {
     Relabel(cmd::world::RelabelArgs),
     /// Draw a workspace, or an episode from a JSONL file (original and relabeled side by side).
     Render(cmd::world::RenderArgs),
+    /// Test episodes of a trained policy (a policy file or a checkpoint) as an animated GIF.
+    Movie(cmd::movie::MovieArgs),
     /// Measurements: `hwr bench env|relabel|learner|replay|system`.
     Bench(cmd::bench::BenchArgs),
     /// The convolutional autoencoder: `hwr cae train`, `hwr cae eval`.
@@ -75,6 +77,7 @@ fn main() -> std::process::ExitCode {
         Command::Episodes(args) => cmd::world::episodes(args),
         Command::Relabel(args) => cmd::world::relabel_cmd(args),
         Command::Render(args) => cmd::world::render(args),
+        Command::Movie(args) => cmd::movie::run(args),
         Command::Bench(args) => cmd::bench::run(args),
         Command::Cae(args) => cmd::cae::cae_run(args),
         Command::ReplayServer(args) => cmd::replay::run_server(args),

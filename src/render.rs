@@ -150,6 +150,59 @@ pub fn render_panels(path: &Path, panels: &[Panel], panel_size: (u32, u32)) -> a
     Ok(())
 }
 
+/// The frames of a rollout movie of `ep`: one per position (steps + 1), each the workspace, the
+/// goal, the path so far and the robot's disk where it is; the last one shows the outcome.
+/// `caption` heads every frame; the last frame's title ends with `verdict`.
+pub fn movie_frames<'a>(ep: &'a env::Episode, caption: &str, verdict: &str) -> Vec<Panel<'a>> {
+    let n = ep.positions.len();
+    (0..n)
+        .map(|k| {
+            let last = k + 1 == n;
+            Panel {
+                title: if last {
+                    format!(
+                        "{caption}: {} after {} steps{verdict}",
+                        ep.outcome,
+                        ep.len()
+                    )
+                } else {
+                    format!("{caption}: step {k}/{}", ep.len())
+                },
+                grid: &ep.grid,
+                start: ep.start,
+                goal: ep.goal,
+                path: &ep.positions[..=k],
+                outcome: last.then_some(ep.outcome),
+            }
+        })
+        .collect()
+}
+
+/// Writes the episodes' frames ([`movie_frames`]) one after another as an animated GIF at
+/// `path`, each `size` pixels, `delay_ms` apart. Returns the number of frames written.
+pub fn render_gif(
+    path: &Path,
+    episodes: &[Vec<Panel>],
+    size: (u32, u32),
+    delay_ms: u32,
+) -> anyhow::Result<usize> {
+    init_fonts()?;
+    let root = BitMapBackend::gif(path, size, delay_ms)
+        .map_err(|e| anyhow!("creating {}: {e}", path.display()))?
+        .into_drawing_area();
+    let err = |e: DrawingAreaErrorKind<_>| anyhow!("writing {}: {e:?}", path.display());
+    let mut frames = 0;
+    for frames_of_one in episodes {
+        for panel in frames_of_one {
+            root.fill(&WHITE).map_err(err)?;
+            draw_episode(&root, panel)?;
+            root.present().map_err(err)?;
+            frames += 1;
+        }
+    }
+    Ok(frames)
+}
+
 /// Rows of (original | the CAE's reconstruction probability) for `hwr cae eval --render`, like
 /// the report's Fig. 2.
 pub fn reconstructions(

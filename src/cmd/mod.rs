@@ -11,6 +11,7 @@ pub mod imitate;
 pub mod import;
 pub mod learner;
 pub mod learner_bench;
+pub mod movie;
 pub mod plot;
 pub mod reevaluate;
 pub mod replay;

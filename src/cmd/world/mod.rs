@@ -85,7 +85,7 @@ fn positive(s: &str) -> Result<usize, String> {
     }
 }
 
-fn check_out_path(path: &Path) -> anyhow::Result<()> {
+pub(crate) fn check_out_path(path: &Path) -> anyhow::Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty())
         && !dir.is_dir()
     {
