@@ -60,7 +60,11 @@ fn replay_from_rules(r: &Episode) {
     assert!(tr[n - 1].terminal && !tr[n - 1].truncated);
 }
 
-fn check_workspace(r: &Episode) {
+/// `keeps_goal`: the strategy keeps the original's goal (`sl`, checked by the caller), which the
+/// world drew by its own rule (a free window around the goal's cell, clipped, never the last row
+/// or column; on hard, cleared only where the passage blocked it); every other strategy fits a
+/// new goal with a clear 5×5 block.
+fn check_workspace(r: &Episode, keeps_goal: bool) {
     let rows = r.grid.to_rows();
     assert_eq!(rows.len(), 32);
     assert!(
@@ -71,7 +75,7 @@ fn check_workspace(r: &Episode) {
     let (sx, sy) = (r.start[0].round() as usize, r.start[1].round() as usize);
     assert!(!r.grid.get(sx, sy), "start cell is an obstacle");
     assert!(
-        goal_is_clear(&r.grid, r.goal),
+        keeps_goal || goal_is_clear(&r.grid, r.goal),
         "goal not clear: {:?}\n{:?}",
         r.goal,
         r.grid
@@ -175,7 +179,15 @@ fn relabeled_episodes_keep_every_invariant() {
                 r.validate().unwrap();
                 replay_from_rules(&r);
                 // 4.
-                check_workspace(&r);
+                let keeps_goal = strategy.method == Method::Sl;
+                if keeps_goal {
+                    assert_eq!(
+                        (r.goal, r.grid),
+                        (ep.goal, ep.grid),
+                        "sl keeps goal and workspace"
+                    );
+                }
+                check_workspace(&r, keeps_goal);
                 // JSONL round trip, bit for bit.
                 let back: Episode =
                     serde_json::from_str(&serde_json::to_string(&r).unwrap()).unwrap();
