@@ -164,7 +164,8 @@ impl ActorCore {
     }
 
     /// With `raw` true, the environments move by the actions as given (`world.unit_steps =
-    /// false`, [`env::Env::with_raw_steps`]) from now on, the current episodes included.
+    /// false`, [`env::Env::with_raw_steps`]). Call it before the first step: the current
+    /// episodes are recorded again from where they stand, which is their start only then.
     pub fn with_raw_steps(mut self, raw: bool) -> Self {
         self.raw_steps = raw;
         for (e, rec) in self.envs.iter_mut().zip(self.recs.iter_mut()) {
