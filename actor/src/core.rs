@@ -720,6 +720,58 @@ mod tests {
         }
     }
 
+    /// The default path, pinned: a default core (4 environments, `rp`), 150 warm-up steps, then
+    /// 100 with a fixed small policy. The authors' settings (`noise`, `warmup`, raw steps) must
+    /// not move it unless set. Pinned when the world became the authors' (issue 30); a change
+    /// to the world's rules or the actor's draws moves it, and must restate it.
+    #[test]
+    fn the_default_transitions_are_pinned() {
+        let buffer = WorkspaceBuffer::generate(env::Level::Medium, 10, 3);
+        let lat = latents(&buffer);
+        let cfg = ActorConfig {
+            envs: 4,
+            ..ActorConfig::default()
+        };
+        let ddpg = model::Ddpg::new(
+            model::DdpgConfig {
+                hidden: vec![8],
+                seed: 5,
+                ..model::DdpgConfig::default()
+            },
+            model::Device::Cpu,
+        )
+        .unwrap();
+        let policy = ddpg.policy(model::Device::Cpu).unwrap();
+        let mut core = ActorCore::from_config(&cfg, buffer, lat, 7).unwrap();
+        let mut out = empty_batch(core.observation(), 0);
+        for i in 0..250 {
+            core.step((i >= 150).then_some(&policy)).unwrap();
+            core.drain(&mut out).unwrap();
+        }
+        let sum = |v: &[f32]| v.iter().map(|x| *x as f64).sum::<f64>();
+        let digest = [
+            out.len() as f64,
+            sum(&out.obs),
+            sum(&out.action),
+            sum(&out.reward),
+            sum(&out.next_obs),
+        ];
+        println!("pinned: {digest:?}");
+        let want: [f64; 5] = [
+            1651.0,
+            234.5121533879137,
+            857.9530584662716,
+            12.460002090781927,
+            289.8639635750151,
+        ];
+        for (g, w) in digest.iter().zip(want) {
+            assert!(
+                (g - w).abs() < 1e-6 * w.abs().max(1.0),
+                "digest {digest:?}, pinned {want:?}"
+            );
+        }
+    }
+
     #[test]
     fn same_seed_same_transitions_and_none_relabels_nothing() {
         let (a, _) = run("rp", 7, 120);

@@ -922,3 +922,39 @@ fn max_grad_norm_off_is_written_and_read_as_off() {
     let e = serde_json::from_str::<DdpgConfig>(r#"{"max_grad_norm": "none"}"#).unwrap_err();
     assert!(e.to_string().contains("\"off\""), "{e}");
 }
+
+/// The default path, pinned: a fresh default learner (400-300, seed 0) after three updates on a
+/// fixed synthetic batch. A change to the defaults' initialisation, loss, optimiser or schedule
+/// moves these sums; the authors' settings (`init`, `lr_schedule`, `max_grad_norm = "off"`, …)
+/// must not, unless set. Pinned when those settings were added (issue 31).
+#[test]
+fn the_default_update_is_pinned() {
+    let mut d = build(DdpgConfig {
+        precision: crate::Precision::F32,
+        ..DdpgConfig::default()
+    });
+    let batch = synthetic(256, 7);
+    let mut losses = Vec::new();
+    for _ in 0..3 {
+        let m = d.update(&batch).unwrap();
+        losses.push(m.critic_loss);
+    }
+    let sums: Vec<f64> = snapshot(&d)
+        .iter()
+        .map(|net| net.iter().flatten().map(|v| *v as f64).sum())
+        .collect();
+    println!("pinned: sums {sums:?} losses {losses:?}");
+    let want_sums = [
+        -4.361829572208308,
+        -4.316900274542775,
+        3.0760475032810746,
+        3.3525335663916493,
+    ];
+    for (g, w) in sums.iter().zip(want_sums) {
+        assert!((g - w).abs() < 1e-3, "sums {sums:?}, pinned {want_sums:?}");
+    }
+    assert!(
+        (losses[0] - 0.7398794889450073).abs() < 1e-5,
+        "losses {losses:?}"
+    );
+}
