@@ -10,11 +10,8 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use super::CampaignError;
-use super::results::{CONFIG, SUMMARY};
+use super::results::{CONFIG, POLICY, SUMMARY};
 use crate::offline;
-
-/// The file a run ships its final policy in.
-pub const POLICY: &str = "policy.safetensors";
 
 /// What `summary.json` says of a re-evaluation (`reevaluated`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
