@@ -6,7 +6,11 @@
 use std::path::Path;
 
 /// Every `.proto` file, relative to `proto/`.
-const PROTOS: &[&str] = &["hwr/replay/v1/replay.proto", "hwr/learner/v1/learner.proto"];
+const PROTOS: &[&str] = &[
+    "hwr/replay/v1/replay.proto",
+    "hwr/learner/v1/learner.proto",
+    "tensorboard/event.proto",
+];
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let root = Path::new("proto");

@@ -193,6 +193,7 @@ impl Plan<'_> {
                     .args(["--connect-timeout", "30s"])
                     .args(["--summary-out", &summary.display().to_string()])
                     .args(["--acks-out", &acks.display().to_string()])
+                    .args(["--run-dir", &run_arg])
                     .health_grpc(*health, ""),
             );
         }

@@ -152,6 +152,7 @@ pub async fn train(
         let opts = learner::train::RunOptions {
             dir: run_dir.join("learner"),
             resume: opts.resume,
+            events: Some(tensorboard::role_dir(&run_dir, "learner")),
         };
         let (lcfg, dcfg, state) = (cfg.learner.clone(), cfg.ddpg.clone(), state.clone());
         tokio::spawn(learner::run(
@@ -182,6 +183,7 @@ pub async fn train(
             fail_tx.clone(),
         );
         let seed = cfg.seed.wrapping_add(i);
+        let actor_run_dir = run_dir.clone();
         actor_tasks.push(tokio::spawn(async move {
             let r = actor::run_actor(
                 actor::ActorRun {
@@ -193,6 +195,7 @@ pub async fn train(
                     replay: replay_client,
                     learner: learner_client,
                     progress: Some(ptx),
+                    run_dir: Some(actor_run_dir),
                 },
                 transport::triggered(stop),
             )

@@ -14,6 +14,8 @@
 //! - the restarted learner resumed from a checkpoint, and its step never goes back by more than
 //!   one checkpoint interval;
 //! - weights versions in the learning curve only increase, across the learner's restart;
+//! - every role's TensorBoard curves continue across its restart: no tag's step goes back or
+//!   repeats, and the learner's losses have a point every `metrics_every` updates, no gap;
 //! - no process of the run is left behind.
 //!
 //! `HWR_CHAOS_RUNS=N` repeats it N times (default 1); `HWR_CHAOS_SEED` fixes the kill points
@@ -29,6 +31,8 @@ mod common;
 const HWR: &str = env!("CARGO_BIN_EXE_hwr");
 const UPDATES: u64 = 4_000;
 const CKPT_EVERY: u64 = 500;
+/// `tiny_config`'s `[learner] metrics_every`.
+const METRICS_EVERY: u64 = 50;
 /// How long one run may take, kills and restarts included.
 const RUN_LIMIT: Duration = Duration::from_secs(300);
 
@@ -350,6 +354,40 @@ fn chaos_run(dir: &Path, cae: &Path, seed: u64) -> Vec<(String, u64)> {
     assert!(
         versions.windows(2).all(|w| w[0] <= w[1]),
         "weights versions went back: {versions:?}"
+    );
+
+    // TensorBoard: every role's curves continue across its restarts, no step going back or
+    // repeating, and the learner's losses without a gap (a point every `metrics_every`).
+    for role in ["learner", "evaluator", "actor-0", "actor-1"] {
+        let folder = tensorboard::role_dir(&run, role);
+        let mut by_tag: HashMap<String, Vec<i64>> = HashMap::new();
+        for s in tensorboard::read_dir(&folder).expect("readable event files") {
+            by_tag.entry(s.tag).or_default().push(s.step);
+        }
+        assert!(
+            !by_tag.is_empty(),
+            "{role}: no scalars in {}",
+            folder.display()
+        );
+        for (tag, steps) in &by_tag {
+            assert!(
+                steps.windows(2).all(|w| w[0] < w[1]),
+                "{role} {tag}: steps go back or repeat: {steps:?}"
+            );
+        }
+    }
+    let losses: Vec<i64> = tensorboard::read_dir(&tensorboard::role_dir(&run, "learner"))
+        .expect("learner events")
+        .into_iter()
+        .filter(|s| s.tag == "learner/critic_loss")
+        .map(|s| s.step)
+        .collect();
+    let every = METRICS_EVERY as i64;
+    assert!(
+        losses.first() == Some(&every)
+            && losses.windows(2).all(|w| w[1] - w[0] == every)
+            && losses.last().is_some_and(|&l| l + every > UPDATES as i64),
+        "the learner's curve has a gap across its restart: {losses:?}"
     );
 
     // Nothing left behind.

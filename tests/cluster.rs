@@ -115,7 +115,11 @@ fn log_has(path: &Path, needle: &str) -> bool {
 /// children in `seen`; fails if the cluster exits first or nothing is learned within 90 s.
 fn wait_until_learning(child: &mut Child, run: &Path, seen: &mut BTreeSet<u32>) {
     let start = Instant::now();
-    while !log_has(&run.join("learner").join("metrics.jsonl"), "step") {
+    // An update line (the replay table's counters are recorded from the start, before learning).
+    while !log_has(
+        &run.join("learner").join("metrics.jsonl"),
+        r#""kind":"update""#,
+    ) {
         seen.extend(children_of(child.id()));
         assert!(
             child.try_wait().expect("try_wait").is_none(),

@@ -170,6 +170,7 @@ async fn killing_an_actor_loses_no_acknowledged_transitions() {
                     replay,
                     learner,
                     progress: Some(ptx),
+                    run_dir: None,
                 },
                 stop,
             )

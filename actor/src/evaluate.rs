@@ -451,6 +451,44 @@ fn append_jsonl(path: &Path, v: &impl Serialize) -> Result<(), ActorError> {
 /// The file the evaluator appends each evaluation to (the learning curve).
 pub const CURVE_FILE: &str = "evaluations.jsonl";
 
+/// The fields of a level's result that are not scalars of the event files.
+const NOT_SCALARS: &[&str] = &["level", "episodes", "stale_position"];
+
+/// The evaluator's records: the curve file and its TensorBoard twin (`<run>/tb/evaluator`), where
+/// each level's numbers are `eval/<level>/…` at the learner step (`final/<level>/…` for the
+/// final evaluation, which has its own episode count).
+struct Records {
+    curve: PathBuf,
+    events: tensorboard::EventWriter,
+}
+
+impl Records {
+    fn open(run_dir: &Path) -> Result<Self, ActorError> {
+        let events = tensorboard::EventWriter::open(&tensorboard::role_dir(run_dir, "evaluator"))?;
+        Ok(Records {
+            curve: run_dir.join(CURVE_FILE),
+            events,
+        })
+    }
+
+    fn append(&mut self, e: &Evaluation) -> Result<(), ActorError> {
+        append_jsonl(&self.curve, e)?;
+        let kind = if e.is_final { "final" } else { "eval" };
+        let mut scalars = Vec::new();
+        for l in &e.levels {
+            let v = serde_json::to_value(l)
+                .map_err(|err| durable::io("encode", &self.curve)(std::io::Error::other(err)))?;
+            let prefix = format!("{kind}/{}", l.level.name());
+            scalars.extend(tensorboard::scalars_from_json(&prefix, &v, NOT_SCALARS));
+        }
+        let step = i64::try_from(e.learner_step).unwrap_or(i64::MAX);
+        if let Err(err) = self.events.write(step, &scalars) {
+            tracing::warn!(error = %err, "cannot write the evaluation's TensorBoard events");
+        }
+        Ok(())
+    }
+}
+
 /// The learner step of the last readable evaluation in a curve file, if any. The evaluator of a
 /// resumed run continues its curve from there instead of starting it again.
 pub fn curve_last_step(path: &Path) -> Option<u64> {
@@ -487,6 +525,7 @@ pub async fn run_evaluator(
     cfg.validate().map_err(ActorError::Config)?;
     world.validate().map_err(ActorError::Config)?;
     std::fs::create_dir_all(&dir).map_err(durable::io("create", &dir))?;
+    let mut records = Records::open(&dir)?;
     let tests = {
         let (cae, world, levels) = (cae.clone(), world.clone(), cfg.levels.clone());
         let t = tokio::task::spawn_blocking(move || TestSet::new(cae, &world, &levels));
@@ -533,7 +572,7 @@ pub async fn run_evaluator(
                 if due {
                     let e = eval(w.clone(), cfg.curve_episodes, false).await?;
                     last_eval_step = Some(w.learner_step);
-                    append_jsonl(&dir.join(CURVE_FILE), &e)?;
+                    records.append(&e)?;
                     tracing::info!(step = e.learner_step, success = ?e.levels.iter().map(|l| (l.level.name(), l.success)).collect::<Vec<_>>(), "evaluation");
                     report(&mut status_client, &e).await;
                 }
@@ -551,7 +590,7 @@ pub async fn run_evaluator(
                         break Some(e.clone());
                     }
                     let e = eval(w, cfg.episodes, true).await?;
-                    append_jsonl(&dir.join(CURVE_FILE), &e)?;
+                    records.append(&e)?;
                     report(&mut status_client, &e).await;
                     break Some(e);
                 }

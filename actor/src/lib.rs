@@ -9,6 +9,8 @@
 //! - [`core`]: [`ActorCore`], synchronous: K environments, one batched policy forward per step,
 //!   exploration noise, relabeling of finished episodes, transitions into columnar batches.
 //! - [`weights`]: [`watch_weights`], the background task that follows the learner's broadcast.
+//! - [`metrics`]: an actor's own metrics (`actors/actor-<i>.metrics.jsonl` and its TensorBoard
+//!   folder `tb/actor-<i>`): env steps/s, training success, relabeling's counts.
 //! - [`runtime`]: [`run_actor`], the async actor: core thread → insert stream, with backpressure,
 //!   reconnects and resends of unacknowledged batches.
 //! - [`evaluate`]: deterministic evaluation on the test episodes ([`evaluate_level`] on an
@@ -29,6 +31,7 @@ pub mod core;
 pub mod evaluate;
 pub mod imitate;
 pub mod latent;
+pub mod metrics;
 pub mod observation;
 pub mod runtime;
 pub mod weights;
@@ -65,6 +68,8 @@ pub enum ActorError {
     Learner(#[from] tonic::Status),
     #[error(transparent)]
     Io(#[from] durable::IoError),
+    #[error(transparent)]
+    Events(#[from] tensorboard::Error),
     #[error("a worker thread failed: {0}")]
     Join(String),
 }

@@ -49,6 +49,8 @@ pub struct ActorProgress {
     pub batches_acked: u64,
     pub transitions_acked: u64,
     pub weights_version: u64,
+    /// The core's counters, as of the last finished episode.
+    pub stats: ActorStats,
 }
 
 /// Everything one actor needs: what [`run_actor`] takes besides its stop signal.
@@ -65,6 +67,8 @@ pub struct ActorRun {
     pub learner: LearnerClient,
     /// Live counters for whoever watches (progress bars, acks files, tests).
     pub progress: Option<watch::Sender<ActorProgress>>,
+    /// The run folder, if the actor records its metrics there ([`crate::metrics`]).
+    pub run_dir: Option<std::path::PathBuf>,
 }
 
 /// Runs one actor until `shutdown` resolves or `cfg.max_env_steps` real steps are done.
@@ -81,15 +85,29 @@ pub async fn run_actor(
         replay,
         learner,
         progress,
+        run_dir,
     } = run;
     cfg.validate().map_err(ActorError::Config)?;
     world.validate().map_err(ActorError::Config)?;
+    let progress = progress.unwrap_or_else(|| watch::channel(ActorProgress::default()).0);
+    let recording = match &run_dir {
+        Some(dir) => Some(tokio::spawn(crate::metrics::record_until_done(
+            crate::metrics::ActorMetrics::open(dir, id)?,
+            progress.subscribe(),
+        ))),
+        None => None,
+    };
     let buffer = world.train_buffer();
     let latents = Latents::for_buffer(cae, &buffer)?;
     let core = ActorCore::from_config(&cfg, buffer, latents, seed)?
         .with_observation(world.observation())
         .with_raw_steps(!world.unit_steps);
-    run_actor_core(cfg, id, core, replay, learner, progress, shutdown).await
+    let summary = run_actor_core(cfg, id, core, replay, learner, Some(progress), shutdown).await;
+    if let Some(r) = recording {
+        // It writes the last counts once the progress sender (dropped with the core) is gone.
+        let _ = r.await;
+    }
+    summary
 }
 
 /// [`run_actor`] with a core built by the caller (tests use it to log the episodes behind the
@@ -252,11 +270,15 @@ fn core_loop(
         progress.send_modify(|p| {
             p.env_steps = core.stats.env_steps;
             p.weights_version = version;
+            if p.stats.episodes != core.stats.episodes {
+                p.stats = core.stats.clone();
+            }
         });
         if done {
             break;
         }
     }
+    progress.send_modify(|p| p.stats = core.stats.clone());
     Ok((core.stats, version))
 }
 

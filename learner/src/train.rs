@@ -5,13 +5,14 @@
 use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use model::{Batch, Columns, Ddpg, DdpgConfig};
 use proto::replay::TransitionBatch;
 use replay_client::ReplayClient;
+use tensorboard::EventWriter;
 use tokio::sync::{mpsc, watch};
 use tonic::Code;
 use transport::{Backoff, BackoffConfig};
@@ -30,6 +31,8 @@ pub enum LearnerError {
     Checkpoint(#[from] CheckpointError),
     #[error(transparent)]
     Io(#[from] durable::IoError),
+    #[error(transparent)]
+    Events(#[from] tensorboard::Error),
     #[error("the update thread panicked: {0}")]
     Panicked(String),
 }
@@ -41,6 +44,9 @@ pub struct RunOptions {
     pub dir: PathBuf,
     /// Continue from the newest complete checkpoint under `dir/checkpoints` if there is one.
     pub resume: bool,
+    /// The TensorBoard event folder (`<run>/tb/learner`): every number of `metrics.jsonl` as a
+    /// scalar, keyed by learner step (`learner/…`, `replay/…`). None writes no event files.
+    pub events: Option<PathBuf>,
 }
 
 /// How a learner run ended.
@@ -118,6 +124,7 @@ pub async fn run(
         p.finished = ddpg.step() >= cfg.total_updates;
     });
 
+    let metrics = Metrics::open(&opts.dir, opts.events.as_deref())?;
     let (batch_tx, batch_rx) = mpsc::channel::<TransitionBatch>(cfg.prefetch);
     let (stop_tx, stop_rx) = watch::channel(false);
     let stop_flag = Arc::new(AtomicBool::new(false));
@@ -130,7 +137,8 @@ pub async fn run(
     let replay_stats = tokio::spawn(replay_stats_loop(
         cfg.table.clone(),
         replay,
-        opts.dir.clone(),
+        state.clone(),
+        metrics.clone(),
         stop_rx,
     ));
 
@@ -138,7 +146,7 @@ pub async fn run(
         let (cfg, state, stop_flag) = (cfg.clone(), state.clone(), stop_flag.clone());
         let dir = opts.dir.clone();
         tokio::task::spawn_blocking(move || {
-            update_loop(cfg, ddpg, batch_rx, state, &dir, &stop_flag)
+            update_loop(cfg, ddpg, batch_rx, state, &dir, metrics, &stop_flag)
         })
     };
     tokio::pin!(update);
@@ -249,19 +257,20 @@ async fn sample_loop(
 /// How often the learner records the replay table's counters in `metrics.jsonl`.
 const REPLAY_STATS_EVERY: Duration = Duration::from_secs(10);
 
-/// Appends `{"kind":"replay", …}` lines (size, inserts real/hindsight, samples, blocked time,
-/// limiter state) to `metrics.jsonl` every [`REPLAY_STATS_EVERY`].
+/// Appends `{"kind":"replay", …}` lines (the learner step, size, inserts real/hindsight, samples,
+/// insert and sample rates since the last line, blocked time, limiter state) to `metrics.jsonl`
+/// every [`REPLAY_STATS_EVERY`].
 async fn replay_stats_loop(
     table: String,
     replay: ReplayClient,
-    dir: PathBuf,
+    state: LearnerState,
+    metrics: Metrics,
     mut stop: watch::Receiver<bool>,
 ) {
-    let Ok(mut file) = MetricsFile::open(&dir) else {
-        return;
-    };
     let started = Instant::now();
     let mut tick = tokio::time::interval(REPLAY_STATS_EVERY);
+    // (when, inserted, sampled) of the last line, per table.
+    let mut last: std::collections::HashMap<String, (Instant, u64, u64)> = Default::default();
     loop {
         tokio::select! {
             _ = tick.tick() => {}
@@ -270,10 +279,23 @@ async fn replay_stats_loop(
         let Ok(tables) = replay.info(Some(&table)).await else {
             continue;
         };
+        let step = state.progress().learner_step;
         for t in tables {
             let rl = &t.rate_limiter;
-            let line = serde_json::json!({
+            let inserted = t.inserted_real + t.inserted_hindsight;
+            let now = Instant::now();
+            let rates =
+                last.insert(t.name.clone(), (now, inserted, t.sampled))
+                    .map(|(then, i0, s0)| {
+                        let dt = now.duration_since(then).as_secs_f64().max(1e-9);
+                        (
+                            inserted.saturating_sub(i0) as f64 / dt,
+                            t.sampled.saturating_sub(s0) as f64 / dt,
+                        )
+                    });
+            let mut line = serde_json::json!({
                 "kind": "replay",
+                "step": step,
                 "wall_s": started.elapsed().as_secs_f64(),
                 "table": t.name,
                 "size": t.size,
@@ -286,35 +308,74 @@ async fn replay_stats_loop(
                 "can_insert": rl.can_insert,
                 "can_sample": rl.can_sample,
             });
-            if file.line(&line).is_err() {
+            if let Some((inserts, samples)) = rates {
+                line["inserts_per_s"] = inserts.into();
+                line["samples_per_s"] = samples.into();
+            }
+            if let Err(e) = metrics.line(Some("replay"), step, &line) {
+                tracing::warn!(error = %e, "cannot record the replay table's counters; stopping that");
                 return;
             }
         }
     }
 }
 
-struct MetricsFile {
+/// The fields of a `metrics.jsonl` line that are not scalars of the event files.
+const NOT_SCALARS: &[&str] = &[
+    "kind",
+    "step",
+    "wall_s",
+    "table",
+    "can_insert",
+    "can_sample",
+];
+
+/// `metrics.jsonl` and its TensorBoard twin, shared by the update thread and the replay-stats
+/// task (one lock: a line and its event are written together).
+#[derive(Clone)]
+struct Metrics(Arc<Mutex<MetricsFiles>>);
+
+struct MetricsFiles {
     path: PathBuf,
     file: fs::File,
+    events: Option<EventWriter>,
 }
 
-impl MetricsFile {
-    fn open(dir: &Path) -> Result<Self, LearnerError> {
+impl Metrics {
+    fn open(dir: &Path, events: Option<&Path>) -> Result<Self, LearnerError> {
         let path = dir.join("metrics.jsonl");
         let file = fs::OpenOptions::new()
             .create(true)
             .append(true)
             .open(&path)
             .map_err(durable::io("open", &path))?;
-        Ok(MetricsFile { path, file })
+        let events = events.map(EventWriter::open).transpose()?;
+        Ok(Metrics(Arc::new(Mutex::new(MetricsFiles {
+            path,
+            file,
+            events,
+        }))))
     }
 
-    /// One line in one write: the update thread and the replay-stats task append to the same
-    /// file (O_APPEND), and a single small write keeps their lines whole.
-    fn line(&mut self, v: &serde_json::Value) -> Result<(), LearnerError> {
-        self.file
-            .write_all(format!("{v}\n").as_bytes())
-            .map_err(durable::io("write", &self.path))?;
+    /// Appends `v` as one line (one write: a kill leaves at most a torn last line) and, with a
+    /// prefix, its numbers as `<prefix>/<field>` scalars at `step`.
+    fn line(
+        &self,
+        prefix: Option<&str>,
+        step: u64,
+        v: &serde_json::Value,
+    ) -> Result<(), LearnerError> {
+        let mut m = self.0.lock().unwrap_or_else(|p| p.into_inner());
+        let MetricsFiles { path, file, events } = &mut *m;
+        file.write_all(format!("{v}\n").as_bytes())
+            .map_err(durable::io("write", path))?;
+        if let (Some(events), Some(prefix)) = (events, prefix) {
+            let step = i64::try_from(step).unwrap_or(i64::MAX);
+            events.write(
+                step,
+                &tensorboard::scalars_from_json(prefix, v, NOT_SCALARS),
+            )?;
+        }
         Ok(())
     }
 }
@@ -329,6 +390,7 @@ fn update_loop(
     mut rx: mpsc::Receiver<TransitionBatch>,
     state: LearnerState,
     dir: &Path,
+    metrics: Metrics,
     stop: &AtomicBool,
 ) -> Result<LearnerSummary, LearnerError> {
     let _name = model::os::ThreadName::set(UPDATE_THREAD_NAME);
@@ -341,7 +403,6 @@ fn update_loop(
     }
     let ckpt_dir = dir.join("checkpoints");
     let versions = VersionFile(dir.join(VERSION_FILE));
-    let mut metrics = MetricsFile::open(dir)?;
     let (obs_dim, act_dim) = (ddpg.config().obs_dim, ddpg.config().act_dim);
     let device = ddpg.device();
     let started = Instant::now();
@@ -399,17 +460,24 @@ fn update_loop(
                 p.actor_loss = m.actor_loss;
                 p.mean_q = m.mean_q;
             });
-            metrics.line(&serde_json::json!({
-                "kind": "update",
-                "step": step,
-                "wall_s": started.elapsed().as_secs_f64(),
-                "updates_per_s": rate,
-                "critic_loss": m.critic_loss,
-                "actor_loss": m.actor_loss,
-                "mean_q": m.mean_q,
-                "critic_grad_norm": m.critic_grad_norm,
-                "actor_grad_norm": m.actor_grad_norm,
-            }))?;
+            let (actor_lr, critic_lr) = ddpg.config().learning_rates(step);
+            metrics.line(
+                Some("learner"),
+                step,
+                &serde_json::json!({
+                    "kind": "update",
+                    "step": step,
+                    "wall_s": started.elapsed().as_secs_f64(),
+                    "updates_per_s": rate,
+                    "critic_loss": m.critic_loss,
+                    "actor_loss": m.actor_loss,
+                    "mean_q": m.mean_q,
+                    "critic_grad_norm": m.critic_grad_norm,
+                    "actor_grad_norm": m.actor_grad_norm,
+                    "actor_lr": actor_lr,
+                    "critic_lr": critic_lr,
+                }),
+            )?;
             tracing::debug!(
                 step,
                 rate,
@@ -442,13 +510,18 @@ fn update_loop(
         p.learner_step = step;
         p.finished = finished;
     });
-    metrics.line(&serde_json::json!({
-        "kind": "end",
-        "step": step,
-        "finished": finished,
-        "wall_s": elapsed,
-        "updates_per_s": done as f64 / elapsed.max(1e-9),
-    }))?;
+    // The run's average rate is not a point of the `learner/updates_per_s` curve.
+    metrics.line(
+        None,
+        step,
+        &serde_json::json!({
+            "kind": "end",
+            "step": step,
+            "finished": finished,
+            "wall_s": elapsed,
+            "updates_per_s": done as f64 / elapsed.max(1e-9),
+        }),
+    )?;
     Ok(LearnerSummary {
         learner_step: step,
         weights_version: state.hub.version(),

@@ -11,7 +11,10 @@
 //! - [`learner`]: the learner service (weight broadcast, status, evaluation reports);
 //!   `learner::v1` is the generated code; [`learner::Weights`], [`learner::LearnerStatus`] and
 //!   [`learner::EvaluationReport`] are its domain types, with the conversions.
+//! - [`tensorboard`]: TensorBoard's event-file records (`proto/tensorboard/event.proto`, its own
+//!   field numbers) and their framing; the `tensorboard` crate writes and reads the files.
 
 pub mod learner;
 pub mod replay;
 pub mod replay_info;
+pub mod tensorboard;

@@ -210,6 +210,7 @@ pub fn up(opts: UpOptions, observer: Option<Observer>) -> anyhow::Result<Ended> 
             cfg.actors,
             log_dir.display()
         );
+        eprintln!("{}", tensorboard::watch_hint(&run_dir));
         let signal = deploy::termination_signal().context("installing signal handlers")?;
         let observed_stop = stop.is_some();
         let shutdown = async move {

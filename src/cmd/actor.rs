@@ -65,6 +65,12 @@ pub struct ActorArgs {
     /// kept everything in it.
     #[arg(long, value_name = "FILE")]
     pub acks_out: Option<PathBuf>,
+    /// Record the actor's metrics in this run folder every 10 s: a line in
+    /// actors/actor-<id>.metrics.jsonl (env steps/s, training success since the last line,
+    /// relabeled and skipped episodes, outcomes) and the same numbers as TensorBoard scalars in
+    /// tb/actor-<id>/, keyed by env steps. `hwr cluster up` gives each actor its run folder.
+    #[arg(long, value_name = "DIR")]
+    pub run_dir: Option<PathBuf>,
     /// After SIGTERM/Ctrl-C, how long the actor may spend flushing unacknowledged batches (the
     /// replay server's rate limiter may hold them when the learner has stopped sampling) before
     /// it exits anyway; what was not acknowledged by then is not stored.
@@ -129,6 +135,7 @@ pub fn run_actor(args: ActorArgs) -> anyhow::Result<()> {
                 replay: ReplayClient::new(replay),
                 learner: LearnerClient::new(learner),
                 progress: Some(progress),
+                run_dir: args.run_dir.clone(),
             },
             transport::triggered(stop.clone()),
         );

@@ -108,7 +108,11 @@ pub fn run_learner(args: LearnerArgs) -> anyhow::Result<()> {
             cfg.ddpg.clone(),
             replay,
             state.clone(),
-            learner::train::RunOptions { dir: dir.clone(), resume: args.resume },
+            learner::train::RunOptions {
+                dir: dir.clone(),
+                resume: args.resume,
+                events: Some(tensorboard::role_dir(&run_dir, "learner")),
+            },
             transport::triggered(stop.clone()),
         )
         .await;

@@ -12,7 +12,9 @@ use hwr::system::{TrainOptions, train};
 They speak gRPC over in-memory connections. The run ends when the evaluator has evaluated the \
 learner's final weights on the test buffers; then the evaluation table is printed and \
 runs/<name>/summary.json is written (with config.toml, learner/metrics.jsonl, \
-learner/checkpoints/ and evaluations.jsonl beside it)."
+learner/checkpoints/, actors/actor-<i>.metrics.jsonl and evaluations.jsonl beside it). Every \
+number of those files is also a TensorBoard scalar under runs/<name>/tb/ (one folder per role: \
+learner, evaluator, actor-<i>); the command to watch them is printed at start."
 )]
 pub struct TrainArgs {
     /// The experiment's TOML file (see configs/).
@@ -43,6 +45,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     cfg.validate()
         .map_err(|m| anyhow::anyhow!("{}: {m}", args.config.display()))?;
     let encoder = cfg.load_encoder()?;
+    eprintln!("{}", tensorboard::watch_hint(&cfg.run_dir()));
     let rt = hwr::runtime()?;
     let summary = rt.block_on(train(
         &cfg,
