@@ -86,8 +86,12 @@ where
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("drawing: {e}");
     let lo = -1.5;
     let hi = SIZE as f64 + 0.5;
+    // 18 px, or smaller where the title would not fit the width (a glyph is about 0.55 em).
+    let width = f64::from(area.dim_in_pixel().0);
+    let chars = panel.title.chars().count().max(1) as f64;
+    let font_px = (width * 0.95 / (0.55 * chars)).clamp(8.0, 18.0);
     let chart = ChartBuilder::on(area)
-        .caption(&panel.title, (FONT, 18))
+        .caption(&panel.title, (FONT, font_px))
         .margin(8)
         .build_cartesian_2d(lo..hi, hi..lo)
         .map_err(err)?;

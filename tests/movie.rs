@@ -79,6 +79,26 @@ fn a_movie_has_a_frame_per_position_of_every_episode() {
     assert_eq!(frames, want, "one frame per position");
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains(&format!("{want} frames")), "{stdout}");
+
+    // --width scales the frames, the height following.
+    let small = dir.path().join("small.gif");
+    let out = hwr()
+        .args(["movie", "--policy"])
+        .arg(&p)
+        .args(common)
+        .args(["--count", "1", "--width", "260", "--out"])
+        .arg(&small)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let dec = gif::DecodeOptions::new()
+        .read_info(std::fs::File::open(&small).unwrap())
+        .unwrap();
+    assert_eq!((dec.width(), dec.height()), (260, 280));
 }
 
 #[test]
@@ -89,6 +109,7 @@ fn bad_movie_requests_are_refused_and_write_nothing() {
     for (extra, msg) in [
         (vec!["--count", "0"], "--count must be 1 to 100"),
         (vec!["--frame-ms", "5"], "--frame-ms"),
+        (vec!["--width", "100"], "--width must be 200 to 1600"),
     ] {
         let out = hwr()
             .args(["movie", "--policy"])

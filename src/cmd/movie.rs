@@ -41,6 +41,10 @@ pub struct MovieArgs {
     /// Milliseconds between frames.
     #[arg(long, default_value_t = 150)]
     pub frame_ms: u32,
+    /// Frame width in pixels, 200 to 1600 (the height follows: 13 to 14). A GIF keeps every frame
+    /// whole, so its size grows with the area: about 7.5 KB a frame at 520.
+    #[arg(long, default_value_t = 520)]
+    pub width: u32,
     /// Output GIF.
     #[arg(long)]
     pub out: PathBuf,
@@ -52,6 +56,9 @@ pub fn run(args: MovieArgs) -> anyhow::Result<()> {
     }
     if args.frame_ms < 10 {
         bail!("--frame-ms must be at least 10 (GIF delays are in hundredths of a second)");
+    }
+    if !(200..=1600).contains(&args.width) {
+        bail!("--width must be 200 to 1600 pixels, got {}", args.width);
     }
     crate::cmd::world::check_out_path(&args.out)?;
     let req = offline::Request {
@@ -79,7 +86,8 @@ pub fn run(args: MovieArgs) -> anyhow::Result<()> {
             crate::render::movie_frames(&e.episode, &format!("{} {i}", args.level), &verdict)
         })
         .collect();
-    let n = crate::render::render_gif(&args.out, &frames, (520, 560), args.frame_ms)?;
+    let size = (args.width, args.width * 14 / 13);
+    let n = crate::render::render_gif(&args.out, &frames, size, args.frame_ms)?;
     println!(
         "{} episodes ({} goals), {n} frames written to {}",
         o.episodes.len(),
