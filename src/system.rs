@@ -13,7 +13,7 @@
 //! ```
 
 use std::io::IsTerminal;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use actor::{Evaluation, SharedEncoder, runtime::ActorProgress};
@@ -22,7 +22,8 @@ use learner_client::{EvaluationReport, LearnerClient};
 use replay_client::ReplayClient;
 use replay_server::ReplayServer;
 use tokio::sync::{mpsc, watch};
-use transport::{ClientSecurity, ConnectOptions, Listen, ServerSecurity, Target};
+use tokio::task::JoinHandle;
+use transport::{AuthChannel, ClientSecurity, ConnectOptions, Listen, ServerSecurity, Target};
 
 use crate::config::ExperimentConfig;
 use crate::files::io;
@@ -84,122 +85,218 @@ impl std::fmt::Debug for SystemHandles {
 }
 
 /// Runs the experiment in this process until the final evaluation; see the module header.
+///
+/// In stages: the run folder; the two servers; the learner, the actors and the evaluator as
+/// tasks; waiting for the end; stopping in order; the summary.
 pub async fn train(
     cfg: &ExperimentConfig,
     encoder: SharedEncoder,
     opts: TrainOptions,
 ) -> Result<RunSummary, SystemError> {
     let started = Instant::now();
+    let run_dir = prepare_run_dir(cfg)?;
+    let servers = Servers::start(cfg, &opts).await?;
+    let learner = spawn_learner(cfg, &servers, &run_dir, opts.resume).await?;
+    let mut actors = spawn_actors(cfg, &servers, &encoder, &run_dir).await?;
+    let evaluator = spawn_evaluator(cfg, &servers, &encoder, &run_dir);
+    let progress = tokio::spawn(progress_loop(
+        opts.progress && std::io::stdout().is_terminal(),
+        servers.state.clone(),
+        std::mem::take(&mut actors.progress),
+        cfg.learner.total_updates,
+    ));
+    let ending = wait_for_end(learner, evaluator, &mut actors, &run_dir, opts.stop.clone()).await?;
+    let stopped = stop_in_order(ending, actors, servers, progress).await;
+    let evaluation = stopped.outcome?;
+    let learner = stopped
+        .learner
+        .ok_or(SystemError::Task("learner", "no summary".into()))?;
+    let summary = RunSummary {
+        final_evaluation: FinalEvaluation::new(&cfg.name, evaluation, stopped.eval_s),
+        totals: RunTotals::new(
+            run_dir.clone(),
+            started.elapsed().as_secs_f64(),
+            Some(learner),
+            stopped.actors,
+            &stopped.tables,
+        ),
+        cluster: None,
+    };
+    crate::files::write_json(&run_dir.join(SUMMARY_FILE), &summary)?;
+    Ok(summary)
+}
+
+/// The run folder, with the configuration used.
+fn prepare_run_dir(cfg: &ExperimentConfig) -> Result<PathBuf, SystemError> {
     let run_dir = cfg.run_dir();
     std::fs::create_dir_all(&run_dir).map_err(io("create", &run_dir))?;
     let cfg_path = run_dir.join("config.toml");
     crate::files::write_bytes(&cfg_path, cfg.to_toml().as_bytes())?;
+    eprintln!("{}", tensorboard::watch_hint(&run_dir));
+    Ok(run_dir)
+}
 
-    // Servers, each on its own in-memory listener.
-    let (servers_tx, servers_rx) = watch::channel(false);
-    let replay = std::sync::Arc::new(ReplayServer::new(cfg.replay.clone()).await?);
-    let (replay_listener, replay_connector) = transport::in_memory();
-    // The replay server serves as `hwr replay-server` does; when `servers_tx` fires it turns
-    // NOT_SERVING, ends its streams, drains and writes its final checkpoint.
-    let replay_task = {
-        let (replay, stop) = (replay.clone(), servers_rx.clone());
-        tokio::spawn(async move {
-            replay
-                .serve(
-                    Listen::InMemory(replay_listener),
-                    &ServerSecurity::insecure(),
-                    transport::triggered(stop),
-                )
-                .await
-        })
-    };
-    let state = LearnerState::new().with_levels(cfg.eval.levels.iter().map(|l| l.name()));
-    if let Some(h) = &opts.handles {
-        let _ = h.set(SystemHandles {
-            learner: state.clone(),
-            replay: replay.clone(),
-        });
+/// A task and the signal that stops it.
+struct Stoppable<T> {
+    stop: watch::Sender<bool>,
+    task: JoinHandle<T>,
+}
+
+/// Spawns `f(stopped)`, where `stopped` resolves once [`Stoppable::stop`] is sent true.
+fn stoppable<T: Send + 'static, F>(f: impl FnOnce(watch::Receiver<bool>) -> F) -> Stoppable<T>
+where
+    F: std::future::Future<Output = T> + Send + 'static,
+{
+    let (stop, rx) = watch::channel(false);
+    Stoppable {
+        stop,
+        task: tokio::spawn(f(rx)),
     }
-    let (learner_listener, learner_connector) = transport::in_memory();
-    // The learner serves as `hwr learner` does: NOT_SERVING until its replay client is up.
-    let endpoint = std::sync::Arc::new(learner::LearnerEndpoint::new(state.clone()).await);
-    let learner_server_task = {
-        let (endpoint, stop) = (endpoint.clone(), servers_rx.clone());
-        tokio::spawn(async move {
-            endpoint
-                .serve(
-                    Listen::InMemory(learner_listener),
-                    &ServerSecurity::insecure(),
-                    transport::triggered(stop),
-                )
-                .await
-        })
-    };
-    let insecure = ClientSecurity::insecure();
-    let replay_channel = |c: transport::InMemoryConnector| {
-        let insecure = insecure.clone();
-        async move {
-            transport::connect(Target::InMemory(c), &insecure, ConnectOptions::default()).await
-        }
-    };
-    let learner_channel = replay_channel(learner_connector.clone()).await?;
+}
 
-    // The learner.
-    let (learner_stop_tx, learner_stop_rx) = watch::channel(false);
-    let mut learner_task = {
-        let replay_client = ReplayClient::new(replay_channel(replay_connector.clone()).await?);
-        endpoint.ready().await;
-        let opts = learner::train::RunOptions {
-            dir: run_dir.join("learner"),
-            resume: opts.resume,
-            events: Some(tensorboard::role_dir(&run_dir, "learner")),
+/// The replay server and the learner's endpoint, each serving on its own in-memory listener as
+/// `hwr replay-server` and `hwr learner` do.
+struct Servers {
+    stop: watch::Sender<bool>,
+    replay: std::sync::Arc<ReplayServer>,
+    replay_task:
+        JoinHandle<Result<Option<replay_server::checkpoint::Written>, replay_server::ServerError>>,
+    replay_connector: transport::InMemoryConnector,
+    state: LearnerState,
+    endpoint: std::sync::Arc<learner::LearnerEndpoint>,
+    learner_task: JoinHandle<Result<(), transport::ServeError>>,
+    learner_channel: AuthChannel,
+}
+
+impl Servers {
+    async fn start(cfg: &ExperimentConfig, opts: &TrainOptions) -> Result<Self, SystemError> {
+        let (stop, stopped) = watch::channel(false);
+        let replay = std::sync::Arc::new(ReplayServer::new(cfg.replay.clone()).await?);
+        let (replay_listener, replay_connector) = transport::in_memory();
+        // When `stop` fires the replay server turns NOT_SERVING, ends its streams, drains and
+        // writes its final checkpoint.
+        let replay_task = {
+            let (replay, stop) = (replay.clone(), stopped.clone());
+            tokio::spawn(async move {
+                replay
+                    .serve(
+                        Listen::InMemory(replay_listener),
+                        &ServerSecurity::insecure(),
+                        transport::triggered(stop),
+                    )
+                    .await
+            })
         };
-        let (lcfg, dcfg, state) = (cfg.learner.clone(), cfg.ddpg.clone(), state.clone());
-        tokio::spawn(learner::run(
-            lcfg,
-            dcfg,
-            replay_client,
+        let state = LearnerState::new().with_levels(cfg.eval.levels.iter().map(|l| l.name()));
+        if let Some(h) = &opts.handles {
+            let _ = h.set(SystemHandles {
+                learner: state.clone(),
+                replay: replay.clone(),
+            });
+        }
+        let (learner_listener, learner_connector) = transport::in_memory();
+        // NOT_SERVING until the learner's replay client is up.
+        let endpoint = std::sync::Arc::new(learner::LearnerEndpoint::new(state.clone()).await);
+        let learner_task = {
+            let (endpoint, stop) = (endpoint.clone(), stopped);
+            tokio::spawn(async move {
+                endpoint
+                    .serve(
+                        Listen::InMemory(learner_listener),
+                        &ServerSecurity::insecure(),
+                        transport::triggered(stop),
+                    )
+                    .await
+            })
+        };
+        let learner_channel = channel(learner_connector).await?;
+        Ok(Servers {
+            stop,
+            replay,
+            replay_task,
+            replay_connector,
             state,
-            opts,
-            transport::triggered(learner_stop_rx),
-        ))
-    };
+            endpoint,
+            learner_task,
+            learner_channel,
+        })
+    }
 
-    // Actors. A failing actor fails the run (in one process there is nothing to restart).
-    let (actors_tx, actors_rx) = watch::channel(false);
-    let (fail_tx, mut fail_rx) = mpsc::channel::<SystemError>(cfg.actors);
-    let mut actor_tasks = Vec::new();
-    let mut actor_progress = Vec::new();
+    async fn replay_client(&self) -> Result<ReplayClient, SystemError> {
+        Ok(ReplayClient::new(
+            channel(self.replay_connector.clone()).await?,
+        ))
+    }
+
+    fn learner_client(&self) -> LearnerClient {
+        LearnerClient::new(self.learner_channel.clone())
+    }
+}
+
+async fn channel(c: transport::InMemoryConnector) -> Result<AuthChannel, SystemError> {
+    Ok(transport::connect(
+        Target::InMemory(c),
+        &ClientSecurity::insecure(),
+        ConnectOptions::default(),
+    )
+    .await?)
+}
+
+async fn spawn_learner(
+    cfg: &ExperimentConfig,
+    servers: &Servers,
+    run_dir: &Path,
+    resume: bool,
+) -> Result<Stoppable<Result<LearnerSummary, learner::LearnerError>>, SystemError> {
+    let replay = servers.replay_client().await?;
+    servers.endpoint.ready().await;
+    let opts = learner::train::RunOptions {
+        dir: run_dir.join("learner"),
+        resume,
+        events: Some(tensorboard::role_dir(run_dir, "learner")),
+    };
+    let (lcfg, dcfg, state) = (cfg.learner.clone(), cfg.ddpg.clone(), servers.state.clone());
+    Ok(stoppable(move |stop| {
+        learner::run(lcfg, dcfg, replay, state, opts, transport::triggered(stop))
+    }))
+}
+
+/// The actors' tasks, their live counters (for the progress line) and their failures: a failing
+/// actor fails the run (in one process there is nothing to restart).
+struct Actors {
+    stop: watch::Sender<bool>,
+    tasks: Vec<JoinHandle<Result<actor::ActorSummary, actor::ActorError>>>,
+    progress: Vec<watch::Receiver<ActorProgress>>,
+    failures: mpsc::Receiver<SystemError>,
+}
+
+async fn spawn_actors(
+    cfg: &ExperimentConfig,
+    servers: &Servers,
+    encoder: &SharedEncoder,
+    run_dir: &Path,
+) -> Result<Actors, SystemError> {
+    let (stop, stopped) = watch::channel(false);
+    let (fail_tx, failures) = mpsc::channel::<SystemError>(cfg.actors.max(1));
+    let mut tasks = Vec::new();
+    let mut progress = Vec::new();
     for i in 0..cfg.actors as u64 {
-        let replay_client = ReplayClient::new(replay_channel(replay_connector.clone()).await?);
-        let learner_client = LearnerClient::new(learner_channel.clone());
         let (ptx, prx) = watch::channel(ActorProgress::default());
-        actor_progress.push(prx);
-        let (acfg, world, enc, stop, fail) = (
-            cfg.actor.clone(),
-            cfg.world.clone(),
-            encoder.clone(),
-            actors_rx.clone(),
-            fail_tx.clone(),
-        );
-        let seed = cfg.seed.wrapping_add(i);
-        let actor_run_dir = run_dir.clone();
-        actor_tasks.push(tokio::spawn(async move {
-            let r = actor::run_actor(
-                actor::ActorRun {
-                    cfg: acfg,
-                    world,
-                    id: i,
-                    seed,
-                    cae: enc,
-                    replay: replay_client,
-                    learner: learner_client,
-                    progress: Some(ptx),
-                    run_dir: Some(actor_run_dir),
-                },
-                transport::triggered(stop),
-            )
-            .await;
+        progress.push(prx);
+        let run = actor::ActorRun {
+            cfg: cfg.actor.clone(),
+            world: cfg.world.clone(),
+            id: i,
+            seed: cfg.seed.wrapping_add(i),
+            cae: encoder.clone(),
+            replay: servers.replay_client().await?,
+            learner: servers.learner_client(),
+            progress: Some(ptx),
+            run_dir: Some(run_dir.to_path_buf()),
+        };
+        let (stop, fail) = (stopped.clone(), fail_tx.clone());
+        tasks.push(tokio::spawn(async move {
+            let r = actor::run_actor(run, transport::triggered(stop)).await;
             if let Err(e) = &r {
                 let _ = fail
                     .send(SystemError::Actor {
@@ -211,38 +308,61 @@ pub async fn train(
             r
         }));
     }
-    drop(fail_tx);
+    Ok(Actors {
+        stop,
+        tasks,
+        progress,
+        failures,
+    })
+}
 
-    // The evaluator.
-    let (eval_stop_tx, eval_stop_rx) = watch::channel(false);
-    let eval_started = Instant::now();
-    let mut eval_task = {
-        let (ecfg, world, enc, dir) = (
-            cfg.eval.clone(),
-            cfg.world.clone(),
-            encoder.clone(),
-            run_dir.clone(),
-        );
-        let client = LearnerClient::new(learner_channel.clone());
-        tokio::spawn(actor::run_evaluator(
-            ecfg,
-            world,
-            enc,
-            client,
-            dir,
-            transport::triggered(eval_stop_rx),
-        ))
-    };
+/// The evaluator, and when it started (the final evaluation's time counts from there).
+fn spawn_evaluator(
+    cfg: &ExperimentConfig,
+    servers: &Servers,
+    encoder: &SharedEncoder,
+    run_dir: &Path,
+) -> (
+    Stoppable<Result<Option<Evaluation>, actor::ActorError>>,
+    Instant,
+) {
+    let (ecfg, world, enc, dir) = (
+        cfg.eval.clone(),
+        cfg.world.clone(),
+        encoder.clone(),
+        run_dir.to_path_buf(),
+    );
+    let client = servers.learner_client();
+    let started = Instant::now();
+    let task = stoppable(move |stop| {
+        actor::run_evaluator(ecfg, world, enc, client, dir, transport::triggered(stop))
+    });
+    (task, started)
+}
 
-    let progress_task = tokio::spawn(progress_loop(
-        opts.progress && std::io::stdout().is_terminal(),
-        state.clone(),
-        actor_progress,
-        cfg.learner.total_updates,
-    ));
+/// How the run's wait ended, with the tasks still to stop.
+struct Ending {
+    outcome: Result<Evaluation, SystemError>,
+    learner: Stoppable<Result<LearnerSummary, learner::LearnerError>>,
+    learner_summary: Option<LearnerSummary>,
+    evaluator_stop: watch::Sender<bool>,
+    eval_s: f64,
+}
 
-    // Wait for the final evaluation, a failure, Ctrl-C or the caller's stop.
-    let mut caller_stop = opts.stop.clone();
+/// Waits for the final evaluation, a failure, Ctrl-C or the caller's stop. The learner finishing
+/// its updates is not the end: the evaluator still evaluates its final weights.
+async fn wait_for_end(
+    mut learner: Stoppable<Result<LearnerSummary, learner::LearnerError>>,
+    evaluator: (
+        Stoppable<Result<Option<Evaluation>, actor::ActorError>>,
+        Instant,
+    ),
+    actors: &mut Actors,
+    run_dir: &Path,
+    caller_stop: Option<watch::Receiver<bool>>,
+) -> Result<Ending, SystemError> {
+    let (mut evaluator, eval_started) = evaluator;
+    let mut caller_stop = caller_stop;
     let stopped_by_caller = async move {
         match &mut caller_stop {
             Some(rx) => {
@@ -255,11 +375,11 @@ pub async fn train(
     let mut learner_summary: Option<LearnerSummary> = None;
     let mut interrupted = std::pin::pin!(
         transport::termination_signal()
-            .map_err(io("listening for SIGINT and SIGTERM in", &run_dir))?
+            .map_err(io("listening for SIGINT and SIGTERM in", run_dir))?
     );
     let outcome: Result<Evaluation, SystemError> = loop {
         tokio::select! {
-            r = &mut learner_task, if learner_summary.is_none() => match r {
+            r = &mut learner.task, if learner_summary.is_none() => match r {
                 Ok(Ok(s)) => {
                     tracing::info!(step = s.learner_step, updates_per_s = s.updates_per_s, "learner finished its updates");
                     learner_summary = Some(s);
@@ -267,66 +387,84 @@ pub async fn train(
                 Ok(Err(e)) => break Err(e.into()),
                 Err(e) => break Err(SystemError::Task("learner", e.to_string())),
             },
-            r = &mut eval_task => match r {
+            r = &mut evaluator.task => match r {
                 Ok(Ok(Some(e))) => break Ok(e),
                 Ok(Ok(None)) => break Err(SystemError::NoFinalEvaluation),
                 Ok(Err(e)) => break Err(SystemError::Evaluator(e)),
                 Err(e) => break Err(SystemError::Task("evaluator", e.to_string())),
             },
-            Some(e) = fail_rx.recv() => break Err(e),
+            Some(e) = actors.failures.recv() => break Err(e),
             _ = &mut interrupted => break Err(SystemError::Interrupted(run_dir.join("learner").join("checkpoints"))),
             _ = &mut stopped_by_caller => break Err(SystemError::Stopped),
         }
     };
+    Ok(Ending {
+        outcome,
+        learner,
+        learner_summary,
+        evaluator_stop: evaluator.stop,
+        eval_s: eval_started.elapsed().as_secs_f64(),
+    })
+}
 
-    // Stop in order: evaluator and actors, then the learner (final checkpoint), then servers.
-    let _ = eval_stop_tx.send(true);
-    let _ = actors_tx.send(true);
-    let mut actors = Vec::new();
-    for t in actor_tasks {
+/// What stopping left: the outcome, every summary, the replay tables' last counts.
+struct Stopped {
+    outcome: Result<Evaluation, SystemError>,
+    learner: Option<LearnerSummary>,
+    actors: Vec<actor::ActorSummary>,
+    tables: Vec<proto::replay::TableInfo>,
+    eval_s: f64,
+}
+
+/// Stops in order: evaluator and actors, then the learner (its final checkpoint), then the
+/// servers (the replay server's final checkpoint).
+async fn stop_in_order(
+    ending: Ending,
+    actors: Actors,
+    servers: Servers,
+    progress: JoinHandle<()>,
+) -> Stopped {
+    let Ending {
+        outcome,
+        learner,
+        mut learner_summary,
+        evaluator_stop,
+        eval_s,
+    } = ending;
+    let _ = evaluator_stop.send(true);
+    let _ = actors.stop.send(true);
+    let mut summaries = Vec::new();
+    for t in actors.tasks {
         match t.await {
-            Ok(Ok(s)) => actors.push(s),
+            Ok(Ok(s)) => summaries.push(s),
             Ok(Err(e)) => tracing::warn!(error = %e, "actor ended with an error"),
             Err(e) => tracing::warn!(error = %e, "actor task failed"),
         }
     }
-    let _ = learner_stop_tx.send(true);
+    let _ = learner.stop.send(true);
     if learner_summary.is_none() {
-        match learner_task.await {
+        match learner.task.await {
             Ok(Ok(s)) => learner_summary = Some(s),
             Ok(Err(e)) => tracing::warn!(error = %e, "learner ended with an error"),
             Err(e) => tracing::warn!(error = %e, "learner task failed"),
         }
     }
-    progress_task.abort();
-    let tables = replay.info();
-    let _ = servers_tx.send(true);
-    match replay_task.await {
+    progress.abort();
+    let tables = servers.replay.info();
+    let _ = servers.stop.send(true);
+    match servers.replay_task.await {
         Ok(Ok(_)) => {}
         Ok(Err(e)) => tracing::warn!(error = %e, "replay server shutdown"),
         Err(e) => tracing::warn!(error = %e, "replay server task failed"),
     }
-    let _ = learner_server_task.await;
-
-    let evaluation = outcome?;
-    let learner = learner_summary.ok_or(SystemError::Task("learner", "no summary".into()))?;
-    let summary = RunSummary {
-        final_evaluation: FinalEvaluation::new(
-            &cfg.name,
-            evaluation,
-            eval_started.elapsed().as_secs_f64(),
-        ),
-        totals: RunTotals::new(
-            run_dir.clone(),
-            started.elapsed().as_secs_f64(),
-            Some(learner),
-            actors,
-            &tables,
-        ),
-        cluster: None,
-    };
-    crate::files::write_json(&run_dir.join(SUMMARY_FILE), &summary)?;
-    Ok(summary)
+    let _ = servers.learner_task.await;
+    Stopped {
+        outcome,
+        learner: learner_summary,
+        actors: summaries,
+        tables,
+        eval_s,
+    }
 }
 
 /// One line of progress: learner step, rates, latest success per evaluated level.

@@ -45,7 +45,6 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     cfg.validate()
         .map_err(|m| anyhow::anyhow!("{}: {m}", args.config.display()))?;
     let encoder = cfg.load_encoder()?;
-    eprintln!("{}", tensorboard::watch_hint(&cfg.run_dir()));
     let rt = hwr::runtime()?;
     let summary = rt.block_on(train(
         &cfg,
