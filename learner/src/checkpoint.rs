@@ -24,7 +24,7 @@ pub enum CheckpointError {
     #[error("{}: no such folder", .0.display())]
     NoSuchFolder(PathBuf),
     #[error(
-        "{}: no complete learner checkpoint there (a step-*/ folder with DONE, or checkpoints/ holding some)",
+        "{}: no complete learner checkpoint there (a step-*/ folder with DONE, or checkpoints/ or learner/checkpoints/ holding some)",
         .0.display()
     )]
     NoneThere(PathBuf),
@@ -105,12 +105,17 @@ pub fn latest(dir: &Path) -> Result<Option<PathBuf>, CheckpointError> {
 }
 
 /// The checkpoint a user pointed at: a complete checkpoint folder itself, else the newest complete
-/// one in `p/checkpoints/` (a learner's state folder), else in `p` (a checkpoints folder).
+/// one in `p/checkpoints/` (a learner's state folder), else in `p` (a checkpoints folder), else in
+/// `p/learner/checkpoints/` (a run folder).
 pub fn resolve(p: &Path) -> Result<PathBuf, CheckpointError> {
     if folder::is_complete(p) {
         return Ok(p.to_path_buf());
     }
-    for dir in [p.join("checkpoints"), p.to_path_buf()] {
+    for dir in [
+        p.join("checkpoints"),
+        p.to_path_buf(),
+        p.join("learner").join("checkpoints"),
+    ] {
         if let Some(c) = latest(&dir)? {
             return Ok(c);
         }
@@ -229,6 +234,25 @@ mod tests {
             "a learner state folder"
         );
         assert_eq!(resolve(&ckpts).unwrap(), newest, "a checkpoints folder");
+        let run = tempfile::tempdir().unwrap();
+        write(
+            &run.path().join("learner").join("checkpoints"),
+            &d,
+            &Meta {
+                learner_step: 3,
+                weights_version: 3,
+            },
+            3,
+        )
+        .unwrap();
+        assert_eq!(
+            resolve(run.path()).unwrap(),
+            run.path()
+                .join("learner")
+                .join("checkpoints")
+                .join(step_dir_name(3)),
+            "a run folder"
+        );
         let older = ckpts.join(step_dir_name(5));
         assert_eq!(resolve(&older).unwrap(), older, "a checkpoint itself");
         // A torn checkpoint is never chosen, even when it is newer.
