@@ -280,13 +280,13 @@ def test_eval_env_is_the_evaluators():
 def test_compute_reward_is_vectorised_and_relabels():
     env = PointRobotEnv("empty", 0)
     p = np.array([[10.0, 10.0], [10.0, 10.0], [20.0, 20.0], [3.0, 4.0]])
-    g = np.array([[10.5, 10.5], [11.0, 10.0], [25.0, 25.0], [3.0, 5.0 + 1e-9]])
+    g = np.array([[10.5, 10.5], [11.0, 10.0], [25.0, 25.0], [3.0, 5.0 + 1e-4]])
     ag, dg = np.stack([scale(x) for x in p]), np.stack([scale(x) for x in g])
     infos = np.array([{"collision": c} for c in [False, True, True, False]], dtype=object)
     r = env.compute_reward(ag, dg, infos)
     assert r.dtype == np.float32 and r.shape == (4,)
     # Reached beats a collision (the world checks the goal first); a collision not at the goal
-    # costs -7; the radius is 1 cell.
+    # costs -7; the radius is 1 cell (at float32's resolution of the scaled goals, ~1e-6 cells).
     np.testing.assert_array_equal(r, np.float32([8, 8, -7, -0.06]))
     # Leading axes and no infos.
     r2 = env.compute_reward(ag.reshape(2, 2, 2), dg.reshape(2, 2, 2), None)
