@@ -210,6 +210,7 @@ def main():
             self.next_ckpt = (model.num_timesteps // a.checkpoint_every + 1) * a.checkpoint_every
             self.next_log = (model.num_timesteps // a.log_every + 1) * a.log_every
             self.wins: list[bool] = []
+            self.pending = False
 
         def _on_step(self) -> bool:
             if self.n0 is None:
@@ -231,8 +232,16 @@ def main():
                 )
             if done and n >= self.next_ckpt:
                 self.next_ckpt += a.checkpoint_every
-                save()
+                self.pending = True
             return True
+
+        def _on_rollout_start(self) -> None:
+            # SB3 calls on_step before it stores the step's transition: saving there would cut
+            # the episode's last transition. Here (train_freq 1: before the next step) the
+            # episode is stored whole and the buffer ends at its end.
+            if self.pending:
+                self.pending = False
+                save()
 
     def save():
         progress["train_wall_s"] += time.time() - save.t
