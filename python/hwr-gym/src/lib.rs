@@ -174,7 +174,17 @@ type ResetOut<'py> = (
     Option<u64>,
 );
 
-type StepOut = (f64, f64, f64, bool, bool, Option<&'static str>, u32, f64, f64);
+type StepOut = (
+    f64,
+    f64,
+    f64,
+    bool,
+    bool,
+    Option<&'static str>,
+    u32,
+    f64,
+    f64,
+);
 
 fn outcome_name(o: Option<Outcome>) -> Option<&'static str> {
     o.map(Outcome::name)

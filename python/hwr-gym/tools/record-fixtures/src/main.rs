@@ -71,7 +71,9 @@ fn main() {
         let mut rng = stream(seed, 1);
         for _ in 0..20 {
             let (_, ws) = buffer.sample(&mut rng);
-            let mut env = Env::in_workspace(ws, &mut rng).unwrap().with_raw_steps(true);
+            let mut env = Env::in_workspace(ws, &mut rng)
+                .unwrap()
+                .with_raw_steps(true);
             let mut act = ChaCha8Rng::seed_from_u64(rng.random());
             let ep = run_episode(&mut env, |_| {
                 [act.random_range(-1.5..1.5), act.random_range(-1.5..1.5)]
