@@ -171,13 +171,13 @@ def test_latents_match_rust():
     env = PointRobotEnv("medium", 0)
     name = "medium buffer seed 0, workspace 0"
     entry = next(e for e in doc["entries"] if e["name"] == name)
-    for _ in range(200):
+    for _ in range(3000):
         obs, info = env.reset()
         if info["workspace_index"] == 0:
             assert np.abs(obs["observation"] - np.float32(entry["latent"])).max() < 1e-5
             break
     else:
-        pytest.fail("workspace 0 not drawn in 200 episodes")
+        pytest.fail("workspace 0 not drawn in 3000 episodes")
 
 
 @pytest.mark.parametrize("name,level,seed", [("raw-steps-medium-seed3.jsonl", "medium", 3), ("raw-steps-train-seed4.jsonl", "train", 4)])
