@@ -360,3 +360,13 @@ def test_bad_input_raises_clear_errors():
     for _ in range(4):
         *_, term, _, inf = env.step([1, 0])
     assert term and inf["is_success"]
+
+
+def test_grid_observation_is_the_episodes_grid():
+    env = PointRobotEnv("hard", 3, workspace="grid")
+    for ep in lines("episodes-hard-random-seed3.jsonl")[:5]:
+        obs, info = env.reset()
+        assert obs["observation"].dtype == np.float32 and obs["observation"].shape == (32, 32)
+        np.testing.assert_array_equal(obs["observation"], grid_of(ep))
+        obs = replay(env, ep, obs=obs, info=info)
+        np.testing.assert_array_equal(obs["observation"], grid_of(ep))
