@@ -35,8 +35,9 @@ Where SB3 and our system differ (what this comparison does NOT hold equal):
   the same episode's later achieved goals; the stored transitions are the real ones only, so its
   200k replay holds 200k real steps. Our `her-future` is our implementation of the same idea at
   insertion time: 4 relabeled copies per transition stored beside the real one (goal from the
-  positions after it, its own next one included), so our 200k replay holds ~40k real steps and
-  their copies. Both relabel only the goal, in the workspace as flown (the latent unchanged).
+  positions after it, its own next one included; draws the state already reaches are dropped,
+  so her-future seed 0 inserted 3.4 copies per real step), so our 200k replay holds ~45k real
+  steps and their copies. Both relabel only the goal, in the workspace as flown (the latent unchanged).
   Rewards of relabeled goals follow the world's rules in both (+8 reached, checked first; else
   -7 on the step that collided, from `info["collision"]`; else -0.06), but SB3 keeps the
   original episode's done flag: a relabeled goal reached mid-episode is not terminal, and a draw
