@@ -1,6 +1,9 @@
 """stable-baselines3's HerReplayBuffer on the environment, unchanged (skipped where SB3 is not
-installed: scripts/test-gym's venv has no SB3; run it in scripts/sb3-her's venv with
-`python -m pytest tests/test_sb3.py`)."""
+installed: scripts/test-gym's venv has no SB3). In scripts/sb3-her's venv:
+
+    ~/.cache/hwr/sb3-venv/bin/pip install pytest==9.2.0
+    cd python/hwr-gym/tests && ~/.cache/hwr/sb3-venv/bin/python -m pytest -q test_sb3.py
+"""
 
 import numpy as np
 import pytest
