@@ -54,7 +54,9 @@ Where SB3 and our system differ (what this comparison does NOT hold equal):
 - Observation: SB3 feeds [achieved_goal, desired_goal, latent] = our 20 numbers
   [position, goal, latent] (same values, float32), through its CombinedExtractor.
 - Resuming: a resumed run continues from the checkpoint's model, replay buffer, step counts and
-  episode stream position, but not bit for bit (random states are not all saved).
+  episode stream position, but not bit for bit (random states are not all saved);
+  `train_wall_s` sums the training time up to each checkpoint (the time a stopped session spent
+  after its last checkpoint is not counted, and its steps are done again).
 """
 
 from __future__ import annotations
