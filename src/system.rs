@@ -9,6 +9,8 @@
 //! runs/<name>/config.toml         the configuration used
 //! runs/<name>/learner/            metrics.jsonl, checkpoints/step-…/
 //! runs/<name>/evaluations.jsonl   one evaluation per line (the learning curve; the last is final)
+//! runs/<name>/actors/            actor-<i>.metrics.jsonl: each actor's own metrics
+//! runs/<name>/tb/<role>/          TensorBoard event files (learner, evaluator, actor-<i>)
 //! runs/<name>/summary.json        crate::summary::RunSummary (no cluster section)
 //! ```
 

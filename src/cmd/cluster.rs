@@ -35,6 +35,8 @@
 //! runs/<name>/learner/           metrics.jsonl, checkpoints/step-…/, learner.json
 //! runs/<name>/actors/actor-<i>.json   each actor's summary when it stopped
 //! runs/<name>/actors/actor-<i>.acks   each actor process's acknowledged counts, one line per advance
+//! runs/<name>/actors/actor-<i>.metrics.jsonl   each actor's env steps/s, training success, relabeling counts
+//! runs/<name>/tb/<role>/         TensorBoard event files (learner, evaluator, actor-<i>): every number above
 //! runs/<name>/replay/            the replay server's checkpoints and write-ahead log
 //! runs/<name>/evaluations.jsonl  the learning curve (the evaluator)
 //! runs/<name>/evaluation.txt     the final table (the evaluator)
@@ -84,6 +86,9 @@ The run ends when the evaluator has evaluated the learner's final weights; then 
 stopped (SIGTERM, a grace period, SIGKILL), the table is printed and runs/<name>/summary.json is
 written. Ctrl-C stops every process the same way. No process outlives the cluster: if it is
 killed, the kernel kills its children (PR_SET_PDEATHSIG).
+
+Every role's numbers are TensorBoard scalars in runs/<name>/tb/<role>/ as they are written (the
+command to watch them is printed at start): `tensorboard --logdir runs/` shows runs side by side.
 
 Exit status: 0 completed, 1 a role failed (or bad input), 130 stopped by Ctrl-C/SIGTERM.
 
