@@ -48,8 +48,10 @@ pub fn shipped_runs(campaign_dir: &Path) -> Result<Vec<PathBuf>, CampaignError> 
 }
 
 /// Re-evaluates the run in `dir` and rewrites its `summary.json` (atomically) with the new rows
-/// and `reevaluated = {note, previous}`. Nothing is written if any level fails.
-pub fn reevaluate_run(dir: &Path, note: &str) -> Result<Vec<Change>, CampaignError> {
+/// and `reevaluated = {note, previous}`. Nothing is written if any level fails. A run already
+/// re-evaluated with this very note is left alone (`None`): evaluating it again for the same
+/// reason would only replace the rows it was measured with before that reason.
+pub fn reevaluate_run(dir: &Path, note: &str) -> Result<Option<Vec<Change>>, CampaignError> {
     let other = |m: String| CampaignError::Other(format!("{}: {m}", dir.display()));
     let path = dir.join(SUMMARY);
     let text = std::fs::read_to_string(&path).map_err(|source| CampaignError::Read {
@@ -58,6 +60,9 @@ pub fn reevaluate_run(dir: &Path, note: &str) -> Result<Vec<Change>, CampaignErr
     })?;
     let mut summary: serde_json::Value =
         serde_json::from_str(&text).map_err(|e| other(format!("{SUMMARY}: {e}")))?;
+    if summary["reevaluated"]["note"].as_str() == Some(note) {
+        return Ok(None);
+    }
     let mut evaluation: actor::Evaluation =
         serde_json::from_value(summary["evaluation"].clone())
             .map_err(|e| other(format!("{SUMMARY}: evaluation: {e}")))?;
@@ -99,5 +104,5 @@ pub fn reevaluate_run(dir: &Path, note: &str) -> Result<Vec<Change>, CampaignErr
     })
     .map_err(|e| other(format!("encoding: {e}")))?;
     crate::files::write_json(&path, &summary).map_err(|e| other(e.to_string()))?;
-    Ok(changes)
+    Ok(Some(changes))
 }

@@ -11,6 +11,8 @@ evaluation, with its own config.toml (so the same test seed), and rewrites its s
 the new rows replace the old, which are kept under `reevaluated.previous` with --note.
 `hwr campaign report` then says which rows were re-evaluated, and why. The learning curves
 (evaluations.jsonl) are left as measured. Nothing is written for a run whose evaluation fails.
+A run already re-evaluated with the same --note is left as it is, so the command can be run
+again as a campaign's runs finish one by one.
 
 Run it from the checkout's root (the configs' paths are relative to it). Example:
   hwr campaign reevaluate results/report --note \"the world became the authors' (issue 30), commit $(git rev-parse --short HEAD)\"")]
@@ -35,7 +37,14 @@ pub fn run(args: ReevaluateArgs) -> anyhow::Result<()> {
         );
     }
     for dir in runs {
-        for c in hwr::campaign::reevaluate::reevaluate_run(&dir, &args.note)? {
+        let Some(changes) = hwr::campaign::reevaluate::reevaluate_run(&dir, &args.note)? else {
+            println!(
+                "{:<32} already re-evaluated with this note; left as it is",
+                dir.display()
+            );
+            continue;
+        };
+        for c in changes {
             println!(
                 "{:<32} {:<7} {:5.1} -> {:5.1}  ({:+.1})",
                 c.run,
