@@ -154,7 +154,7 @@ pub struct ActorConfig {
     pub relabel_probability: f64,
     /// Synthetic detour episodes this actor inserts as hindsight at its start (a few per batch
     /// until done): smooth bent paths in the empty workspace with a passage and an obstacle
-    /// that blocks the straight line (`env::relabel::detour::synthetic`). Counted as hindsight,
+    /// that blocks the straight line (`env::relabel::prefill::synthetic`). Counted as hindsight,
     /// never as real steps, so the rate limiter is unchanged. Each actor process inserts its
     /// own, again after a restart. 0 (the default) = none.
     pub prefill: usize,

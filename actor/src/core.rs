@@ -279,7 +279,7 @@ impl ActorCore {
     }
 
     /// Up to [`PREFILL_PER_DRAIN`] of the synthetic detour episodes `actor.prefill` still owes
-    /// ([`env::relabel::detour::synthetic`], with this strategy's passage width), appended to
+    /// ([`env::relabel::prefill::synthetic`], with this strategy's passage width), appended to
     /// `out` as hindsight with their workspaces' latents (one batched encode).
     fn prefill(&mut self, out: &mut TransitionBatch) -> Result<(), ActorError> {
         let n = self.prefill_left.min(PREFILL_PER_DRAIN);
@@ -289,7 +289,7 @@ impl ActorCore {
         self.prefill_left -= n;
         let half = self.strategy.rp_clear_half;
         let made: Vec<Episode> = (0..n)
-            .filter_map(|_| env::relabel::detour::synthetic(half, &mut self.prefill_rng))
+            .filter_map(|_| env::relabel::prefill::synthetic(half, &mut self.prefill_rng))
             .collect();
         let grids: Vec<env::Grid> = made.iter().map(|e| e.grid).collect();
         let latents = self.latents.encode(&grids)?;

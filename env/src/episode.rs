@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::grid::{Grid, Rect, SIZE};
 use crate::level::Level;
-use crate::relabel::Strategy;
+use crate::relabel::strategy::Strategy;
 use crate::world::{Env, EnvError, Outcome, RADIUS, Step, reached, scale_position};
 
 /// One episode: where it ran, what the robot did, and how it ended. Serialises to one line of

@@ -44,7 +44,7 @@ use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 use crate::grid::{Grid, Rect, SIZE};
-use crate::world::{Env, EnvError, reached};
+use crate::world::rules::{EnvError, reached};
 
 /// Half-width of the free window a start or goal needs around its cell (7×7, clipped; see
 /// [`window_is_free`]).
@@ -501,7 +501,8 @@ impl WorkspaceBuffer {
     }
 }
 
-/// One test episode: the workspace it runs in, its start and its goal.
+/// One test episode: the workspace it runs in, its start and its goal (its env:
+/// [`TestEpisode::env`], beside [`crate::Env`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct TestEpisode {
     /// Index of its base workspace in the [`TestLevel`]'s buffer.
@@ -515,13 +516,6 @@ pub struct TestEpisode {
     pub rects: Vec<Rect>,
     pub start: [f64; 2],
     pub goal: [f64; 2],
-}
-
-impl TestEpisode {
-    /// The episode's environment, at its start.
-    pub fn env(&self) -> Result<Env, EnvError> {
-        Env::new(self.grid, self.level, self.seed, self.start, self.goal)
-    }
 }
 
 /// A level's test episodes as the report's evaluation drew them: a buffer of base workspaces
@@ -630,6 +624,7 @@ impl TestLevel {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::world::Env;
 
     #[test]
     fn names_parse_and_print_lowercase() {

@@ -2,8 +2,8 @@
 //! (`rp`), straight line (`sl`), and the zig-zag filter modifier (`ct+zigzag-filter`,
 //! `rp+zigzag-filter`): the report's. Ours, beyond it ([`detour`]): the blocking obstacle
 //! (`rp+block`), the bent trajectory (`bend`, `bend+block`) and synthetic detour episodes for
-//! pre-filling the replay ([`detour::synthetic`]); and standard goal-only HER (`her-future`,
-//! [`her_future`], per transition).
+//! pre-filling the replay ([`prefill::synthetic`]); and standard goal-only HER (`her-future`,
+//! [`her_future`], per transition). [`strategy`]: what a [`Strategy`] is and its names.
 //!
 //! [`relabel`] is a pure function of the episode, the strategy and an rng. It never changes the
 //! original, and it returns either the relabeled episode or why there is none ([`Skip`]). The
@@ -39,216 +39,35 @@
 //! ([`detour::block_straight_line`]); when the path runs close to that line, as a straight path
 //! does, there is no room for one, and the episode stays as `rp` made it.
 
-use std::f64::consts::FRAC_PI_2;
-use std::fmt;
-use std::str::FromStr;
-
 use rand::Rng;
-use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::episode::{Episode, Recorder, run_episode, straight_action};
 use crate::grid::{Grid, Rect, SIZE, nearest_cell};
 use crate::level::rect_side;
-use crate::world::{Env, Outcome, RADIUS, reached, step_of, unit_action};
+use crate::world::{Env, Outcome, RADIUS, reached, trace, unit_action};
 
 pub mod detour;
 mod her;
+pub mod prefill;
+pub mod strategy;
 pub use her::her_future;
+pub use strategy::{
+    DEFAULT_ZIGZAG_THRESHOLD, GOAL_BLOCK_HALF, GOAL_RETRIES, HER_K, Method, RP_CLEAR_HALF,
+    RP_CLEAR_HALF_MIN, Strategy, UnknownStrategy,
+};
 
 /// Steps cut after an obstacle collision: radius + 2.
 pub const CUT_STEPS: usize = 3;
-/// Default random retries for the new goal after the first candidate. The authors' code used
-/// 1000; on medium with a random policy 100 fit all but 1.7% of the episodes 1000 fit (70.5% vs
-/// 72.2% of failed episodes relabeled by `ct`) at about 4× the speed, since an episode that fits
-/// no goal pays for every retry. [`Strategy::with_goal_retries`] sets another bound.
-pub const GOAL_RETRIES: usize = 100;
 /// The first goal candidate's distance from the last position, in radii.
 pub const GOAL_DISTANCE: f64 = 0.99;
-/// Half-width of the free block the new goal needs (5×5).
-pub const GOAL_BLOCK_HALF: i32 = 2;
 /// A wall shift moves this many cells (uniform, inclusive).
 pub const WALL_SHIFT: std::ops::RangeInclusive<i32> = 1..=3;
-/// Random passage: rectangles dropped, their side mean and sd, the bounding-box margin, and the
-/// half-width of the block cleared around each path position (7×7).
+/// Random passage: rectangles dropped, their side mean and sd, and the bounding-box margin (the
+/// half-width of the block cleared around each path position is [`RP_CLEAR_HALF`], 7×7).
 pub const RP_RECTS: usize = 5;
 pub const RP_SIDE_MEAN: f64 = 8.0;
 pub const RP_SIDE_SD: f64 = 2.0;
 pub const RP_MARGIN: f64 = 4.0;
-pub const RP_CLEAR_HALF: i32 = 3;
-/// The narrowest block that keeps every path position collision-free: the cells within the
-/// collision distance (1.5) of a position lie within 2 cells of its nearest cell (5×5).
-pub const RP_CLEAR_HALF_MIN: i32 = 2;
-/// Default zig-zag threshold: mean angle between successive actions, in radians.
-pub const DEFAULT_ZIGZAG_THRESHOLD: f64 = FRAC_PI_2;
-
-/// The relabeling method.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum Method {
-    /// Store the episode as it is; nothing is relabeled.
-    None,
-    /// Cutting trajectory: cut/shift, new goal at the end of the path.
-    Ct,
-    /// Random passage: as `ct`, plus a new workspace with a passage along the path.
-    Rp,
-    /// Straight line: the straight-line episode from start to goal, when it is feasible.
-    Sl,
-    /// Bent trajectory (ours, the report's outlook): as `rp`, but a middle section of the path
-    /// is replaced by a circular arc of unit steps first (see [`detour`]).
-    Bend,
-    /// Standard HER, goal only (ours, the baseline the report never ran): every transition gets
-    /// [`Strategy::her_k`] goals drawn from positions the episode reached later, in the workspace
-    /// as flown ([`her_future`]). It relabels transitions, not episodes.
-    HerFuture,
-}
-
-/// A relabeling strategy: a method with its modifiers: the zig-zag filter (`ct`, `rp`,
-/// `bend`) and the blocking obstacle (`rp`, `bend`).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Strategy {
-    pub method: Method,
-    pub zigzag_filter: bool,
-    /// `+block`: at least one new obstacle stands across the straight line from the relabeled
-    /// start to the relabeled goal, clear of the path ([`detour::block_straight_line`]).
-    pub block: bool,
-    /// Radians; used when `zigzag_filter` is on.
-    pub zigzag_threshold: f64,
-    /// Random retries for the new goal after the first candidate (`ct`, `rp`, `bend`).
-    pub goal_retries: usize,
-    /// `rp`, `bend`: half-width of the block cleared around every path position (3 = the
-    /// report's 7×7).
-    pub rp_clear_half: i32,
-    /// `her-future`: goals drawn per transition (4, as Andrychowicz et al. and SB3).
-    pub her_k: usize,
-}
-
-/// Every strategy the parser accepts, with its method, zig-zag filter and block modifier.
-const TABLE: [(&str, Method, bool, bool); 13] = [
-    ("none", Method::None, false, false),
-    ("ct", Method::Ct, false, false),
-    ("ct+zigzag-filter", Method::Ct, true, false),
-    ("rp", Method::Rp, false, false),
-    ("rp+zigzag-filter", Method::Rp, true, false),
-    ("sl", Method::Sl, false, false),
-    ("rp+block", Method::Rp, false, true),
-    ("rp+block+zigzag-filter", Method::Rp, true, true),
-    ("bend", Method::Bend, false, false),
-    ("bend+zigzag-filter", Method::Bend, true, false),
-    ("bend+block", Method::Bend, false, true),
-    ("bend+block+zigzag-filter", Method::Bend, true, true),
-    ("her-future", Method::HerFuture, false, false),
-];
-
-/// Goals per transition of `her-future`.
-pub const HER_K: usize = 4;
-
-impl Strategy {
-    pub const fn new(method: Method, zigzag_filter: bool) -> Strategy {
-        Strategy {
-            method,
-            zigzag_filter,
-            block: false,
-            zigzag_threshold: DEFAULT_ZIGZAG_THRESHOLD,
-            goal_retries: GOAL_RETRIES,
-            rp_clear_half: RP_CLEAR_HALF,
-            her_k: HER_K,
-        }
-    }
-
-    /// `rp` with a `2·half + 1` square cleared around every path position instead of 7×7.
-    /// Below [`RP_CLEAR_HALF_MIN`] the path itself would collide; callers validate the value
-    /// (the actor's config refuses it), and [`relabel`] clamps it up to the minimum.
-    pub fn with_rp_clear_half(self, half: i32) -> Strategy {
-        Strategy {
-            rp_clear_half: half,
-            ..self
-        }
-    }
-
-    pub fn with_goal_retries(self, retries: usize) -> Strategy {
-        Strategy {
-            goal_retries: retries,
-            ..self
-        }
-    }
-
-    /// Every strategy name the parser accepts.
-    pub const NAMES: [&'static str; 13] = {
-        let mut out = [""; 13];
-        let mut i = 0;
-        while i < TABLE.len() {
-            out[i] = TABLE[i].0;
-            i += 1;
-        }
-        out
-    };
-
-    pub fn with_zigzag_threshold(self, radians: f64) -> Strategy {
-        Strategy {
-            zigzag_threshold: radians,
-            ..self
-        }
-    }
-
-    /// Whether the strategy relabels whole episodes with [`relabel`] (every method but `none`
-    /// and `her-future`).
-    pub fn relabels_episodes(&self) -> bool {
-        !matches!(self.method, Method::None | Method::HerFuture)
-    }
-
-    pub fn name(&self) -> &'static str {
-        // Modifiers a method does not use do not change its name.
-        let zz =
-            self.zigzag_filter && matches!(self.method, Method::Ct | Method::Rp | Method::Bend);
-        let block = self.block && matches!(self.method, Method::Rp | Method::Bend);
-        TABLE
-            .iter()
-            .find(|(_, m, z, b)| *m == self.method && *z == zz && *b == block)
-            .map(|row| row.0)
-            .expect("every method and modifier combination is in TABLE")
-    }
-}
-
-impl fmt::Display for Strategy {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown strategy {name:?}; valid strategies: {}", Strategy::NAMES.join(", "))]
-pub struct UnknownStrategy {
-    pub name: String,
-}
-
-impl FromStr for Strategy {
-    type Err = UnknownStrategy;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let &(_, method, zz, block) =
-            TABLE
-                .iter()
-                .find(|row| row.0 == s)
-                .ok_or_else(|| UnknownStrategy {
-                    name: s.to_string(),
-                })?;
-        Ok(Strategy {
-            block,
-            ..Strategy::new(method, zz)
-        })
-    }
-}
-
-impl Serialize for Strategy {
-    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        s.serialize_str(self.name())
-    }
-}
-
-impl<'de> Deserialize<'de> for Strategy {
-    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        let s = String::deserialize(d)?;
-        s.parse().map_err(serde::de::Error::custom)
-    }
-}
 
 /// Why an episode was not relabeled.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
@@ -418,31 +237,6 @@ fn wall_shift<R: Rng + ?Sized>(last: [f64; 2], rng: &mut R) -> (i32, i32) {
     let dx = axis(last[0]);
     let dy = axis(last[1]);
     (dx, dy)
-}
-
-/// Positions from `start` under `actions` in `grid` (start first), or `None` if any collides;
-/// actions are taken as the world takes them (unit steps, or raw ones: [`step_of`]).
-fn trace(
-    grid: &Grid,
-    start: [f64; 2],
-    actions: &[[f64; 2]],
-    raw_steps: bool,
-) -> Option<Vec<[f64; 2]>> {
-    if grid.contact(start).is_some() {
-        return None;
-    }
-    let mut out = Vec::with_capacity(actions.len() + 1);
-    out.push(start);
-    let mut p = start;
-    for a in actions {
-        let u = step_of(*a, raw_steps).ok()?;
-        p = [p[0] + u[0], p[1] + u[1]];
-        if grid.contact(p).is_some() {
-            return None;
-        }
-        out.push(p);
-    }
-    Some(out)
 }
 
 /// A goal reached from the last position and from no earlier one, with a free 5×5 block.
@@ -647,6 +441,7 @@ mod tests {
     use crate::world::{REWARD_GOAL, REWARD_STEP};
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
+    use std::f64::consts::FRAC_PI_2;
 
     fn run(grid: Grid, start: [f64; 2], goal: [f64; 2], actions: &[[f64; 2]]) -> Episode {
         let mut env = Env::new(grid, Level::Train, 0, start, goal).unwrap();

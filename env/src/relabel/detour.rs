@@ -6,21 +6,18 @@
 //!   relabeled goal, at least the collision distance from every path position, so a straight
 //!   line cannot solve the relabeled episode under either straight-line test while the path
 //!   still does;
-//! - [`synthetic`]: a whole episode made from nothing, for pre-filling the replay: a straight
-//!   stroke in the empty workspace, bent, with a passage and a blocking obstacle around it.
 //!
-//! All are pure given the caller's rng, like the rest of [`crate::relabel`].
+//! Both are pure given the caller's rng, like the rest of [`crate::relabel`], which calls them
+//! (`bend`, `+block`); [`super::prefill`] makes whole episodes with them.
 
-use std::f64::consts::{PI, TAU};
+use std::f64::consts::PI;
 
 use rand::Rng;
 
-use super::{Method, Strategy, relabel, trace};
+use super::strategy::GOAL_BLOCK_HALF;
 use crate::episode::{Episode, sl_box, sl_physical};
 use crate::grid::{COLLISION_DISTANCE, Grid, SIZE, nearest_cell};
-use crate::level::Level;
-use crate::relabel::GOAL_BLOCK_HALF;
-use crate::world::{MAX_STEPS, Outcome, REWARD_STEP};
+use crate::world::{MAX_STEPS, trace};
 
 /// Paths shorter than this (after the cut) are not bent.
 pub const BEND_MIN_STEPS: usize = 4;
@@ -224,67 +221,12 @@ pub fn block_straight_line(grid: &mut Grid, positions: &[[f64; 2]], goal: [f64; 
     false
 }
 
-/// Attempts [`synthetic`] makes before giving up.
-pub const SYNTHETIC_TRIES: usize = 20;
-
-/// A synthetic detour episode, from nothing but the rng: a straight stroke of 10–30 unit steps
-/// in the empty workspace (a made-up time-out), relabeled by `bend+block` with the
-/// `2·clear_half + 1` passage. Kept only when the straight line from its start to its goal is
-/// blocked under both tests, so every synthetic episode is one a straight line cannot solve.
-/// Its level is `empty` and its seed 0. `None` when [`SYNTHETIC_TRIES`] strokes gave none.
-pub fn synthetic<R: Rng + ?Sized>(clear_half: i32, rng: &mut R) -> Option<Episode> {
-    let strategy = Strategy {
-        block: true,
-        ..Strategy::new(Method::Bend, false).with_rp_clear_half(clear_half)
-    };
-    for _ in 0..SYNTHETIC_TRIES {
-        let start = [rng.random_range(4.0..27.0), rng.random_range(4.0..27.0)];
-        let h: f64 = rng.random_range(0.0..TAU);
-        let u = [h.cos(), h.sin()];
-        let mut positions = vec![start];
-        let wanted = rng.random_range(10..=30);
-        while positions.len() <= wanted {
-            let p = positions[positions.len() - 1];
-            let q = [p[0] + u[0], p[1] + u[1]];
-            if !(2.0..=(SIZE as f64 - 3.0)).contains(&q[0])
-                || !(2.0..=(SIZE as f64 - 3.0)).contains(&q[1])
-            {
-                break;
-            }
-            positions.push(q);
-        }
-        let n = positions.len() - 1;
-        if n < 10 {
-            continue;
-        }
-        let stroke = Episode {
-            level: Level::Empty,
-            seed: 0,
-            grid: Grid::empty(),
-            start,
-            goal: positions[n],
-            positions,
-            actions: vec![u; n],
-            rewards: vec![REWARD_STEP; n],
-            outcome: Outcome::Timeout,
-            strategy: None,
-            relabeled_from: None,
-            raw_steps: false,
-        };
-        if let Ok(r) = relabel(&stroke, &strategy, rng)
-            && straight_line_blocked(&r.grid, r.start, r.goal)
-        {
-            return Some(r);
-        }
-    }
-    None
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
+    use std::f64::consts::TAU;
 
     #[test]
     fn arcs_are_unit_steps_that_end_on_the_chord() {
@@ -355,22 +297,5 @@ mod tests {
         let mut g = Grid::empty();
         assert!(!block_straight_line(&mut g, &positions, goal));
         assert_eq!(g, Grid::empty());
-    }
-
-    #[test]
-    fn synthetic_episodes_are_valid_detours_a_straight_line_cannot_solve() {
-        let mut rng = ChaCha8Rng::seed_from_u64(9);
-        let mut made = 0;
-        for _ in 0..300 {
-            let Some(ep) = synthetic(3, &mut rng) else {
-                continue;
-            };
-            made += 1;
-            ep.validate().unwrap();
-            assert_eq!((ep.outcome, ep.level), (Outcome::Goal, Level::Empty));
-            assert!(straight_line_blocked(&ep.grid, ep.start, ep.goal));
-            assert!(ep.grid.obstacle_cells() > 0);
-        }
-        assert!(made > 270, "{made}");
     }
 }

@@ -79,7 +79,7 @@ pub fn episodes(args: EpisodesArgs) -> anyhow::Result<()> {
         }
         _ => {
             for _ in 0..args.count {
-                let ep = env::relabel::detour::synthetic(env::relabel::RP_CLEAR_HALF, &mut rng)
+                let ep = env::relabel::prefill::synthetic(env::relabel::RP_CLEAR_HALF, &mut rng)
                     .context("no synthetic episode within the tries (never seen; a bug)")?;
                 write(ep)?;
             }
