@@ -8,9 +8,11 @@
 //! - [`checkpoint`]: snapshot to disk (temp folder, fsync, rename, DONE) and restore.
 //! - [`wal`]: the write-ahead log: group commit, checksummed records, recovery (torn tails cut,
 //!   damage refused), rotation and truncation by checkpoints.
+//! - `state`: what the server's parts share (tables, log, checkpointer, calls in flight, the
+//!   stop flag).
 //! - `service`: the gRPC edge, wire ↔ domain, errors → status codes.
 //! - [`server`]: [`ReplayServer`]: construction (with restore), routes, shutdown, `serve`.
-//! - [`metrics`]: Prometheus text and its HTTP listener.
+//! - [`metrics`]: Prometheus text (`ReplayServer::metrics_text`) and its HTTP listener.
 //! - [`bench`](mod@bench): the loopback throughput benchmark behind `hwr bench replay`.
 //!
 //! What survives a crash (SIGKILL, power loss), with a checkpoint dir and the write-ahead log on
@@ -39,6 +41,7 @@ pub mod limiter;
 pub mod metrics;
 pub mod server;
 mod service;
+mod state;
 pub mod table;
 pub mod wal;
 

@@ -1,5 +1,6 @@
-//! Prometheus text exposition (format 0.0.4) and a tiny HTTP/1 listener that serves it at
-//! `/metrics`. Rates (inserts/s, samples/s) are `rate()` over the `_total` counters.
+//! Prometheus text exposition (format 0.0.4), a server's ([`ReplayServer::metrics_text`]), and a
+//! tiny HTTP/1 listener that serves it at `/metrics`. Rates (inserts/s, samples/s) are `rate()`
+//! over the `_total` counters.
 
 use std::convert::Infallible;
 use std::fmt::Write;
@@ -121,6 +122,13 @@ pub fn render(tables: &[TableInfo], uptime: Duration) -> String {
     let _ = writeln!(out, "# TYPE hwr_replay_uptime_seconds gauge");
     let _ = writeln!(out, "hwr_replay_uptime_seconds {}", uptime.as_secs_f64());
     out
+}
+
+impl ReplayServer {
+    /// Prometheus text exposition of every table's counters.
+    pub fn metrics_text(&self) -> String {
+        render(&self.info(), self.uptime())
+    }
 }
 
 /// Serves `GET /metrics` on `listener` until `signal` resolves.

@@ -7,12 +7,9 @@
 
 use std::future::Future;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use proto::replay::v1::replay_service_server::ReplayServiceServer;
-use tokio::sync::{Mutex as AsyncMutex, Notify, watch};
-use tonic::Status;
 use tonic::service::Routes;
 use tonic_health::server::HealthReporter;
 
@@ -20,6 +17,7 @@ use crate::ServerError;
 use crate::checkpoint::{self, Checkpointer, Written};
 use crate::config::ReplayConfig;
 use crate::service::ReplayServiceImpl;
+use crate::state::Core;
 use crate::table::Table;
 use crate::wal::{Wal, WalError};
 
@@ -94,115 +92,6 @@ fn refuse_stale_log(dir: &std::path::Path) -> Result<(), ServerError> {
         return Err(ServerError::StaleLog(dir.to_owned()));
     }
     Ok(())
-}
-
-pub(crate) struct Core {
-    pub cfg: ReplayConfig,
-    pub tables: Vec<Arc<Table>>,
-    closing: watch::Sender<bool>,
-    inflight: AtomicUsize,
-    drained: Notify,
-    checkpointer: Option<Arc<std::sync::Mutex<Checkpointer>>>,
-    pub wal: Option<Arc<Wal>>,
-    finished: AsyncMutex<bool>,
-    pub started: Instant,
-}
-
-/// Counts a call in flight until dropped.
-pub(crate) struct InflightGuard(Arc<Core>);
-impl Drop for InflightGuard {
-    fn drop(&mut self) {
-        if self.0.inflight.fetch_sub(1, Ordering::AcqRel) == 1 {
-            self.0.drained.notify_waiters();
-        }
-    }
-}
-
-impl Core {
-    pub fn table(&self, name: &str) -> Result<&Arc<Table>, Status> {
-        self.tables
-            .iter()
-            .find(|t| t.name() == name)
-            .ok_or_else(|| {
-                let names: Vec<&str> = self.tables.iter().map(|t| t.name()).collect();
-                Status::not_found(format!(
-                    "unknown table `{name}`; this server has: {}",
-                    names.join(", ")
-                ))
-            })
-    }
-
-    pub fn closing(&self) -> watch::Receiver<bool> {
-        self.closing.subscribe()
-    }
-
-    pub fn enter(self: &Arc<Self>) -> Result<InflightGuard, Status> {
-        self.inflight.fetch_add(1, Ordering::AcqRel);
-        let guard = InflightGuard(self.clone());
-        if *self.closing.borrow() {
-            return Err(Status::unavailable("replay server is shutting down"));
-        }
-        Ok(guard)
-    }
-
-    pub async fn checkpoint(&self) -> Result<Written, ServerError> {
-        let ck = self
-            .checkpointer
-            .clone()
-            .ok_or(ServerError::NoCheckpointDir)?;
-        let tables = self.tables.clone();
-        // Blocking I/O on a blocking thread; the std mutex keeps checkpoints serial.
-        let w = tokio::task::spawn_blocking(move || {
-            let mut ck = ck.lock().unwrap_or_else(|p| p.into_inner());
-            ck.write(&tables)
-        })
-        .await
-        .map_err(|e| ServerError::Join(e.to_string()))??;
-        tracing::info!(path = %w.path.display(), transitions = w.transitions,
-            seconds = w.elapsed.as_secs_f64(), "checkpoint written");
-        Ok(w)
-    }
-
-    /// (rows ever inserted, sampled, duplicates) per table: equal fingerprints, equal state.
-    fn fingerprint(&self) -> Vec<(u64, u64, u64)> {
-        self.tables
-            .iter()
-            .map(|t| {
-                let st = t.lock();
-                (st.store.total, st.limiter.samples(), st.duplicates)
-            })
-            .collect()
-    }
-
-    fn begin_shutdown(&self) {
-        if self.closing.send_replace(true) {
-            return;
-        }
-        tracing::info!("replay server shutting down: refusing new calls, draining");
-        for t in &self.tables {
-            t.close();
-        }
-    }
-
-    async fn drain(&self, grace: Duration) {
-        let deadline = tokio::time::Instant::now() + grace;
-        loop {
-            let notified = self.drained.notified();
-            tokio::pin!(notified);
-            notified.as_mut().enable();
-            let n = self.inflight.load(Ordering::Acquire);
-            if n == 0 {
-                return;
-            }
-            if tokio::time::timeout_at(deadline, notified).await.is_err() {
-                tracing::warn!(
-                    inflight = n,
-                    "shutdown grace expired with calls still in flight"
-                );
-                return;
-            }
-        }
-    }
 }
 
 /// How long a failed log waits between checkpoints that would reset it.
@@ -343,18 +232,7 @@ impl ReplayServer {
             }
             tables.extend(cfg.tables.iter().map(|tc| Arc::new(Table::new(tc.clone()))));
         }
-        let (closing, _) = watch::channel(false);
-        let core = Arc::new(Core {
-            cfg,
-            tables,
-            closing,
-            inflight: AtomicUsize::new(0),
-            drained: Notify::new(),
-            checkpointer,
-            wal: wal_handle,
-            finished: AsyncMutex::new(false),
-            started: Instant::now(),
-        });
+        let core = Arc::new(Core::new(cfg, tables, checkpointer, wal_handle));
         let limit = core.cfg.max_message_bytes;
         let svc = ReplayServiceServer::new(ReplayServiceImpl { core: core.clone() })
             .max_decoding_message_size(limit)
@@ -425,9 +303,9 @@ impl ReplayServer {
             .collect()
     }
 
-    /// Prometheus text exposition of every table's counters.
-    pub fn metrics_text(&self) -> String {
-        crate::metrics::render(&self.info(), self.core.started.elapsed())
+    /// How long ago the server started.
+    pub fn uptime(&self) -> Duration {
+        self.core.started.elapsed()
     }
 
     /// Stops accepting calls, ends streams, waits for in-flight calls (up to `shutdown_grace`),

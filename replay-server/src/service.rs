@@ -14,7 +14,7 @@ use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Code, Request, Response, Status, Streaming};
 
-use crate::server::Core;
+use crate::state::Core;
 use crate::table::{Table, TableError};
 
 /// The most batches a sample stream may keep in flight.
