@@ -609,7 +609,7 @@ fn config_round_trips_through_toml_style_serde_and_rejects_unknown_keys() {
 /// clamped row (‖tanh z‖ < ε). At exactly z = 0 autograd's sqrt gives NaN; ours stays finite.
 #[test]
 fn unit_action_backward_matches_autograd() {
-    use crate::ddpg::UnitActions;
+    use crate::act::UnitActions;
     tch::manual_seed(3);
     let z = Tensor::randn([6, 2], (Kind::Float, Device::Cpu)) * 2.0;
     let _ = z.get(2).fill_(3e-7);
@@ -643,7 +643,7 @@ fn unit_action_backward_matches_autograd() {
 /// have norm 1, and its hand-written backward equals autograd's.
 #[test]
 fn batch_wide_action_norm_divides_by_one_norm_and_its_backward_matches_autograd() {
-    use crate::ddpg::UnitActions;
+    use crate::act::UnitActions;
     tch::manual_seed(4);
     let z = (Tensor::randn([16, 2], (Kind::Float, Device::Cpu)) * 2.0).set_requires_grad(true);
     let da = Tensor::randn([16, 2], (Kind::Float, Device::Cpu));

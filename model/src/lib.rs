@@ -8,6 +8,8 @@
 //! - [`ddpg`]: [`DdpgConfig`], [`Batch`], [`Ddpg`], [`UpdateMetrics`].
 //! - [`separability`]: how well the CAE's latent tells two workspace sets apart (a linear probe).
 //! - [`policy`]: [`Policy`], the actor alone for batched inference in actors.
+//! - `act`: what the learner and [`Policy`] share: the observation check, unit actions (with
+//!   the learner's backward), the actor weights' format name.
 //! - `mlp`: the MLPs and the fused CPU optimiser step.
 //! - `st`: safetensors bytes, used for weight broadcasts and files alike.
 //! - [`alloc`]: glibc allocator thresholds for processes that run updates (page-fault churn).
@@ -15,6 +17,7 @@
 //! - [`device`]: `cpu` / `cuda` selection with a clear error when CUDA is absent.
 //! - [`error`]: the error type, [`ModelError`].
 
+mod act;
 pub mod alloc;
 pub mod authors;
 pub mod bench;

@@ -1,7 +1,7 @@
 //! [`Policy`]: the actor network alone, for actors and evaluators. Built from the bytes that
 //! [`crate::Ddpg::actor_bytes`] broadcasts; batched forwards without autograd.
 
-use crate::ddpg::{ACTOR_FORMAT, check_obs_tensor, unit_actions};
+use crate::act::{ACTOR_FORMAT, check_obs_tensor, unit_actions};
 use crate::error::{ModelError, Result, check_column};
 use crate::mlp::{Mlp, Precision};
 use crate::st;
