@@ -5,7 +5,6 @@
 //! and their thin run functions, which call into the library crates.
 
 mod cmd;
-mod render;
 
 use clap::{Parser, Subcommand};
 

@@ -89,7 +89,7 @@ fn assert_all_gone(pids: &BTreeSet<u32>) {
     let left: Vec<u32> = pids
         .iter()
         .copied()
-        .filter(|&p| hwr::campaign::process_alive(p))
+        .filter(|&p| lab::campaign::process_alive(p))
         .collect();
     assert!(
         left.is_empty(),

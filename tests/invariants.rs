@@ -1,7 +1,9 @@
 //! Architecture invariants that the compiler does not check by itself (ARCHITECTURE.md,
-//! "Architecture invariants"): which crates may depend on the replay server and the learner,
-//! where each service's generated wire types may be named, and that the CLI's files stay thin. (The one-serve-path, one-signal-listener and
-//! one-file-writer rules are clippy's: `clippy.toml`, `scripts/lint`.)
+//! "Architecture invariants"): which crates may depend on the replay server, the learner and the
+//! lab, where each service's generated wire types may be named, that the CLI's files stay thin,
+//! that no file grows past 1000 lines of code, and that no two files of a crate import each
+//! other. (The one-serve-path, one-signal-listener and one-file-writer rules are clippy's:
+//! `clippy.toml`, `scripts/lint`.)
 
 use std::path::{Path, PathBuf};
 
@@ -36,11 +38,17 @@ fn members() -> Vec<String> {
         .collect()
 }
 
-/// The members other than the root and `service` whose manifests name `service`.
+/// The crates that may depend on the two services: the root (the CLI, whose role commands run
+/// them) and the system's library (`system/`: the whole system in one process, the cluster, the
+/// config that holds each service's settings; it was the root crate's library until the lab moved
+/// out beside it).
+const SERVICE_USERS: [&str; 2] = [".", "system"];
+
+/// The members other than [`SERVICE_USERS`] and `service` whose manifests name `service`.
 fn dependents_of(service: &str) -> Vec<String> {
     let mut offenders = Vec::new();
     for member in members() {
-        if member == "." || member == service {
+        if SERVICE_USERS.contains(&member.as_str()) || member == service {
             continue;
         }
         let path = root().join(&member).join("Cargo.toml");
@@ -56,7 +64,7 @@ fn dependents_of(service: &str) -> Vec<String> {
 }
 
 #[test]
-fn only_the_root_crate_depends_on_the_services() {
+fn only_the_cli_and_the_system_depend_on_the_services() {
     for (service, client) in [
         ("replay-server", "replay-client"),
         ("learner", "learner-client"),

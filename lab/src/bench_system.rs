@@ -24,7 +24,7 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 
 use crate::peer::PeerReport;
-use crate::tuning::RolePlan;
+use system::tuning::RolePlan;
 
 mod systems;
 pub use systems::{cluster_window, in_process_window};
@@ -79,7 +79,7 @@ pub fn role_group(role: &str) -> String {
 /// The CPU group of a thread of the in-process system, by the thread's name.
 pub fn thread_group(thread: &str) -> &'static str {
     match thread {
-        learner::train::UPDATE_THREAD_NAME => "learner (update thread)",
+        system::tuning::LEARNER_UPDATE_THREAD => "learner (update thread)",
         actor::runtime::CORE_THREAD_NAME => "actors (env threads)",
         n if n.starts_with("tokio-runtime") => "tokio workers (replay, gRPC, evaluator)",
         _ => "other threads",
@@ -527,7 +527,7 @@ mod tests {
             batch: 256,
             samples_per_insert: 256.0,
             min_size_to_sample: 10_000,
-            learner: crate::tuning::learner(&crate::ExperimentConfig::default()),
+            learner: system::tuning::learner(&system::ExperimentConfig::default()),
             minutes_for_800k_updates: 800_000.0 / window.updates_per_s / 60.0,
             minutes_for_config_updates: 1.0,
             window,
@@ -582,7 +582,7 @@ mod tests {
         assert_eq!(role_group("actor-12"), "actors");
         assert_eq!(role_group("learner"), "learner");
         assert_eq!(
-            thread_group(learner::train::UPDATE_THREAD_NAME),
+            thread_group(system::tuning::LEARNER_UPDATE_THREAD),
             "learner (update thread)"
         );
         assert_eq!(

@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use serde::{Deserialize, Serialize};
 
 /// The peer's script (see its docstring for what it measures).
-pub const SCRIPT: &str = include_str!("../scripts/sb3_peer.py");
+pub const SCRIPT: &str = include_str!("../../scripts/sb3_peer.py");
 
 /// The environment variable naming the Python to use.
 pub const PYTHON_ENV: &str = "HWR_SB3_PYTHON";

@@ -19,7 +19,7 @@ use plotters::style::FontStyle;
 
 /// The family name every drawing uses.
 pub const FONT: &str = "sans-serif";
-static DEJAVU_SANS: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
+static DEJAVU_SANS: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
 
 /// Registers the bundled font as [`FONT`] (normal and bold). Safe to call many times.
 pub fn init_fonts() -> anyhow::Result<()> {

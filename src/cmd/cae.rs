@@ -226,7 +226,7 @@ fn cae_eval(args: CaeEvalArgs) -> anyhow::Result<()> {
         tracing::info!(%level, pixel_accuracy = m.pixel_accuracy, obstacle_iou = m.obstacle_iou, "cae eval");
     }
     if let Some(path) = &args.render {
-        crate::render::reconstructions(&cae, &report.render_rows(args.render_rows), path)?;
+        lab::render::reconstructions(&cae, &report.render_rows(args.render_rows), path)?;
         tracing::info!(path = %path.display(), "wrote reconstructions");
     }
     let out = CaeEvalOut {

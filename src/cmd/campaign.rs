@@ -1,11 +1,11 @@
 //! `hwr campaign run|status|report FILE`: the runs of a campaign file, one after another as
 //! local clusters (the same code path as `hwr cluster up`), resumed where they stopped; their
 //! status with ETAs; and `docs/results.md` from the committed results. The logic lives in
-//! [`hwr::campaign`]; this module parses flags, prints and draws the figures.
+//! [`lab::campaign`]; this module parses flags, prints and draws the figures.
 //!
-//! Layout: [`CampaignArgs`] → [`run`] (`hwr::campaign::runner`: each run skipped if done,
+//! Layout: [`CampaignArgs`] → [`run`] (`lab::campaign::runner`: each run skipped if done,
 //! resumed if stopped, else started; attempts and wall time kept with a heartbeat; exported to
-//! `results/` when done), [`status`], [`report`] (markdown from `hwr::campaign::report`,
+//! `results/` when done), [`status`], [`report`] (markdown from `lab::campaign::report`,
 //! figures via `cmd::plot`).
 
 use std::path::{Path, PathBuf};
@@ -13,8 +13,8 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::{Args, Subcommand};
-use hwr::campaign::runner::{Ended, RunOptions};
-use hwr::campaign::{self, Campaign, status::RunState};
+use lab::campaign::runner::{Ended, RunOptions};
+use lab::campaign::{self, Campaign, status::RunState};
 use replay_server::config::parse_duration;
 
 /// `hwr campaign …`

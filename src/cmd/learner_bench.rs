@@ -1,5 +1,5 @@
 //! `hwr bench learner`: `model::bench::bench_learner` beside the stable-baselines3 peer
-//! (`hwr::peer`), printed.
+//! (`lab::peer`), printed.
 
 use anyhow::Context;
 use clap::Args;
@@ -62,7 +62,7 @@ struct LearnerBenchOut {
     ours: model::bench::LearnerBenchReport,
     hidden: Vec<usize>,
     /// The stable-baselines3 peer measured in this run (absent with --no-peer).
-    peer: Option<hwr::peer::PeerReport>,
+    peer: Option<lab::peer::PeerReport>,
     peer_updates_per_s: Option<f64>,
     speedup_vs_peer: Option<f64>,
     load_average_1m: Option<f64>,
@@ -110,10 +110,10 @@ pub fn run(args: LearnerBenchArgs) -> anyhow::Result<()> {
     );
     let ours = bench_learner(&cfg).context("learner benchmark")?;
     let peer = (!args.no_peer).then(|| {
-        hwr::peer::run(
-            &hwr::peer::python(args.peer_python.as_deref()),
-            &hwr::peer::PeerSpec {
-                mode: hwr::peer::PeerMode::Learner,
+        lab::peer::run(
+            &lab::peer::python(args.peer_python.as_deref()),
+            &lab::peer::PeerSpec {
+                mode: lab::peer::PeerMode::Learner,
                 seconds: args.peer_duration.as_secs_f64(),
                 threads: Some(threads),
                 batch: cfg.batch,
@@ -131,7 +131,7 @@ pub fn run(args: LearnerBenchArgs) -> anyhow::Result<()> {
         hidden: cfg.ddpg.hidden.clone(),
         peer,
         peer_updates_per_s,
-        load_average_1m: hwr::bench_system::load_average().map(|l| l[0]),
+        load_average_1m: lab::bench_system::load_average().map(|l| l[0]),
     };
     if args.json {
         return crate::cmd::print_json(&out);

@@ -66,7 +66,7 @@ pub fn run(args: MovieArgs) -> anyhow::Result<()> {
     };
     let o = offline::evaluate(&req)?;
     let yes = |b: bool| if b { "yes" } else { "no" };
-    let frames: Vec<Vec<crate::render::Panel>> = o
+    let frames: Vec<Vec<lab::render::Panel>> = o
         .episodes
         .iter()
         .enumerate()
@@ -76,10 +76,10 @@ pub fn run(args: MovieArgs) -> anyhow::Result<()> {
                 yes(e.sl_box),
                 yes(e.sl_physical)
             );
-            crate::render::movie_frames(&e.episode, &format!("{} {i}", args.level), &verdict)
+            lab::render::movie_frames(&e.episode, &format!("{} {i}", args.level), &verdict)
         })
         .collect();
-    let n = crate::render::render_gif(&args.out, &frames, (520, 560), args.frame_ms)?;
+    let n = lab::render::render_gif(&args.out, &frames, (520, 560), args.frame_ms)?;
     println!(
         "{} episodes ({} goals), {n} frames written to {}",
         o.episodes.len(),

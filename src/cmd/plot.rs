@@ -8,7 +8,7 @@ use anyhow::{Context, anyhow, bail};
 use clap::Args;
 use plotters::prelude::*;
 
-use crate::render::{FONT, png_root};
+use lab::render::{FONT, png_root};
 
 #[derive(Args)]
 pub struct PlotArgs {

@@ -27,7 +27,7 @@ pub fn run(args: ReevaluateArgs) -> anyhow::Result<()> {
     if args.note.trim().is_empty() {
         anyhow::bail!("--note must say why the runs are re-evaluated");
     }
-    let runs = hwr::campaign::reevaluate::shipped_runs(&args.dir)?;
+    let runs = lab::campaign::reevaluate::shipped_runs(&args.dir)?;
     if runs.is_empty() {
         anyhow::bail!(
             "{} holds no run that ships a policy (<run>/summary.json, config.toml and policy.safetensors)",
@@ -35,7 +35,7 @@ pub fn run(args: ReevaluateArgs) -> anyhow::Result<()> {
         );
     }
     for dir in runs {
-        for c in hwr::campaign::reevaluate::reevaluate_run(&dir, &args.note)? {
+        for c in lab::campaign::reevaluate::reevaluate_run(&dir, &args.note)? {
             println!(
                 "{:<32} {:<7} {:5.1} -> {:5.1}  ({:+.1})",
                 c.run,

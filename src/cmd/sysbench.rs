@@ -2,7 +2,7 @@
 //! `hwr train`'s in-process system — for a fixed window after the warm-up. In the same run: the
 //! learner bench with the learner's own settings (as a separate process with the learner role's
 //! environment), and the stable-baselines3 peer where a Python has it. Starting, watching and
-//! stopping the system and the window's arithmetic live in `hwr::bench_system`; this file parses
+//! stopping the system and the window's arithmetic live in `lab::bench_system`; this file parses
 //! the flags, runs the learner bench and the peer, and prints.
 
 use std::path::PathBuf;
@@ -11,11 +11,11 @@ use std::time::Duration;
 use anyhow::{Context, bail};
 use clap::Args;
 use hwr::ExperimentConfig;
-use hwr::bench_system::{
+use hwr::tuning::RolePlan;
+use lab::bench_system::{
     LearnerBenchFigure, SystemReport, WindowSpec, cluster_window, in_process_window, load_average,
 };
-use hwr::peer::{PeerMode, PeerSpec};
-use hwr::tuning::RolePlan;
+use lab::peer::{PeerMode, PeerSpec};
 use replay_server::config::parse_duration;
 
 /// Flags of `hwr bench system`.
@@ -169,8 +169,8 @@ pub fn run(args: BenchSystemArgs) -> anyhow::Result<()> {
     };
     let peer = (!args.no_peer).then(|| {
         let plan = &out_plan;
-        hwr::peer::run(
-            &hwr::peer::python(args.peer_python.as_deref()),
+        lab::peer::run(
+            &lab::peer::python(args.peer_python.as_deref()),
             &PeerSpec {
                 mode: PeerMode::System,
                 seconds: args.peer_duration.as_secs_f64(),

@@ -1,11 +1,11 @@
-//! The `hwr` library behind the CLI: the experiment configuration that every role reads, and
-//! the whole system in one process.
+//! The system a user deploys, as a library: the experiment configuration that every role reads,
+//! the whole system in one process, the local cluster, offline evaluation, run folders and
+//! summaries. The `hwr` CLI (the root crate) runs it, and re-exports it as `hwr::…`; the lab
+//! (`lab`: campaigns, the report, the benches) drives it. It depends on no lab code.
 //!
 //! # Layout
 //! - [`config`]: [`ExperimentConfig`], one TOML file per experiment; each section is the
 //!   settings struct of the crate that uses it.
-//! - [`campaign`]: campaign files (`campaigns/*.toml`), run status with ETAs, committed results
-//!   (`results/`) and the generated report (`docs/results.md`).
 //! - [`cluster`]: the local cluster: its plan (the role specs `hwr cluster up` supervises), one
 //!   run of it under the supervisor ([`cluster::up`]) and its accounts for `summary.json`.
 //! - [`rundir`]: a run folder's checkpoints and what resuming a stopped run in it means.
@@ -17,17 +17,12 @@
 //!   evaluator.
 //! - [`tuning`]: what each role uses (threads, OpenMP environment, precision), for the cluster,
 //!   `hwr doctor` and the benches.
-//! - [`bench_system`]: `hwr bench system`'s window after the warm-up and CPU shares from `/proc`.
-//! - [`peer`]: the stable-baselines3 peer of the learner and system benches, run in a Python
-//!   that has it.
+//! - [`files`]: the one JSON / whole-file writer, over `durable::write_atomic`.
 
-pub mod bench_system;
-pub mod campaign;
 pub mod cluster;
 pub mod config;
 pub mod files;
 pub mod offline;
-pub mod peer;
 pub mod rundir;
 pub mod summary;
 pub mod system;

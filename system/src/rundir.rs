@@ -1,6 +1,7 @@
 //! A run folder as `hwr cluster up` lays it out, and what resuming a stopped run in it means.
 //!
-//! Layout: [`learner_checkpoint`] (the newest complete learner checkpoint of a run folder),
+//! Layout: [`learner_checkpoint`] (the newest complete learner checkpoint of a run folder;
+//! [`checkpoint_policy`], the actor weights in one),
 //! [`prepare_resume`] (checks that a stopped run can be continued as the same experiment and cuts
 //! its learning curve back to the learner's checkpoint), [`actor_seed`] (fresh actor seeds for a
 //! resumed run, derived from the step it resumes at).
@@ -28,6 +29,24 @@ pub fn learner_checkpoint(run_dir: &Path) -> Result<Option<(u64, PathBuf)>, Resu
     Ok(learner::checkpoint::complete(&dir)
         .map_err(|e| ResumeError::Checkpoint(e.to_string()))?
         .pop())
+}
+
+/// The final policy in a learner checkpoint folder: its actor's weights, as a policy file holds
+/// them (what `results/<campaign>/<run>/policy.safetensors` is).
+pub fn checkpoint_policy(checkpoint: &Path) -> Result<Vec<u8>, PolicyError> {
+    let (_, ddpg) = learner::checkpoint::load(checkpoint, model::Device::Cpu)
+        .map_err(|e| PolicyError::Load(e.to_string()))?;
+    ddpg.actor_bytes()
+        .map_err(|e| PolicyError::Actor(e.to_string()))
+}
+
+/// Why a checkpoint's policy could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum PolicyError {
+    #[error("{0}")]
+    Load(String),
+    #[error("the final actor weights: {0}")]
+    Actor(String),
 }
 
 /// Why a run cannot be resumed.

@@ -16,6 +16,10 @@ use serde::Serialize;
 
 use crate::config::ExperimentConfig;
 
+/// The name of the in-process learner's update thread (`hwr bench system` counts its CPU by
+/// thread name; the actors' is `actor::runtime::CORE_THREAD_NAME`).
+pub const LEARNER_UPDATE_THREAD: &str = learner::train::UPDATE_THREAD_NAME;
+
 /// One role's settings.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct RolePlan {

@@ -11,8 +11,8 @@ use tokio::sync::watch;
 use super::{
     Sample, Window, WindowSpec, measure, process_cpu_s, role_group, thread_group, threads_cpu_s,
 };
-use crate::ExperimentConfig;
-use crate::cluster::{Observer, Seen, UpOptions};
+use system::ExperimentConfig;
+use system::cluster::{Observer, Seen, UpOptions};
 
 /// The local cluster of `cfg` (its run folder in `cfg.runs_dir`), supervised by this process and
 /// watched through the cluster's own polls; CPU per role process.
@@ -21,7 +21,7 @@ pub fn cluster_window(cfg: &ExperimentConfig, spec: &WindowSpec) -> anyhow::Resu
     std::fs::create_dir_all(&cfg.runs_dir)
         .with_context(|| format!("creating {}", cfg.runs_dir.display()))?;
     let cfg_path = cfg.runs_dir.join(format!("{}.toml", cfg.name));
-    crate::files::write_bytes(&cfg_path, cfg.to_toml().as_bytes())?;
+    system::files::write_bytes(&cfg_path, cfg.to_toml().as_bytes())?;
     let up = UpOptions {
         progress_bar: false,
         ..UpOptions::new(cfg_path)
@@ -32,7 +32,7 @@ pub fn cluster_window(cfg: &ExperimentConfig, spec: &WindowSpec) -> anyhow::Resu
         stop,
         seen: seen.clone(),
     };
-    let runner = std::thread::spawn(move || crate::cluster::up(up, Some(observer)));
+    let runner = std::thread::spawn(move || system::cluster::up(up, Some(observer)));
     let table = cfg.learner.table.clone();
     let me = std::process::id();
     let result = measure(spec, || {
@@ -76,14 +76,14 @@ pub fn in_process_window(cfg: &ExperimentConfig, spec: &WindowSpec) -> anyhow::R
     let encoder = cfg.load_encoder()?;
     let (stop_tx, stop) = watch::channel(false);
     let handles = Arc::new(OnceLock::new());
-    let opts = crate::system::TrainOptions {
+    let opts = system::system::TrainOptions {
         stop: Some(stop),
         handles: Some(handles.clone()),
         ..Default::default()
     };
-    let rt = crate::runtime()?;
+    let rt = system::runtime()?;
     let run_cfg = cfg.clone();
-    let runner = rt.spawn(async move { crate::system::train(&run_cfg, encoder, opts).await });
+    let runner = rt.spawn(async move { system::system::train(&run_cfg, encoder, opts).await });
     let table = cfg.learner.table.clone();
     let me = std::process::id();
     let result = measure(spec, || {
@@ -107,7 +107,7 @@ pub fn in_process_window(cfg: &ExperimentConfig, spec: &WindowSpec) -> anyhow::R
     });
     let _ = stop_tx.send(true);
     match rt.block_on(runner) {
-        Ok(Ok(_)) | Ok(Err(crate::system::SystemError::Stopped)) => {}
+        Ok(Ok(_)) | Ok(Err(system::system::SystemError::Stopped)) => {}
         Ok(Err(e)) if result.is_err() => {
             return Err(anyhow::Error::new(e).context("the system failed"));
         }

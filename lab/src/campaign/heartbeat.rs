@@ -29,7 +29,7 @@ impl Heartbeat {
                     if let Some(a) = attempts.attempts.last_mut() {
                         a.wall_s = started.elapsed().as_secs_f64();
                     }
-                    if let Err(e) = crate::files::write_json(&path, &attempts) {
+                    if let Err(e) = system::files::write_json(&path, &attempts) {
                         tracing::warn!(error = %e, "could not record the attempt's wall time");
                     }
                 }

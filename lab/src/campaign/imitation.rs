@@ -257,7 +257,7 @@ mod tests {
         assert!(load(dir.path()).expect("no folder is fine").is_empty());
         let run = dir.path().join(IMITATE_DIR).join("paper-medium");
         std::fs::create_dir_all(&run).expect("mkdir");
-        crate::files::write_json(&run.join(REPORT_FILE), &report(0.42)).expect("write");
+        system::files::write_json(&run.join(REPORT_FILE), &report(0.42)).expect("write");
         // A folder without imitate.json is not a run.
         std::fs::create_dir_all(dir.path().join(IMITATE_DIR).join("empty")).expect("mkdir");
         let loaded = load(dir.path()).expect("loads");
@@ -351,7 +351,7 @@ mod tests {
         let dir = tempfile::tempdir().expect("tmp");
         let run = dir.path().join(IMITATE_DIR).join("bad");
         std::fs::create_dir_all(&run).expect("mkdir");
-        crate::files::write_bytes(&run.join(REPORT_FILE), b"{\"config\": 3}").expect("write");
+        system::files::write_bytes(&run.join(REPORT_FILE), b"{\"config\": 3}").expect("write");
         let err = load(dir.path()).expect_err("refused").to_string();
         assert!(
             err.contains("bad/imitate.json") && err.contains("not `hwr imitate` output"),

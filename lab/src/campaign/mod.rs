@@ -58,7 +58,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::ExperimentConfig;
+use system::ExperimentConfig;
 
 /// The environment variable that overrides where run folders live.
 pub const RUNS_ENV: &str = "HWR_RUNS";
@@ -80,9 +80,9 @@ pub enum CampaignError {
         message: String,
     },
     #[error(transparent)]
-    Io(#[from] crate::files::IoError),
+    Io(#[from] system::files::IoError),
     #[error(transparent)]
-    Write(#[from] crate::files::WriteError),
+    Write(#[from] system::files::WriteError),
     #[error("{0}")]
     Other(String),
 }
@@ -407,7 +407,7 @@ pub fn process_alive(pid: u32) -> bool {
 }
 
 fn read_lock(path: &Path) -> Option<Lock> {
-    crate::files::read_json(path)
+    system::files::read_json(path)
 }
 
 /// The live process running `run`, if any: its run lock's holder, or a live legacy
@@ -449,14 +449,14 @@ pub fn lock_run(c: &Campaign, run: &str) -> Result<Option<RunLock>, CampaignErro
         return Ok(None);
     }
     let dir = c.dir.join(".locks");
-    std::fs::create_dir_all(&dir).map_err(crate::files::io("creating", &dir))?;
+    std::fs::create_dir_all(&dir).map_err(system::files::io("creating", &dir))?;
     let lock = Lock {
         pid: me,
         run: Some(run.to_string()),
     };
     for _ in 0..3 {
         let tmp = dir.join(format!(".{run}.{me}.tmp"));
-        crate::files::write_json(&tmp, &lock)?;
+        system::files::write_json(&tmp, &lock)?;
         let linked = std::fs::hard_link(&tmp, &path);
         let _ = std::fs::remove_file(&tmp);
         match linked {
@@ -474,7 +474,7 @@ pub fn lock_run(c: &Campaign, run: &str) -> Result<Option<RunLock>, CampaignErro
                 }
             }
             Err(source) => {
-                return Err(crate::files::io("creating the run lock", &path)(source).into());
+                return Err(system::files::io("creating the run lock", &path)(source).into());
             }
         }
     }
@@ -503,7 +503,7 @@ pub struct Attempt {
 
 impl Attempts {
     pub fn read(path: &Path) -> Attempts {
-        crate::files::read_json(path).unwrap_or_default()
+        system::files::read_json(path).unwrap_or_default()
     }
 
     /// Wall seconds over every attempt.
@@ -518,6 +518,7 @@ mod tests {
 
     #[test]
     fn discovery_puts_the_reports_campaign_first_then_the_others_by_name() {
+        crate::in_checkout();
         let root = tempfile::tempdir().unwrap();
         let found = Campaign::discover(Path::new("campaigns"), root.path()).unwrap();
         let names: Vec<&str> = found.iter().map(|c| c.name.as_str()).collect();
@@ -549,6 +550,7 @@ mod tests {
 
     #[test]
     fn only_runs_in_the_order_given_each_once_and_unknown_names_are_refused() {
+        crate::in_checkout();
         let root = tempfile::tempdir().unwrap();
         let c = Campaign::load(Path::new("campaigns/report.toml"), root.path()).unwrap();
         let names = |only: &[&str]| -> Vec<String> {

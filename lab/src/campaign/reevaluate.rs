@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use super::CampaignError;
 use super::results::{CONFIG, POLICY, SUMMARY};
-use crate::offline;
+use system::offline;
 
 /// What `summary.json` says of a re-evaluation (`reevaluated`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -79,7 +79,7 @@ pub fn reevaluate_run(dir: &Path, note: &str) -> Result<Vec<Change>, CampaignErr
             stale_position: old.stale_position,
         };
         let new = offline::evaluate(&req)
-            .map_err(|e| other(format!("{}: {}", old.level, crate::error_chain(&e))))?
+            .map_err(|e| other(format!("{}: {}", old.level, system::error_chain(&e))))?
             .result;
         changes.push(Change {
             run: run.clone(),
@@ -98,6 +98,6 @@ pub fn reevaluate_run(dir: &Path, note: &str) -> Result<Vec<Change>, CampaignErr
         previous,
     })
     .map_err(|e| other(format!("encoding: {e}")))?;
-    crate::files::write_json(&path, &summary).map_err(|e| other(e.to_string()))?;
+    system::files::write_json(&path, &summary).map_err(|e| other(e.to_string()))?;
     Ok(changes)
 }

@@ -1455,8 +1455,8 @@ fn medium_claims(md: &mut String, runs: &[&RunResult]) {
 #[cfg(test)]
 pub(super) mod tests {
     use super::*;
-    use crate::ExperimentConfig;
     use crate::campaign::results::CampaignSection;
+    use system::ExperimentConfig;
 
     fn split(feasible: f64, sl: f64, no_sl: f64) -> actor::evaluate::SlSplit {
         actor::evaluate::SlSplit {
@@ -1566,7 +1566,7 @@ pub(super) mod tests {
     /// The pictures the report links to are committed beside `docs/results.md`.
     #[test]
     fn every_picture_the_report_shows_is_committed() {
-        let docs = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs");
+        let docs = crate::in_checkout().join("docs");
         let mut md = String::new();
         pictures_section(&mut md);
         for (strategy, file, _, _) in PICTURES {
@@ -1588,11 +1588,11 @@ pub(super) mod tests {
             "levels": {"medium": m(0.95, 0.79), "rp": m(0.96, 0.65)}});
         let other = serde_json::json!({"weights": "/tmp/h.safetensors",
             "levels": {"medium": m(0.94, 0.78), "rp": m(0.97, 0.70)}});
-        crate::files::write_bytes(&cae.join("a-shipped.json"), shipped.to_string().as_bytes())
+        system::files::write_bytes(&cae.join("a-shipped.json"), shipped.to_string().as_bytes())
             .unwrap();
-        crate::files::write_bytes(&cae.join("b-hindsight.json"), other.to_string().as_bytes())
+        system::files::write_bytes(&cae.join("b-hindsight.json"), other.to_string().as_bytes())
             .unwrap();
-        crate::files::write_bytes(&cae.join("notes.txt"), "not read".as_bytes()).unwrap();
+        system::files::write_bytes(&cae.join("notes.txt"), "not read".as_bytes()).unwrap();
         let evals = load_cae(dir.path()).unwrap();
         assert_eq!(evals.len(), 2);
         let md = build(&[], &evals, &[], &[], dir.path(), "cmd").markdown;
@@ -1606,7 +1606,7 @@ pub(super) mod tests {
             "{md}"
         );
         // A file that is not an evaluation is an error naming it.
-        crate::files::write_bytes(&cae.join("c-bad.json"), "{}".as_bytes()).unwrap();
+        system::files::write_bytes(&cae.join("c-bad.json"), "{}".as_bytes()).unwrap();
         let err = load_cae(dir.path()).unwrap_err().to_string();
         assert!(
             err.contains("c-bad.json") && err.contains("hwr cae eval --json"),

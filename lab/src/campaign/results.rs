@@ -16,10 +16,10 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use super::{Attempts, Campaign, CampaignError, PlannedRun};
-use crate::ExperimentConfig;
-use crate::files::io;
+use system::ExperimentConfig;
+use system::files::io;
 
-pub const SUMMARY: &str = crate::summary::SUMMARY_FILE;
+pub const SUMMARY: &str = system::summary::SUMMARY_FILE;
 pub const CURVE: &str = "evaluations.jsonl";
 pub const CONFIG: &str = "config.toml";
 pub const POLICY: &str = "policy.safetensors";
@@ -73,7 +73,7 @@ pub fn export(c: &Campaign, run: &PlannedRun, results: &Path) -> Result<PathBuf,
         CampaignError::Other(format!("{}: no learner_step", summary_path.display()))
     })?;
     // The final policy: the learner's final checkpoint is at the final evaluation's step.
-    let (ckpt_step, ckpt) = crate::rundir::learner_checkpoint(&src)
+    let (ckpt_step, ckpt) = system::rundir::learner_checkpoint(&src)
         .map_err(|e| CampaignError::Other(e.to_string()))?
         .ok_or_else(|| CampaignError::Other(format!("{}: no learner checkpoint", src.display())))?;
     if ckpt_step != step {
@@ -82,11 +82,8 @@ pub fn export(c: &Campaign, run: &PlannedRun, results: &Path) -> Result<PathBuf,
             src.display()
         )));
     }
-    let (_, ddpg) = learner::checkpoint::load(&ckpt, model::Device::Cpu)
+    let policy = system::rundir::checkpoint_policy(&ckpt)
         .map_err(|e| CampaignError::Other(e.to_string()))?;
-    let policy = ddpg
-        .actor_bytes()
-        .map_err(|e| CampaignError::Other(format!("the final actor weights: {e}")))?;
 
     let attempts = Attempts::read(&c.attempts_path(&run.name));
     let section = CampaignSection {
@@ -106,11 +103,11 @@ pub fn export(c: &Campaign, run: &PlannedRun, results: &Path) -> Result<PathBuf,
         std::fs::remove_dir_all(&tmp).map_err(io("remove", &tmp))?;
     }
     std::fs::create_dir_all(&tmp).map_err(io("create", &tmp))?;
-    crate::files::write_json(&tmp.join(SUMMARY), &summary)?;
+    system::files::write_json(&tmp.join(SUMMARY), &summary)?;
     let curve = src.join(actor::evaluate::CURVE_FILE);
     std::fs::copy(&curve, tmp.join(CURVE)).map_err(io("copy", &curve))?;
-    crate::files::write_bytes(&tmp.join(CONFIG), portable_config(c, run).as_bytes())?;
-    crate::files::write_bytes(&tmp.join(POLICY), &policy)?;
+    system::files::write_bytes(&tmp.join(CONFIG), portable_config(c, run).as_bytes())?;
+    system::files::write_bytes(&tmp.join(POLICY), &policy)?;
     if out.exists() {
         std::fs::remove_dir_all(&out).map_err(io("remove", &out))?;
     }
@@ -229,7 +226,7 @@ mod tests {
     /// with no results, or whose config the campaign has since changed, does not.
     #[test]
     fn committed_results_of_the_same_config_count_as_done() {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let root = crate::in_checkout();
         let runs = tempfile::tempdir().unwrap();
         let file = root.join("campaigns/report.toml");
         let c = Campaign::load(&file, runs.path()).expect("the report campaign loads");
@@ -279,7 +276,7 @@ mod tests {
     /// `cluster.actor_summaries`; today's keep them in `actors`. Both give the same outcomes.
     #[test]
     fn reads_training_outcomes_from_either_summary_layout() {
-        let legacy = Path::new(env!("CARGO_MANIFEST_DIR")).join("results/quick/bend-block-seed0");
+        let legacy = crate::in_checkout().join("results/quick/bend-block-seed0");
         let old = read(&legacy).expect("a committed result reads");
         assert!(
             !old.train_outcomes.is_empty(),
@@ -296,7 +293,7 @@ mod tests {
         assert!(actors.as_array().is_some_and(|a| !a.is_empty()));
         s["actors"] = actors;
         s.as_object_mut().unwrap().remove("cluster");
-        crate::files::write_json(&dir.path().join(SUMMARY), &s).unwrap();
+        system::files::write_json(&dir.path().join(SUMMARY), &s).unwrap();
         let new = read(dir.path()).expect("today's layout reads");
         assert_eq!(new.train_outcomes, old.train_outcomes);
         assert_eq!(new.learner_step, old.learner_step);

@@ -1,5 +1,5 @@
 //! `hwr campaign run`'s loop: the chosen runs one after another as local clusters
-//! ([`crate::cluster::up`]). A run that is done is skipped (exported to `results/` first if it
+//! ([`system::cluster::up`]). A run that is done is skipped (exported to `results/` first if it
 //! was not yet), a stopped one is resumed, others start; each attempt's wall time is kept in the
 //! run's attempts file, with a heartbeat, so status and ETAs survive a crash of this process.
 
@@ -10,7 +10,7 @@ use anyhow::{Context, bail};
 
 use super::heartbeat::Heartbeat;
 use super::{Attempt, Attempts, Campaign, PlannedRun};
-use crate::cluster::{self, UpOptions};
+use system::cluster::{self, UpOptions};
 
 /// What `hwr campaign run` is given besides the campaign.
 #[derive(Debug, Clone)]
@@ -124,7 +124,7 @@ pub fn run(c: &Campaign, opts: &RunOptions) -> anyhow::Result<Ended> {
             );
             continue;
         }
-        let checkpoint = crate::rundir::learner_checkpoint(&dir)?;
+        let checkpoint = system::rundir::learner_checkpoint(&dir)?;
         let attempts_path = c.attempts_path(&run.name);
         let mut attempts = match checkpoint {
             Some(_) => Attempts::read(&attempts_path),
@@ -136,9 +136,9 @@ pub fn run(c: &Campaign, opts: &RunOptions) -> anyhow::Result<Ended> {
             resumed_from_step: checkpoint.as_ref().map(|c| c.0),
             ending: None,
         });
-        crate::files::write_json(&attempts_path, &attempts)?;
+        system::files::write_json(&attempts_path, &attempts)?;
         let cfg_path = configs.join(format!("{}.toml", run.name));
-        crate::files::write_bytes(&cfg_path, run.config.to_toml().as_bytes())?;
+        system::files::write_bytes(&cfg_path, run.config.to_toml().as_bytes())?;
         match &checkpoint {
             Some((step, _)) => eprintln!("run {}: resuming at learner step {step}", run.name),
             None => eprintln!("run {}: starting", run.name),
@@ -167,10 +167,10 @@ pub fn run(c: &Campaign, opts: &RunOptions) -> anyhow::Result<Ended> {
             a.ending = Some(match &ended {
                 Ok(cluster::Ended::Completed { .. }) => "completed".into(),
                 Ok(cluster::Ended::Stopped { .. }) => "stopped".into(),
-                Err(e) => format!("failed: {}", crate::error_chain(e)),
+                Err(e) => format!("failed: {}", system::error_chain(e)),
             });
         }
-        crate::files::write_json(&attempts_path, &attempts)?;
+        system::files::write_json(&attempts_path, &attempts)?;
         match ended.with_context(|| format!("run {} of campaign {}", run.name, c.name))? {
             cluster::Ended::Completed { .. } => {
                 let out = super::results::export(c, run, &opts.results)?;

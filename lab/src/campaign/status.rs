@@ -87,7 +87,7 @@ pub fn campaign_eta(run_etas: &[Option<f64>], runners: usize) -> Option<f64> {
 /// The final evaluation's learner step if `dir` holds a finished run (`summary.json` with a
 /// final evaluation).
 pub fn finished_step(dir: &Path) -> Option<u64> {
-    crate::summary::FinalEvaluation::read(dir)
+    system::summary::FinalEvaluation::read(dir)
         .filter(|f| f.evaluation.is_final)
         .map(|f| f.learner_step)
 }
@@ -193,7 +193,7 @@ fn one(c: &Campaign, r: &PlannedRun, results: &Path) -> RunStatus {
     } else {
         RunState::NotStarted
     };
-    let checkpoint_step = crate::rundir::learner_checkpoint(&dir)
+    let checkpoint_step = system::rundir::learner_checkpoint(&dir)
         .ok()
         .flatten()
         .map(|c| c.0);

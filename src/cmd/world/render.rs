@@ -9,7 +9,7 @@ use env::relabel::mean_turn_angle;
 use env::{Env, Episode, Level, Policy, run_episode};
 use serde::Serialize;
 
-use crate::render::{Panel, render_panels};
+use lab::render::{Panel, render_panels};
 
 use super::{check_out_path, parse_line, read_lines};
 
