@@ -11,12 +11,14 @@
 //!   warm-up, with CPU shares from `/proc`, and its report.
 //! - [`peer`]: the stable-baselines3 peer of the learner and system benches, run in a Python that
 //!   has it.
+//! - [`plot`]: learning curves (`hwr plot`, the report's figures).
 //! - [`render`]: pictures with plotters: workspaces and episodes (PNG panels), `hwr movie`'s GIFs,
 //!   CAE reconstructions, and the fonts and canvas every plot uses.
 
 pub mod bench_system;
 pub mod campaign;
 pub mod peer;
+pub mod plot;
 pub mod render;
 
 /// The checkout's root, made the working directory (once) for the tests that read the checkout's

@@ -6,7 +6,7 @@
 //! Layout: [`CampaignArgs`] → [`run`] (`lab::campaign::runner`: each run skipped if done,
 //! resumed if stopped, else started; attempts and wall time kept with a heartbeat; exported to
 //! `results/` when done), [`status`], [`report`] (markdown from `lab::campaign::report`,
-//! figures via `cmd::plot`).
+//! figures drawn by `lab::plot`).
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -237,26 +237,8 @@ fn report(args: ReportArgs) -> anyhow::Result<()> {
         .unwrap_or(Path::new("."));
     std::fs::create_dir_all(out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
     for fig in &report.figures {
-        let curves: Vec<crate::cmd::plot::Curve> = fig
-            .series
-            .iter()
-            .map(|s| crate::cmd::plot::Curve {
-                label: s.label.clone(),
-                color: Some(plotters::style::RGBColor(s.rgb.0, s.rgb.1, s.rgb.2)),
-                points: s
-                    .points
-                    .iter()
-                    .map(|&(level, step, success, no_sl)| crate::cmd::plot::Point {
-                        level,
-                        step,
-                        success,
-                        no_sl,
-                    })
-                    .collect(),
-            })
-            .collect();
         let path = out_dir.join(&fig.file);
-        crate::cmd::plot::draw_curves(&path, (900, 420), &fig.levels, &curves, false)?;
+        lab::plot::draw_figure(&path, fig)?;
         eprintln!("wrote {}", path.display());
     }
     durable::write_atomic(&args.out, report.markdown.as_bytes())
