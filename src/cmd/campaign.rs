@@ -205,7 +205,6 @@ fn report(args: ReportArgs) -> anyhow::Result<()> {
             .map(|f| load(f))
             .collect::<anyhow::Result<Vec<_>>>()?
     };
-    let loaded = campaign::report::load(&campaigns, &args.results)?;
     let mut command = String::from("hwr campaign report");
     for f in &args.files {
         command += &format!(" {}", f.display());
@@ -219,17 +218,7 @@ fn report(args: ReportArgs) -> anyhow::Result<()> {
     if args.out != Path::new("docs/results.md") {
         command += &format!(" --out {}", args.out.display());
     }
-    let cae = campaign::report::load_cae(&args.results)?;
-    let imitations = campaign::imitation::load(&args.results)?;
-    let authors = campaign::authors_networks::load(&args.results)?;
-    let report = campaign::report::build(
-        &loaded,
-        &cae,
-        &imitations,
-        &authors,
-        &args.results,
-        &command,
-    );
+    let report = campaign::report::generate(&campaigns, &args.results, &command)?;
     let out_dir = args
         .out
         .parent()

@@ -10,14 +10,12 @@
 //! - [`status`]: what state each run is in (done, running, stopped, not started) with ETAs.
 //! - [`results`]: what `results/<campaign>/<run>/` holds and how it is exported from a run
 //!   folder (summary, curve, config, final policy weights; never checkpoints or logs).
-//! - [`report`]: `docs/results.md` from `results/`, with the report's published figures beside.
+//! - [`report`]: `docs/results.md` from `results/`, with the report's published figures beside,
+//!   one module per section (tables, figures, the discussion, the CAE, imitation, the authors'
+//!   networks).
 //! - [`stats`]: mean and Student-t 95% interval over seeds.
-//! - [`imitation`]: the report's section on `hwr imitate` results (`results/imitate/`): the
-//!   planner and its clone on the agent's observation, beside the best RL run.
 //! - [`reevaluate`]: `hwr campaign reevaluate`: every shipped policy of a campaign's results
 //!   evaluated again after the world changed, its summary's rows replaced (the old ones kept).
-//! - [`authors_networks`]: the report's section on the authors' own networks in our world
-//!   (`results/authors-networks/`, written by `scripts/authors-networks`).
 //!
 //! A campaign file:
 //! ```toml
@@ -44,9 +42,7 @@
 //! **Checkpoint intervals bound what a stop loses:** a campaign run needs a learner
 //! `checkpoint_every` and a replay `checkpoint_every`; [`Campaign::load`] refuses runs without.
 
-pub mod authors_networks;
 pub mod heartbeat;
-pub mod imitation;
 pub mod reevaluate;
 pub mod report;
 pub mod results;

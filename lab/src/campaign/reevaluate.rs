@@ -7,20 +7,11 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
 use super::CampaignError;
-use super::results::{CONFIG, POLICY, SUMMARY};
+use super::results::{CONFIG, POLICY, Reevaluation, SUMMARY};
 use system::offline;
-
-/// What `summary.json` says of a re-evaluation (`reevaluated`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Reevaluation {
-    /// Why, and in which world: e.g. "the world became the authors' (issue 30), commit 9895f46".
-    pub note: String,
-    /// The final evaluation's rows before this re-evaluation.
-    pub previous: Vec<actor::LevelResult>,
-}
 
 /// One level of one run, before and after.
 #[derive(Clone, Debug, Serialize)]

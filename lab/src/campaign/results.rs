@@ -38,6 +38,16 @@ pub struct CampaignSection {
     pub attempts: usize,
 }
 
+/// What `summary.json` says of a re-evaluation (`reevaluated`, written by
+/// [`super::reevaluate`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Reevaluation {
+    /// Why, and in which world: e.g. "the world became the authors' (issue 30), commit 9895f46".
+    pub note: String,
+    /// The final evaluation's rows before this re-evaluation.
+    pub previous: Vec<actor::LevelResult>,
+}
+
 /// What the report reads of a committed run.
 #[derive(Clone, Debug)]
 pub struct RunResult {
@@ -53,7 +63,7 @@ pub struct RunResult {
     pub train_outcomes: std::collections::BTreeMap<String, u64>,
     /// Set when the final evaluation was re-evaluated after the run (`hwr campaign
     /// reevaluate`): why, and the rows it replaced.
-    pub reevaluated: Option<super::reevaluate::Reevaluation>,
+    pub reevaluated: Option<Reevaluation>,
 }
 
 /// The folder of a run's results.
@@ -183,7 +193,7 @@ pub fn read(dir: &Path) -> Result<RunResult, CampaignError> {
         #[serde(default)]
         cluster: LegacyCluster,
         #[serde(default)]
-        reevaluated: Option<super::reevaluate::Reevaluation>,
+        reevaluated: Option<Reevaluation>,
     }
     let p = dir.join(SUMMARY);
     let s: Summary = serde_json::from_slice(&std::fs::read(&p).map_err(io("read", &p))?)

@@ -9,8 +9,8 @@ use std::path::Path;
 
 use env::Level;
 
-use super::CampaignError;
-use super::report::{EMPTY_STRATEGIES, MEDIUM_STRATEGIES, TABLE_LEVELS, paper};
+use super::paper::{EMPTY_STRATEGIES, MEDIUM_STRATEGIES, TABLE_LEVELS, paper};
+use crate::campaign::CampaignError;
 
 /// The folder of `results/` that `scripts/authors-networks` writes.
 pub const DIR: &str = "authors-networks";

@@ -9,8 +9,8 @@ use std::path::{Path, PathBuf};
 use actor::imitate::ImitationReport;
 use env::Level;
 
-use super::CampaignError;
-use super::results::RunResult;
+use crate::campaign::CampaignError;
+use crate::campaign::results::RunResult;
 
 /// The folder of `results/` that holds one folder per `hwr imitate --out` run.
 pub const IMITATE_DIR: &str = "imitate";
