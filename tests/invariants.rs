@@ -440,7 +440,7 @@ fn is_ident(t: Option<&Tok>, word: &str) -> bool {
 
 /// The paths a `use` tree names, each from its first segment (`crate`, `super`, `self`, a
 /// module or an outside crate; `::` for a leading `::`): groups are expanded, `self` in a group
-/// is the group's prefix, a glob is its prefix, and `as` renames are dropped. `t` is the tree's
+/// is the group's prefix, a glob ends in `*`, and `as` renames are dropped. `t` is the tree's
 /// tokens, without `use` and `;`.
 fn use_paths(t: &[Tok]) -> Vec<Vec<String>> {
     fn tree(t: &[Tok], i: &mut usize, prefix: &[String], out: &mut Vec<Vec<String>>) {
@@ -473,6 +473,7 @@ fn use_paths(t: &[Tok]) -> Vec<Vec<String>> {
                     return;
                 }
                 Some(Tok::Punct('*')) => {
+                    path.push("*".into());
                     *i += 1;
                     break;
                 }
@@ -714,10 +715,10 @@ fn module_graph(crate_root: &Path) -> ModuleGraph {
     };
     for (module, s) in &scans {
         for n in s.named.iter().filter(|n| n.reexport) {
-            if let (Some(abs), Some(last)) = (absolute(module, n), n.path.last()) {
-                if last != "*" && last != "self" {
-                    reexports.insert((module.clone(), last.clone()), abs);
-                }
+            if let (Some(abs), Some(last)) = (absolute(module, n), n.path.last())
+                && last != "*"
+            {
+                reexports.insert((module.clone(), last.clone()), abs);
             }
         }
     }
@@ -856,7 +857,7 @@ fn use_trees_expand_into_their_paths() {
             "crate::b::d::E",
             "crate::f",
             "crate",
-            "crate::h"
+            "crate::h::*"
         ]
     );
     assert_eq!(
