@@ -12,7 +12,9 @@ use hwr::system::{TrainOptions, train};
 They speak gRPC over in-memory connections. The run ends when the evaluator has evaluated the \
 learner's final weights on the test buffers; then the evaluation table is printed and \
 runs/<name>/summary.json is written (with config.toml, learner/metrics.jsonl, \
-learner/checkpoints/ and evaluations.jsonl beside it)."
+learner/checkpoints/, actors/actor-<i>.metrics.jsonl and evaluations.jsonl beside it). Every \
+number of those files is also a TensorBoard scalar under runs/<name>/tb/ (one folder per role: \
+learner, evaluator, actor-<i>); the command to watch them is printed at start."
 )]
 pub struct TrainArgs {
     /// The experiment's TOML file (see configs/).

@@ -10,6 +10,7 @@
 //! - `figures`: Fig. 6 and Fig. 7 (the curves, for the caller to draw), and the pictures of our
 //!   relabelings.
 //! - `cae`: the CAE on each kind of workspace (`results/cae/`).
+//! - `movies`: one rollout movie per run of the report campaign (`docs/movies/`).
 //! - [`imitation`]: how far the agent's observation can take a policy (`results/imitate/`).
 //! - `discussion`: the discussion, every sentence of which is computed from the data.
 //!
@@ -30,12 +31,14 @@ mod cae;
 mod discussion;
 mod figures;
 pub mod imitation;
+mod movies;
 pub mod paper;
 mod runs;
 mod tables;
 
 pub use cae::{CAE_DIR, CaeEval, load_cae};
 pub use figures::{Figure, PICTURES, Series};
+pub use movies::{MOVIES_CAMPAIGN, movie_file};
 pub use runs::{Loaded, Split, box_split, load, physical_split};
 
 use std::fmt::Write as _;
@@ -49,6 +52,7 @@ use crate::campaign::{Campaign, CampaignError};
 use cae::cae_section;
 use discussion::discussion;
 use figures::{fig6, fig7, pictures_section};
+use movies::movies_section;
 use runs::{kind, medium_order, mixed_settings, trained_on};
 use tables::{runs_table, seeds_table, tables};
 
@@ -119,6 +123,7 @@ pub fn build(
     }
     cae_section(&mut md, cae, results_root);
     pictures_section(&mut md);
+    movies_section(&mut md, loaded);
     let runs: Vec<&RunResult> = loaded
         .iter()
         .flat_map(|l| l.runs.iter().filter_map(|(_, r)| r.as_ref()))
