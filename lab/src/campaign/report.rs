@@ -9,6 +9,8 @@
 //! - `tables`: Tables I–III beside the report's, the table over seeds, the table of each run.
 //! - `figures`: Fig. 6 and Fig. 7 (the curves, for the caller to draw), and the pictures of our
 //!   relabelings.
+//! - [`sb3`]: stable-baselines3's DDPG + HER on our world beside our quick runs
+//!   (`results/sb3-her/`).
 //! - `cae`: the CAE on each kind of workspace (`results/cae/`).
 //! - `movies`: one rollout movie per run of the report campaign (`docs/movies/`).
 //! - [`imitation`]: how far the agent's observation can take a policy (`results/imitate/`).
@@ -34,6 +36,7 @@ pub mod imitation;
 mod movies;
 pub mod paper;
 mod runs;
+pub mod sb3;
 mod tables;
 
 pub use cae::{CAE_DIR, CaeEval, load_cae};
@@ -65,7 +68,8 @@ pub struct Report {
 
 /// The report on `campaigns` (in the order of their sections) from what `results_root` holds:
 /// each campaign's committed runs, the CAE evaluations (`cae/`), `hwr imitate`'s results
-/// (`imitate/`) and the authors' networks' (`authors-networks/`). `command` is the command line
+/// (`imitate/`), the authors' networks' (`authors-networks/`) and stable-baselines3's
+/// (`sb3-her/`). `command` is the command line
 /// that generates it, quoted in the file. What `hwr campaign report` writes.
 pub fn generate(
     campaigns: &[Campaign],
@@ -76,11 +80,13 @@ pub fn generate(
     let cae = load_cae(results_root)?;
     let imitations = imitation::load(results_root)?;
     let authors = authors_networks::load(results_root)?;
+    let sb3 = sb3::load(results_root)?;
     Ok(build(
         &loaded,
         &cae,
         &imitations,
         &authors,
+        &sb3,
         results_root,
         command,
     ))
@@ -93,6 +99,7 @@ pub fn build(
     cae: &[CaeEval],
     imitations: &[imitation::Imitation],
     authors: &[authors_networks::NetworkEval],
+    sb3: &[sb3::Sb3Run],
     results_root: &Path,
     command: &str,
 ) -> Report {
@@ -121,6 +128,7 @@ pub fn build(
     for l in loaded {
         campaign_section(&mut md, &mut figures, l, command);
     }
+    sb3::section(&mut md, sb3, loaded, results_root);
     cae_section(&mut md, cae, results_root);
     pictures_section(&mut md);
     movies_section(&mut md, loaded);
@@ -279,6 +287,7 @@ pub(super) mod tests {
             learner_step: 1000,
             curve: vec![evaluation.clone()],
             train_outcomes: [("goal".to_string(), 3), ("timeout".to_string(), 1)].into(),
+            env_steps: Some(1200),
             evaluation,
             campaign: CampaignSection {
                 campaign: "c".into(),
@@ -315,6 +324,7 @@ pub(super) mod tests {
         let loaded = [Loaded { campaign: &c, runs }];
         let r = build(
             &loaded,
+            &[],
             &[],
             &[],
             &[],
@@ -363,7 +373,7 @@ pub(super) mod tests {
         system::files::write_bytes(&cae.join("notes.txt"), "not read".as_bytes()).unwrap();
         let evals = load_cae(dir.path()).unwrap();
         assert_eq!(evals.len(), 2);
-        let md = build(&[], &evals, &[], &[], dir.path(), "cmd").markdown;
+        let md = build(&[], &evals, &[], &[], &[], dir.path(), "cmd").markdown;
         assert!(md.contains("| CAE | weights | medium | rp |"), "{md}");
         assert!(
             md.contains("| a-shipped | `assets/cae.safetensors` | 0.950 / 0.790 | 0.960 / 0.650 |"),
@@ -406,7 +416,7 @@ pub(super) mod tests {
             .map(|r| (r.name.clone(), Some(r)))
             .collect();
         let loaded = [Loaded { campaign: &c, runs }];
-        let md = build(&loaded, &[], &[], &[], Path::new("results"), "cmd").markdown;
+        let md = build(&loaded, &[], &[], &[], &[], Path::new("results"), "cmd").markdown;
         assert!(md.contains("### Each run"), "{md}");
         assert!(!md.contains("### Over seeds"), "{md}");
         assert!(md.contains("are not computed for this campaign"), "{md}");
@@ -428,7 +438,7 @@ pub(super) mod tests {
                 ("empty-none".into(), Some(empty)),
             ],
         }];
-        let md = build(&loaded, &[], &[], &[], Path::new("results"), "cmd").markdown;
+        let md = build(&loaded, &[], &[], &[], &[], Path::new("results"), "cmd").markdown;
         assert!(
             md.contains("How training episodes on medium ended (all actors, all seeds): none goal 75.0%, time-out 25.0%"),
             "{md}"
@@ -449,7 +459,7 @@ pub(super) mod tests {
             ("ct".to_string(), Some(run("ct", 0, 0.7))),
         ];
         let loaded = [Loaded { campaign: &c, runs }];
-        let md = build(&loaded, &[], &[], &[], Path::new("results"), "cmd").markdown;
+        let md = build(&loaded, &[], &[], &[], &[], Path::new("results"), "cmd").markdown;
         let line = |level: &str| {
             md.lines()
                 .find(|l| l.starts_with(&format!("- {level}: rp vs ct")))
@@ -477,7 +487,7 @@ pub(super) mod tests {
             .chain(std::iter::once(("none-seed0".to_string(), None)))
             .collect();
         let loaded = [Loaded { campaign: &c, runs }];
-        let r = build(&loaded, &[], &[], &[], Path::new("results"), "cmd");
+        let r = build(&loaded, &[], &[], &[], &[], Path::new("results"), "cmd");
         // easy: 60.0 ± 4.303 * 0.1 / sqrt(3) = 24.8; No SL (box) is the same on every seed.
         let row = "| easy | ct | 3 | 60.0 ± 24.8 | 90.0 ± 0.0 | 12.3 ± 0.0 | 96 | 70 | 80.0 ± 0.0 | 25.0 ± 0.0 |";
         assert!(r.markdown.contains(row), "{}", r.markdown);
@@ -512,7 +522,7 @@ pub(super) mod tests {
             ("rp-prefill-seed0".into(), Some(prefill)),
         ];
         let loaded = [Loaded { campaign: &c, runs }];
-        let md = build(&loaded, &[], &[], &[], Path::new("results"), "cmd").markdown;
+        let md = build(&loaded, &[], &[], &[], &[], Path::new("results"), "cmd").markdown;
         let at = |needle: &str| {
             md.find(needle)
                 .unwrap_or_else(|| panic!("{needle:?} missing:\n{md}"))

@@ -61,6 +61,9 @@ pub struct RunResult {
     /// Training episodes by outcome name (`goal`, `collision`, `wall`, `timeout`), summed over
     /// the run's actors; empty when the summary has no actor counters.
     pub train_outcomes: std::collections::BTreeMap<String, u64>,
+    /// Real environment steps, summed over the run's actors; `None` when the summary has no
+    /// actor counters.
+    pub env_steps: Option<u64>,
     /// Set when the final evaluation was re-evaluated after the run (`hwr campaign
     /// reevaluate`): why, and the rows it replaced.
     pub reevaluated: Option<Reevaluation>,
@@ -170,6 +173,8 @@ pub fn read(dir: &Path) -> Result<RunResult, CampaignError> {
     struct Stats {
         #[serde(default)]
         outcomes: std::collections::BTreeMap<String, u64>,
+        #[serde(default)]
+        env_steps: u64,
     }
     #[derive(Deserialize)]
     struct Actor {
@@ -210,13 +215,16 @@ pub fn read(dir: &Path) -> Result<RunResult, CampaignError> {
         })
         .collect::<Result<Vec<actor::Evaluation>, _>>()?;
     let mut train_outcomes = std::collections::BTreeMap::new();
+    let mut env_steps = None;
     for a in s.actors.iter().chain(&s.cluster.actor_summaries) {
         for (k, v) in &a.stats.outcomes {
             *train_outcomes.entry(k.clone()).or_default() += v;
         }
+        *env_steps.get_or_insert(0) += a.stats.env_steps;
     }
     Ok(RunResult {
         train_outcomes,
+        env_steps,
         name: s.campaign.run.clone(),
         dir: dir.to_path_buf(),
         learner_step: s.learner_step,
