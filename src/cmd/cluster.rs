@@ -2,7 +2,7 @@
 //! evaluator run as separate OS processes (this same `hwr` binary) on free loopback ports, under
 //! `deploy::Supervisor`.
 //!
-//! Layout: [`ClusterUpArgs`] → `hwr::cluster::up` (`src/cluster/up.rs`): prepare the run folder,
+//! Layout: [`ClusterUpArgs`] → `hwr::cluster::up` (`system/src/cluster/up.rs`): prepare the run folder,
 //! build the role specs with `hwr::cluster::Plan` (three stages: replay-server; learner;
 //! evaluator + actors, each waited on through gRPC health), run the supervisor beside
 //! `hwr::cluster::watch` (it polls the learner's `GetStatus` and the replay server's `Info`),
