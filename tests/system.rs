@@ -178,7 +178,7 @@ async fn killing_an_actor_loses_no_acknowledged_transitions() {
         }));
     }
     // Let both stream for a while, then kill actor 0 without warning.
-    let wait_for = |p: watch::Receiver<actor::runtime::ActorProgress>, n: u64| async move {
+    let wait_for = |p: watch::Receiver<actor::ActorProgress>, n: u64| async move {
         let mut p = p;
         let _ = tokio::time::timeout(
             Duration::from_secs(60),

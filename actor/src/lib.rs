@@ -42,8 +42,9 @@ pub use evaluate::{
     EvaluatedEpisode, Evaluation, LevelResult, Rollouts, SlSplit, evaluate_level, run_evaluator,
 };
 pub use latent::{Encoder, Latents, SharedEncoder, load_encoder};
+pub use metrics::ActorProgress;
 pub use observation::Observation;
-pub use runtime::{ActorProgress, ActorRun, ActorSummary, run_actor, run_actor_core};
+pub use runtime::{ActorRun, ActorSummary, run_actor, run_actor_core};
 pub use weights::watch_weights;
 
 /// The report's observation size: scaled position (2) + scaled goal (2) + CAE latent. With

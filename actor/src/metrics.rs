@@ -1,6 +1,7 @@
 //! An actor's own metrics, written by the process that runs it: every [`EVERY`] a line in
 //! `<run>/actors/actor-<id>.metrics.jsonl` and the same numbers as TensorBoard scalars in
-//! `<run>/tb/actor-<id>` (`actor/…`).
+//! `<run>/tb/actor-<id>` (`actor/…`), from [`ActorProgress`], the live counters the runtime
+//! shares.
 //!
 //! The step of both is the actor's real env steps, counted on from the last step its event folder
 //! holds: an actor process restarted by the cluster starts counting at 0 again, and its curves
@@ -14,7 +15,21 @@ use tokio::sync::watch;
 
 use crate::ActorError;
 use crate::core::ActorStats;
-use crate::runtime::ActorProgress;
+
+/// Live counters, shared with whoever wants to watch the actor (progress bars, tests).
+#[derive(Clone, Debug, Default)]
+pub struct ActorProgress {
+    pub env_steps: u64,
+    /// The writer id this process inserts as (`actor-<id>-<nonce>`).
+    pub writer: String,
+    /// Batches the replay server acknowledged. Sequence numbers start at 1 and are acknowledged
+    /// in order, so this is also the writer's last acknowledged sequence number.
+    pub batches_acked: u64,
+    pub transitions_acked: u64,
+    pub weights_version: u64,
+    /// The core's counters, as of the last finished episode.
+    pub stats: ActorStats,
+}
 
 /// How often an actor records its metrics.
 pub const EVERY: Duration = Duration::from_secs(10);

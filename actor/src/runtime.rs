@@ -17,6 +17,7 @@ use crate::ActorError;
 use crate::config::{ActorConfig, WorldConfig};
 use crate::core::{ActorCore, ActorStats, empty_batch};
 use crate::latent::{Latents, SharedEncoder};
+use crate::metrics::ActorProgress;
 use crate::weights::watch_weights;
 
 /// How long a stopping actor waits for its last acknowledgements.
@@ -36,21 +37,6 @@ pub struct ActorSummary {
     pub batches_unacked: u64,
     /// The newest weights version the actor acted with (0 = only random actions).
     pub weights_version: u64,
-}
-
-/// Live counters, shared with whoever wants to watch the actor (progress bars, tests).
-#[derive(Clone, Debug, Default)]
-pub struct ActorProgress {
-    pub env_steps: u64,
-    /// The writer id this process inserts as (`actor-<id>-<nonce>`).
-    pub writer: String,
-    /// Batches the replay server acknowledged. Sequence numbers start at 1 and are acknowledged
-    /// in order, so this is also the writer's last acknowledged sequence number.
-    pub batches_acked: u64,
-    pub transitions_acked: u64,
-    pub weights_version: u64,
-    /// The core's counters, as of the last finished episode.
-    pub stats: ActorStats,
 }
 
 /// Everything one actor needs: what [`run_actor`] takes besides its stop signal.

@@ -18,7 +18,7 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use actor::{Evaluation, SharedEncoder, runtime::ActorProgress};
+use actor::{ActorProgress, Evaluation, SharedEncoder};
 use learner::{LearnerState, LearnerSummary};
 use learner_client::{EvaluationReport, LearnerClient};
 use replay_client::ReplayClient;

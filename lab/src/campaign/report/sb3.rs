@@ -138,14 +138,14 @@ fn row(
     };
     let _ = writeln!(
         md,
-        "| {} | {system} | {} | {} | {} | {} | {} | {} | {} |",
+        "| {} | {system} | {} | {} | {} | {} | {} | {:.0}k | {} |",
         level.name(),
         rows.len(),
         m(&|l| Some(l.success)),
         m(&|l| box_split(l).no_sl),
         m(&|l| physical_split(l).and_then(|p| p.no_sl)),
         env_steps.map_or("–".into(), |s| format!("{:.0}k", s / 1000.0)),
-        format!("{:.0}k", updates / 1000.0),
+        updates / 1000.0,
         env_steps.map_or("–".into(), |s| steps_per_update(s, updates)),
     );
 }
