@@ -260,6 +260,31 @@ pub(super) fn section(md: &mut String, sb3: &[Sb3Run], loaded: &[Loaded], root: 
         }
     }
     let _ = writeln!(md);
+    let gaps: Vec<String> = LEVELS
+        .iter()
+        .filter_map(|&level| {
+            let theirs = mean(
+                sb3.iter()
+                    .filter_map(|r| r.evaluation.levels.iter().find(|l| l.level == level))
+                    .map(|l| l.success),
+            )?;
+            let (_, runs) = &ours[0];
+            let mine = mean(
+                runs.iter()
+                    .filter_map(|r| level_of(r, level))
+                    .map(|l| l.success),
+            )?;
+            Some(format!("{} {:+.1}", level.name(), 100.0 * (theirs - mine)))
+        })
+        .collect();
+    if !gaps.is_empty() {
+        let _ = writeln!(
+            md,
+            "SB3's mean total success minus our `{}`'s, in points: {}.\n",
+            ours[0].0,
+            gaps.join(", ")
+        );
+    }
     let _ = writeln!(
         md,
         "Where the two differ (what the table does not hold equal; all of it in \
