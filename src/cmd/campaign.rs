@@ -1,20 +1,20 @@
 //! `hwr campaign run|status|report FILE`: the runs of a campaign file, one after another as
 //! local clusters (the same code path as `hwr cluster up`), resumed where they stopped; their
 //! status with ETAs; and `docs/results.md` from the committed results. The logic lives in
-//! [`hwr::campaign`]; this module parses flags, prints and draws the figures.
+//! [`lab::campaign`]; this module parses flags, prints and draws the figures.
 //!
-//! Layout: [`CampaignArgs`] → [`run`] (`hwr::campaign::runner`: each run skipped if done,
+//! Layout: [`CampaignArgs`] → [`run`] (`lab::campaign::runner`: each run skipped if done,
 //! resumed if stopped, else started; attempts and wall time kept with a heartbeat; exported to
-//! `results/` when done), [`status`], [`report`] (markdown from `hwr::campaign::report`,
-//! figures via `cmd::plot`).
+//! `results/` when done), [`status`], [`report`] (markdown from `lab::campaign::report`,
+//! figures drawn by `lab::plot`).
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::Context;
 use clap::{Args, Subcommand};
-use hwr::campaign::runner::{Ended, RunOptions};
-use hwr::campaign::{self, Campaign, status::RunState};
+use lab::campaign::runner::{Ended, RunOptions};
+use lab::campaign::{self, Campaign, status::RunState};
 use replay_server::config::parse_duration;
 
 /// `hwr campaign …`
@@ -205,7 +205,6 @@ fn report(args: ReportArgs) -> anyhow::Result<()> {
             .map(|f| load(f))
             .collect::<anyhow::Result<Vec<_>>>()?
     };
-    let loaded = campaign::report::load(&campaigns, &args.results)?;
     let mut command = String::from("hwr campaign report");
     for f in &args.files {
         command += &format!(" {}", f.display());
@@ -219,17 +218,7 @@ fn report(args: ReportArgs) -> anyhow::Result<()> {
     if args.out != Path::new("docs/results.md") {
         command += &format!(" --out {}", args.out.display());
     }
-    let cae = campaign::report::load_cae(&args.results)?;
-    let imitations = campaign::imitation::load(&args.results)?;
-    let authors = campaign::authors_networks::load(&args.results)?;
-    let report = campaign::report::build(
-        &loaded,
-        &cae,
-        &imitations,
-        &authors,
-        &args.results,
-        &command,
-    );
+    let report = campaign::report::generate(&campaigns, &args.results, &command)?;
     let out_dir = args
         .out
         .parent()
@@ -237,26 +226,8 @@ fn report(args: ReportArgs) -> anyhow::Result<()> {
         .unwrap_or(Path::new("."));
     std::fs::create_dir_all(out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
     for fig in &report.figures {
-        let curves: Vec<crate::cmd::plot::Curve> = fig
-            .series
-            .iter()
-            .map(|s| crate::cmd::plot::Curve {
-                label: s.label.clone(),
-                color: Some(plotters::style::RGBColor(s.rgb.0, s.rgb.1, s.rgb.2)),
-                points: s
-                    .points
-                    .iter()
-                    .map(|&(level, step, success, no_sl)| crate::cmd::plot::Point {
-                        level,
-                        step,
-                        success,
-                        no_sl,
-                    })
-                    .collect(),
-            })
-            .collect();
         let path = out_dir.join(&fig.file);
-        crate::cmd::plot::draw_curves(&path, (900, 420), &fig.levels, &curves, false)?;
+        lab::plot::draw_figure(&path, fig)?;
         eprintln!("wrote {}", path.display());
     }
     durable::write_atomic(&args.out, report.markdown.as_bytes())

@@ -29,7 +29,7 @@ pub fn run(args: ReevaluateArgs) -> anyhow::Result<()> {
     if args.note.trim().is_empty() {
         anyhow::bail!("--note must say why the runs are re-evaluated");
     }
-    let runs = hwr::campaign::reevaluate::shipped_runs(&args.dir)?;
+    let runs = lab::campaign::reevaluate::shipped_runs(&args.dir)?;
     if runs.is_empty() {
         anyhow::bail!(
             "{} holds no run that ships a policy (<run>/summary.json, config.toml and policy.safetensors)",
@@ -37,7 +37,7 @@ pub fn run(args: ReevaluateArgs) -> anyhow::Result<()> {
         );
     }
     for dir in runs {
-        let Some(changes) = hwr::campaign::reevaluate::reevaluate_run(&dir, &args.note)? else {
+        let Some(changes) = lab::campaign::reevaluate::reevaluate_run(&dir, &args.note)? else {
             println!(
                 "{:<32} already re-evaluated with this note; left as it is",
                 dir.display()

@@ -10,14 +10,12 @@
 //! - [`status`]: what state each run is in (done, running, stopped, not started) with ETAs.
 //! - [`results`]: what `results/<campaign>/<run>/` holds and how it is exported from a run
 //!   folder (summary, curve, config, final policy weights; never checkpoints or logs).
-//! - [`report`]: `docs/results.md` from `results/`, with the report's published figures beside.
+//! - [`report`]: `docs/results.md` from `results/`, with the report's published figures beside,
+//!   one module per section (tables, figures, the discussion, the CAE, imitation, the authors'
+//!   networks).
 //! - [`stats`]: mean and Student-t 95% interval over seeds.
-//! - [`imitation`]: the report's section on `hwr imitate` results (`results/imitate/`): the
-//!   planner and its clone on the agent's observation, beside the best RL run.
 //! - [`reevaluate`]: `hwr campaign reevaluate`: every shipped policy of a campaign's results
 //!   evaluated again after the world changed, its summary's rows replaced (the old ones kept).
-//! - [`authors_networks`]: the report's section on the authors' own networks in our world
-//!   (`results/authors-networks/`, written by `scripts/authors-networks`).
 //!
 //! A campaign file:
 //! ```toml
@@ -44,9 +42,7 @@
 //! **Checkpoint intervals bound what a stop loses:** a campaign run needs a learner
 //! `checkpoint_every` and a replay `checkpoint_every`; [`Campaign::load`] refuses runs without.
 
-pub mod authors_networks;
 pub mod heartbeat;
-pub mod imitation;
 pub mod reevaluate;
 pub mod report;
 pub mod results;
@@ -58,7 +54,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::ExperimentConfig;
+use system::ExperimentConfig;
 
 /// The environment variable that overrides where run folders live.
 pub const RUNS_ENV: &str = "HWR_RUNS";
@@ -80,9 +76,9 @@ pub enum CampaignError {
         message: String,
     },
     #[error(transparent)]
-    Io(#[from] crate::files::IoError),
+    Io(#[from] system::files::IoError),
     #[error(transparent)]
-    Write(#[from] crate::files::WriteError),
+    Write(#[from] system::files::WriteError),
     #[error("{0}")]
     Other(String),
 }
@@ -407,7 +403,7 @@ pub fn process_alive(pid: u32) -> bool {
 }
 
 fn read_lock(path: &Path) -> Option<Lock> {
-    crate::files::read_json(path)
+    system::files::read_json(path)
 }
 
 /// The live process running `run`, if any: its run lock's holder, or a live legacy
@@ -449,14 +445,14 @@ pub fn lock_run(c: &Campaign, run: &str) -> Result<Option<RunLock>, CampaignErro
         return Ok(None);
     }
     let dir = c.dir.join(".locks");
-    std::fs::create_dir_all(&dir).map_err(crate::files::io("creating", &dir))?;
+    std::fs::create_dir_all(&dir).map_err(system::files::io("creating", &dir))?;
     let lock = Lock {
         pid: me,
         run: Some(run.to_string()),
     };
     for _ in 0..3 {
         let tmp = dir.join(format!(".{run}.{me}.tmp"));
-        crate::files::write_json(&tmp, &lock)?;
+        system::files::write_json(&tmp, &lock)?;
         let linked = std::fs::hard_link(&tmp, &path);
         let _ = std::fs::remove_file(&tmp);
         match linked {
@@ -474,7 +470,7 @@ pub fn lock_run(c: &Campaign, run: &str) -> Result<Option<RunLock>, CampaignErro
                 }
             }
             Err(source) => {
-                return Err(crate::files::io("creating the run lock", &path)(source).into());
+                return Err(system::files::io("creating the run lock", &path)(source).into());
             }
         }
     }
@@ -503,7 +499,7 @@ pub struct Attempt {
 
 impl Attempts {
     pub fn read(path: &Path) -> Attempts {
-        crate::files::read_json(path).unwrap_or_default()
+        system::files::read_json(path).unwrap_or_default()
     }
 
     /// Wall seconds over every attempt.
@@ -518,6 +514,7 @@ mod tests {
 
     #[test]
     fn discovery_puts_the_reports_campaign_first_then_the_others_by_name() {
+        crate::in_checkout();
         let root = tempfile::tempdir().unwrap();
         let found = Campaign::discover(Path::new("campaigns"), root.path()).unwrap();
         let names: Vec<&str> = found.iter().map(|c| c.name.as_str()).collect();
@@ -549,6 +546,7 @@ mod tests {
 
     #[test]
     fn only_runs_in_the_order_given_each_once_and_unknown_names_are_refused() {
+        crate::in_checkout();
         let root = tempfile::tempdir().unwrap();
         let c = Campaign::load(Path::new("campaigns/report.toml"), root.path()).unwrap();
         let names = |only: &[&str]| -> Vec<String> {

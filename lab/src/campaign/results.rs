@@ -16,10 +16,10 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use super::{Attempts, Campaign, CampaignError, PlannedRun};
-use crate::ExperimentConfig;
-use crate::files::io;
+use system::ExperimentConfig;
+use system::files::io;
 
-pub const SUMMARY: &str = crate::summary::SUMMARY_FILE;
+pub const SUMMARY: &str = system::summary::SUMMARY_FILE;
 pub const CURVE: &str = "evaluations.jsonl";
 pub const CONFIG: &str = "config.toml";
 pub const POLICY: &str = "policy.safetensors";
@@ -38,6 +38,16 @@ pub struct CampaignSection {
     pub attempts: usize,
 }
 
+/// What `summary.json` says of a re-evaluation (`reevaluated`, written by
+/// [`super::reevaluate`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Reevaluation {
+    /// Why, and in which world: e.g. "the world became the authors' (issue 30), commit 9895f46".
+    pub note: String,
+    /// The final evaluation's rows before this re-evaluation.
+    pub previous: Vec<actor::LevelResult>,
+}
+
 /// What the report reads of a committed run.
 #[derive(Clone, Debug)]
 pub struct RunResult {
@@ -51,9 +61,12 @@ pub struct RunResult {
     /// Training episodes by outcome name (`goal`, `collision`, `wall`, `timeout`), summed over
     /// the run's actors; empty when the summary has no actor counters.
     pub train_outcomes: std::collections::BTreeMap<String, u64>,
+    /// Real environment steps, summed over the run's actors; `None` when the summary has no
+    /// actor counters.
+    pub env_steps: Option<u64>,
     /// Set when the final evaluation was re-evaluated after the run (`hwr campaign
     /// reevaluate`): why, and the rows it replaced.
-    pub reevaluated: Option<super::reevaluate::Reevaluation>,
+    pub reevaluated: Option<Reevaluation>,
 }
 
 /// The folder of a run's results.
@@ -73,7 +86,7 @@ pub fn export(c: &Campaign, run: &PlannedRun, results: &Path) -> Result<PathBuf,
         CampaignError::Other(format!("{}: no learner_step", summary_path.display()))
     })?;
     // The final policy: the learner's final checkpoint is at the final evaluation's step.
-    let (ckpt_step, ckpt) = crate::rundir::learner_checkpoint(&src)
+    let (ckpt_step, ckpt) = system::rundir::learner_checkpoint(&src)
         .map_err(|e| CampaignError::Other(e.to_string()))?
         .ok_or_else(|| CampaignError::Other(format!("{}: no learner checkpoint", src.display())))?;
     if ckpt_step != step {
@@ -82,11 +95,8 @@ pub fn export(c: &Campaign, run: &PlannedRun, results: &Path) -> Result<PathBuf,
             src.display()
         )));
     }
-    let (_, ddpg) = learner::checkpoint::load(&ckpt, model::Device::Cpu)
+    let policy = system::rundir::checkpoint_policy(&ckpt)
         .map_err(|e| CampaignError::Other(e.to_string()))?;
-    let policy = ddpg
-        .actor_bytes()
-        .map_err(|e| CampaignError::Other(format!("the final actor weights: {e}")))?;
 
     let attempts = Attempts::read(&c.attempts_path(&run.name));
     let section = CampaignSection {
@@ -106,11 +116,11 @@ pub fn export(c: &Campaign, run: &PlannedRun, results: &Path) -> Result<PathBuf,
         std::fs::remove_dir_all(&tmp).map_err(io("remove", &tmp))?;
     }
     std::fs::create_dir_all(&tmp).map_err(io("create", &tmp))?;
-    crate::files::write_json(&tmp.join(SUMMARY), &summary)?;
+    system::files::write_json(&tmp.join(SUMMARY), &summary)?;
     let curve = src.join(actor::evaluate::CURVE_FILE);
     std::fs::copy(&curve, tmp.join(CURVE)).map_err(io("copy", &curve))?;
-    crate::files::write_bytes(&tmp.join(CONFIG), portable_config(c, run).as_bytes())?;
-    crate::files::write_bytes(&tmp.join(POLICY), &policy)?;
+    system::files::write_bytes(&tmp.join(CONFIG), portable_config(c, run).as_bytes())?;
+    system::files::write_bytes(&tmp.join(POLICY), &policy)?;
     if out.exists() {
         std::fs::remove_dir_all(&out).map_err(io("remove", &out))?;
     }
@@ -163,6 +173,8 @@ pub fn read(dir: &Path) -> Result<RunResult, CampaignError> {
     struct Stats {
         #[serde(default)]
         outcomes: std::collections::BTreeMap<String, u64>,
+        #[serde(default)]
+        env_steps: u64,
     }
     #[derive(Deserialize)]
     struct Actor {
@@ -186,7 +198,7 @@ pub fn read(dir: &Path) -> Result<RunResult, CampaignError> {
         #[serde(default)]
         cluster: LegacyCluster,
         #[serde(default)]
-        reevaluated: Option<super::reevaluate::Reevaluation>,
+        reevaluated: Option<Reevaluation>,
     }
     let p = dir.join(SUMMARY);
     let s: Summary = serde_json::from_slice(&std::fs::read(&p).map_err(io("read", &p))?)
@@ -203,13 +215,16 @@ pub fn read(dir: &Path) -> Result<RunResult, CampaignError> {
         })
         .collect::<Result<Vec<actor::Evaluation>, _>>()?;
     let mut train_outcomes = std::collections::BTreeMap::new();
+    let mut env_steps = None;
     for a in s.actors.iter().chain(&s.cluster.actor_summaries) {
         for (k, v) in &a.stats.outcomes {
             *train_outcomes.entry(k.clone()).or_default() += v;
         }
+        *env_steps.get_or_insert(0) += a.stats.env_steps;
     }
     Ok(RunResult {
         train_outcomes,
+        env_steps,
         name: s.campaign.run.clone(),
         dir: dir.to_path_buf(),
         learner_step: s.learner_step,
@@ -229,7 +244,7 @@ mod tests {
     /// with no results, or whose config the campaign has since changed, does not.
     #[test]
     fn committed_results_of_the_same_config_count_as_done() {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let root = crate::in_checkout();
         let runs = tempfile::tempdir().unwrap();
         let file = root.join("campaigns/report.toml");
         let c = Campaign::load(&file, runs.path()).expect("the report campaign loads");
@@ -279,7 +294,7 @@ mod tests {
     /// `cluster.actor_summaries`; today's keep them in `actors`. Both give the same outcomes.
     #[test]
     fn reads_training_outcomes_from_either_summary_layout() {
-        let legacy = Path::new(env!("CARGO_MANIFEST_DIR")).join("results/quick/bend-block-seed0");
+        let legacy = crate::in_checkout().join("results/quick/bend-block-seed0");
         let old = read(&legacy).expect("a committed result reads");
         assert!(
             !old.train_outcomes.is_empty(),
@@ -296,7 +311,7 @@ mod tests {
         assert!(actors.as_array().is_some_and(|a| !a.is_empty()));
         s["actors"] = actors;
         s.as_object_mut().unwrap().remove("cluster");
-        crate::files::write_json(&dir.path().join(SUMMARY), &s).unwrap();
+        system::files::write_json(&dir.path().join(SUMMARY), &s).unwrap();
         let new = read(dir.path()).expect("today's layout reads");
         assert_eq!(new.train_outcomes, old.train_outcomes);
         assert_eq!(new.learner_step, old.learner_step);

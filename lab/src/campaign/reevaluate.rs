@@ -7,20 +7,11 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
 use super::CampaignError;
-use super::results::{CONFIG, POLICY, SUMMARY};
-use crate::offline;
-
-/// What `summary.json` says of a re-evaluation (`reevaluated`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Reevaluation {
-    /// Why, and in which world: e.g. "the world became the authors' (issue 30), commit 9895f46".
-    pub note: String,
-    /// The final evaluation's rows before this re-evaluation.
-    pub previous: Vec<actor::LevelResult>,
-}
+use super::results::{CONFIG, POLICY, Reevaluation, SUMMARY};
+use system::offline;
 
 /// One level of one run, before and after.
 #[derive(Clone, Debug, Serialize)]
@@ -84,7 +75,7 @@ pub fn reevaluate_run(dir: &Path, note: &str) -> Result<Option<Vec<Change>>, Cam
             stale_position: old.stale_position,
         };
         let new = offline::evaluate(&req)
-            .map_err(|e| other(format!("{}: {}", old.level, crate::error_chain(&e))))?
+            .map_err(|e| other(format!("{}: {}", old.level, system::error_chain(&e))))?
             .result;
         changes.push(Change {
             run: run.clone(),
@@ -103,6 +94,6 @@ pub fn reevaluate_run(dir: &Path, note: &str) -> Result<Option<Vec<Change>>, Cam
         previous,
     })
     .map_err(|e| other(format!("encoding: {e}")))?;
-    crate::files::write_json(&path, &summary).map_err(|e| other(e.to_string()))?;
+    system::files::write_json(&path, &summary).map_err(|e| other(e.to_string()))?;
     Ok(Some(changes))
 }
