@@ -309,7 +309,8 @@ impl Campaign {
     }
 
     /// Every campaign file (`*.toml`) in `dir`, in the order of `hwr campaign report`'s
-    /// sections: the report's own campaign (`report.toml`) first, then the others by file name.
+    /// sections: the report's own campaign (`report.toml`) first, then the others by name (the
+    /// file's stem).
     /// A file that does not load is an error naming it; a folder without any is one too.
     pub fn discover(dir: &Path, runs_root: &Path) -> Result<Vec<Campaign>, CampaignError> {
         let read_err = |source| CampaignError::Read {
@@ -322,7 +323,12 @@ impl Campaign {
             .collect::<Result<_, _>>()
             .map_err(read_err)?;
         files.retain(|f| f.extension().is_some_and(|x| x == "toml") && f.is_file());
-        files.sort_by_key(|f| (f.file_stem().is_none_or(|s| s != "report"), f.clone()));
+        // By stem, so the order is the campaigns' names' (`fidelity` before `fidelity-ct`, which
+        // the whole file names would put the other way round: '-' sorts before '.').
+        files.sort_by_key(|f| {
+            let stem = f.file_stem().map(|s| s.to_os_string()).unwrap_or_default();
+            (stem != "report", stem)
+        });
         if files.is_empty() {
             return Err(CampaignError::Invalid {
                 path: dir.to_path_buf(),
