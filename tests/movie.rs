@@ -11,6 +11,17 @@ fn hwr() -> Command {
 }
 
 /// A small untrained policy file in `dir`.
+/// Runs `cmd`, which must succeed (its stderr is the failure message).
+fn succeeds(cmd: &mut Command) -> std::process::Output {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
 fn policy(dir: &Path) -> std::path::PathBuf {
     let cfg = model::DdpgConfig {
         hidden: vec![16],
@@ -30,32 +41,22 @@ fn a_movie_has_a_frame_per_position_of_every_episode() {
     let gif_path = dir.path().join("m.gif");
     let jsonl = dir.path().join("e.jsonl");
     let common = ["--config", "configs/empty-sl.toml", "--level", "medium"];
-    let out = hwr()
-        .args(["movie", "--policy"])
-        .arg(&p)
-        .args(common)
-        .args(["--count", "3", "--out"])
-        .arg(&gif_path)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let out = succeeds(
+        hwr()
+            .args(["movie", "--policy"])
+            .arg(&p)
+            .args(common)
+            .args(["--count", "3", "--out"])
+            .arg(&gif_path),
     );
     // The same episodes, flown by the evaluator.
-    let ev = hwr()
-        .args(["evaluate", "--policy"])
-        .arg(&p)
-        .args(common)
-        .args(["--episodes", "3", "--episodes-out"])
-        .arg(&jsonl)
-        .output()
-        .unwrap();
-    assert!(
-        ev.status.success(),
-        "{}",
-        String::from_utf8_lossy(&ev.stderr)
+    succeeds(
+        hwr()
+            .args(["evaluate", "--policy"])
+            .arg(&p)
+            .args(common)
+            .args(["--episodes", "3", "--episodes-out"])
+            .arg(&jsonl),
     );
     let want: usize = std::fs::read_to_string(&jsonl)
         .unwrap()
@@ -82,18 +83,13 @@ fn a_movie_has_a_frame_per_position_of_every_episode() {
 
     // --width scales the frames, the height following.
     let small = dir.path().join("small.gif");
-    let out = hwr()
-        .args(["movie", "--policy"])
-        .arg(&p)
-        .args(common)
-        .args(["--count", "1", "--width", "260", "--out"])
-        .arg(&small)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    succeeds(
+        hwr()
+            .args(["movie", "--policy"])
+            .arg(&p)
+            .args(common)
+            .args(["--count", "1", "--width", "260", "--out"])
+            .arg(&small),
     );
     let dec = gif::DecodeOptions::new()
         .read_info(std::fs::File::open(&small).unwrap())

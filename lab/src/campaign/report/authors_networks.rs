@@ -10,6 +10,7 @@ use std::path::Path;
 use env::Level;
 
 use super::paper::{EMPTY_STRATEGIES, MEDIUM_STRATEGIES, TABLE_LEVELS, paper};
+use super::runs::pct;
 use crate::campaign::CampaignError;
 
 /// The folder of `results/` that `scripts/authors-networks` writes.
@@ -72,10 +73,6 @@ pub fn load(results_root: &Path) -> Result<Vec<NetworkEval>, CampaignError> {
             Ok(NetworkEval { network, result })
         })
         .collect()
-}
-
-fn pct(v: Option<f64>) -> String {
-    v.map_or("–".into(), |v| format!("{:.1}", 100.0 * v))
 }
 
 /// The report's strategy of a network's name (`medium-ct-zigzag-filter` → `ct+zigzag-filter`).

@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use actor::imitate::ImitationReport;
 use env::Level;
 
+use super::runs::pct;
 use crate::campaign::CampaignError;
 use crate::campaign::results::RunResult;
 
@@ -61,10 +62,6 @@ fn observation(rays: usize) -> String {
         0 => "report's (20)".to_string(),
         n => format!("+{n} rays ({})", actor::Observation::with_rays(n).dim()),
     }
-}
-
-fn pct(v: Option<f64>) -> String {
-    v.map_or("–".into(), |v| format!("{:.1}", 100.0 * v))
 }
 
 /// The best physical No-SL success on `level` among the `runs` that see the observation with

@@ -151,8 +151,7 @@ fn row(
 }
 
 fn mean(xs: impl Iterator<Item = f64>) -> Option<f64> {
-    let v: Vec<f64> = xs.collect();
-    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    mean_ci(&xs.collect::<Vec<_>>()).map(|m| m.mean)
 }
 
 /// Writes the section; nothing when there are no SB3 results.
