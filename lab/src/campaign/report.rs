@@ -32,6 +32,7 @@ pub mod authors_networks;
 mod cae;
 mod discussion;
 mod figures;
+mod files;
 pub mod imitation;
 mod movies;
 pub mod paper;

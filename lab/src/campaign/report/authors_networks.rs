@@ -9,6 +9,7 @@ use std::path::Path;
 
 use env::Level;
 
+use super::files;
 use super::paper::{EMPTY_STRATEGIES, MEDIUM_STRATEGIES, TABLE_LEVELS, paper};
 use super::runs::pct;
 use crate::campaign::CampaignError;
@@ -27,52 +28,34 @@ pub struct NetworkEval {
 /// Reads `results_root/authors-networks/*/*.json`, by network then file name; none if the folder
 /// is missing.
 pub fn load(results_root: &Path) -> Result<Vec<NetworkEval>, CampaignError> {
-    let Ok(entries) = std::fs::read_dir(results_root.join(DIR)) else {
-        return Ok(Vec::new());
-    };
-    let mut files: Vec<(String, std::path::PathBuf)> = Vec::new();
-    for net in entries.filter_map(|e| e.ok()).filter(|e| e.path().is_dir()) {
-        let name = net.file_name().to_string_lossy().into_owned();
-        let inner = std::fs::read_dir(net.path()).map_err(|source| CampaignError::Read {
-            path: net.path(),
-            source,
-        })?;
-        for f in inner.filter_map(|e| e.ok()).map(|e| e.path()) {
-            if f.extension().is_some_and(|x| x == "json") {
-                files.push((name.clone(), f));
-            }
-        }
-    }
-    files.sort();
-    files
-        .into_iter()
-        .map(|(network, path)| {
-            let text = std::fs::read_to_string(&path).map_err(|source| CampaignError::Read {
-                path: path.clone(),
-                source,
-            })?;
+    let mut evals = Vec::new();
+    for dir in files::subdirs(&results_root.join(DIR)) {
+        let network = files::stem(&dir);
+        for path in files::json_files(&dir) {
+            let v: serde_json::Value = files::read_json(&path, "`hwr evaluate --json`")?;
             let invalid = |message: String| CampaignError::Invalid {
                 path: path.clone(),
                 message,
             };
-            let v: serde_json::Value = serde_json::from_str(&text)
-                .map_err(|e| invalid(format!("not `hwr evaluate --json` output: {e}")))?;
             let result: actor::LevelResult = serde_json::from_value(v["result"].clone())
                 .map_err(|e| invalid(format!("its `result` is not a level's result: {e}")))?;
-            let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned());
             let want = format!(
                 "{}{}",
                 result.level.name(),
                 if result.stale_position { "-stale" } else { "" }
             );
-            if stem.as_deref() != Some(want.as_str()) {
+            if files::stem(&path) != want {
                 return Err(invalid(format!(
                     "holds {want} (level and test loop), not what its name says"
                 )));
             }
-            Ok(NetworkEval { network, result })
-        })
-        .collect()
+            evals.push(NetworkEval {
+                network: network.clone(),
+                result,
+            });
+        }
+    }
+    Ok(evals)
 }
 
 /// The report's strategy of a network's name (`medium-ct-zigzag-filter` → `ct+zigzag-filter`).

@@ -4,10 +4,11 @@
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use serde::Deserialize;
 
+use super::files;
 use crate::campaign::CampaignError;
 
 /// The folder of `results/` that holds `hwr cae eval --json` outputs, one file per CAE.
@@ -28,31 +29,11 @@ pub struct CaeEval {
 
 /// Reads `results_root/cae/*.json`, by file name; none if the folder is missing.
 pub fn load_cae(results_root: &Path) -> Result<Vec<CaeEval>, CampaignError> {
-    let dir = results_root.join(CAE_DIR);
-    let Ok(entries) = std::fs::read_dir(&dir) else {
-        return Ok(Vec::new());
-    };
-    let mut paths: Vec<PathBuf> = entries
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "json"))
-        .collect();
-    paths.sort();
-    paths
+    files::json_files(&results_root.join(CAE_DIR))
         .into_iter()
         .map(|path| {
-            let text = std::fs::read_to_string(&path).map_err(|source| CampaignError::Read {
-                path: path.clone(),
-                source,
-            })?;
-            let mut e: CaeEval =
-                serde_json::from_str(&text).map_err(|e| CampaignError::Invalid {
-                    path: path.clone(),
-                    message: format!("not `hwr cae eval --json` output: {e}"),
-                })?;
-            e.label = path
-                .file_stem()
-                .map(|s| s.to_string_lossy().into_owned())
-                .unwrap_or_default();
+            let mut e: CaeEval = files::read_json(&path, "`hwr cae eval --json`")?;
+            e.label = files::stem(&path);
             Ok(e)
         })
         .collect()

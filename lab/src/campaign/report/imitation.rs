@@ -4,11 +4,12 @@
 //! observation.
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use actor::imitate::ImitationReport;
 use env::Level;
 
+use super::files;
 use super::runs::pct;
 use crate::campaign::CampaignError;
 use crate::campaign::results::RunResult;
@@ -28,29 +29,12 @@ pub struct Imitation {
 
 /// Reads `results_root/imitate/*/imitate.json`, by folder name; none if the folder is missing.
 pub fn load(results_root: &Path) -> Result<Vec<Imitation>, CampaignError> {
-    let Ok(entries) = std::fs::read_dir(results_root.join(IMITATE_DIR)) else {
-        return Ok(Vec::new());
-    };
-    let mut dirs: Vec<PathBuf> = entries
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.join(REPORT_FILE).is_file())
-        .collect();
-    dirs.sort();
-    dirs.into_iter()
+    files::subdirs(&results_root.join(IMITATE_DIR))
+        .into_iter()
+        .filter(|dir| dir.join(REPORT_FILE).is_file())
         .map(|dir| {
-            let path = dir.join(REPORT_FILE);
-            let text = std::fs::read_to_string(&path).map_err(|source| CampaignError::Read {
-                path: path.clone(),
-                source,
-            })?;
-            let report = serde_json::from_str(&text).map_err(|e| CampaignError::Invalid {
-                path: path.clone(),
-                message: format!("not `hwr imitate` output: {e}"),
-            })?;
-            let label = dir
-                .file_name()
-                .map(|s| s.to_string_lossy().into_owned())
-                .unwrap_or_default();
+            let report = files::read_json(&dir.join(REPORT_FILE), "`hwr imitate`")?;
+            let label = files::stem(&dir);
             Ok(Imitation { label, report })
         })
         .collect()

@@ -5,12 +5,13 @@
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use env::Level;
 use serde::Deserialize;
 use system::config::ExperimentConfig;
 
+use super::files;
 use super::runs::{Loaded, box_split, ci, kind, level_of, physical_split};
 use crate::campaign::CampaignError;
 use crate::campaign::results::RunResult;
@@ -45,34 +46,16 @@ pub struct Sb3Evaluation {
 /// Reads `results_root/sb3-her/seed<N>.json`, by seed; none if the folder is missing. A file
 /// whose name does not match its seed is an error (a copy under the wrong name would count twice).
 pub fn load(results_root: &Path) -> Result<Vec<Sb3Run>, CampaignError> {
-    let dir = results_root.join(SB3_DIR);
-    let Ok(entries) = std::fs::read_dir(&dir) else {
-        return Ok(Vec::new());
-    };
-    let mut files: Vec<PathBuf> = entries
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "json") && p.is_file())
-        .collect();
-    files.sort();
-    let mut runs: Vec<Sb3Run> = files
+    let mut runs: Vec<Sb3Run> = files::json_files(&results_root.join(SB3_DIR))
         .into_iter()
         .map(|path| {
-            let invalid = |message: String| CampaignError::Invalid {
-                path: path.clone(),
-                message,
-            };
-            let text = std::fs::read_to_string(&path).map_err(|source| CampaignError::Read {
-                path: path.clone(),
-                source,
-            })?;
-            let run: Sb3Run = serde_json::from_str(&text)
-                .map_err(|e| invalid(format!("not scripts/sb3-her output: {e}")))?;
+            let run: Sb3Run = files::read_json(&path, "scripts/sb3-her")?;
             let want = format!("seed{}.json", run.seed);
             if path.file_name().is_none_or(|n| n.to_string_lossy() != want) {
-                return Err(invalid(format!(
-                    "holds seed {}, so it must be {want}",
-                    run.seed
-                )));
+                return Err(CampaignError::Invalid {
+                    path,
+                    message: format!("holds seed {}, so it must be {want}", run.seed),
+                });
             }
             Ok(run)
         })
