@@ -18,7 +18,7 @@
 //!
 //! Beneath them: [`paper`], the report's published Tables I–III, names and colours; `runs`, the
 //! runs as the sections read them (loaded results, kinds, level results and straight-line
-//! splits, settings, percentages).
+//! splits, settings, percentages); `files`, reading the result files no campaign writes.
 //!
 //! Which runs go where is read from each run's config: trained on `empty` → Fig. 6; trained on
 //! `medium` → Fig. 7 and the tables. A campaign whose strategies have one run each gives Tables
