@@ -5,7 +5,7 @@
 
 use tch::{Kind, Tensor};
 
-use crate::ddpg::config::ActionNorm;
+use crate::ddpg::config::NormOver;
 use crate::error::{ModelError, Result};
 
 /// The `format` of actor weight bytes (a policy file).
@@ -13,14 +13,14 @@ pub(crate) const ACTOR_FORMAT: &str = "hwr-actor-v1";
 
 /// `tanh`, then each row divided by `max(‖row‖, eps)`.
 pub(crate) fn unit_actions(z: &Tensor, eps: f64) -> Tensor {
-    UnitActions::new(z, eps, ActionNorm::Row).a
+    UnitActions::new(z, eps, NormOver::Row).a
 }
 
 /// [`unit_actions`] with what its hand-written backward needs.
 pub(crate) struct UnitActions {
     /// tanh(z).
     t: Tensor,
-    /// ‖t‖ per row (per batch with [`ActionNorm::Batch`]) ≥ eps (1.0) or clamped (0.0),
+    /// ‖t‖ per row (per batch with [`NormOver::Batch`]) ≥ eps (1.0) or clamped (0.0),
     /// `[n, 1]` (`[1, 1]`).
     unclamped: Tensor,
     /// max(‖t‖, eps), `[n, 1]` (`[1, 1]`).
@@ -32,10 +32,10 @@ pub(crate) struct UnitActions {
 }
 
 impl UnitActions {
-    pub fn new(z: &Tensor, eps: f64, mode: ActionNorm) -> UnitActions {
-        let dims: &'static [i64] = match mode {
-            ActionNorm::Row => &[1],
-            ActionNorm::Batch => &[0, 1],
+    pub fn new(z: &Tensor, eps: f64, over: NormOver) -> UnitActions {
+        let dims: &'static [i64] = match over {
+            NormOver::Row => &[1],
+            NormOver::Batch => &[0, 1],
         };
         let t = z.tanh();
         let raw = t.square().sum_dim_intlist(dims, true, Kind::Float).sqrt();

@@ -37,6 +37,7 @@ use std::path::Path;
 use tch::{Device, Kind, Tensor};
 
 pub(crate) mod config;
+use config::NormOver;
 pub use config::{ActionNorm, CriticLoss, DdpgConfig, LrChange, WeightDecayMode};
 
 /// The plain f32 columns of a batch of `n` transitions, row-major.
@@ -401,7 +402,7 @@ impl Ddpg {
         net: &Mlp,
         obs: &Tensor,
         precision: Precision,
-        norm: ActionNorm,
+        norm: NormOver,
     ) -> Tensor {
         UnitActions::new(&net.forward(obs, precision), self.cfg.action_eps, norm).a
     }
@@ -496,7 +497,7 @@ impl Ddpg {
                 &self.actor.target,
                 &b.next_obs,
                 precision,
-                self.cfg.action_norm,
+                self.cfg.action_norm.target_pass(),
             );
             let q2 = self.critic_forward(&self.critic.target, &b.next_obs, &a2, precision);
             &b.reward + (&b.not_done * q2) * self.cfg.gamma
@@ -518,7 +519,7 @@ impl Ddpg {
         // 3. Actor, through the updated critic: dQ/da only, no critic weight gradients.
         let actor = self.actor.online.weights(precision);
         let (z, actor_trace) = actor.forward_traced(&b.obs);
-        let unit = UnitActions::new(&z, self.cfg.action_eps, self.cfg.action_norm);
+        let unit = UnitActions::new(&z, self.cfg.action_eps, self.cfg.action_norm.policy_pass());
         let critic = self.critic.online.weights(precision);
         let (q_pi, critic_trace) = critic.forward_traced(&Tensor::cat(&[&b.obs, &unit.a], 1));
         let actor_loss = -q_pi.mean(Kind::Float);
@@ -555,7 +556,7 @@ impl Ddpg {
     pub fn act(&self, obs: &Tensor) -> Result<Tensor> {
         let obs = check_obs_tensor(obs, self.cfg.obs_dim)?.f_to_device(self.device)?;
         Ok(tch::no_grad(|| {
-            self.actor_forward(&self.actor.online, &obs, Precision::F32, ActionNorm::Row)
+            self.actor_forward(&self.actor.online, &obs, Precision::F32, NormOver::Row)
         }))
     }
 
@@ -582,7 +583,7 @@ impl Ddpg {
         let _no_grad = tch::no_grad_guard();
         let actor = self.actor.online.weights(Precision::F32);
         let (z, trace) = actor.forward_traced(&obs);
-        let unit = UnitActions::new(&z, self.cfg.action_eps, ActionNorm::Row);
+        let unit = UnitActions::new(&z, self.cfg.action_eps, NormOver::Row);
         let diff = &unit.a - &target;
         let loss = (diff.square().sum(Kind::Float) / n as f64).f_double_value(&[])?;
         let grads = actor.param_grads(&trace, &unit.backward(&(diff * (2.0 / n as f64))));

@@ -1,5 +1,6 @@
 //! DDPG tests. Each can fail: they check values, not that code runs.
 
+use crate::ddpg::config::NormOver;
 use crate::ddpg::{ActionNorm, Batch, Columns, Ddpg, DdpgConfig, WeightDecayMode};
 use crate::{ModelError, Policy};
 use tch::{Device, Kind, Tensor};
@@ -615,7 +616,7 @@ fn unit_action_backward_matches_autograd() {
     let _ = z.get(2).fill_(3e-7);
     let z = z.set_requires_grad(true);
     let da = Tensor::randn([6, 2], (Kind::Float, Device::Cpu));
-    let unit = UnitActions::new(&z, 1e-6, ActionNorm::Row);
+    let unit = UnitActions::new(&z, 1e-6, NormOver::Row);
     let want = Tensor::run_backward(&[(&unit.a * &da).sum(Kind::Float)], &[&z], false, false);
     let got = unit.backward(&da);
     let (got, want) = (to_vec(&got), to_vec(&want[0]));
@@ -632,7 +633,7 @@ fn unit_action_backward_matches_autograd() {
     let zero = UnitActions::new(
         &Tensor::zeros([1, 2], (Kind::Float, Device::Cpu)),
         1e-6,
-        ActionNorm::Row,
+        NormOver::Row,
     );
     let g = to_vec(&zero.backward(&Tensor::ones([1, 2], (Kind::Float, Device::Cpu))));
     assert!(g.iter().all(|v| v.is_finite()), "{g:?}");
@@ -647,7 +648,7 @@ fn batch_wide_action_norm_divides_by_one_norm_and_its_backward_matches_autograd(
     tch::manual_seed(4);
     let z = (Tensor::randn([16, 2], (Kind::Float, Device::Cpu)) * 2.0).set_requires_grad(true);
     let da = Tensor::randn([16, 2], (Kind::Float, Device::Cpu));
-    let unit = UnitActions::new(&z, 1e-6, ActionNorm::Batch);
+    let unit = UnitActions::new(&z, 1e-6, NormOver::Batch);
     let total = unit.a.square().sum(Kind::Float).double_value(&[]);
     assert!(
         (total - 1.0).abs() < 1e-5,
@@ -711,6 +712,67 @@ fn batch_wide_action_norm_changes_training_not_acting() {
         to_vec(&batch.act(&obs).unwrap()),
         "the two normalisations train differently"
     );
+}
+
+/// The halves of defect 1: `batch-target` normalises over the batch in the target pass only and
+/// `batch-policy` in the policy pass only. The critic's step reads only the target pass, so after
+/// one update `batch-target`'s critic is `batch`'s and `batch-policy`'s is `row`'s; on a batch of
+/// terminal transitions the target pass is unused, so the actors follow the policy pass:
+/// `batch-target`'s is `row`'s and `batch-policy`'s is `batch`'s. The names parse.
+#[test]
+fn each_half_of_the_batch_wide_norm_acts_in_its_own_pass_only() {
+    let modes = [
+        ActionNorm::Row,
+        ActionNorm::Batch,
+        ActionNorm::BatchTarget,
+        ActionNorm::BatchPolicy,
+    ];
+    let after_one_update = |b: &Batch| -> Vec<Vec<Vec<Vec<f32>>>> {
+        modes
+            .iter()
+            .map(|&action_norm| {
+                let mut d = build(small(DdpgConfig {
+                    action_norm,
+                    ..Default::default()
+                }));
+                d.update(b).unwrap();
+                snapshot(&d)
+            })
+            .collect()
+    };
+    let n = 64;
+    let obs: Vec<f32> = (0..n * 2)
+        .map(|i| ((i * 37 % 101) as f32) / 50.0 - 1.0)
+        .collect();
+    let action: Vec<f32> = (0..n).flat_map(dir).collect();
+    let reward: Vec<f32> = (0..n).map(|i| (i % 3) as f32 - 1.0).collect();
+    let all_terminal = batch(&obs, &action, &reward, &obs, &vec![1.0; n], 2);
+    let [row, whole, target, policy] = <[_; 4]>::try_from(after_one_update(
+        &Batch::synthetic(64, 2, 2, 7, Device::Cpu).unwrap(),
+    ))
+    .unwrap();
+    // snapshot: online actor, target actor, online critic, target critic.
+    assert_eq!(target[2], whole[2]);
+    assert_eq!(policy[2], row[2]);
+    assert_ne!(
+        row[2], whole[2],
+        "the target pass changes the critic's step"
+    );
+    let [row, whole, target, policy] = <[_; 4]>::try_from(after_one_update(&all_terminal)).unwrap();
+    assert_eq!(target[0], row[0]);
+    assert_eq!(policy[0], whole[0]);
+    assert_ne!(row[0], whole[0], "the policy pass changes the actor's step");
+    for (name, mode) in [
+        ("row", ActionNorm::Row),
+        ("batch", ActionNorm::Batch),
+        ("batch-target", ActionNorm::BatchTarget),
+        ("batch-policy", ActionNorm::BatchPolicy),
+    ] {
+        let cfg: DdpgConfig =
+            serde_json::from_str(&format!(r#"{{"action_norm": "{name}"}}"#)).unwrap();
+        assert_eq!(cfg.action_norm, mode);
+    }
+    assert!(serde_json::from_str::<DdpgConfig>(r#"{"action_norm": "target"}"#).is_err());
 }
 
 /// The critic loss and its hand-written gradient equal libtorch's Huber and MSE losses and their

@@ -30,7 +30,7 @@ pub enum WeightDecayMode {
 /// actor passes (the target actions of step 1 and the policy actions of step 3). Acting
 /// ([`Ddpg::act`], [`crate::Policy`]) always divides each row by its own norm.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[serde(rename_all = "kebab-case")]
 pub enum ActionNorm {
     /// Each row by its own norm: every action is a unit step, in training as in acting.
     #[default]
@@ -38,6 +38,37 @@ pub enum ActionNorm {
     /// The whole batch by one norm (the Frobenius norm of the `[n, act_dim]` block), so a batch
     /// of n actions has rows of norm about 1/√n. The authors' defect 1 (NOTES.md), kept only to
     /// test what it did to the report's numbers; never the default.
+    Batch,
+    /// Over the batch in the target pass only, per row in the policy pass: half of defect 1,
+    /// to tell which half a run needs (`docs/fidelity.md`).
+    BatchTarget,
+    /// Over the batch in the policy pass only, per row in the target pass: the other half.
+    BatchPolicy,
+}
+
+impl ActionNorm {
+    /// What the target actions of step 1 (`μ'(s')`, for the critic's target) divide by.
+    pub(crate) fn target_pass(self) -> NormOver {
+        match self {
+            ActionNorm::Batch | ActionNorm::BatchTarget => NormOver::Batch,
+            ActionNorm::Row | ActionNorm::BatchPolicy => NormOver::Row,
+        }
+    }
+
+    /// What the policy actions of step 3 (`μ(s)`, for the actor's loss) divide by.
+    pub(crate) fn policy_pass(self) -> NormOver {
+        match self {
+            ActionNorm::Batch | ActionNorm::BatchPolicy => NormOver::Batch,
+            ActionNorm::Row | ActionNorm::BatchTarget => NormOver::Row,
+        }
+    }
+}
+
+/// What one actor pass's unit-length normalisation divides by: each row's own norm, or one norm
+/// for the whole batch.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum NormOver {
+    Row,
     Batch,
 }
 
@@ -115,7 +146,8 @@ pub struct DdpgConfig {
     pub adam_eps: f64,
     /// Guard in `a / max(‖a‖, ε)`, the per-row unit-length normalisation of the actor's output.
     pub action_eps: f64,
-    /// What the update's actor passes normalise by ([`ActionNorm`]; `row`, the default).
+    /// What the update's actor passes normalise by ([`ActionNorm`]: `row`, the default; `batch`,
+    /// defect 1; `batch-target` or `batch-policy`, one half of it).
     pub action_norm: ActionNorm,
     /// How fresh weights are drawn: `uniform` (ours: U(±1/√fan_in) hidden layers, U(±`out_init`)
     /// output layers) or `keras` (the authors': Glorot-uniform weights, zero biases, every layer).

@@ -174,9 +174,12 @@ pub(super) fn settings(r: &RunResult) -> String {
         if c.ddpg.weight_decay != d.weight_decay {
             o += &format!(", weight decay {}", c.ddpg.weight_decay);
         }
-        if c.ddpg.action_norm == model::ActionNorm::Batch {
-            o += ", actions normalised over the batch in the update";
-        }
+        o += match c.ddpg.action_norm {
+            model::ActionNorm::Row => "",
+            model::ActionNorm::Batch => ", actions normalised over the batch in the update",
+            model::ActionNorm::BatchTarget => ", target actions normalised over the batch",
+            model::ActionNorm::BatchPolicy => ", policy actions normalised over the batch",
+        };
         if c.actor.terminal_timeouts {
             o += ", time-outs stored as terminal";
         }
