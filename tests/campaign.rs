@@ -4,7 +4,8 @@
 //! `hwr campaign status` says what state each run is in; the results hold what they should; the
 //! shipped policy re-evaluates to its committed row with `hwr evaluate --policy`. And two
 //! `hwr campaign run` processes started at once share out the runs, each run done once. And the
-//! offline evaluation's diagnostics (`--workspaces train`, `--sigma`) on a shipped policy.
+//! offline evaluation's diagnostics (`--workspaces train`, `--sigma`) on a shipped policy. And
+//! campaign files given together run as a queue.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -407,6 +408,66 @@ fn two_campaign_processes_share_out_the_runs() {
                 .is_file(),
             "{run} exported"
         );
+    }
+}
+
+/// Campaign files given together are a queue: one that does not load stops the command before
+/// any run starts; then each runs in turn, the first file's campaign to the end before the
+/// second's begins.
+#[test]
+fn campaign_files_given_together_run_as_a_queue_checked_first() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let two = write_campaign(dir.path());
+    let one = std::fs::read_to_string(&two)
+        .expect("campaign text")
+        .replace("seeds = [1, 2]", "seed = 1")
+        .replace(
+            &format!("total_updates = {UPDATES}"),
+            "total_updates = 1000",
+        );
+    let (first, second) = (
+        dir.path().join("first.toml"),
+        dir.path().join("second.toml"),
+    );
+    for f in [&first, &second] {
+        #[allow(clippy::disallowed_methods)] // a test fixture, written directly
+        std::fs::write(f, &one).expect("write campaign");
+    }
+    let env = Env {
+        dir,
+        file: first.clone(),
+    };
+    let queue = |files: &[&Path]| {
+        env.cmd(&["campaign", "run"])
+            .args(files)
+            .arg("--results")
+            .arg(env.results())
+            .args(["--grace", "10s"])
+            .output()
+            .expect("hwr campaign run")
+    };
+    let missing = env.dir.path().join("missing.toml");
+    let bad = queue(&[&first, &missing]);
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert_eq!(bad.status.code(), Some(1), "{err}");
+    assert!(err.contains("missing.toml"), "{err}");
+    assert!(
+        !env.runs().join("first").join("sl").exists(),
+        "nothing started before the queue was checked: {err}"
+    );
+    let o = queue(&[&first, &second]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let done_first = err.find("campaign first: every run is done");
+    let second_starts = err.rfind("run sl: starting");
+    assert!(
+        done_first.is_some() && second_starts.is_some() && done_first < second_starts,
+        "first ends before second starts:\n{err}"
+    );
+    assert!(err.contains("campaign second: every run is done"), "{err}");
+    for c in ["first", "second"] {
+        let summary = env.results().join(c).join("sl").join("summary.json");
+        assert!(summary.is_file(), "{} exported", summary.display());
     }
 }
 

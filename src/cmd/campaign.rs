@@ -1,4 +1,4 @@
-//! `hwr campaign run|status|report FILE`: the runs of a campaign file, one after another as
+//! `hwr campaign run|status|report FILE…`: the runs of campaign files, one after another as
 //! local clusters (the same code path as `hwr cluster up`), resumed where they stopped; their
 //! status with ETAs; and `docs/results.md` from the committed results. The logic lives in
 //! [`lab::campaign`]; this module parses flags, prints and draws the figures.
@@ -26,8 +26,8 @@ pub struct CampaignArgs {
 
 #[derive(Subcommand, Debug)]
 pub enum CampaignCommand {
-    /// Run every run of a campaign file one after another; skip finished runs, resume stopped ones
-    /// (start it once per core: the processes share out the runs).
+    /// Run every run of one or more campaign files one after another; skip finished runs, resume
+    /// stopped ones (start it once per core: the processes share out the runs).
     Run(RunArgs),
     /// Which runs are done, running, stopped or not started, with ETAs.
     Status(StatusArgs),
@@ -50,6 +50,10 @@ its newest learner checkpoint and the replay server's newest checkpoint (`hwr cl
 Run folders live in $HWR_RUNS/<campaign>/<run> (default ~/.cache/hwr/runs), outside the
 checkout. Run it from the checkout's root (config paths are relative to it).
 
+Several campaign files are a queue: all are read and checked first (a bad one stops the command
+before anything starts), then run in the order given, each as if run alone. A stop ends the
+queue; the same command continues it, skipping what is done.
+
 Several processes may run one campaign at once (one per core: a run's learner uses one): each
 run is locked by the process running it (<campaign folder>/.locks/<run>.lock), and the others
 skip it and take the next. A lock whose process died is taken over.
@@ -61,14 +65,17 @@ input), 130 stopped on request.
 Example:
   hwr campaign run campaigns/report.toml
   hwr campaign run campaigns/report.toml   # a second one, on the second core
-  hwr campaign status campaigns/report.toml")]
+  hwr campaign status campaigns/report.toml
+  hwr campaign run campaigns/fidelity.toml campaigns/fidelity-ct.toml   # one after the other")]
 pub struct RunArgs {
-    /// The campaign file (campaigns/*.toml).
-    pub file: PathBuf,
+    /// The campaign files (campaigns/*.toml), run in this order.
+    #[arg(required = true, value_name = "FILE")]
+    pub files: Vec<PathBuf>,
     /// Where results/<campaign>/<run>/ is written.
     #[arg(long, value_name = "DIR", default_value = "results")]
     pub results: PathBuf,
-    /// Only these runs (repeat), in the order given [default: every run, in the file's order].
+    /// Only these runs (repeat), in the order given [default: every run, in the file's order];
+    /// with one campaign file only.
     #[arg(long = "only", value_name = "RUN")]
     pub only: Vec<String>,
     /// Actor processes per run [default: each config's `actors`].
@@ -145,7 +152,14 @@ fn load(file: &Path) -> anyhow::Result<Campaign> {
 }
 
 fn run_campaign(args: RunArgs) -> anyhow::Result<()> {
-    let c = load(&args.file)?;
+    if !args.only.is_empty() && args.files.len() > 1 {
+        anyhow::bail!("--only names runs of one campaign: give one campaign file with it");
+    }
+    let queue = args
+        .files
+        .iter()
+        .map(|f| load(f))
+        .collect::<anyhow::Result<Vec<Campaign>>>()?;
     let opts = RunOptions {
         results: args.results.clone(),
         only: args.only.clone(),
@@ -153,34 +167,38 @@ fn run_campaign(args: RunArgs) -> anyhow::Result<()> {
         grace: args.grace,
         health_timeout: args.health_timeout,
     };
-    match campaign::runner::run(&c, &opts)? {
-        Ended::Completed => {
-            let elsewhere = campaign::runner::running_elsewhere(&c, &args.only);
-            if elsewhere.is_empty() {
-                let which = if args.only.is_empty() {
-                    "every run"
+    for c in &queue {
+        match campaign::runner::run(c, &opts)? {
+            Ended::Completed => {
+                let elsewhere = campaign::runner::running_elsewhere(c, &args.only);
+                if elsewhere.is_empty() {
+                    let which = if args.only.is_empty() {
+                        "every run"
+                    } else {
+                        "every run asked for with --only"
+                    };
+                    eprintln!("campaign {}: {which} is done", c.name);
                 } else {
-                    "every run asked for with --only"
-                };
-                eprintln!("campaign {}: {which} is done", c.name);
-            } else {
-                eprintln!(
-                    "campaign {}: nothing left for this process; still running elsewhere: {}",
-                    c.name,
-                    elsewhere.join(", ")
-                );
+                    eprintln!(
+                        "campaign {}: nothing left for this process; still running elsewhere: {}",
+                        c.name,
+                        elsewhere.join(", ")
+                    );
+                }
             }
-            Ok(())
-        }
-        Ended::Stopped { code } => {
-            eprintln!(
-                "campaign {} stopped; run `hwr campaign run {}` again to continue",
-                c.name,
-                args.file.display()
-            );
-            std::process::exit(code)
+            Ended::Stopped { code } => {
+                let files: Vec<String> =
+                    args.files.iter().map(|f| f.display().to_string()).collect();
+                eprintln!(
+                    "campaign {} stopped; run `hwr campaign run {}` again to continue",
+                    c.name,
+                    files.join(" ")
+                );
+                std::process::exit(code)
+            }
         }
     }
+    Ok(())
 }
 
 fn status(args: StatusArgs) -> anyhow::Result<()> {
