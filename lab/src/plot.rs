@@ -120,6 +120,23 @@ pub fn draw_curves(
         .max(1);
     let err = |e: &dyn std::fmt::Display| anyhow!("drawing {}: {e}", out.display());
     let show_no_sl = no_sl;
+    // The legend: one row per labelled series, as wide as its longest label.
+    let labels: Vec<String> = curves
+        .iter()
+        .filter_map(|c| c.label.clone())
+        .flat_map(|l| {
+            if show_no_sl {
+                vec![format!("{l}: total"), format!("{l}: no SL (box test)")]
+            } else {
+                vec![l]
+            }
+        })
+        .collect();
+    let legend = LegendBox {
+        rows: labels.len(),
+        chars: labels.iter().map(|l| l.chars().count()).max().unwrap_or(0),
+        plot_px: (w.saturating_sub(98), h.saturating_sub(96)),
+    };
     for (panel, level) in panels.iter().zip(levels) {
         let mut chart = ChartBuilder::on(panel)
             .caption(
@@ -140,6 +157,32 @@ pub fn draw_curves(
             .label_style((FONT, 13))
             .draw()
             .map_err(|e| err(&e))?;
+        let drawn: Vec<(u64, f64)> = curves
+            .iter()
+            .flat_map(|c| {
+                let mut pts = c.points.iter().filter(|p| p.level == *level).map(|p| {
+                    let no_sl = p.no_sl.filter(|_| show_no_sl);
+                    (
+                        (p.step, 100.0 * p.success),
+                        no_sl.map(|v| (p.step, 100.0 * v)),
+                    )
+                });
+                let mut out = Vec::new();
+                let mut last: Option<((u64, f64), Option<(u64, f64)>)> = None;
+                for cur in pts.by_ref() {
+                    if let Some(prev) = last {
+                        out.extend(between(prev.0, cur.0));
+                        if let (Some(a), Some(b)) = (prev.1, cur.1) {
+                            out.extend(between(a, b));
+                        }
+                    }
+                    out.push(cur.0);
+                    out.extend(cur.1);
+                    last = Some(cur);
+                }
+                out
+            })
+            .collect();
         for (i, c) in curves.iter().enumerate() {
             let color = c
                 .color
@@ -198,10 +241,109 @@ pub fn draw_curves(
             .label_font((FONT, 13))
             .background_style(WHITE.mix(0.8))
             .border_style(BLACK)
-            .position(SeriesLabelPosition::LowerRight)
+            .position(legend.emptiest_corner(&drawn, max_step))
             .draw()
             .map_err(|e| err(&e))?;
     }
     root.present().map_err(|e| err(&e))?;
     Ok(())
+}
+
+/// Points along the segment from `a` to `b` (ends excluded), so that a line crossing a corner
+/// counts there even between two evaluations.
+fn between(a: (u64, f64), b: (u64, f64)) -> impl Iterator<Item = (u64, f64)> {
+    const STEPS: u32 = 8;
+    (1..STEPS).map(move |i| {
+        let t = f64::from(i) / f64::from(STEPS);
+        (
+            (a.0 as f64 + t * (b.0 as f64 - a.0 as f64)) as u64,
+            a.1 + t * (b.1 - a.1),
+        )
+    })
+}
+
+/// The size of a panel's legend, to place it where it hides the least.
+struct LegendBox {
+    rows: usize,
+    /// The longest label, in characters.
+    chars: usize,
+    /// The plotting area of a panel, pixels (width, height), roughly.
+    plot_px: (u32, u32),
+}
+
+impl LegendBox {
+    /// The corner whose legend-sized box holds the fewest of `drawn` (success %, against updates
+    /// up to `max_step`); lower right first on a tie, then upper left, upper right, lower left.
+    fn emptiest_corner(&self, drawn: &[(u64, f64)], max_step: u64) -> SeriesLabelPosition {
+        let (pw, ph) = (
+            f64::from(self.plot_px.0.max(1)),
+            f64::from(self.plot_px.1.max(1)),
+        );
+        // plotters' legend: 13 px text, about 7 px a character, a 30 px sample and margins;
+        // about 19 px a row.
+        let w = ((self.chars as f64 * 7.0 + 40.0) / pw).min(1.0) * max_step as f64;
+        let h = ((self.rows as f64 * 19.0 + 10.0) / ph).min(1.0) * 100.0;
+        let right = |x: u64| x as f64 >= max_step as f64 - w;
+        let left = |x: u64| x as f64 <= w;
+        let corners: [(SeriesLabelPosition, bool, bool); 4] = [
+            (SeriesLabelPosition::LowerRight, true, false),
+            (SeriesLabelPosition::UpperLeft, false, true),
+            (SeriesLabelPosition::UpperRight, true, true),
+            (SeriesLabelPosition::LowerLeft, false, false),
+        ];
+        let covered = |is_right: bool, is_upper: bool| {
+            drawn
+                .iter()
+                .filter(|&&(x, y)| {
+                    (if is_right { right(x) } else { left(x) })
+                        && (if is_upper { y >= 100.0 - h } else { y <= h })
+                })
+                .count()
+        };
+        let mut best = (SeriesLabelPosition::LowerRight, usize::MAX);
+        for (pos, is_right, is_upper) in corners {
+            let n = covered(is_right, is_upper);
+            if n < best.1 {
+                best = (pos, n);
+            }
+        }
+        best.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn corner(drawn: &[(u64, f64)]) -> String {
+        let legend = LegendBox {
+            rows: 3,
+            chars: 14,
+            plot_px: (800, 400),
+        };
+        format!("{:?}", legend.emptiest_corner(drawn, 100_000))
+    }
+
+    #[test]
+    fn the_legend_goes_where_the_curves_leave_room() {
+        // Curves that rise to the top right: lower right is free.
+        let rising: Vec<(u64, f64)> = (0..=10).map(|i| (i * 10_000, i as f64 * 9.0)).collect();
+        assert_eq!(corner(&rising), "LowerRight");
+        // A curve that stalls near 0 fills the lower corners; upper left is the next choice.
+        let mut stalled = rising.clone();
+        stalled.extend((0..=10).map(|i| (i * 10_000, 4.0)));
+        assert_eq!(corner(&stalled), "UpperLeft");
+        // A curve falling from the top left and one stalled near 0: only upper right is free.
+        let falling: Vec<(u64, f64)> = (0..=10)
+            .map(|i| (i * 10_000, 95.0 - i as f64 * 9.0))
+            .chain((0..=10).map(|i| (i * 10_000, 2.0)))
+            .collect();
+        assert_eq!(corner(&falling), "UpperRight");
+        // Nothing drawn: the default corner.
+        assert_eq!(corner(&[]), "LowerRight");
+        // The points between two evaluations, ends excluded, in order along the segment.
+        let pts: Vec<(u64, f64)> = between((0, 0.0), (100_000, 100.0)).collect();
+        assert_eq!(pts.len(), 7);
+        assert!(pts.windows(2).all(|w| w[0].0 < w[1].0 && w[0].1 < w[1].1));
+    }
 }
