@@ -160,26 +160,14 @@ pub fn draw_curves(
         let drawn: Vec<(u64, f64)> = curves
             .iter()
             .flat_map(|c| {
-                let mut pts = c.points.iter().filter(|p| p.level == *level).map(|p| {
-                    let no_sl = p.no_sl.filter(|_| show_no_sl);
-                    (
-                        (p.step, 100.0 * p.success),
-                        no_sl.map(|v| (p.step, 100.0 * v)),
-                    )
-                });
-                let mut out = Vec::new();
-                let mut last: Option<((u64, f64), Option<(u64, f64)>)> = None;
-                for cur in pts.by_ref() {
-                    if let Some(prev) = last {
-                        out.extend(between(prev.0, cur.0));
-                        if let (Some(a), Some(b)) = (prev.1, cur.1) {
-                            out.extend(between(a, b));
-                        }
-                    }
-                    out.push(cur.0);
-                    out.extend(cur.1);
-                    last = Some(cur);
-                }
+                let mine = || c.points.iter().filter(|p| p.level == *level);
+                let total: Vec<(u64, f64)> = mine().map(|p| (p.step, 100.0 * p.success)).collect();
+                let no_sl: Vec<(u64, f64)> = mine()
+                    .filter(|_| show_no_sl)
+                    .filter_map(|p| p.no_sl.map(|v| (p.step, 100.0 * v)))
+                    .collect();
+                let mut out: Vec<(u64, f64)> = along(&total).collect();
+                out.extend(along(&no_sl));
                 out
             })
             .collect();
@@ -247,6 +235,13 @@ pub fn draw_curves(
     }
     root.present().map_err(|e| err(&e))?;
     Ok(())
+}
+
+/// A series' points and points along the lines between them.
+fn along(pts: &[(u64, f64)]) -> impl Iterator<Item = (u64, f64)> + '_ {
+    pts.iter()
+        .copied()
+        .chain(pts.windows(2).flat_map(|w| between(w[0], w[1])))
 }
 
 /// Points along the segment from `a` to `b` (ends excluded), so that a line crossing a corner
