@@ -77,7 +77,7 @@ pub fn draw_figure(path: &Path, fig: &Figure) -> anyhow::Result<()> {
         .iter()
         .map(|s| Curve {
             label: s.label.clone(),
-            color: Some(RGBColor(s.rgb.0, s.rgb.1, s.rgb.2)),
+            color: s.rgb.map(|(r, g, b)| RGBColor(r, g, b)),
             points: s
                 .points
                 .iter()

@@ -217,7 +217,13 @@ fn campaign_section(md: &mut String, figures: &mut Vec<Figure>, l: &Loaded, comm
     let _ = writeln!(md);
     let done: Vec<&RunResult> = l.runs.iter().filter_map(|(_, r)| r.as_ref()).collect();
     let empty = trained_on(&done, Level::Empty);
-    let medium = trained_on(&done, Level::Medium);
+    // Medium workspaces from either generator: ours (`medium`) or the authors' overlap one
+    // (`train`, configs/authors/*), in the campaign's order.
+    let medium: Vec<&RunResult> = done
+        .iter()
+        .copied()
+        .filter(|r| matches!(kind(r).1, Level::Medium | Level::Train))
+        .collect();
     if !empty.is_empty() {
         fig6(md, figures, c, &empty, command);
     }
@@ -240,7 +246,7 @@ fn campaign_section(md: &mut String, figures: &mut Vec<Figure>, l: &Loaded, comm
 pub(super) mod tests {
     use super::cae::SHIPPED_CAE;
     use super::paper::{MEDIUM_STRATEGIES, TABLE_LEVELS, colour};
-    use super::runs::mixed_settings;
+    use super::runs::{mixed_settings, settings};
     use super::*;
     use crate::campaign::Campaign;
     use crate::campaign::results::CampaignSection;
@@ -339,7 +345,7 @@ pub(super) mod tests {
         assert!(r.markdown.contains("### Table III: test accuracy on hard"));
         assert_eq!(r.figures.len(), 1, "Fig. 7");
         assert_eq!(r.figures[0].series.len(), 5);
-        assert_eq!(r.figures[0].series[0].rgb, colour("none"));
+        assert_eq!(r.figures[0].series[0].rgb, Some(colour("none")));
         assert!(r.markdown.contains("Goal: our best on easy total"));
         let beyond = r
             .markdown
@@ -419,9 +425,43 @@ pub(super) mod tests {
         let loaded = [Loaded { campaign: &c, runs }];
         let md = build(&loaded, &[], &[], &[], &[], Path::new("results"), "cmd").markdown;
         assert!(md.contains("### Each run"), "{md}");
+        // What the runs share is said once, and each row says only what is its own.
+        let shared = settings(&run("none", 0, 0.07));
+        assert!(md.contains(&format!("Every run: {shared}.")), "{md}");
+        assert!(
+            md.contains("| none-seed1 | none | gradient clipped to norm 1e9 |"),
+            "{md}"
+        );
+        assert!(md.contains("| none-seed0 | none | – |"), "{md}");
         assert!(!md.contains("### Over seeds"), "{md}");
         assert!(md.contains("are not computed for this campaign"), "{md}");
         assert!(!md.contains("relabeling vs none"), "{md}");
+    }
+
+    /// Runs trained on the authors' overlap generator (`train`, configs/authors/*) are medium
+    /// runs to the report: their tables and curves are shown like ours.
+    #[test]
+    fn runs_trained_on_the_authors_generator_get_the_medium_tables() {
+        let c = campaign("authors");
+        let runs: Vec<(String, Option<RunResult>)> = [run("none", 0, 0.6), run("ct", 0, 0.62)]
+            .into_iter()
+            .map(|mut r| {
+                r.config.world.train_level = Level::Train;
+                (r.name.clone(), Some(r))
+            })
+            .collect();
+        let loaded = [Loaded { campaign: &c, runs }];
+        let built = build(&loaded, &[], &[], &[], &[], Path::new("results"), "cmd");
+        assert!(
+            built.markdown.contains("### Table II"),
+            "{}",
+            built.markdown
+        );
+        assert!(
+            built.markdown.contains("figures/authors-fig7.png"),
+            "{}",
+            built.markdown
+        );
     }
 
     #[test]

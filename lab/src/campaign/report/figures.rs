@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use env::Level;
 
 use super::paper::{EMPTY_STRATEGIES, TABLE_LEVELS, colour};
-use super::runs::{kind, level_of, medium_order, pct};
+use super::runs::{kind, level_of, medium_order, pct, settings};
 use crate::campaign::Campaign;
 use crate::campaign::results::RunResult;
 
@@ -17,7 +17,9 @@ use crate::campaign::results::RunResult;
 pub struct Series {
     /// Legend text; `None` for further seeds of a strategy already in the legend.
     pub label: Option<String>,
-    pub rgb: (u8, u8, u8),
+    /// The strategy's colour; `None` (a run of a strategy whose runs differ in settings, named
+    /// in the legend) takes the next colour of the plot's palette.
+    pub rgb: Option<(u8, u8, u8)>,
     /// (level, learner step, success fraction, box-test No-SL success).
     pub points: Vec<(Level, u64, f64, Option<f64>)>,
 }
@@ -94,17 +96,24 @@ pub(super) fn series<S: AsRef<str>>(runs: &[&RunResult], order: &[S]) -> Vec<Ser
     for s in order {
         let s = s.as_ref();
         let mut first = true;
-        for r in runs.iter().filter(|r| kind(r).0 == s) {
-            let n = runs.iter().filter(|r| kind(r).0 == s).count();
+        let of_s: Vec<&&RunResult> = runs.iter().filter(|r| kind(r).0 == s).collect();
+        let n = of_s.len();
+        // Runs that differ in more than their seed are not seeds of one curve: each is named.
+        let mixed = of_s.iter().any(|r| settings(r) != settings(of_s[0]));
+        for r in of_s {
             out.push(Series {
-                label: first.then(|| {
-                    if n > 1 {
-                        format!("{s} ({n} seeds)")
-                    } else {
-                        s.to_string()
-                    }
-                }),
-                rgb: colour(s),
+                label: if mixed {
+                    Some(r.name.clone())
+                } else {
+                    first.then(|| {
+                        if n > 1 {
+                            format!("{s} ({n} seeds)")
+                        } else {
+                            s.to_string()
+                        }
+                    })
+                },
+                rgb: (!mixed).then(|| colour(s)),
                 points: r
                     .curve
                     .iter()
@@ -195,8 +204,10 @@ pub(super) fn fig7(
          relabeling (`none`), dark blue: cutting trajectory (`ct`), red: cutting trajectory with \
          the zig-zag filter (`ct+zigzag-filter`), light blue: random passage (`rp`), pink: random \
          passage with the zig-zag filter (`rp+zigzag-filter`), the report's colours; seeds of one \
-         strategy share its colour; our strategies beyond the report's: green `her-future`, \
-         purple `rp+block`, brown `bend`, olive `bend+block`, cyan pre-filled, grey any other. \
+         strategy share its colour (runs of one strategy that differ in their settings each have \
+         a colour of their own and their name in the legend); our strategies beyond the \
+         report's: green `her-future`, purple `rp+block`, brown `bend`, olive `bend+block`, cyan \
+         pre-filled, grey any other. \
          The report's Fig. 7 shows the same five strategies on \
          medium; its data are not published; its conclusion says that with relabeling the agent \
          learns much faster than without.* Made by `{command}`.\n"
@@ -206,6 +217,25 @@ pub(super) fn fig7(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Seeds of one strategy are one legend entry in its colour; runs of one strategy that
+    /// differ in their settings are each named, each in a colour of its own.
+    #[test]
+    fn runs_that_differ_in_settings_are_named_seeds_are_not() {
+        use crate::campaign::report::tests::run;
+        let seeds = [run("ct", 0, 0.5), run("ct", 1, 0.6)];
+        let s = series(&seeds.iter().collect::<Vec<_>>(), &["ct"]);
+        let labels: Vec<Option<&str>> = s.iter().map(|s| s.label.as_deref()).collect();
+        assert_eq!(labels, [Some("ct (2 seeds)"), None]);
+        assert!(s.iter().all(|s| s.rgb == Some(colour("ct"))));
+        let mut other = run("none", 1, 0.6);
+        other.config.ddpg.action_norm = model::ActionNorm::Batch;
+        let mixed = [run("none", 0, 0.1), other];
+        let s = series(&mixed.iter().collect::<Vec<_>>(), &["none"]);
+        let labels: Vec<Option<&str>> = s.iter().map(|s| s.label.as_deref()).collect();
+        assert_eq!(labels, [Some("none-seed0"), Some("none-seed1")]);
+        assert!(s.iter().all(|s| s.rgb.is_none()));
+    }
 
     /// The pictures the report links to are committed beside `docs/results.md`.
     #[test]

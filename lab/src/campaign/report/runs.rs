@@ -150,49 +150,103 @@ pub(super) fn mixed_settings(runs: &[&RunResult]) -> Vec<String> {
 
 /// The settings that tell two groups of runs of one relabeling apart in the report's prose.
 pub(super) fn settings(r: &RunResult) -> String {
+    setting_parts(r).join(", ")
+}
+
+/// [`settings`], one setting a part: the budget, the networks, γ and the learning rates always;
+/// then each setting where the run's differs from the default.
+pub(super) fn setting_parts(r: &RunResult) -> Vec<String> {
     let c = &r.config;
+    let (d, w) = (model::DdpgConfig::default(), actor::WorldConfig::default());
     let hidden: Vec<String> = c.ddpg.hidden.iter().map(|h| h.to_string()).collect();
-    let rays = match c.world.rays {
-        0 => String::new(),
-        n => format!(", {n} range readings"),
-    };
+    let mut o = vec![
+        format!("{}k updates", c.learner.total_updates / 1000),
+        format!("networks {}", hidden.join("-")),
+        format!("gamma {}", c.ddpg.gamma),
+        format!(
+            "actor/critic lr {:e}/{:e}",
+            c.ddpg.actor_lr, c.ddpg.critic_lr
+        ),
+    ];
+    if c.world.rays > 0 {
+        o.push(format!("{} range readings", c.world.rays));
+    }
     // The report's (and the default) training buffer goes unsaid.
-    let workspaces = match c.world.buffer_size {
-        n if n == actor::WorldConfig::default().buffer_size => String::new(),
-        n => format!(", {n} training workspaces"),
-    };
+    if c.world.buffer_size != w.buffer_size {
+        o.push(format!("{} training workspaces", c.world.buffer_size));
+    }
     // So do the default optimiser's gradient clipping and weight decay.
-    let optimiser = {
-        let d = model::DdpgConfig::default();
-        let mut o = String::new();
-        if c.ddpg.max_grad_norm != d.max_grad_norm {
-            match c.ddpg.max_grad_norm {
-                Some(m) => o += &format!(", gradient clipped to norm {m:e}"),
-                None => o += ", no gradient clipping",
-            }
+    if c.ddpg.max_grad_norm != d.max_grad_norm {
+        o.push(match c.ddpg.max_grad_norm {
+            Some(m) => format!("gradient clipped to norm {m:e}"),
+            None => "no gradient clipping".into(),
+        });
+    }
+    if c.ddpg.weight_decay != d.weight_decay {
+        o.push(format!("weight decay {}", c.ddpg.weight_decay));
+    }
+    match c.ddpg.action_norm {
+        model::ActionNorm::Row => {}
+        model::ActionNorm::Batch => {
+            o.push("actions normalised over the batch in the update".into())
         }
-        if c.ddpg.weight_decay != d.weight_decay {
-            o += &format!(", weight decay {}", c.ddpg.weight_decay);
-        }
-        o += match c.ddpg.action_norm {
-            model::ActionNorm::Row => "",
-            model::ActionNorm::Batch => ", actions normalised over the batch in the update",
-            model::ActionNorm::BatchTarget => ", target actions normalised over the batch",
-            model::ActionNorm::BatchPolicy => ", policy actions normalised over the batch",
-        };
-        if c.actor.terminal_timeouts {
-            o += ", time-outs stored as terminal";
-        }
-        o
-    };
-    format!(
-        "{}k updates, networks {}, gamma {}, actor/critic lr {:e}/{:e}{rays}{workspaces}{optimiser}",
-        c.learner.total_updates / 1000,
-        hidden.join("-"),
-        c.ddpg.gamma,
-        c.ddpg.actor_lr,
-        c.ddpg.critic_lr
-    )
+        model::ActionNorm::BatchTarget => o.push("target actions normalised over the batch".into()),
+        model::ActionNorm::BatchPolicy => o.push("policy actions normalised over the batch".into()),
+    }
+    if c.actor.terminal_timeouts {
+        o.push("time-outs stored as terminal".into());
+    }
+    o.extend(authors_settings(c));
+    o
+}
+
+/// The settings of the authors' training (issue 31, `configs/authors/*`) where a run has them
+/// instead of ours, in words: none for a run of ours.
+fn authors_settings(c: &system::ExperimentConfig) -> Vec<String> {
+    let (d, cae) = (
+        model::DdpgConfig::default(),
+        system::config::CaeSection::default(),
+    );
+    let mut o: Vec<String> = Vec::new();
+    if !c.world.unit_steps {
+        o.push("raw steps".into());
+    }
+    match c.actor.noise {
+        actor::config::NoiseMode::Gaussian => {}
+        actor::config::NoiseMode::Clip => o.push("noise clipped per component".into()),
+    }
+    match c.actor.warmup {
+        actor::config::WarmupActions::Unit => {}
+        actor::config::WarmupActions::Box => o.push("box warm-up".into()),
+    }
+    if c.ddpg.huber_delta != d.huber_delta {
+        o.push(format!("Huber δ {}", c.ddpg.huber_delta));
+    }
+    if c.ddpg.adam_eps != d.adam_eps {
+        o.push(format!("Adam ε {:e}", c.ddpg.adam_eps));
+    }
+    match c.ddpg.init {
+        model::Init::Uniform => {}
+        model::Init::Keras => o.push("Keras initialisation".into()),
+    }
+    for change in &c.ddpg.lr_schedule {
+        let rates: Vec<String> = [("actor", change.actor_lr), ("critic", change.critic_lr)]
+            .into_iter()
+            .filter_map(|(net, lr)| lr.map(|lr| format!("{net} lr {lr:e}")))
+            .collect();
+        o.push(format!(
+            "{} after {}k",
+            rates.join(" and "),
+            change.at / 1000
+        ));
+    }
+    if c.ddpg.precision != d.precision {
+        o.push(format!("precision {:?}", c.ddpg.precision).to_lowercase());
+    }
+    if c.cae.weights != cae.weights {
+        o.push(format!("CAE `{}`", c.cae.weights.display()));
+    }
+    o
 }
 
 #[cfg(test)]
@@ -248,5 +302,40 @@ mod tests {
             change(&mut r);
             assert!(settings(&r).ends_with(ending), "{}", settings(&r));
         }
+    }
+
+    /// A run of the authors' settings (`configs/authors/*`) says each of them; one of ours none.
+    #[test]
+    fn settings_name_each_of_the_authors_training_settings() {
+        let mut r = run("none", 0, 0.1);
+        assert_eq!(setting_parts(&r).len(), 4, "{}", settings(&r));
+        let c = &mut r.config;
+        c.world.unit_steps = false;
+        c.actor.noise = actor::config::NoiseMode::Clip;
+        c.actor.warmup = actor::config::WarmupActions::Box;
+        c.ddpg.huber_delta = 10.0;
+        c.ddpg.adam_eps = 1e-7;
+        c.ddpg.init = model::Init::Keras;
+        c.ddpg.lr_schedule = vec![model::LrChange {
+            at: 310_000,
+            actor_lr: Some(1e-5),
+            critic_lr: None,
+        }];
+        c.ddpg.precision = model::Precision::F32;
+        c.cae.weights = "assets/authors-cae.safetensors".into();
+        assert_eq!(
+            setting_parts(&r)[4..],
+            [
+                "raw steps",
+                "noise clipped per component",
+                "box warm-up",
+                "Huber δ 10",
+                "Adam ε 1e-7",
+                "Keras initialisation",
+                "actor lr 1e-5 after 310k",
+                "precision f32",
+                "CAE `assets/authors-cae.safetensors`",
+            ]
+        );
     }
 }

@@ -6,7 +6,7 @@ use std::fmt::Write as _;
 
 use super::paper::{MEDIUM_STRATEGIES, TABLE_LEVELS, paper};
 use super::runs::{
-    box_split, ci, kind, level_of, medium_order, pct, pct0, physical_split, settings,
+    box_split, ci, kind, level_of, medium_order, pct, pct0, physical_split, setting_parts,
 };
 use crate::campaign::results::RunResult;
 use crate::campaign::stats::mean_ci;
@@ -89,13 +89,37 @@ pub(super) fn runs_table(md: &mut String, runs: &[&RunResult]) {
         md,
         "### Each run (its runs of one relabeling differ in their settings)\n"
     );
+    // What every run shares is said once; each row names what is its own.
+    let parts: Vec<Vec<String>> = runs.iter().map(|r| setting_parts(r)).collect();
+    let shared: Vec<&String> = parts
+        .first()
+        .into_iter()
+        .flatten()
+        .filter(|p| parts.iter().all(|ps| ps.contains(p)))
+        .collect();
+    let own = |ps: &Vec<String>| {
+        let o: Vec<&str> = ps
+            .iter()
+            .filter(|p| !shared.contains(p))
+            .map(String::as_str)
+            .collect();
+        if o.is_empty() {
+            "–".to_string()
+        } else {
+            o.join(", ")
+        }
+    };
+    if !shared.is_empty() {
+        let shared: Vec<&str> = shared.iter().map(|p| p.as_str()).collect();
+        let _ = writeln!(md, "Every run: {}.\n", shared.join(", "));
+    }
     let _ = writeln!(
         md,
-        "| level | run | strategy | settings | total | SL (box) | No SL (box) | report's total | SL (physical) | No SL (physical) |"
+        "| level | run | strategy | its own settings | total | SL (box) | No SL (box) | report's total | SL (physical) | No SL (physical) |"
     );
     let _ = writeln!(md, "|{}", " --- |".repeat(10));
     for level in TABLE_LEVELS {
-        for r in runs {
+        for (r, ps) in runs.iter().zip(&parts) {
             let Some(l) = level_of(r, level) else {
                 continue;
             };
@@ -106,7 +130,7 @@ pub(super) fn runs_table(md: &mut String, runs: &[&RunResult]) {
                 "| {} | {} | {s} | {} | {} | {} | {} | {} | {} | {} |",
                 level.name(),
                 r.name,
-                settings(r),
+                own(ps),
                 pct(Some(l.success)),
                 pct(b.sl),
                 pct(b.no_sl),
