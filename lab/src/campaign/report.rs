@@ -57,7 +57,7 @@ use cae::cae_section;
 use discussion::discussion;
 use figures::{fig6, fig7, pictures_section};
 use movies::movies_section;
-use runs::{kind, medium_order, mixed_settings, trained_on};
+use runs::{kind, medium_order, mixed_settings, on_medium_workspaces, trained_on};
 use tables::{runs_table, seeds_table, tables};
 
 /// The generated report.
@@ -217,13 +217,7 @@ fn campaign_section(md: &mut String, figures: &mut Vec<Figure>, l: &Loaded, comm
     let _ = writeln!(md);
     let done: Vec<&RunResult> = l.runs.iter().filter_map(|(_, r)| r.as_ref()).collect();
     let empty = trained_on(&done, Level::Empty);
-    // Medium workspaces from either generator: ours (`medium`) or the authors' overlap one
-    // (`train`, configs/authors/*), in the campaign's order.
-    let medium: Vec<&RunResult> = done
-        .iter()
-        .copied()
-        .filter(|r| matches!(kind(r).1, Level::Medium | Level::Train))
-        .collect();
+    let medium = on_medium_workspaces(&done);
     if !empty.is_empty() {
         fig6(md, figures, c, &empty, command);
     }

@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use env::Level;
 
 use super::paper::{EMPTY_STRATEGIES, TABLE_LEVELS, colour};
-use super::runs::{kind, level_of, medium_order, pct, settings};
+use super::runs::{kind, level_of, medium_order, mixed_settings, pct};
 use crate::campaign::Campaign;
 use crate::campaign::results::RunResult;
 
@@ -96,10 +96,10 @@ pub(super) fn series<S: AsRef<str>>(runs: &[&RunResult], order: &[S]) -> Vec<Ser
     for s in order {
         let s = s.as_ref();
         let mut first = true;
-        let of_s: Vec<&&RunResult> = runs.iter().filter(|r| kind(r).0 == s).collect();
+        let of_s: Vec<&RunResult> = runs.iter().copied().filter(|r| kind(r).0 == s).collect();
         let n = of_s.len();
         // Runs that differ in more than their seed are not seeds of one curve: each is named.
-        let mixed = of_s.iter().any(|r| settings(r) != settings(of_s[0]));
+        let mixed = !mixed_settings(&of_s).is_empty();
         for r in of_s {
             out.push(Series {
                 label: if mixed {

@@ -58,6 +58,16 @@ pub(super) fn trained_on<'a>(runs: &[&'a RunResult], level: Level) -> Vec<&'a Ru
         .collect()
 }
 
+/// The runs of `runs` trained on medium workspaces from either generator: ours (`medium`) or
+/// the authors' overlap one (`train`, configs/authors/*), in their order. The sections' Tables
+/// I–III and Fig. 7 show these.
+pub(super) fn on_medium_workspaces<'a>(runs: &[&'a RunResult]) -> Vec<&'a RunResult> {
+    runs.iter()
+        .copied()
+        .filter(|r| matches!(kind(r).1, Level::Medium | Level::Train))
+        .collect()
+}
+
 /// The relabelings among `runs`: the report's five (those present) in the report's order, then
 /// ours in the order they first appear.
 pub(super) fn medium_order(runs: &[&RunResult]) -> Vec<String> {

@@ -91,17 +91,18 @@ pub(super) fn runs_table(md: &mut String, runs: &[&RunResult]) {
     );
     // What every run shares is said once; each row names what is its own.
     let parts: Vec<Vec<String>> = runs.iter().map(|r| setting_parts(r)).collect();
-    let shared: Vec<&String> = parts
+    let shared: Vec<&str> = parts
         .first()
         .into_iter()
         .flatten()
         .filter(|p| parts.iter().all(|ps| ps.contains(p)))
+        .map(String::as_str)
         .collect();
     let own = |ps: &Vec<String>| {
         let o: Vec<&str> = ps
             .iter()
-            .filter(|p| !shared.contains(p))
             .map(String::as_str)
+            .filter(|p| !shared.contains(p))
             .collect();
         if o.is_empty() {
             "–".to_string()
@@ -110,7 +111,6 @@ pub(super) fn runs_table(md: &mut String, runs: &[&RunResult]) {
         }
     };
     if !shared.is_empty() {
-        let shared: Vec<&str> = shared.iter().map(|p| p.as_str()).collect();
         let _ = writeln!(md, "Every run: {}.\n", shared.join(", "));
     }
     let _ = writeln!(
