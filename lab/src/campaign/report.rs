@@ -432,6 +432,41 @@ pub(super) mod tests {
         assert!(!md.contains("relabeling vs none"), "{md}");
     }
 
+    /// An ablation: the settings most runs hold are said once, and a row that switches one of
+    /// them back to the default says which ("the default instead of …") instead of listing
+    /// everything else it keeps.
+    #[test]
+    fn an_ablation_row_names_the_setting_it_lacks() {
+        let with_delta = |seed, delta| {
+            let mut r = run("none", seed, 0.5);
+            r.config.ddpg.huber_delta = delta;
+            r
+        };
+        let (reference, mut decayless, ours) =
+            (with_delta(0, 10.0), with_delta(1, 10.0), with_delta(2, 1.0));
+        decayless.config.ddpg.weight_decay = 0.0;
+        let c = campaign("fidelity");
+        let runs = [reference, decayless, ours]
+            .into_iter()
+            .map(|r| (r.name.clone(), Some(r)))
+            .collect();
+        let loaded = [Loaded { campaign: &c, runs }];
+        let md = build(&loaded, &[], &[], &[], &[], Path::new("results"), "cmd").markdown;
+        let common = settings(&with_delta(0, 10.0));
+        assert!(common.ends_with("Huber δ 10"), "{common}");
+        assert!(
+            md.contains(&format!("Every run, unless its row says otherwise: {common}.")),
+            "{md}"
+        );
+        assert!(md.contains("| none-seed0 | none | – |"), "{md}");
+        assert!(md.contains("| none-seed1 | none | weight decay 0 |"), "{md}");
+        assert!(
+            md.contains("| none-seed2 | none | the default instead of Huber δ 10 |"),
+            "{md}"
+        );
+        assert!(!md.contains("Every run: "), "{md}");
+    }
+
     /// Runs trained on the authors' overlap generator (`train`, configs/authors/*) are medium
     /// runs to the report: their tables and curves are shown like ours.
     #[test]

@@ -89,29 +89,42 @@ pub(super) fn runs_table(md: &mut String, runs: &[&RunResult]) {
         md,
         "### Each run (its runs of one relabeling differ in their settings)\n"
     );
-    // What every run shares is said once; each row names what is its own.
+    // What most runs share is said once; each row names what is its own and what that replaces.
     let parts: Vec<Vec<String>> = runs.iter().map(|r| setting_parts(r)).collect();
-    let shared: Vec<&str> = parts
-        .first()
-        .into_iter()
-        .flatten()
-        .filter(|p| parts.iter().all(|ps| ps.contains(p)))
-        .map(String::as_str)
-        .collect();
+    let common = common_settings(&parts);
     let own = |ps: &Vec<String>| {
         let o: Vec<&str> = ps
             .iter()
             .map(String::as_str)
-            .filter(|p| !shared.contains(p))
+            .filter(|p| !common.contains(p))
             .collect();
-        if o.is_empty() {
-            "–".to_string()
-        } else {
-            o.join(", ")
+        let lacks: Vec<&str> = common
+            .iter()
+            .copied()
+            .filter(|c| !ps.iter().any(|p| p == c))
+            .collect();
+        match (o.is_empty(), lacks.is_empty()) {
+            (true, true) => "–".to_string(),
+            (false, true) => o.join(", "),
+            // A setting left out is the default's (ours): say what it replaces.
+            (true, false) => format!("the default instead of {}", lacks.join(", ")),
+            (false, false) => format!("{} instead of {}", o.join(", "), lacks.join(", ")),
         }
     };
-    if !shared.is_empty() {
-        let _ = writeln!(md, "Every run: {}.\n", shared.join(", "));
+    if !common.is_empty() {
+        let every = common
+            .iter()
+            .all(|c| parts.iter().all(|ps| ps.iter().any(|p| p == c)));
+        let _ = writeln!(
+            md,
+            "{}: {}.\n",
+            if every {
+                "Every run"
+            } else {
+                "Every run, unless its row says otherwise"
+            },
+            common.join(", ")
+        );
     }
     let _ = writeln!(
         md,
@@ -141,6 +154,19 @@ pub(super) fn runs_table(md: &mut String, runs: &[&RunResult]) {
         }
     }
     let _ = writeln!(md);
+}
+
+/// The settings more than half of the runs hold, in the order first met: what an ablation's
+/// rows are read against (each row then names only what it adds or lacks).
+fn common_settings(parts: &[Vec<String>]) -> Vec<&str> {
+    let mut common: Vec<&str> = Vec::new();
+    for p in parts.iter().flatten() {
+        let held = parts.iter().filter(|ps| ps.contains(p)).count();
+        if 2 * held > parts.len() && !common.contains(&p.as_str()) {
+            common.push(p);
+        }
+    }
+    common
 }
 
 pub(super) fn seeds_table(md: &mut String, runs: &[&RunResult]) {
