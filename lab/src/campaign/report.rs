@@ -455,11 +455,16 @@ pub(super) mod tests {
         let common = settings(&with_delta(0, 10.0));
         assert!(common.ends_with("Huber δ 10"), "{common}");
         assert!(
-            md.contains(&format!("Every run, unless its row says otherwise: {common}.")),
+            md.contains(&format!(
+                "Every run, unless its row says otherwise: {common}."
+            )),
             "{md}"
         );
         assert!(md.contains("| none-seed0 | none | – |"), "{md}");
-        assert!(md.contains("| none-seed1 | none | weight decay 0 |"), "{md}");
+        assert!(
+            md.contains("| none-seed1 | none | weight decay 0 |"),
+            "{md}"
+        );
         assert!(
             md.contains("| none-seed2 | none | the default instead of Huber δ 10 |"),
             "{md}"
