@@ -314,6 +314,18 @@ pub(super) mod tests {
         }
     }
 
+    /// The report of one campaign `name` holding `runs`, each under its own name, with nothing
+    /// else loaded.
+    fn report_of(name: &str, runs: impl IntoIterator<Item = RunResult>) -> Report {
+        let c = campaign(name);
+        let runs = runs
+            .into_iter()
+            .map(|r| (r.name.clone(), Some(r)))
+            .collect();
+        let loaded = [Loaded { campaign: &c, runs }];
+        build(&loaded, &[], &[], &[], &[], Path::new("results"), "cmd")
+    }
+
     #[test]
     fn tables_put_our_json_beside_the_reports_figures() {
         let c = campaign("one");
@@ -411,13 +423,7 @@ pub(super) mod tests {
         );
         // Its section lists each run rather than a mean over them, and its discussion says why
         // it makes no claims.
-        let c = campaign("defects");
-        let runs = [plain, unclipped, ct]
-            .into_iter()
-            .map(|r| (r.name.clone(), Some(r)))
-            .collect();
-        let loaded = [Loaded { campaign: &c, runs }];
-        let md = build(&loaded, &[], &[], &[], &[], Path::new("results"), "cmd").markdown;
+        let md = report_of("defects", [plain, unclipped, ct]).markdown;
         assert!(md.contains("### Each run"), "{md}");
         // What the runs share is said once, and each row says only what is its own.
         let shared = settings(&run("none", 0, 0.07));
@@ -445,13 +451,7 @@ pub(super) mod tests {
         let (reference, mut decayless, ours) =
             (with_delta(0, 10.0), with_delta(1, 10.0), with_delta(2, 1.0));
         decayless.config.ddpg.weight_decay = 0.0;
-        let c = campaign("fidelity");
-        let runs = [reference, decayless, ours]
-            .into_iter()
-            .map(|r| (r.name.clone(), Some(r)))
-            .collect();
-        let loaded = [Loaded { campaign: &c, runs }];
-        let md = build(&loaded, &[], &[], &[], &[], Path::new("results"), "cmd").markdown;
+        let md = report_of("fidelity", [reference, decayless, ours]).markdown;
         let common = settings(&with_delta(0, 10.0));
         assert!(common.ends_with("Huber δ 10"), "{common}");
         assert!(
@@ -476,16 +476,13 @@ pub(super) mod tests {
     /// runs to the report: their tables and curves are shown like ours.
     #[test]
     fn runs_trained_on_the_authors_generator_get_the_medium_tables() {
-        let c = campaign("authors");
-        let runs: Vec<(String, Option<RunResult>)> = [run("none", 0, 0.6), run("ct", 0, 0.62)]
-            .into_iter()
-            .map(|mut r| {
+        let built = report_of(
+            "authors",
+            [run("none", 0, 0.6), run("ct", 0, 0.62)].map(|mut r| {
                 r.config.world.train_level = Level::Train;
-                (r.name.clone(), Some(r))
-            })
-            .collect();
-        let loaded = [Loaded { campaign: &c, runs }];
-        let built = build(&loaded, &[], &[], &[], &[], Path::new("results"), "cmd");
+                r
+            }),
+        );
         assert!(
             built.markdown.contains("### Table II"),
             "{}",
